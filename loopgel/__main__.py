@@ -1,0 +1,5 @@
+import sys
+
+from loopgel.cli import main
+
+sys.exit(main())

@@ -1,0 +1,127 @@
+"""Homogeneous (analytic) solutions of the model: the paper's "Mathematica" lines.
+
+* Isotropic free swelling, eq. (11) with sigma = 0 and B = lam^2 I:
+      s(lam) = c0v0 lam^-3 [P(lam) lam^2 - P0(lam)/2] - pi_FH(phi0 lam^-3) = 0,
+  p_U at steady state, eq. (6).  Every root on the admissible range is returned,
+  with its stability: a root is stable when ds/dlam > 0 (a stretched gel pulls back).
+* Uniaxial tensile force, eqs. (25)-(26) with the sign of MODEL-NOTES:
+      sigma_el_11 - F c0v0 / lam_perp^2 = pi_FH,   sigma_el_22 = pi_FH.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq, fsolve
+
+from loopgel.effects import Effects
+from loopgel.energy import GelLaw
+from loopgel.params import Material
+
+__all__ = ["Root", "isotropic_stress", "isotropic_roots", "isotropic_branch", "uniaxial", "lam_range"]
+
+
+@dataclass(frozen=True)
+class Root:
+    lam: float
+    stable: bool
+    pU: float
+    phi: float
+
+
+def _law(mat: Material, effects: Effects | None) -> GelLaw:
+    return GelLaw.of(mat, effects or Effects())
+
+
+def lam_range(law: GelLaw) -> tuple[float, float]:
+    """Admissible isotropic stretches: phi < 1, and the unfolded chain below full extension."""
+    m = law.mat
+    lo = m.phi0_eff ** (1.0 / 3.0) * (1.0 + 1e-9)
+    if not law.finite:
+        return lo, 20.0
+    nmax = m.n + m.l if law.loops else m.n
+    return lo, np.sqrt(nmax) * (1.0 - 1e-9)
+
+
+def isotropic_stress(lam, T: float, law: GelLaw):
+    """s(lam): the isotropic Cauchy stress of eq. (11) at steady-state p_U."""
+    lam = np.asarray(lam, dtype=float)
+    st = law.principal_stress(np.stack([lam, lam, lam], axis=-1), T)
+    return st[..., 0]
+
+
+def isotropic_roots(T: float, mat: Material, effects: Effects | None = None, ngrid: int = 600) -> list[Root]:
+    """All roots of s(lam) = 0 on the admissible range, in increasing lam."""
+    law = _law(mat, effects)
+    lo, hi = lam_range(law)
+    grid = np.geomspace(lo, hi, ngrid)
+    s = isotropic_stress(grid, T, law)
+    roots: list[Root] = []
+    for i in np.nonzero(np.sign(s[:-1]) * np.sign(s[1:]) < 0)[0]:
+        r = brentq(lambda v: float(isotropic_stress(v, T, law)[()]), grid[i], grid[i + 1], xtol=1e-15, rtol=1e-15)
+        h = 1e-6 * r
+        ds = float(isotropic_stress(r + h, T, law)[()] - isotropic_stress(r - h, T, law)[()])
+        pU = float(law.pU_steady(3.0 * r * r)[()])
+        roots.append(Root(r, ds > 0.0, pU, law.mat.phi0_eff / r**3))
+    return roots
+
+
+def isotropic_branch(T_values, mat: Material, effects: Effects | None = None, direction: str = "cooling"):
+    """Follow the stable branch in T: on cooling (T decreasing) start at the largest T
+    and keep the stable root nearest the previous one; ``direction='heating'`` likewise.
+
+    Returns arrays (T, lam, pU) in the order of ``T_values``.
+    """
+    Ts = np.asarray(T_values, dtype=float)
+    order = np.argsort(Ts)
+    if direction == "cooling":
+        order = order[::-1]
+    lam = np.full(Ts.shape, np.nan)
+    pU = np.full(Ts.shape, np.nan)
+    prev = None
+    for i in order:
+        st = [r for r in isotropic_roots(Ts[i], mat, effects) if r.stable]
+        if not st:
+            raise RuntimeError(f"no stable isotropic root at T = {Ts[i]}")
+        if prev is None:
+            r = st[0] if direction == "cooling" else st[-1]
+        else:
+            r = min(st, key=lambda q: abs(np.log(q.lam / prev)))
+        lam[i], pU[i], prev = r.lam, r.pU, r.lam
+    return Ts, lam, pU
+
+
+def uniaxial(T: float, F: float, mat: Material, effects: Effects | None = None, guess=None):
+    """(lam, lam_perp, pU) under a tensile force F = F_g/(c0v0 h0^2), eqs. (25)-(26) corrected."""
+    law = _law(mat, effects)
+    c0v0 = law.mat.c0v0
+
+    def res(v):
+        la, lp = np.exp(v)
+        st = law.principal_stress(np.array([la, lp, lp]), T)
+        return [st[0] / c0v0 - F / lp**2, st[1] / c0v0]
+
+    def solve(Fv, g):
+        nonlocal F
+        F = Fv
+        sol, _, _, msg = fsolve(res, np.log(g), full_output=True, xtol=1e-12)
+        ok = max(abs(np.asarray(res(sol)))) < 1e-9
+        return np.exp(sol), ok, msg
+
+    Ftarget = F
+    if guess is not None:
+        v, ok, msg = solve(Ftarget, guess)
+    else:
+        ok = False
+    if not ok:
+        # continuation in F from the isotropic (F = 0) stable root
+        r = [q for q in isotropic_roots(T, mat, effects) if q.stable]
+        v = np.array([r[-1].lam, r[-1].lam]) if r else np.ones(2)
+        for Fv in np.linspace(0.0, Ftarget, 11)[1:]:
+            v, ok, msg = solve(Fv, v)
+            if not ok:
+                raise RuntimeError(f"uniaxial solve failed at T={T}, F={Fv}: {msg}")
+    la, lp = v
+    pU = float(law.pU_steady(la * la + 2 * lp * lp)[()])
+    return float(la), float(lp), pU

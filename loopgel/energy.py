@@ -1,0 +1,133 @@
+"""The loop-gel constitutive law in numpy: the energy of eq. (23) and its derivatives.
+
+Per unit reference (as-prepared) volume, with I1 = tr C and J = det F:
+
+    W(I1, J; p_U) = (1 - p_U) W_chain(n) + p_U W_chain(n + l) + W_FH(J)      (23)
+
+W_chain is the FJC potential (MODEL-NOTES) or, without finite extensibility, the
+Gaussian limit of eq. (19).  Derivatives are taken with p_U held fixed (eq. 11 is
+the p_U-fixed stress).  The Cauchy stress follows from eq. (16):
+sigma = (2/J) W_I1 B + W_J I.
+
+Lattice form: a solver may lay out its mesh in a *lattice* configuration that is
+the element's reference scaled by ``pre`` (the isotropic free-swelling stretch of
+the material at the initial temperature, the stress-free start of MODEL-NOTES).
+Then I1_ref = pre^2 I1_lat, J_ref = pre^3 J_lat and the energy per lattice volume is
+pre^-3 W(I1_ref, J_ref).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from loopgel import chains, mixing
+from loopgel.effects import Effects
+from loopgel.langevin import zeta0
+from loopgel.params import Material
+
+__all__ = ["GelLaw"]
+
+
+@dataclass(frozen=True)
+class GelLaw:
+    """Constitutive law of one material under a set of effects."""
+
+    mat: Material
+    finite: bool = True
+    loops: bool = True
+
+    @classmethod
+    def of(cls, mat: Material, effects: Effects) -> GelLaw:
+        m = mat if effects.loops else mat.without_loops()
+        return cls(m, finite=effects.finite_extensibility, loops=effects.loops and m.has_loops)
+
+    # --- loops -------------------------------------------------------------------
+    def pU_steady(self, I1):
+        """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3); 0 for plain gels."""
+        I1 = np.asarray(I1, dtype=float)
+        if not self.loops:
+            return np.zeros_like(I1)
+        return chains.pU_steady(np.sqrt(I1 / 3.0), self.mat)
+
+    # --- energy and its invariant derivatives (p_U fixed) ---------------------------
+    def chain_energy(self, I1, J, pU, on_pole: str = "raise"):
+        m = self.mat
+        if not self.finite:
+            return chains.gaussian_energy(I1, J, m.c0v0)
+        if not self.loops:
+            return chains.fjc_energy(I1, J, m.n, m.c0v0, on_pole=on_pole)
+        # the folded strand's term vanishes with (1 - p_U); p_U = 1 at and past its pole
+        w = chains.fjc_energy(I1, J, m.n, m.c0v0, on_pole="inf")
+        wl = chains.fjc_energy(I1, J, m.n + m.l, m.c0v0, on_pole=on_pole)
+        pU = np.asarray(pU, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.where(pU >= 1.0, 0.0, (1.0 - pU) * w) + pU * wl
+
+    def energy(self, I1, J, T: float, pU=0.0, on_pole: str = "raise"):
+        """W of eq. (23) (eq. 18 in the Gaussian limit, eq. 21 without loops)."""
+        return self.chain_energy(I1, J, pU, on_pole) + mixing.fh_energy(J, T, self.mat)
+
+    def P(self, I1, pU=0.0):
+        """P = (1-p_U) zeta(x_n) + p_U zeta(x_{n+l}) (section III.B); 1 for Gaussian chains."""
+        I1 = np.asarray(I1, dtype=float)
+        if not self.finite:
+            return np.ones_like(I1)
+        m = self.mat
+        if not self.loops:
+            return chains.fjc_dI1(I1, m.n, 2.0)
+        z = chains.fjc_dI1(I1, m.n, 2.0, on_pole="inf")
+        zl = chains.fjc_dI1(I1, m.n + m.l, 2.0)
+        pU = np.asarray(pU, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.where(pU >= 1.0, zl, (1.0 - pU) * z + pU * zl)
+
+    def P0(self, pU=0.0):
+        """P0 = (1-p_U) zeta0(n) + p_U zeta0(n+l); 1 for Gaussian chains."""
+        pU = np.asarray(pU, dtype=float)
+        if not self.finite:
+            return np.ones_like(pU)
+        m = self.mat
+        z0 = float(zeta0(m.n))
+        if self.loops:
+            return (1.0 - pU) * z0 + pU * float(zeta0(m.n + m.l))
+        return z0 + 0.0 * pU
+
+    def dI1(self, I1, pU=0.0):
+        """W_I1 = dW/dI1 = (c0v0/2) P."""
+        return 0.5 * self.mat.c0v0 * self.P(I1, pU)
+
+    def dJ(self, J, T: float, pU=0.0):
+        """W_J = dW/dJ = -(c0v0/2) P0 / J - pi_FH(phi0/J)."""
+        J = np.asarray(J, dtype=float)
+        return -0.5 * self.mat.c0v0 * self.P0(pU) / J + mixing.fh_dJ(J, T, self.mat)
+
+    # --- stresses ---------------------------------------------------------------------
+    def principal_stress(self, lams, T: float, pU=None):
+        """Cauchy principal stresses of eq. (11) for principal stretches lams (..., 3).
+
+        p_U defaults to its steady state at lam_bar (eq. 6).
+        """
+        lams = np.asarray(lams, dtype=float)
+        shape = lams.shape
+        lams = lams.reshape(-1, 3)
+        I1 = np.sum(lams * lams, axis=-1)
+        J = np.prod(lams, axis=-1)
+        if pU is None:
+            pU = self.pU_steady(I1)
+        w1 = self.dI1(I1, pU)
+        wJ = self.dJ(J, T, pU)
+        out = (2.0 / J)[:, None] * w1[:, None] * lams * lams + wJ[:, None]
+        return out.reshape(shape)
+
+    # --- lattice form -------------------------------------------------------------------
+    def lattice_energy(self, I1_lat, J_lat, T: float, pU, pre: float = 1.0, on_pole="raise"):
+        """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat)."""
+        return self.energy(pre**2 * np.asarray(I1_lat), pre**3 * np.asarray(J_lat), T, pU, on_pole) / pre**3
+
+    def lattice_derivs(self, I1_lat, J_lat, T: float, pU, pre: float = 1.0):
+        """(d/dI1_lat, d/dJ_lat) of :meth:`lattice_energy`: (W_I1/pre, W_J)."""
+        I1 = pre**2 * np.asarray(I1_lat, dtype=float)
+        J = pre**3 * np.asarray(J_lat, dtype=float)
+        return self.dI1(I1, pU) / pre, self.dJ(J, T, pU)

@@ -1,0 +1,45 @@
+"""Exceptions with one clear message each, and the exit codes the command line maps them to."""
+
+from __future__ import annotations
+
+EXIT_BAD_INPUT = 2
+EXIT_SOLVER_FAILED = 3
+
+
+class LoopgelError(Exception):
+    """Base class: a problem with a single-line message meant for the user."""
+
+    exit_code = 1
+
+
+class ParameterError(LoopgelError, ValueError):
+    """An impossible parameter (outside its physical range)."""
+
+    exit_code = EXIT_BAD_INPUT
+
+
+class SceneError(LoopgelError):
+    """A malformed scene: ``file: key: problem``."""
+
+    exit_code = EXIT_BAD_INPUT
+
+    def __init__(self, path: str, key: str, problem: str) -> None:
+        self.path, self.key, self.problem = str(path), key, problem
+        super().__init__(f"{self.path}: {key}: {problem}")
+
+
+class ChainRupture(LoopgelError, ArithmeticError):
+    """A chain reached full extension, x = R/(N b) >= 1 (the pole of Linv)."""
+
+    exit_code = EXIT_SOLVER_FAILED
+
+    def __init__(self, x: float, where: str = "") -> None:
+        self.x = x
+        msg = f"chain rupture: relative chain extension x = {x:.6g} >= 1"
+        super().__init__(msg + (f" ({where})" if where else ""))
+
+
+class SolverError(LoopgelError):
+    """A solve that failed after all step cutting."""
+
+    exit_code = EXIT_SOLVER_FAILED

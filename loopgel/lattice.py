@@ -1,0 +1,155 @@
+"""The sample as both solvers see it: nodes, 8-node hexahedra, materials, the initial
+(stress-free) state, boundary conditions and nodal loads.  No solver code here.
+
+Initial state (MODEL-NOTES, "Ambiguities"): with ``protocol.initial = "stress_free"``
+(the default) the lattice of spacing ``grid.size`` *is* the equilibrium state at
+T_init, and each element's as-prepared reference is that lattice shrunk by
+``pre[e] = lam_m(T_init)``, the isotropic free-swelling stretch of its material.  With
+``"as_prepared"`` every pre = 1: the lattice is the as-prepared state and the solvers
+first equilibrate at T_init.
+
+Element node order (VTK_HEXAHEDRON): the bottom face (k) counter-clockwise
+(0,0,0) (1,0,0) (1,1,0) (0,1,0), then the top face (k+1) likewise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from loopgel.analytic import isotropic_roots
+from loopgel.energy import GelLaw
+from loopgel.scene import Scene
+
+HEX_OFFSETS = np.array(
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.int64
+)
+
+
+@dataclass
+class Lattice:
+    """Compact (hole-free) numbering of the kept elements and their nodes."""
+
+    scene: Scene
+    X: np.ndarray  # (N, 3) initial node positions (lattice)
+    cells: np.ndarray  # (E, 8) node indices into X
+    cell_ijk: np.ndarray  # (E, 3) element lattice indices
+    cell_mat: np.ndarray  # (E,) material index into scene.material_names
+    lattice_node: np.ndarray  # (N,) flat lattice node id of each node
+    laws: list[GelLaw]
+    pre: np.ndarray  # (E,) initial stretch of each element's reference (1 for as_prepared)
+    pre_mat: np.ndarray  # (M,) the same per material
+    fixed: np.ndarray  # (N, 3) bool: constrained displacement components
+    load_dirs: np.ndarray  # (N, 3) nodal force per unit protocol force factor (units kBT/v0 * length^2)
+
+    @property
+    def n_nodes(self) -> int:
+        return self.X.shape[0]
+
+    @property
+    def n_cells(self) -> int:
+        return self.cells.shape[0]
+
+    @property
+    def size(self) -> float:
+        return self.scene.size
+
+    def ref_volume(self) -> np.ndarray:
+        """Reference (as-prepared) volume of every element, (size/pre)^3."""
+        return (self.size / self.pre) ** 3
+
+    def extent(self, x: np.ndarray) -> np.ndarray:
+        return x.max(axis=0) - x.min(axis=0)
+
+
+def initial_stretch(scene: Scene, law: GelLaw) -> float:
+    """lam_m(T_init): the free-swelling stretch of a material at the initial temperature.
+
+    The swollen (largest) stable root where eq. (11) has several."""
+    if scene.initial == "as_prepared":
+        return 1.0
+    roots = [r for r in isotropic_roots(scene.T_init, law.mat, _effects_of(law)) if r.stable]
+    if not roots:
+        raise RuntimeError(f"no stable free-swelling state at T_init = {scene.T_init}")
+    return roots[-1].lam
+
+
+def _effects_of(law: GelLaw):
+    from loopgel.effects import Effects
+
+    return Effects(loops=law.loops, finite_extensibility=law.finite)
+
+
+def build_lattice(scene: Scene) -> Lattice:
+    nx, ny, nz = scene.shape
+    NX, NY, NZ = scene.node_shape
+    keep = np.argwhere(scene.element_material >= 0)  # (E, 3), lexicographic i, j, k
+    cell_mat = scene.element_material[keep[:, 0], keep[:, 1], keep[:, 2]]
+    corner = keep[:, None, :] + HEX_OFFSETS[None, :, :]  # (E, 8, 3)
+    flat = (corner[..., 0] * NY + corner[..., 1]) * NZ + corner[..., 2]
+    used = np.unique(flat)
+    renum = np.full(NX * NY * NZ, -1, dtype=np.int64)
+    renum[used] = np.arange(used.size)
+    cells = renum[flat]
+    ii, rem = np.divmod(used, NY * NZ)
+    jj, kk = np.divmod(rem, NZ)
+    X = np.stack([ii, jj, kk], axis=1).astype(float) * scene.size
+
+    laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
+    pre_mat = np.array([initial_stretch(scene, law) for law in laws])
+    pre = pre_mat[cell_mat]
+
+    fixed = np.zeros((used.size, 3), dtype=bool)
+    for fs in scene.fixes:
+        idx = renum[fs.nodes]
+        for d in fs.dofs:
+            fixed[idx, d] = True
+
+    loads = np.zeros((used.size, 3))
+    c0v0 = laws[0].mat.c0v0
+    for fs in scene.forces:
+        idx = renum[fs.nodes]
+        if fs.unit == "element":
+            F0 = c0v0 * scene.size**2
+        else:
+            F0 = c0v0 * _face_ref_area(scene, keep, flat, pre, fs)
+        w = _node_weights(scene, keep, flat, fs, renum)
+        loads[idx] += np.outer(w, fs.total * F0)
+    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
+
+
+def _face_ref_area(scene: Scene, keep, flat, pre, fs) -> float:
+    """Reference area of the element faces whose 4 nodes all lie in the force set."""
+    ax = int(np.argmax(np.abs(fs.total)))
+    inset = np.isin(flat, fs.nodes)
+    face_nodes = {0: ([0, 3, 7, 4], [1, 2, 6, 5]), 1: ([0, 1, 5, 4], [3, 2, 6, 7]), 2: ([0, 1, 2, 3], [4, 5, 6, 7])}[ax]
+    area = 0.0
+    for f in face_nodes:
+        on = np.all(inset[:, f], axis=1)
+        area += float(np.sum((scene.size / pre[on]) ** 2))
+    if area == 0.0:
+        # no full face in the set (e.g. a few nodes): the lattice area they stand for
+        area = float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
+    return area
+
+
+def _node_weights(scene: Scene, keep, flat, fs, renum) -> np.ndarray:
+    """Share of the total force at each node of the set (sums to 1).
+
+    Area weighting: each element face lying in the set gives 1/4 of its lattice area
+    to its four nodes (the consistent load of a uniform traction on Q1 faces);
+    sets without full faces share the force equally."""
+    ax = int(np.argmax(np.abs(fs.total)))
+    inset = np.isin(flat, fs.nodes)
+    face_nodes = {0: ([0, 3, 7, 4], [1, 2, 6, 5]), 1: ([0, 1, 5, 4], [3, 2, 6, 7]), 2: ([0, 1, 2, 3], [4, 5, 6, 7])}[ax]
+    pos = {int(n): q for q, n in enumerate(fs.nodes)}
+    w = np.zeros(len(fs.nodes))
+    for f in face_nodes:
+        on = np.all(inset[:, f], axis=1)
+        for row in flat[on][:, f]:
+            for n in row:
+                w[pos[int(n)]] += 0.25
+    if w.sum() == 0.0:
+        w[:] = 1.0
+    return w / w.sum()
