@@ -67,13 +67,18 @@ def isotropic_roots(T: float, mat: Material, effects: Effects | None = None, ngr
     return roots
 
 
-def isotropic_branch(T_values, mat: Material, effects: Effects | None = None, direction: str = "cooling"):
-    """Follow the stable branch in T: on cooling (T decreasing) start at the largest T
-    and keep the stable root nearest the previous one; ``direction='heating'`` likewise.
+def isotropic_branch(T_values, mat: Material, effects: Effects | None = None, direction: str = "cooling",
+                     roots_by_T: list[list[Root]] | None = None):
+    """Follow a stable branch in T.
 
+    On cooling (T decreasing) start at the largest T on the smallest (collapsed) stable
+    root; on heating start at the smallest T on the largest (swollen) one; then keep the
+    stable root nearest the previous one, so a branch that ends jumps to the other.
     Returns arrays (T, lam, pU) in the order of ``T_values``.
     """
     Ts = np.asarray(T_values, dtype=float)
+    if roots_by_T is None:
+        roots_by_T = [isotropic_roots(float(T), mat, effects) for T in Ts]
     order = np.argsort(Ts)
     if direction == "cooling":
         order = order[::-1]
@@ -81,7 +86,7 @@ def isotropic_branch(T_values, mat: Material, effects: Effects | None = None, di
     pU = np.full(Ts.shape, np.nan)
     prev = None
     for i in order:
-        st = [r for r in isotropic_roots(Ts[i], mat, effects) if r.stable]
+        st = [r for r in roots_by_T[i] if r.stable]
         if not st:
             raise RuntimeError(f"no stable isotropic root at T = {Ts[i]}")
         if prev is None:

@@ -14,13 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from loopgel.analytic import isotropic_branch, uniaxial
+from loopgel.analytic import isotropic_branch, isotropic_roots, uniaxial
 from loopgel.chains import pU_steady
 from loopgel.effects import Effects
 from loopgel.params import Material
 
 FIGURES = ("fig2", "fig3", "fig4", "fig9")
 T_GRID = np.round(np.arange(15.0, 33.01, 0.25), 2)
+T9 = np.round(np.arange(15.0, 33.01, 0.5), 2)  # eqs. (25)-(26): a 2-unknown solve per point
 
 
 def _write_csv(path: Path, header: list[str], rows) -> None:
@@ -100,8 +101,10 @@ def fig4(out: Path) -> None:
     rows, series = [], []
     cool, heat = {}, {}
     for l_ in range(6):
-        _, cool[l_], _ = isotropic_branch(T_GRID, Material(l=float(l_)), direction="cooling")
-        _, heat[l_], _ = isotropic_branch(T_GRID, Material(l=float(l_)), direction="heating")
+        mat = Material(l=float(l_))
+        roots = [isotropic_roots(float(T), mat) for T in T_GRID]
+        _, cool[l_], _ = isotropic_branch(T_GRID, mat, direction="cooling", roots_by_T=roots)
+        _, heat[l_], _ = isotropic_branch(T_GRID, mat, direction="heating", roots_by_T=roots)
         series.append((T_GRID, cool[l_], {"label": f"l = {l_}"}))
         if np.max(np.abs(cool[l_] - heat[l_])) > 1e-6:
             series.append((T_GRID, heat[l_], {"ls": ":", "label": f"l = {l_}, heating"}))
@@ -121,7 +124,7 @@ def fig9(out: Path, F: float = 0.7) -> None:
         mat = Material(l=float(l_))
         lam, lp = [], []
         guess = None
-        for T in T_GRID[::-1]:
+        for T in T9[::-1]:
             a, b, _ = uniaxial(float(T), F, mat, guess=guess)
             guess = (a, b)
             lam.append(a)
@@ -129,7 +132,7 @@ def fig9(out: Path, F: float = 0.7) -> None:
         data[l_] = (np.array(lam[::-1]), np.array(lp[::-1]))
     rows = [
         [float(T)] + [float(data[l_][0][q]) for l_ in range(6)] + [float(data[l_][1][q]) for l_ in range(6)]
-        for q, T in enumerate(T_GRID)
+        for q, T in enumerate(T9)
     ]
     _write_csv(
         out / "fig9.csv",
@@ -140,7 +143,7 @@ def fig9(out: Path, F: float = 0.7) -> None:
         out / "fig9.png",
         "T [C]",
         "lambda along the force",
-        [(T_GRID, data[l_][0], {"label": f"l = {l_}"}) for l_ in range(6)],
+        [(T9, data[l_][0], {"label": f"l = {l_}"}) for l_ in range(6)],
         f"Fig. 9: uniaxial force F = {F:g}, n = 4",
     )
 

@@ -1,0 +1,214 @@
+"""The one place that knows about dolfinx version differences.
+
+Features are detected, not versions: each helper tries the newer spelling when it
+exists and falls back to the dolfinx 0.5 one (the primary target, Debian's 0.5.2).
+Everything else in ``fem/`` goes through these helpers for
+
+* mesh creation from points + cells (hexahedra, Q1 coordinate element),
+* vector Lagrange function spaces,
+* forms, expressions and PETSc assembly (vectors, matrices, lifting, BCs),
+* the MPI communicator and dof/ghost bookkeeping.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import dolfinx
+import dolfinx.fem as _fem
+import dolfinx.fem.petsc as _fpetsc
+import dolfinx.mesh as _mesh
+
+__all__ = [
+    "MPI",
+    "PETSc",
+    "dolfinx_version",
+    "create_hex_mesh",
+    "vector_space",
+    "scalar_dg0_space",
+    "form",
+    "expression",
+    "eval_expression",
+    "meshtags_cells",
+    "original_cell_index",
+    "num_owned_cells",
+    "owned_blocks",
+    "assemble_vector",
+    "assemble_matrix",
+    "create_vector",
+    "create_matrix",
+    "apply_lifting",
+    "set_bc",
+    "dirichletbc",
+    "constant",
+    "petsc_vec",
+    "ghost_update_forward",
+    "ghost_update_reverse_add",
+    "orthonormalize",
+    "xdmf_write",
+]
+
+dolfinx_version: str = getattr(dolfinx, "__version__", "unknown")
+ScalarType = PETSc.ScalarType
+
+
+# --- mesh ------------------------------------------------------------------------------
+def _hex_coordinate_domain(gdim: int = 3) -> Any:
+    """The UFL domain of a Q1 hexahedral mesh (ufl.VectorElement in 0.5, basix.ufl later)."""
+    if hasattr(ufl, "VectorElement"):
+        return ufl.Mesh(ufl.VectorElement("Lagrange", ufl.hexahedron, 1))
+    import basix.ufl  # dolfinx >= 0.7
+
+    return ufl.Mesh(basix.ufl.element("Lagrange", "hexahedron", 1, shape=(gdim,)))
+
+
+def create_hex_mesh(comm: MPI.Comm, cells: np.ndarray, points: np.ndarray) -> Any:
+    """A hexahedral mesh from global arrays (DOLFINx tensor-product node order).
+
+    Rank 0 passes the whole arrays, the other ranks empty ones; dolfinx partitions.
+    """
+    domain = _hex_coordinate_domain(points.shape[1] if points.ndim == 2 else 3)
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    return _mesh.create_mesh(comm, cells, points, domain)
+
+
+def original_cell_index(msh: Any) -> np.ndarray:
+    """Input (global) index of every local cell, owned then ghost."""
+    top = msh.topology
+    oci = getattr(top, "original_cell_index", None)
+    if oci is None:  # pragma: no cover - very old dolfinx
+        raise RuntimeError("this dolfinx does not expose topology.original_cell_index")
+    return np.asarray(oci, dtype=np.int64)
+
+
+def num_owned_cells(msh: Any) -> int:
+    return msh.topology.index_map(msh.topology.dim).size_local
+
+
+def meshtags_cells(msh: Any, values: np.ndarray) -> Any:
+    """Cell tags for the owned + ghost local cells (values indexed by local cell)."""
+    tdim = msh.topology.dim
+    idx = np.arange(values.size, dtype=np.int32)
+    return _mesh.meshtags(msh, tdim, idx, np.asarray(values, dtype=np.int32))
+
+
+# --- spaces ----------------------------------------------------------------------------
+def vector_space(msh: Any, degree: int) -> Any:
+    if hasattr(_fem, "VectorFunctionSpace"):
+        return _fem.VectorFunctionSpace(msh, ("Lagrange", degree))
+    return _fem.functionspace(msh, ("Lagrange", degree, (msh.geometry.dim,)))  # pragma: no cover
+
+
+def scalar_dg0_space(msh: Any) -> Any:
+    if hasattr(_fem, "FunctionSpace"):
+        return _fem.FunctionSpace(msh, ("DG", 0))
+    return _fem.functionspace(msh, ("DG", 0))  # pragma: no cover
+
+
+def owned_blocks(V: Any) -> int:
+    """Number of owned dof blocks (nodes) of V on this rank."""
+    return V.dofmap.index_map.size_local
+
+
+def constant(msh: Any, value: float) -> Any:
+    return _fem.Constant(msh, ScalarType(value))
+
+
+# --- forms and expressions ---------------------------------------------------------------
+def form(f: Any, jit_options: dict | None = None) -> Any:
+    if jit_options:
+        try:
+            return _fem.form(f, jit_params=jit_options)
+        except TypeError:  # pragma: no cover - newer name
+            return _fem.form(f, jit_options=jit_options)
+    return _fem.form(f)
+
+
+def expression(expr: Any, points: np.ndarray) -> Any:
+    return _fem.Expression(expr, points)
+
+
+def eval_expression(ex: Any, msh: Any, cells: np.ndarray) -> np.ndarray:
+    """Values of an Expression at its points on the given local cells, shape (cells, points*size)."""
+    try:
+        return np.asarray(ex.eval(cells))
+    except TypeError:  # pragma: no cover - dolfinx >= 0.7 takes the mesh first
+        return np.asarray(ex.eval(msh, cells))
+
+
+# --- PETSc assembly ------------------------------------------------------------------------
+create_vector = _fpetsc.create_vector
+create_matrix = _fpetsc.create_matrix
+
+
+def assemble_vector(b: Any, L: Any) -> None:
+    with b.localForm() as loc:
+        loc.set(0.0)
+    _fpetsc.assemble_vector(b, L)
+
+
+def assemble_matrix(A: Any, a: Any, bcs: list) -> None:
+    A.zeroEntries()
+    _fpetsc.assemble_matrix(A, a, bcs=bcs)
+    A.assemble()
+
+
+def apply_lifting(b: Any, a: Any, bcs: list, x0: Any, scale: float) -> None:
+    _fpetsc.apply_lifting(b, [a], bcs=[bcs], x0=[x0], scale=scale)
+
+
+def set_bc(b: Any, bcs: list, x0: Any = None, scale: float = 1.0) -> None:
+    _fpetsc.set_bc(b, bcs, x0, scale)
+
+
+def dirichletbc(value: float, dofs: np.ndarray, Vsub: Any) -> Any:
+    """Homogeneous component condition: ``dofs`` are the parent (unrolled) indices of V.sub(i)."""
+    return _fem.dirichletbc(ScalarType(value), np.asarray(dofs, dtype=np.int32), Vsub)
+
+
+def petsc_vec(u: Any) -> Any:
+    """The PETSc vector behind a Function."""
+    v = getattr(u, "vector", None)
+    if v is not None and not callable(v):
+        return v
+    return u.x.petsc_vec  # pragma: no cover - dolfinx >= 0.8
+
+
+def ghost_update_forward(v: Any) -> None:
+    v.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+
+def ghost_update_reverse_add(v: Any) -> None:
+    v.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+
+def orthonormalize(vecs: list) -> None:
+    import dolfinx.la as la
+
+    la.orthonormalize(vecs)
+
+
+def scatter_function(u: Any) -> None:
+    """Update the ghost values of a Function after writing its owned values."""
+    x = u.x
+    if hasattr(x, "scatter_forward"):
+        x.scatter_forward()
+    else:  # pragma: no cover
+        ghost_update_forward(petsc_vec(u))
+
+
+# --- output ---------------------------------------------------------------------------------
+def xdmf_write(path: str, msh: Any, functions: list, t: float = 0.0) -> None:
+    """Mesh and functions (on the mesh's geometry degree) to one XDMF file."""
+    from dolfinx.io import XDMFFile
+
+    with XDMFFile(msh.comm, str(path), "w") as f:
+        f.write_mesh(msh)
+        for u in functions:
+            f.write_function(u, t)

@@ -1,0 +1,372 @@
+"""The equilibrium problem: residual, Jacobian, boundary conditions, loads, SNES, continuation.
+
+This class alone talks to PETSc (through :mod:`fem.compat`).
+
+* Residual (eq. 11 in weak form): the derivative of the lattice energy
+  sum_m int_{cells of m} pre_m^-3 W(pre_m^2 I1, pre_m^3 J; p_U) dx  with p_U held fixed
+  (a placeholder Constant), after which the placeholder is replaced by the steady-state
+  p_U(lam_bar) of eq. (6) as a UFL expression of the current state.  The Jacobian is the
+  derivative of that residual (non-symmetric with loops).
+* Dead nodal loads lattice.load_dirs * force factor at the lattice-node dofs.
+* Dirichlet conditions per component from lattice.fixed (fem.mesh.classify_points).
+* Newton: SNES newtonls + backtracking line search, with a pre-check that shortens the
+  Newton step until J > 0 and phi < 1 (J_ref > phi0_eff) and, for FJC chains, lam_bar below
+  full extension at every quadrature point.
+* Continuation in (T, force) over scene.steps with automatic step cutting and growth;
+  a final failure raises loopgel.errors.SolverError, the last converged state kept.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import ufl
+
+from fem import compat
+from fem.energy import UflLaw, kinematics
+from fem.mesh import FemMesh
+from loopgel.errors import SolverError
+
+PETSc = compat.PETSc
+
+
+@dataclass
+class SolverOptions:
+    degree: int = 1
+    quadrature: int = 2
+    linear: str = "mumps"  # "mumps" | "lu" | "gamg"
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    stol: float = 0.0
+    max_it: int = 30
+    max_cuts: int = 8
+    grow: float = 1.5
+    easy_its: int = 4
+    ksp_rtol: float = 1e-10
+
+    @classmethod
+    def from_scene(cls, fem: dict, **over: Any) -> SolverOptions:
+        kw = {k: fem[k] for k in ("degree", "quadrature", "linear", "rtol", "atol", "max_it", "max_cuts") if k in fem}
+        kw.update({k: v for k, v in over.items() if v is not None})
+        if kw.get("degree", 1) == 2 and kw.get("quadrature", 2) < 4:
+            kw["quadrature"] = 4  # 3x3x3 Gauss for Q2
+        return cls(**kw)
+
+
+@dataclass
+class Timers:
+    assembly_F: float = 0.0
+    assembly_J: float = 0.0
+    guard: float = 0.0
+    solve_total: float = 0.0
+    n_F: int = 0
+    n_J: int = 0
+    newton_its: int = 0
+
+    @property
+    def linear(self) -> float:
+        """Time in SNES not spent assembling or checking: the linear solves (and vector ops)."""
+        return max(self.solve_total - self.assembly_F - self.assembly_J - self.guard, 0.0)
+
+
+@dataclass
+class StepRecord:
+    T: float
+    force: float
+    newton_its: int
+    converged: bool
+    reason: int
+    residual: float
+    step: int
+    fraction: float
+
+
+@dataclass
+class ContinuationRecord:
+    steps: list[StepRecord] = field(default_factory=list)
+    cuts: int = 0
+
+    def converged_steps(self) -> list[StepRecord]:
+        return [s for s in self.steps if s.converged]
+
+
+class GelProblem:
+    """Equilibrium of the loop gel on a :class:`fem.mesh.FemMesh`."""
+
+    def __init__(self, fm: FemMesh, opts: SolverOptions, T: float, prefix: str = "gel_") -> None:
+        self.fm, self.opts = fm, opts
+        lat = fm.lattice
+        msh = fm.mesh
+        self.comm = msh.comm
+        self.V = compat.vector_space(msh, opts.degree)
+        V = self.V
+        import dolfinx.fem as dfem
+
+        self.u = dfem.Function(V, name="displacement")
+        self.w = dfem.Function(V)  # work function for the step guard
+        self.T = compat.constant(msh, T)
+        self.force = 0.0
+        v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+        q = opts.quadrature
+        dx = ufl.Measure("dx", domain=msh, subdomain_data=fm.cell_tags, metadata={"quadrature_degree": q})
+        present = np.zeros(len(lat.laws), dtype=np.int64)
+        np.add.at(present, lat.cell_mat[fm.cell_element[: fm.n_owned_cells]], 1)
+        present = self.comm.allreduce(present)
+        self.laws = [UflLaw(law) for law in lat.laws]
+        R = None
+        self.pre_consts: list = []
+        _, I1, J = kinematics(self.u)
+        for m, ul in enumerate(self.laws):
+            if present[m] == 0:
+                continue
+            # pre as a Constant: scenes that differ only in T_init share the compiled forms
+            pre = compat.constant(msh, float(lat.pre_mat[m]))
+            self.pre_consts.append(pre)
+            if ul.loops:
+                ph = compat.constant(msh, 0.0)  # p_U placeholder: the stress is taken with p_U fixed (eq. 11)
+                Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
+                Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre)})
+            else:
+                Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, 0.0, pre) * dx(m), self.u, v)
+            R = Rm if R is None else R + Rm
+        self.R_ufl = R
+        self.J_ufl = ufl.derivative(R, self.u, du)
+        t0 = time.perf_counter()
+        self.R_form = compat.form(self.R_ufl)
+        self.J_form = compat.form(self.J_ufl)
+        self.compile_time = time.perf_counter() - t0
+
+        # per-quadrature-point kinematics for the guard and the output fields
+        import basix
+
+        qp, self.qw = basix.make_quadrature(basix.CellType.hexahedron, q)
+        _, I1w, Jw = kinematics(self.w)
+        self.kin_expr = compat.expression(ufl.as_vector([Jw, I1w]), qp)
+        self.nq = qp.shape[0]
+        owned = fm.n_owned_cells
+        self.owned_cells = np.arange(owned, dtype=np.int32)
+        cm = lat.cell_mat[fm.cell_element[:owned]]
+        pre_c = lat.pre_mat[cm]
+        self.cell_pre = pre_c
+        self.cell_Jmin = np.array([ul.law.mat.phi0_eff for ul in self.laws])[cm] / pre_c**3
+        lam_max = np.array([math.sqrt(ul.n_max()) if ul.law.finite else np.inf for ul in self.laws])[cm]
+        self.cell_I1max = 3.0 * (lam_max / pre_c) ** 2
+
+        self._setup_bcs_and_loads()
+        self._setup_solver(prefix)
+        self.timers = Timers()
+
+    # --- boundary conditions, loads ---------------------------------------------------------
+    def _setup_bcs_and_loads(self) -> None:
+        V, fm = self.V, self.fm
+        coords = V.tabulate_dof_coordinates()
+        node, fixed = fm.classify_points(coords)
+        self.dof_node = node  # lattice node of each local dof block (or -1)
+        bs = V.dofmap.index_map_bs
+        self.bcs = []
+        for d in range(3):
+            blocks = np.flatnonzero(fixed[:, d]).astype(np.int64)
+            self.bcs.append(compat.dirichletbc(0.0, (bs * blocks + d).astype(np.int32), V.sub(d)))
+        self.n_fixed = int(self.comm.allreduce(int(fixed[: compat.owned_blocks(V)].sum())))
+        nown = compat.owned_blocks(V)
+        self.load = compat.create_vector(self.R_form)
+        with self.load.localForm() as loc:
+            loc.set(0.0)
+        arr = self.load.getArray()  # owned part
+        own = np.flatnonzero(node[:nown] >= 0)
+        L = self.fm.lattice.load_dirs[node[own]]
+        for d in range(3):
+            arr[bs * own + d] = L[:, d]
+        self.load.setArray(arr)
+        self.has_load = bool(self.comm.allreduce(float(np.abs(L).sum()) if L.size else 0.0) > 0.0)
+
+    # --- PETSc -------------------------------------------------------------------------------
+    def _setup_solver(self, prefix: str) -> None:
+        self.b = compat.create_vector(self.R_form)
+        self.A = compat.create_matrix(self.J_form)
+        self.x = compat.petsc_vec(self.u).copy()
+        snes = PETSc.SNES().create(self.comm)
+        snes.setOptionsPrefix(prefix)
+        o = PETSc.Options()
+        o[f"{prefix}snes_type"] = "newtonls"
+        o[f"{prefix}snes_linesearch_type"] = "bt"
+        o[f"{prefix}snes_rtol"] = self.opts.rtol
+        o[f"{prefix}snes_atol"] = self.opts.atol
+        o[f"{prefix}snes_stol"] = self.opts.stol
+        o[f"{prefix}snes_max_it"] = self.opts.max_it
+        if self.opts.linear in ("mumps", "lu"):
+            o[f"{prefix}ksp_type"] = "preonly"
+            o[f"{prefix}pc_type"] = "lu"
+            o[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
+        elif self.opts.linear == "gamg":
+            o[f"{prefix}ksp_type"] = "gmres"
+            o[f"{prefix}ksp_rtol"] = self.opts.ksp_rtol
+            o[f"{prefix}ksp_gmres_restart"] = 100
+            o[f"{prefix}ksp_max_it"] = 1000
+            o[f"{prefix}pc_type"] = "gamg"
+            o[f"{prefix}pc_gamg_type"] = "agg"
+            o[f"{prefix}pc_gamg_threshold"] = 0.01
+            o[f"{prefix}mg_levels_ksp_type"] = "chebyshev"
+            o[f"{prefix}mg_levels_pc_type"] = "jacobi"
+            self.A.setNearNullSpace(self._rigid_body_modes())
+        else:
+            raise ValueError(f"unknown linear solver {self.opts.linear!r}")
+        snes.setFunction(self._F, self.b)
+        snes.setJacobian(self._J, self.A)
+        snes.setFromOptions()
+        snes.getKSP().setFromOptions()
+        snes.setLineSearchPreCheck(self._precheck)
+        self.snes = snes
+
+    def _rigid_body_modes(self) -> Any:
+        """The six rigid-body modes on the dof coordinates (GAMG near-nullspace)."""
+        V = self.V
+        nown = compat.owned_blocks(V)
+        X = V.tabulate_dof_coordinates()[:nown]
+        vecs = [compat.create_vector(self.R_form) for _ in range(6)]
+        arrs = [np.zeros((nown, 3)) for _ in range(6)]
+        for d in range(3):
+            arrs[d][:, d] = 1.0
+        x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
+        arrs[3][:, 0], arrs[3][:, 1] = -x1, x0
+        arrs[4][:, 0], arrs[4][:, 2] = x2, -x0
+        arrs[5][:, 1], arrs[5][:, 2] = -x2, x1
+        for vv, a in zip(vecs, arrs):
+            vv.setArray(a.ravel())
+        compat.orthonormalize(vecs)
+        return PETSc.NullSpace().create(vectors=vecs, comm=self.comm)
+
+    def _set_u(self, x: Any) -> None:
+        compat.ghost_update_forward(x)
+        x.copy(compat.petsc_vec(self.u))
+        compat.ghost_update_forward(compat.petsc_vec(self.u))
+
+    def _F(self, snes: Any, x: Any, b: Any) -> None:
+        t0 = time.perf_counter()
+        self._set_u(x)
+        compat.assemble_vector(b, self.R_form)
+        compat.apply_lifting(b, self.J_form, self.bcs, x, -1.0)
+        compat.ghost_update_reverse_add(b)
+        if self.force != 0.0:
+            b.axpy(-self.force, self.load)
+        compat.set_bc(b, self.bcs, x, -1.0)
+        self.timers.assembly_F += time.perf_counter() - t0
+        self.timers.n_F += 1
+
+    def _J(self, snes: Any, x: Any, A: Any, P: Any) -> None:
+        t0 = time.perf_counter()
+        self._set_u(x)
+        compat.assemble_matrix(A, self.J_form, self.bcs)
+        self.timers.assembly_J += time.perf_counter() - t0
+        self.timers.n_J += 1
+
+    # --- the step guard -------------------------------------------------------------------------
+    def kinematics_at_qp(self, xvec: Any | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(J_lat, I1_lat) at the quadrature points of the owned cells, shape (cells, nq)."""
+        wv = compat.petsc_vec(self.w)
+        (xvec if xvec is not None else compat.petsc_vec(self.u)).copy(wv)
+        compat.ghost_update_forward(wv)
+        vals = compat.eval_expression(self.kin_expr, self.fm.mesh, self.owned_cells).reshape(-1, self.nq, 2)
+        return vals[..., 0], vals[..., 1]
+
+    def admissible(self, xvec: Any) -> bool:
+        """J > phi0_eff (phi < 1, hence J > 0) and lam_bar below full extension everywhere."""
+        t0 = time.perf_counter()
+        Jq, I1q = self.kinematics_at_qp(xvec)
+        ok = bool(np.all(Jq > self.cell_Jmin[:, None] * (1.0 + 1e-10)) and np.all(I1q < self.cell_I1max[:, None]))
+        ok = bool(self.comm.allreduce(ok, op=compat.MPI.LAND))
+        self.timers.guard += time.perf_counter() - t0
+        return ok
+
+    def _precheck(self, x: Any, y: Any) -> bool:
+        """Shorten the Newton step y (x_new = x - y) until the candidate state is admissible."""
+        trial = x.duplicate()
+        changed = False
+        for _ in range(40):
+            x.copy(trial)
+            trial.axpy(-1.0, y)
+            if self.admissible(trial):
+                break
+            y.scale(0.5)
+            changed = True
+        trial.destroy()
+        return changed
+
+    # --- solving ----------------------------------------------------------------------------------
+    def solve_at(self, T: float, force: float) -> tuple[bool, int, int, float]:
+        """Newton from the current state at (T, force): (converged, iterations, reason, |R|)."""
+        self.T.value = T
+        self.force = force
+        compat.petsc_vec(self.u).copy(self.x)
+        t0 = time.perf_counter()
+        try:
+            self.snes.solve(None, self.x)
+            reason = self.snes.getConvergedReason()
+            its = self.snes.getIterationNumber()
+            fnorm = float(self.snes.getFunctionNorm())
+        except PETSc.Error:
+            reason, its, fnorm = -100, self.snes.getIterationNumber(), float("nan")
+        self.timers.solve_total += time.perf_counter() - t0
+        self.timers.newton_its += its
+        ok = reason > 0 and math.isfinite(fnorm)
+        if ok:
+            self._set_u(self.x)
+        return ok, its, reason, fnorm
+
+    def state(self) -> np.ndarray:
+        return compat.petsc_vec(self.u).getArray().copy()
+
+    def set_state(self, arr: np.ndarray) -> None:
+        v = compat.petsc_vec(self.u)
+        v.setArray(arr)
+        compat.ghost_update_forward(v)
+
+    def continuation(self, steps: list, T_start: float, F_start: float = 0.0, on_step=None) -> ContinuationRecord:
+        """Follow the protocol: each step goes linearly from the previous (T, F) to its own in
+        ``increments`` increments; a diverged increment is retried at half size (up to
+        max_cuts halvings in a row), an easy one (<= easy_its Newton iterations) lets the
+        next grow by ``grow`` (never beyond the nominal increment)."""
+        rec = ContinuationRecord()
+        Tp, Fp = T_start, F_start
+        # equilibrium at the start (trivial for a stress-free start)
+        ok, its, reason, fn = self.solve_at(Tp, Fp)
+        rec.steps.append(StepRecord(Tp, Fp, its, ok, reason, fn, -1, 0.0))
+        if not ok:
+            raise SolverError(f"fem: no equilibrium at the initial state T = {Tp:g} C (SNES reason {reason})")
+        for si, st in enumerate(steps):
+            nominal = 1.0 / max(int(st.increments), 1)
+            s, h, cuts = 0.0, nominal, 0
+            while s < 1.0 - 1e-12:
+                h = min(h, 1.0 - s)
+                s_new = s + h
+                T = Tp + s_new * (st.T - Tp)
+                F = Fp + s_new * (st.force - Fp)
+                saved = self.state()
+                ok, its, reason, fn = self.solve_at(T, F)
+                rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, s_new))
+                if ok:
+                    s, cuts = s_new, 0
+                    if on_step is not None:
+                        on_step(self, rec.steps[-1])
+                    if its <= self.opts.easy_its:
+                        h = min(h * self.opts.grow, nominal)
+                else:
+                    self.set_state(saved)
+                    cuts += 1
+                    rec.cuts += 1
+                    if cuts > self.opts.max_cuts:
+                        Tc = Tp + s * (st.T - Tp)
+                        Fc = Fp + s * (st.force - Fp)
+                        err = SolverError(
+                            f"fem: step {si} did not converge after {cuts - 1} cuts "
+                            f"(last converged T = {Tc:g} C, force = {Fc:g}; SNES reason {reason})"
+                        )
+                        err.record = rec  # type: ignore[attr-defined]
+                        raise err
+                    h *= 0.5
+            Tp, Fp = st.T, st.force
+        return rec

@@ -1,0 +1,218 @@
+"""Total gel energy of a lattice, eq. (13), its nodal forces, eq. (14), and its tangent.
+
+U_tot = sum_m size^3 u(m), with u the energy per lattice volume of
+:meth:`loopgel.energy.GelLaw.lattice_energy` (eq. 23, the element's as-prepared
+reference being the lattice shrunk by ``lattice.pre``).  The law is evaluated once
+per material on all of its elements (a loop over materials, never over elements).
+
+Forces are exact gradients with p_U held fixed (the stress of eq. 11 is the p_U-fixed
+derivative, MODEL-NOTES "Loops").  The tangent (for Newton) is the exact Hessian with
+p_U fixed plus, at steady state, the non-symmetric term from p_U = p_U(I1_avg) of
+eq. (6) inside the residual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from glsm.element import Geometry, HexKernel
+from glsm.law import FastLaw
+from loopgel.langevin import zeta, zeta0
+from loopgel.lattice import Lattice
+
+__all__ = ["GelEnergy", "InvalidState", "MODES"]
+
+MODES = ("average", "gauss")
+
+
+class InvalidState(ArithmeticError):
+    """A configuration outside the model's domain (phi >= 1, an inverted element, a
+    chain past full extension): the solvers cut the step that led there."""
+
+
+class GelEnergy:
+    """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``."""
+
+    def __init__(self, lat: Lattice, mode: str = "average") -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown gLSM mode {mode!r} (one of {', '.join(MODES)})")
+        self.lat, self.mode = lat, mode
+        self.kernel = HexKernel(lat.size)
+        self.N, self.E = lat.n_nodes, lat.n_cells
+        self.cells = np.ascontiguousarray(lat.cells)
+        self.groups: list[tuple[int, slice | np.ndarray]] = []
+        for m in range(len(lat.laws)):
+            idx = np.flatnonzero(lat.cell_mat == m)
+            if idx.size == self.E:
+                self.groups.append((m, slice(None)))
+            elif idx.size:
+                self.groups.append((m, idx))
+        self.phi0 = np.array([law.mat.phi0_eff for law in lat.laws])[lat.cell_mat]
+        self.J_min = self.phi0 / lat.pre**3  # J_lat must stay above (phi < 1)
+        self.c0v0 = float(lat.laws[0].mat.c0v0)
+        # scatter (E*8 element-node slots -> N nodes) as a sparse 0/1 matrix
+        flat = self.cells.ravel()
+        self.S = sp.csr_matrix((np.ones(flat.size), (flat, np.arange(flat.size))), shape=(self.N, flat.size))
+        self.fast = [FastLaw(law) for law in lat.laws]
+        self.loop_groups = [(m, s) for m, s in self.groups if lat.laws[m].loops]
+        self._dof = (self.cells[:, :, None] * 3 + np.arange(3)[None, None, :]).reshape(self.E, 24)
+
+    # ----------------------------------------------------------------------------
+    def geometry(self, x: np.ndarray, check: bool = True) -> Geometry:
+        """Gauss-point kinematics at node positions x (N, 3); raise InvalidState
+        when phi >= 1 anywhere or an element is inverted."""
+        xc = np.take(np.ascontiguousarray(x.T), self.cells, axis=1)
+        geo = self.kernel.geometry(xc)
+        if check:
+            if not np.all(np.isfinite(geo.Jq)):
+                raise InvalidState("non-finite node positions")
+            if np.any(geo.Jq <= 0.0):
+                raise InvalidState("an element is inverted (det F <= 0 at a Gauss point)")
+            Jt = geo.Jq if self.mode == "gauss" else geo.J
+            Jmin = self.J_min[:, None] if self.mode == "gauss" else self.J_min
+            if np.any(Jt <= Jmin):
+                raise InvalidState("polymer volume fraction phi >= 1 in an element")
+        return geo
+
+    def invariants(self, geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
+        """(I1, J) at which the law is evaluated: (E,) for average, (E, 8) for gauss."""
+        return (geo.I1q, geo.Jq) if self.mode == "gauss" else (geo.I1, geo.J)
+
+    def _pU_b(self, pU: np.ndarray, sel) -> np.ndarray:
+        p = pU[sel]
+        return p[:, None] if self.mode == "gauss" else p
+
+    # ----------------------------------------------------------------------------
+    def element_energy(self, geo: Geometry, T: float, pU: np.ndarray) -> np.ndarray:
+        """size^3 u per element (E,)."""
+        I1, J = self.invariants(geo)
+        u = np.empty_like(I1)
+        lat = self.lat
+        for m, sel in self.groups:
+            u[sel] = lat.laws[m].lattice_energy(I1[sel], J[sel], T, self._pU_b(pU, sel), lat.pre_mat[m])
+        if self.mode == "gauss":
+            u = u @ self.kernel.w
+        return self.kernel.size**3 * u
+
+    def energy(self, x: np.ndarray, T: float, pU: np.ndarray) -> float:
+        return float(np.sum(self.element_energy(self.geometry(x), T, pU)))
+
+    def derivs(self, geo: Geometry, T: float, pU: np.ndarray, second: bool = False):
+        """(u_I1, u_J[, u_I1I1, u_JJ]) of the lattice energy, shaped like the invariants.
+
+        Second derivatives by central differences of the analytic first derivatives
+        (relative step 1e-6): only the Newton tangent uses them."""
+        I1, J = self.invariants(geo)
+        lat = self.lat
+        a = np.empty_like(I1)
+        b = np.empty_like(I1)
+        a2 = np.empty_like(I1) if second else None
+        b2 = np.empty_like(I1) if second else None
+        for m, sel in self.groups:
+            law, pre, p = self.fast[m], lat.pre_mat[m], self._pU_b(pU, sel)
+            i1, j = I1[sel], J[sel]
+            a[sel], b[sel] = law.lattice_derivs(i1, j, T, p, pre)
+            if second:
+                h = 1e-6
+                ap, _ = law.lattice_derivs(i1 * (1 + h), j, T, p, pre)
+                am, _ = law.lattice_derivs(i1 * (1 - h), j, T, p, pre)
+                _, bp = law.lattice_derivs(i1, j * (1 + h), T, p, pre)
+                _, bm = law.lattice_derivs(i1, j * (1 - h), T, p, pre)
+                a2[sel] = (ap - am) / (2 * h * i1)
+                b2[sel] = (bp - bm) / (2 * h * j)
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise InvalidState("a folded strand is past full extension (infinite chain force)")
+        return (a, b, a2, b2) if second else (a, b)
+
+    def _q_coeffs(self, v: np.ndarray) -> np.ndarray:
+        """Per-Gauss-point weights (E, 8) of a per-invariant quantity."""
+        w = self.kernel.w
+        return v * w[None, :] if self.mode == "gauss" else v[:, None] * w[None, :]
+
+    def element_grad(self, geo: Geometry, T: float, pU: np.ndarray) -> np.ndarray:
+        """dU_e/dx for every element, (3, E, 8)."""
+        a, b = self.derivs(geo, T, pU)
+        s3 = self.kernel.size**3
+        return self.kernel.grad(geo, s3 * self._q_coeffs(a), s3 * self._q_coeffs(b))
+
+    def scatter(self, fe: np.ndarray) -> np.ndarray:
+        """Sum element-node vectors (3, E, 8) into nodal vectors (N, 3)."""
+        return np.asarray(self.S @ fe.reshape(3, -1).T)
+
+    def forces(self, x: np.ndarray, T: float, pU: np.ndarray, geo: Geometry | None = None) -> np.ndarray:
+        """Internal nodal forces F = -dU/dx (eq. 14), p_U fixed, (N, 3)."""
+        geo = self.geometry(x) if geo is None else geo
+        return -self.scatter(self.element_grad(geo, T, pU))
+
+    # ----------------------------------------------------------------------------
+    def pU_steady(self, geo: Geometry) -> np.ndarray:
+        """Steady-state p_U per element, eq. (6), at lam_bar^2 = pre^2 I1_avg / 3."""
+        pU = np.zeros(self.E)
+        for m, sel in self.loop_groups:
+            pU[sel] = self.fast[m].pU_steady(self.lat.pre_mat[m] ** 2 * geo.I1[sel])
+        return pU
+
+    def dpU_dI1(self, geo: Geometry) -> np.ndarray:
+        """d p_U_steady / d I1_avg per element (central differences)."""
+        d = np.zeros(self.E)
+        h = 1e-6
+        for m, sel in self.loop_groups:
+            law, pre2 = self.fast[m], self.lat.pre_mat[m] ** 2
+            i1 = geo.I1[sel]
+            d[sel] = (law.pU_steady(pre2 * i1 * (1 + h)) - law.pU_steady(pre2 * i1 * (1 - h))) / (2 * h * i1)
+        return d
+
+    def tangent(self, geo: Geometry, T: float, pU: np.ndarray, steady: bool) -> sp.csr_matrix:
+        """d^2 U/dx^2 (3N x 3N, dof n*3 + i); with ``steady`` the Jacobian of the
+        residual -dU/dx(x; p_U(x)) with p_U at steady state (non-symmetric)."""
+        kern, s3 = self.kernel, self.kernel.size**3
+        a, b, a2, b2 = self.derivs(geo, T, pU, second=True)
+        Ke = kern.hess_linear(geo, s3 * self._q_coeffs(a), s3 * self._q_coeffs(b))
+        gI, gJ = kern.grad_q(geo)  # (E, q, 24)
+        if self.mode == "gauss":
+            wq = kern.w[None, :]
+            Ke += np.einsum("eq,eqa,eqb->eab", s3 * wq * a2, gI, gI)
+            Ke += np.einsum("eq,eqa,eqb->eab", s3 * wq * b2, gJ, gJ)
+        else:
+            gIa = np.einsum("q,eqa->ea", kern.w, gI)
+            gJa = np.einsum("q,eqa->ea", kern.w, gJ)
+            Ke += (s3 * a2)[:, None, None] * gIa[:, :, None] * gIa[:, None, :]
+            Ke += (s3 * b2)[:, None, None] * gJa[:, :, None] * gJa[:, None, :]
+        if steady and self.loop_groups:
+            Ke += self._pU_term(geo, T, pU, gI)
+        rows = np.broadcast_to(self._dof[:, :, None], Ke.shape).ravel()
+        cols = np.broadcast_to(self._dof[:, None, :], Ke.shape).ravel()
+        n = 3 * self.N
+        return sp.csr_matrix((Ke.ravel(), (rows, cols)), shape=(n, n))
+
+    def _pU_term(self, geo: Geometry, T: float, pU: np.ndarray, gI: np.ndarray) -> np.ndarray:
+        """(d grad U / d p_U) (x) (dp_U/dI1 grad I1_avg) per element, (E, 24, 24).
+
+        The law is linear in p_U: d u_I1/d p_U = (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre and
+        d u_J/d p_U = -(c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref (eqs. 10, 23).  Where the folded
+        strand is past its pole p_U = 1 is flat and the term vanishes."""
+        dp = self.dpU_dI1(geo)
+        I1, J = self.invariants(geo)
+        da = np.zeros_like(I1)
+        db = np.zeros_like(I1)
+        lat = self.lat
+        for m, sel in self.loop_groups:
+            law, pre = lat.laws[m], lat.pre_mat[m]
+            if not law.finite:
+                continue
+            mat = law.mat
+            I1r = pre**2 * I1[sel]
+            zn = zeta(np.sqrt(I1r / (3.0 * mat.n)), on_pole="inf")
+            znl = zeta(np.sqrt(I1r / (3.0 * (mat.n + mat.l))), on_pole="inf")
+            with np.errstate(invalid="ignore"):
+                dam = 0.5 * mat.c0v0 * (znl - zn) / pre
+            dbm = -0.5 * mat.c0v0 * (float(zeta0(mat.n + mat.l)) - float(zeta0(mat.n))) / (pre**3 * J[sel])
+            ok = np.isfinite(dam)
+            da[sel] = np.where(ok, dam, 0.0)
+            db[sel] = np.where(ok, dbm, 0.0)
+        s3 = self.kernel.size**3
+        dgrad = self.kernel.grad(geo, s3 * self._q_coeffs(da), s3 * self._q_coeffs(db))  # (3, E, 8)
+        dgrad = dgrad.transpose(1, 2, 0).reshape(self.E, 24)
+        gIa = np.einsum("q,eqa->ea", self.kernel.w, gI)
+        return dgrad[:, :, None] * (dp[:, None] * gIa)[:, None, :]
