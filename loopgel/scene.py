@@ -298,9 +298,9 @@ def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
     lay = _section(raw, "layout", r)
     r.keys(lay, "layout", {"default", "region"})
     default = r.string(lay, "default", "layout.default", default=names[0])
-    if default not in materials:
+    if default not in materials and default != VOID:
         raise r.fail("layout.default", f"unknown material {default!r}")
-    emat = np.full(shape, names.index(default), dtype=np.int64)
+    emat = np.full(shape, -1 if default == VOID else names.index(default), dtype=np.int64)
     regions = lay.get("region", [])
     if not isinstance(regions, list):
         raise r.fail("layout.region", "must be an array of tables [[layout.region]]")

@@ -1,0 +1,209 @@
+"""Scene protocols for the gLSM: temperature / force steps, equilibrium or dynamics.
+
+Without ``effects.dynamics`` every protocol step is a continuation: ``increments``
+equal increments of T and of the force factor from the previous values, with an
+equilibrium (:meth:`GLSMProblem.equilibrate`) at each.  A step with
+``until = "rupture"`` raises the force factor by ``force_rate`` per increment until a
+chain ruptures (ChainRupture) or the equilibrium fails; the force at rupture is
+recorded.
+
+With ``effects.dynamics`` eq. (15) is integrated in time over ``step.time`` with T and
+the force ramped linearly (forward Euler at 0.9 of the largest stable step, re-estimated
+every 200 steps, or ``solver.glsm.dt`` when set and smaller); with ``effects.kinetics``
+p_U follows eq. (1) per element.  ``until = "rupture"``: the force factor grows by
+``force_rate`` every time step until rupture (Fig. 11).
+
+The initial state is the lattice (stress-free at T_init); with ``protocol.initial =
+"as_prepared"`` it is first equilibrated at T_init.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from glsm.model import MODES
+from glsm.solver import METHODS, GLSMProblem
+from loopgel.errors import ChainRupture, SolverError
+from loopgel.lattice import Lattice, build_lattice
+from loopgel.scene import Scene
+
+__all__ = ["solve_scene", "DEFAULT_METHOD"]
+
+DEFAULT_METHOD = "newton"
+
+StepCallback = Callable[[int, np.ndarray, np.ndarray, dict], None]
+FrameCallback = Callable[[float, np.ndarray, np.ndarray], None]
+
+
+def _options(scene: Scene, mode, method, tol):
+    mode = mode or scene.glsm.get("mode", "average")
+    method = method or scene.glsm.get("method", DEFAULT_METHOD)
+    tol = float(tol if tol is not None else scene.glsm.get("tol", 1e-7))
+    if mode not in MODES:
+        raise ValueError(f"unknown gLSM mode {mode!r}")
+    if method not in METHODS:
+        raise ValueError(f"unknown gLSM method {method!r}")
+    return mode, method, tol
+
+
+def solve_scene(
+    scene: Scene,
+    mode: str | None = None,
+    method: str | None = None,
+    tol: float | None = None,
+    *,
+    start: int = 0,
+    x0: np.ndarray | None = None,
+    pU0: np.ndarray | None = None,
+    on_step: StepCallback | None = None,
+    on_frame: FrameCallback | None = None,
+    progress=None,
+    lattice: Lattice | None = None,
+) -> tuple[Lattice, np.ndarray, np.ndarray, dict]:
+    """Run the scene's protocol with the gLSM.  Returns (lattice, x, p_U, record).
+
+    ``record`` holds mode, method, tol, the per-step records (iterations, residual,
+    wall time, ...) and the total wall time.  ``start``/``x0``/``pU0`` resume after
+    step ``start - 1``; ``on_step(k, x, pU, step_record)`` is called after every
+    completed step, ``on_frame(t, x, pU)`` during dynamics every ``record_every`` steps."""
+    t_wall = time.perf_counter()
+    mode, method, tol = _options(scene, mode, method, tol)
+    lat = build_lattice(scene) if lattice is None else lattice
+    pb = GLSMProblem(lat, mode, T=scene.T_init, force=0.0, pU=pU0)
+    x = lat.X.copy() if x0 is None else np.array(x0, dtype=float)
+    record: dict = {"mode": mode, "method": method, "tol": tol, "steps": []}
+    dyn = scene.effects.dynamics
+    if start == 0 and scene.initial == "as_prepared":
+        x, rec = pb.equilibrate(x, method, tol)
+        record["initial_equilibrium"] = rec.to_dict()
+    if start > 0:
+        prev = scene.steps[start - 1]
+        pb.T, pb.force = prev.T, prev.force
+    t_model = 0.0
+    for k in range(start, len(scene.steps)):
+        step = scene.steps[k]
+        t0 = time.perf_counter()
+        if dyn:
+            x, srec = _dynamic_step(pb, x, step, scene, on_frame, t_model, tol)
+            t_model += srec.get("time", 0.0)
+        else:
+            x, srec = _static_step(pb, x, step, method, tol)
+        srec.update({"step": k, "T": pb.T, "force_factor": pb.force, "wall_time_s": time.perf_counter() - t0})
+        record["steps"].append(srec)
+        if on_step is not None:
+            on_step(k, x, pb.pU, srec)
+        if progress is not None:
+            progress.update(k + 1, f"T={pb.T:g} F={pb.force:g}")
+        if srec.get("rupture"):
+            break
+    record["wall_time_s"] = time.perf_counter() - t_wall
+    record["force_evals"] = pb.n_evals
+    return lat, x, pb.pU.copy(), record
+
+
+def _static_step(pb: GLSMProblem, x: np.ndarray, step, method: str, tol: float):
+    T0, F0 = pb.T, pb.force
+    out = {"kind": "equilibrium", "increments": [], "iterations": 0, "converged": True}
+    if step.until == "rupture":
+        return _static_rupture(pb, x, step, method, tol, out)
+    for i in range(1, step.increments + 1):
+        s = i / step.increments
+        pb.T = T0 + (step.T - T0) * s
+        pb.force = F0 + (step.force - F0) * s
+        x, rec = pb.equilibrate(x, method, tol)
+        d = rec.to_dict()
+        d.update({"T": pb.T, "force_factor": pb.force})
+        out["increments"].append(d)
+        out["iterations"] += rec.iterations
+        out["residual"] = rec.residual
+    return x, out
+
+
+def _static_rupture(pb, x, step, method, tol, out):
+    """Quasi-static force ramp: +force_rate per increment until rupture or failure."""
+    pb.T = step.T
+    n = 0
+    out["rupture"] = False
+    while n < 100000:
+        n += 1
+        F_try = pb.force + step.force_rate
+        saved = pb.force
+        pb.force = F_try
+        try:
+            x_new, rec = pb.equilibrate(x, method, tol)
+        except (ChainRupture, SolverError) as e:
+            pb.force = saved
+            out.update({"rupture": True, "force_at_rupture": F_try, "last_stable_force": saved, "cause": str(e)})
+            break
+        x = x_new
+        out["iterations"] += rec.iterations
+        out["residual"] = rec.residual
+        out["increments"].append({**rec.to_dict(), "force_factor": pb.force})
+    return x, out
+
+
+def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, t_model: float, tol: float):
+    """Integrate eq. (15) (and eq. 1 with kinetics) over the step; see module docstring."""
+    T0, F0 = pb.T, pb.force
+    dt_user = float(scene.glsm.get("dt", 0.0))
+    every = int(scene.glsm.get("record_every", 0))
+    max_steps = int(scene.glsm.get("max_steps", 200000))
+    rupture = step.until == "rupture"
+    duration = step.time
+    t, n = 0.0, 0
+    dt_stable = 0.9 / 0.95 * pb.stable_dt(x)
+    out: dict = {"kind": "dynamics", "rupture": False}
+    dts = []
+    while (t < duration * (1 - 1e-12)) or (rupture and duration <= 0.0):
+        if n >= max_steps:
+            if rupture:
+                out["cause"] = f"no rupture within max_steps = {max_steps}"
+                break
+            raise SolverError(f"dynamics: step needs more than max_steps = {max_steps} time steps")
+        if n and n % 200 == 0:
+            dt_stable = 0.9 / 0.95 * pb.stable_dt(x)
+        dt = min(dt_user, dt_stable) if dt_user > 0 else dt_stable
+        if not rupture or duration > 0:
+            dt = min(dt, duration - t) if duration > 0 else dt
+        s = min((t + dt) / duration, 1.0) if duration > 0 else 1.0
+        pb.T = T0 + (step.T - T0) * s
+        if not rupture:
+            pb.force = F0 + (step.force - F0) * s
+        try:
+            x, dt_used = pb.dyn_step(x, dt)
+        except ChainRupture as e:
+            if rupture:
+                out.update({"rupture": True, "force_at_rupture": pb.force, "cause": str(e)})
+                break
+            raise SolverError(f"chain rupture during dynamics at t = {t_model + t:g}: {e}") from None
+        except SolverError as e:
+            if rupture:
+                out.update({"rupture": True, "force_at_rupture": pb.force, "cause": str(e)})
+                break
+            raise
+        t += dt_used
+        n += 1
+        dts.append(dt_used)
+        if rupture:
+            pb.force += step.force_rate
+        if on_frame is not None and every > 0 and n % every == 0:
+            on_frame(t_model + t, x, pb.pU)
+    if not out["rupture"] and rupture:
+        out["cause"] = out.get("cause", "step time ended before rupture")
+    try:
+        F = pb.forces(x, pb.steady_pU(x) if pb.steady else pb.pU)
+        out["residual"] = pb.residual(F)
+    except Exception:  # noqa: BLE001 - the state at rupture may not be evaluable
+        out["residual"] = None
+    if pb.steady:
+        try:
+            pb.update_pU(x)
+        except Exception:  # noqa: BLE001
+            pass
+    out.update({"time": t, "time_steps": n, "iterations": n, "converged": bool(out["residual"] is not None and out["residual"] < tol)})
+    if dts:
+        out.update({"dt_min": float(min(dts)), "dt_max": float(max(dts))})
+    return x, out

@@ -1,0 +1,141 @@
+"""``loopgel run SCENE --solver glsm``: run a scene, write result.json, VTU and state files.
+
+Files in ``out``:
+
+* ``result.json`` via :func:`loopgel.results.summarize` plus the convergence record
+  (per step: iterations, residual, wall time, ...), mode, method, wall_time_s;
+* ``step_XXX.vtu`` after every completed protocol step (node positions, per-element
+  phi, p_U, lam_bar, material) and ``series.pvd``, a ParaView time series; dynamic runs
+  with ``solver.glsm.record_every > 0`` add ``frame_XXXXX.vtu`` in the series;
+* ``state_XXX.npz`` (x, pU, step index, T, force factor) after every step:
+  ``resume=True`` continues after the last completed step.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from glsm.model import GelEnergy
+from glsm.protocol import solve_scene
+from loopgel.lattice import Lattice, build_lattice  # noqa: F401
+from loopgel.results import Progress, atomic_write_json, element_fields, summarize, write_pvd, write_vtu
+from loopgel.scene import Scene
+
+__all__ = ["run", "fields_of"]
+
+
+def fields_of(lat: Lattice, x: np.ndarray, pU: np.ndarray, mode: str = "average") -> dict[str, np.ndarray]:
+    """Per-element phi, lam_bar, p_U, material at node positions x."""
+    geo = GelEnergy(lat, mode).geometry(x, check=False)
+    return element_fields(lat, geo.J, geo.I1, pU)
+
+
+def _last_state(out: Path) -> tuple[int, dict] | None:
+    files = sorted(out.glob("state_*.npz"))
+    if not files:
+        return None
+    f = files[-1]
+    with np.load(f) as d:
+        return int(d["step"]), {k: d[k] for k in d.files}
+
+
+def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progress: bool = True) -> dict:
+    """Run ``scene`` with the gLSM and write the files above; returns the result dict."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lat = build_lattice(scene)
+    start, x0, pU0 = 0, None, None
+    series: list[tuple[float, str]] = []
+    prev_steps: list[dict] = []
+    if resume:
+        last = _last_state(out)
+        if last is not None:
+            k, st = last
+            start, x0, pU0 = k + 1, st["x"], st["pU"]
+            rj = out / "result.json"
+            if rj.exists():
+                old = json.loads(rj.read_text())
+                prev_steps = [s for s in old.get("steps", []) if s.get("step", -1) <= k]
+            series = [(float(i), f"step_{i:03d}.vtu") for i in range(start) if (out / f"step_{i:03d}.vtu").exists()]
+    vtu = scene.outputs.get("vtu", True)
+    every = int(scene.outputs.get("every", 1))
+    mode_used = mode or scene.glsm.get("mode", "average")
+    bar = Progress(len(scene.steps), f"glsm {scene.name}", enabled=progress) if progress else None
+    t_of_step: dict[int, float] = {}
+    t_acc = [0.0]
+
+    def on_step(k: int, x: np.ndarray, pU: np.ndarray, srec: dict) -> None:
+        t_acc[0] += srec.get("time", 0.0)
+        t_key = t_acc[0] if scene.effects.dynamics else float(k)
+        t_of_step[k] = t_key
+        if vtu and ((k + 1) % every == 0 or k == len(scene.steps) - 1 or srec.get("rupture")):
+            name = f"step_{k:03d}.vtu"
+            write_vtu(out / name, lat, x, fields_of(lat, x, pU, mode_used))
+            series.append((t_key, name))
+            write_pvd(out / "series.pvd", sorted(series))
+        np.savez(out / f".state_{k:03d}.tmp.npz", x=x, pU=pU, step=k, T=srec.get("T"), force=srec.get("force_factor"))
+        (out / f".state_{k:03d}.tmp.npz").replace(out / f"state_{k:03d}.npz")
+
+    frame_no = [0]
+
+    def on_frame(t: float, x: np.ndarray, pU: np.ndarray) -> None:
+        if not vtu:
+            return
+        name = f"frame_{frame_no[0]:05d}.vtu"
+        frame_no[0] += 1
+        write_vtu(out / name, lat, x, fields_of(lat, x, pU, mode_used))
+        series.append((t, name))
+        write_pvd(out / "series.pvd", sorted(series))
+
+    if start < len(scene.steps):
+        lat, x, pU, rec = solve_scene(
+            scene, mode=mode, start=start, x0=x0, pU0=pU0, on_step=on_step, on_frame=on_frame, progress=bar,
+            lattice=lat,
+        )
+    else:  # everything was done already
+        x, pU = x0, pU0
+        rec = {"mode": mode_used, "method": scene.glsm.get("method"), "steps": [], "force_evals": 0}
+    if bar is not None:
+        bar.close()
+    steps = prev_steps + rec["steps"]
+    fields = fields_of(lat, x, pU, rec["mode"])
+    ruptured = [s for s in steps if s.get("rupture")]
+    extra = {
+        "mode": rec["mode"],
+        "method": rec["method"],
+        "tol": rec.get("tol"),
+        "steps": steps,
+        "convergence": [
+            {"step": s["step"], "iterations": s.get("iterations"), "residual": s.get("residual"),
+             "converged": s.get("converged")}
+            for s in steps
+        ],
+        "force_evals": rec.get("force_evals", 0),
+        "resumed_from_step": start if resume and start > 0 else None,
+        "wall_time_s": time.perf_counter() - t0,
+        "pU_mean": float(np.mean(pU)),
+    }
+    if "initial_equilibrium" in rec:
+        extra["initial_equilibrium"] = rec["initial_equilibrium"]
+    if ruptured:
+        extra["force_at_rupture"] = ruptured[0].get("force_at_rupture")
+    res = summarize(lat, x, fields, "glsm", extra)
+    atomic_write_json(out / "result.json", _clean(res))
+    return res
+
+
+def _clean(o):
+    """Replace non-finite floats (JSON has none) by None."""
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
