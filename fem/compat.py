@@ -14,15 +14,14 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-import ufl
-from mpi4py import MPI
-from petsc4py import PETSc
-
 import dolfinx
 import dolfinx.fem as _fem
 import dolfinx.fem.petsc as _fpetsc
 import dolfinx.mesh as _mesh
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
 
 __all__ = [
     "MPI",
@@ -46,6 +45,7 @@ __all__ = [
     "set_bc",
     "dirichletbc",
     "constant",
+    "constant_vector",
     "petsc_vec",
     "ghost_update_forward",
     "ghost_update_reverse_add",
@@ -118,6 +118,10 @@ def owned_blocks(V: Any) -> int:
 
 def constant(msh: Any, value: float) -> Any:
     return _fem.Constant(msh, ScalarType(value))
+
+
+def constant_vector(msh: Any, values: np.ndarray) -> Any:
+    return _fem.Constant(msh, np.asarray(values, dtype=ScalarType))
 
 
 # --- forms and expressions ---------------------------------------------------------------

@@ -66,6 +66,7 @@ class Timers:
     n_F: int = 0
     n_J: int = 0
     newton_its: int = 0
+    ksp_its: int = 0
 
     @property
     def linear(self) -> float:
@@ -108,7 +109,12 @@ class GelProblem:
 
         self.u = dfem.Function(V, name="displacement")
         self.w = dfem.Function(V)  # work function for the step guard
-        self.T = compat.constant(msh, T)
+        # One vector Constant (T, pre_0, pre_1, ...): UFL sorts the operands of sums and products
+        # of distinct Constants by repr (which holds process-dependent counts), so several
+        # Constants would give process-dependent form signatures and needless FFCx recompiles.
+        # T and pre as Constants: temperature continuation and other T_init reuse the kernels.
+        self.params = compat.constant_vector(msh, np.concatenate([[T], lat.pre_mat]))
+        self.T = self.params[0]
         self.force = 0.0
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         q = opts.quadrature
@@ -118,16 +124,15 @@ class GelProblem:
         present = self.comm.allreduce(present)
         self.laws = [UflLaw(law) for law in lat.laws]
         R = None
-        self.pre_consts: list = []
         _, I1, J = kinematics(self.u)
         for m, ul in enumerate(self.laws):
             if present[m] == 0:
                 continue
-            # pre as a Constant: scenes that differ only in T_init share the compiled forms
-            pre = compat.constant(msh, float(lat.pre_mat[m]))
-            self.pre_consts.append(pre)
+            pre = self.params[1 + m]
             if ul.loops:
-                ph = compat.constant(msh, 0.0)  # p_U placeholder: the stress is taken with p_U fixed (eq. 11)
+                # p_U placeholder (a DG0 Function: Coefficients sort by relative count, so the form
+                # signature stays process-independent): the stress is taken with p_U fixed (eq. 11)
+                ph = dfem.Function(compat.scalar_dg0_space(msh))
                 Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
                 Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre)})
             else:
@@ -299,7 +304,7 @@ class GelProblem:
     # --- solving ----------------------------------------------------------------------------------
     def solve_at(self, T: float, force: float) -> tuple[bool, int, int, float]:
         """Newton from the current state at (T, force): (converged, iterations, reason, |R|)."""
-        self.T.value = T
+        self.params.value[0] = T
         self.force = force
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
@@ -308,6 +313,7 @@ class GelProblem:
             reason = self.snes.getConvergedReason()
             its = self.snes.getIterationNumber()
             fnorm = float(self.snes.getFunctionNorm())
+            self.timers.ksp_its += int(self.snes.getLinearSolveIterations())
         except PETSc.Error:
             reason, its, fnorm = -100, self.snes.getIterationNumber(), float("nan")
         self.timers.solve_total += time.perf_counter() - t0
@@ -366,6 +372,7 @@ class GelProblem:
                             f"(last converged T = {Tc:g} C, force = {Fc:g}; SNES reason {reason})"
                         )
                         err.record = rec  # type: ignore[attr-defined]
+                        err.state = self.state()  # type: ignore[attr-defined]  # the last converged state
                         raise err
                     h *= 0.5
             Tp, Fp = st.T, st.force

@@ -116,7 +116,7 @@ def _record_dict(pb: GelProblem, rec: ContinuationRecord, wall: float) -> dict:
         },
         "newton_iterations": [s.newton_its for s in rec.steps if s.converged],
         "steps": [asdict(s) for s in rec.steps],
-        "converged": all(s.converged for s in rec.steps if s is rec.steps[-1]) if rec.steps else False,
+        "converged": bool(rec.steps) and rec.steps[-1].converged,
     }
 
 
@@ -156,6 +156,7 @@ def run(scene: Scene, out: str | Path, refine: int | None = None, degree: int | 
     if rank0:
         extra = _record_dict(pb, rec, time.perf_counter() - t0)
         extra["converged"] = failed is None
+        extra["wall_time_s"] = time.perf_counter() - t0
         if failed is not None:
             extra["error"] = str(failed)
         result = summarize(pb.fm.lattice, x, fields, "fem", extra)

@@ -8,8 +8,8 @@ chain ruptures (ChainRupture) or the equilibrium fails; the force at rupture is
 recorded.
 
 With ``effects.dynamics`` eq. (15) is integrated in time over ``step.time`` with T and
-the force ramped linearly (forward Euler at 0.9 of the largest stable step, re-estimated
-every 200 steps, or ``solver.glsm.dt`` when set and smaller); with ``effects.kinetics``
+the force ramped linearly (forward Euler at 0.8 of the largest stable step, re-estimated
+every 10 steps, or ``solver.glsm.dt`` when set and smaller); with ``effects.kinetics``
 p_U follows eq. (1) per element.  ``until = "rupture"``: the force factor grows by
 ``force_rate`` every time step until rupture (Fig. 11).
 
@@ -33,6 +33,8 @@ from loopgel.scene import Scene
 __all__ = ["solve_scene", "DEFAULT_METHOD"]
 
 DEFAULT_METHOD = "newton"
+DT_SAFETY = 0.8  # dynamics: dt = 0.8 * 2 / lam_max(M K), re-estimated every DT_EVERY steps
+DT_EVERY = 10
 
 StepCallback = Callable[[int, np.ndarray, np.ndarray, dict], None]
 FrameCallback = Callable[[float, np.ndarray, np.ndarray], None]
@@ -154,7 +156,7 @@ def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, 
     rupture = step.until == "rupture"
     duration = step.time
     t, n = 0.0, 0
-    dt_stable = 0.9 / 0.95 * pb.stable_dt(x)
+    dt_stable = pb.stable_dt(x, DT_SAFETY)
     out: dict = {"kind": "dynamics", "rupture": False}
     dts = []
     while (t < duration * (1 - 1e-12)) or (rupture and duration <= 0.0):
@@ -163,8 +165,8 @@ def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, 
                 out["cause"] = f"no rupture within max_steps = {max_steps}"
                 break
             raise SolverError(f"dynamics: step needs more than max_steps = {max_steps} time steps")
-        if n and n % 200 == 0:
-            dt_stable = 0.9 / 0.95 * pb.stable_dt(x)
+        if n and n % DT_EVERY == 0:
+            dt_stable = pb.stable_dt(x, DT_SAFETY)
         dt = min(dt_user, dt_stable) if dt_user > 0 else dt_stable
         if not rupture or duration > 0:
             dt = min(dt, duration - t) if duration > 0 else dt
@@ -203,7 +205,8 @@ def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, 
             pb.update_pU(x)
         except Exception:  # noqa: BLE001
             pass
-    out.update({"time": t, "time_steps": n, "iterations": n, "converged": bool(out["residual"] is not None and out["residual"] < tol)})
+    conv = bool(out["residual"] is not None and out["residual"] < tol)
+    out.update({"time": t, "time_steps": n, "iterations": n, "converged": conv})
     if dts:
         out.update({"dt_min": float(min(dts)), "dt_max": float(max(dts))})
     return x, out

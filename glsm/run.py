@@ -94,7 +94,14 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
 
     if start < len(scene.steps):
         lat, x, pU, rec = solve_scene(
-            scene, mode=mode, start=start, x0=x0, pU0=pU0, on_step=on_step, on_frame=on_frame, progress=bar,
+            scene,
+            mode=mode,
+            start=start,
+            x0=x0,
+            pU0=pU0,
+            on_step=on_step,
+            on_frame=on_frame,
+            progress=bar,
             lattice=lat,
         )
     else:  # everything was done already
@@ -111,8 +118,12 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
         "tol": rec.get("tol"),
         "steps": steps,
         "convergence": [
-            {"step": s["step"], "iterations": s.get("iterations"), "residual": s.get("residual"),
-             "converged": s.get("converged")}
+            {
+                "step": s["step"],
+                "iterations": s.get("iterations"),
+                "residual": s.get("residual"),
+                "converged": s.get("converged"),
+            }
             for s in steps
         ],
         "force_evals": rec.get("force_evals", 0),
@@ -138,4 +149,3 @@ def _clean(o):
     if isinstance(o, float) and not np.isfinite(o):
         return None
     return o
-

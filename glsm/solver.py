@@ -59,7 +59,8 @@ class SolveRecord:
     history: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in ("method", "iterations", "residual", "converged", "force_evals", "cuts", "fallbacks")}
+        keys = ("method", "iterations", "residual", "converged", "force_evals", "cuts", "fallbacks")
+        d = {k: getattr(self, k) for k in keys}
         d["wall_time_s"] = self.wall_time_s
         if self.dt is not None:
             d["dt"] = self.dt
@@ -150,7 +151,8 @@ class GLSMProblem:
         return K[self.fdofs][:, self.fdofs].tocsc()
 
     def lam_max(self, x: np.ndarray, weight: np.ndarray | None = None) -> float:
-        """Largest eigenvalue of W^1/2 K W^1/2 on the free dofs (W per dof, default 1)."""
+        """Largest eigenvalue of W^1/2 K W^1/2 on the free dofs (W per dof, default 1),
+        K the symmetric tangent with p_U fixed (Lanczos warm-started from the last call)."""
         geo, pU, _ = self._eval(x)
         K = self.model.tangent(geo, self.T, pU, False)[self.fdofs][:, self.fdofs]
         K = 0.5 * (K + K.T)
@@ -160,7 +162,10 @@ class GLSMProblem:
         n = K.shape[0]
         if n <= 600:
             return float(np.linalg.eigvalsh(K.toarray())[-1])
-        return float(spla.eigsh(K, k=1, which="LA", tol=1e-3, return_eigenvectors=False)[0])
+        v0 = self._v0 if getattr(self, "_v0", None) is not None and self._v0.size == n else None
+        vals, vecs = spla.eigsh(K, k=1, which="LA", tol=1e-3, v0=v0)
+        self._v0 = vecs[:, 0]
+        return float(vals[0])
 
     def stable_dt(self, x: np.ndarray, safety: float = 0.95) -> float:
         """Largest stable forward-Euler step of eq. (15): safety * 2 / lam_max(M K)."""
@@ -241,9 +246,9 @@ class GLSMProblem:
                 # no (or slow) decrease along the Newton direction: the branch ends (a jump of
                 # the loop state) or the tangent is near-singular; relax with FIRE, then resume
                 rec.fallbacks += 1
-                if rec.fallbacks > 20:
+                if rec.fallbacks > 8:
                     raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
-                x, sub = self._fire(x, max(tol, 0.1 * r), 50000, raise_on_fail=False)
+                x, sub = self._fire(x, max(tol, 0.1 * r), 5000, raise_on_fail=False)
                 rec.cuts += sub.cuts
                 geo, pU, F = self._eval(x)
                 r_new = self.residual(F)
@@ -305,7 +310,7 @@ class GLSMProblem:
                     rec.cuts += 1
             else:
                 raise SolverError("FIRE: no admissible step after 30 cuts")
-            x, v, geo, pU, F = xt, vt, gt, pt, Ft
+            x, v, F = xt, vt, Ft
             r = self.residual(F)
             if rec.iterations % 100 == 0:
                 rec.history.append(r)
@@ -337,7 +342,7 @@ class GLSMProblem:
                     rec.cuts += 1
             else:
                 raise SolverError("explicit relaxation: no admissible step after 30 cuts")
-            x, geo, pU, F = xt, gt, pt, Ft
+            x, geo, F = xt, gt, Ft
             r_new = self.residual(F)
             if r_new > 1e3 * max(r, tol):  # unstable: back off
                 dt *= 0.7

@@ -67,8 +67,13 @@ def isotropic_roots(T: float, mat: Material, effects: Effects | None = None, ngr
     return roots
 
 
-def isotropic_branch(T_values, mat: Material, effects: Effects | None = None, direction: str = "cooling",
-                     roots_by_T: list[list[Root]] | None = None):
+def isotropic_branch(
+    T_values,
+    mat: Material,
+    effects: Effects | None = None,
+    direction: str = "cooling",
+    roots_by_T: list[list[Root]] | None = None,
+):
     """Follow a stable branch in T.
 
     On cooling (T decreasing) start at the largest T on the smallest (collapsed) stable

@@ -27,7 +27,7 @@ FACES = {"x_min": (0, 0), "x_max": (0, 1), "y_min": (1, 0), "y_max": (1, 1), "z_
 
 GLSM_KEYS = {
     "mode": (str, "average"),
-    "method": (str, "fire"),
+    "method": (str, "newton"),
     "tol": (float, 1e-7),
     "dt": (float, 0.0),
     "max_steps": (int, 200000),
@@ -231,7 +231,6 @@ def _section(raw: dict, key: str, r: _Reader) -> dict:
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file.  Raises SceneError (one line) on any problem."""
     p = str(path)
-    r = _Reader(p)
     try:
         text = Path(p).read_text()
     except OSError as e:

@@ -29,14 +29,14 @@ def test_dW_FH_dJ_is_minus_pi_FH_to_round_off():
     J = np.linspace(0.35, 12.0, 50)
     for T in (15.0, 30.0, 33.5):
         h = 1e-6 * J
-        fd = _fd(lambda v: mixing.fh_energy(v, T, MAT), J, h)
+        fd = _fd(lambda v, T=T: mixing.fh_energy(v, T, MAT), J, h)
         ex = -mixing.pi_fh(MAT.phi0_eff / J, T, MAT)
         # central-difference error: h^2 W'''/6 (truncation) + eps |W| / h (round-off)
         roundoff = 4 * np.finfo(float).eps * np.abs(mixing.fh_energy(J, T, MAT)) / h
         assert np.all(np.abs(fd - ex) <= 1e-8 * np.abs(ex) + roundoff)
         assert np.allclose(mixing.fh_dJ(J, T, MAT), ex, rtol=1e-14)
         # second derivative
-        fd2 = _fd(lambda v: mixing.fh_dJ(v, T, MAT), J, h)
+        fd2 = _fd(lambda v, T=T: mixing.fh_dJ(v, T, MAT), J, h)
         assert np.allclose(fd2, mixing.fh_d2J(J, T, MAT), rtol=1e-6, atol=1e-12)
 
 

@@ -1,0 +1,83 @@
+"""Pictures: pyvista renders of deformed lattices (off screen) and matplotlib curves, as PNG bytes."""
+
+from __future__ import annotations
+
+import io
+import os
+
+import numpy as np
+
+from loopgel.lattice import Lattice
+
+os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+
+
+def _grid(lat: Lattice, x: np.ndarray):
+    import pyvista as pv
+
+    cells = np.hstack([np.full((lat.n_cells, 1), 8), lat.cells]).ravel()
+    types = np.full(lat.n_cells, 12, dtype=np.uint8)  # VTK_HEXAHEDRON
+    return pv.UnstructuredGrid(cells, types, np.asarray(x, dtype=float))
+
+
+def render_lattice(
+    lat: Lattice,
+    x: np.ndarray,
+    cell_scalars: np.ndarray | None = None,
+    point_scalars: np.ndarray | None = None,
+    title: str = "",
+    label: str = "",
+    clim=None,
+    cmap: str = "viridis",
+    size=(640, 420),
+    view: str = "iso",
+) -> bytes:
+    """Render the deformed lattice, coloured by a cell or point field; returns PNG bytes."""
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    g = _grid(lat, x)
+    p = pv.Plotter(off_screen=True, window_size=list(size))
+    p.set_background("white")
+    kw = {"show_edges": True, "edge_color": "#333333", "line_width": 0.5, "cmap": cmap, "clim": clim}
+    bar = {"title": label, "color": "black", "vertical": False, "position_x": 0.2, "position_y": 0.02}
+    if cell_scalars is not None:
+        g.cell_data[label or "f"] = np.asarray(cell_scalars, dtype=float)
+        p.add_mesh(g, scalars=label or "f", preference="cell", scalar_bar_args=bar, **kw)
+    elif point_scalars is not None:
+        g.point_data[label or "f"] = np.asarray(point_scalars, dtype=float)
+        p.add_mesh(g, scalars=label or "f", preference="point", scalar_bar_args=bar, **kw)
+    else:
+        p.add_mesh(g, color="#bbbbbb", show_edges=True)
+    if title:
+        p.add_text(title, font_size=10, color="black")
+    if view == "xz":
+        p.view_xz()
+    elif view == "xy":
+        p.view_xy()
+    else:
+        p.view_isometric()
+    p.camera.zoom(1.15)
+    img = p.screenshot(return_img=True)
+    p.close()
+    return png_bytes(img)
+
+
+def png_bytes(img: np.ndarray) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    plt.imsave(buf, img, format="png")
+    return buf.getvalue()
+
+
+def figure_bytes(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return buf.getvalue()

@@ -1,0 +1,40 @@
+"""One call per solver for the cross-check: (lattice, x at lattice nodes, p_U per element, record).
+
+Solver knobs are passed as overrides of the scene's ``[solver.glsm]`` / ``[solver.fem]``
+tables, so every setting the scene format knows can be varied by a study.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+from loopgel.scene import Scene
+
+
+def _with(scene: Scene, table: str, overrides: dict) -> Scene:
+    sc = copy.copy(scene)
+    setattr(sc, table, {**getattr(scene, table), **overrides})
+    return sc
+
+
+def solve_glsm(scene: Scene, mode: str = "average", **overrides):
+    from glsm.run import solve_scene
+
+    sc = _with(scene, "glsm", {"mode": mode, **overrides})
+    t = time.perf_counter()
+    lat, x, pU, rec = solve_scene(sc, mode=mode)
+    rec = dict(rec)
+    rec.setdefault("wall_time_s", time.perf_counter() - t)
+    return lat, x, pU, rec
+
+
+def solve_fem(scene: Scene, refine: int = 1, degree: int = 1, quadrature: int = 2, **overrides):
+    from fem.run import solve_scene
+
+    sc = _with(scene, "fem", {"refine": refine, "degree": degree, "quadrature": quadrature, **overrides})
+    t = time.perf_counter()
+    lat, x, pU, rec = solve_scene(sc, refine=refine, degree=degree, quadrature=quadrature)
+    rec = dict(rec)
+    rec.setdefault("wall_time_s", time.perf_counter() - t)
+    return lat, x, pU, rec

@@ -1,0 +1,138 @@
+"""``loopgel study accuracy``: what accuracy costs in time, for every solver knob.
+
+Every setting is run on the same scene; its error is measured against a converged
+reference (FEM Q2 on the finest refinement of the study, tight Newton tolerance) at
+the lattice nodes (node RMS difference / sample size, and the relative error of
+Delta z), and its wall time is recorded.  Output: ``study.csv``, ``study.png`` (error
+against time, Pareto front marked) and ``study.json`` with the cheapest setting for
+each accuracy target.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from compare.metrics import compare_positions
+from compare.solvers import solve_fem, solve_glsm
+from loopgel.results import atomic_write_json
+from loopgel.scene import load_scene
+
+TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4)
+
+FEM_SETTINGS = (
+    [{"refine": k, "degree": 1, "quadrature": 2} for k in (1, 2, 3)]
+    + [{"refine": 1, "degree": 1, "quadrature": q} for q in (1, 3)]
+    + [{"refine": k, "degree": 2, "quadrature": 4} for k in (1, 2)]
+    + [{"refine": 2, "degree": 2, "quadrature": 3}]
+    + [{"refine": 2, "degree": 1, "quadrature": 2, "rtol": r} for r in (1e-4, 1e-6)]
+)
+GLSM_SETTINGS = [{"mode": "average", "tol": t} for t in (1e-3, 1e-5, 1e-7, 1e-9)] + [
+    {"mode": "gauss", "tol": t} for t in (1e-5, 1e-8)
+]
+REFERENCE = {"refine": 3, "degree": 2, "quadrature": 4, "rtol": 1e-12}
+
+
+def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
+    """Indices of the settings no other setting beats in both time and error."""
+    order = np.argsort(times)
+    front, best = [], np.inf
+    for i in order:
+        if errors[i] < best:
+            front.append(int(i))
+            best = errors[i]
+    return np.array(front, dtype=int)
+
+
+def accuracy_study(
+    path: str,
+    out: str | Path,
+    fem_settings=FEM_SETTINGS,
+    glsm_settings=GLSM_SETTINGS,
+    reference=REFERENCE,
+    progress: bool = True,
+) -> dict:
+    scene = load_scene(path)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ref = dict(reference)
+    lat, xr, _, recr = solve_fem(scene, **ref)
+    dz_ref = float(np.ptp(xr[:, 2]))
+    rows = []
+    runs = [("fem", s) for s in fem_settings] + [("glsm", s) for s in glsm_settings]
+    for q, (solver, s) in enumerate(runs):
+        if progress:
+            print(f"study [{q + 1}/{len(runs)}] {solver} {s}", flush=True)
+        s = dict(s)
+        if solver == "fem":
+            _, x, _, rec = solve_fem(scene, **s)
+        else:
+            mode = s.pop("mode")
+            _, x, _, rec = solve_glsm(scene, mode, **s)
+            s["mode"] = mode
+        m = compare_positions(lat, x, xr)
+        rows.append(
+            {
+                "solver": solver,
+                "setting": json.dumps(s, sort_keys=True),
+                "wall_s": rec["wall_time_s"],
+                "err_rms": m["rms_rel"],
+                "err_max": m["max_rel"],
+                "err_dz": abs(float(np.ptp(x[:, 2])) - dz_ref) / dz_ref,
+                "dofs": rec.get("dofs", ""),
+            }
+        )
+    times = np.array([r["wall_s"] for r in rows])
+    errs = np.array([r["err_rms"] for r in rows])
+    front = pareto(times, errs)
+    for i, r in enumerate(rows):
+        r["pareto"] = bool(i in set(front.tolist()))
+    with open(out / "study.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    cheapest = {}
+    for t in TARGETS:
+        ok = [r for r in rows if r["err_rms"] <= t]
+        cheapest[f"{t:g}"] = min(ok, key=lambda r: r["wall_s"]) if ok else None
+    summary = {
+        "scene": scene.name,
+        "reference": ref,
+        "reference_wall_s": recr["wall_time_s"],
+        "rows": rows,
+        "cheapest_for_rms_error": cheapest,
+    }
+    atomic_write_json(out / "study.json", summary)
+    _plot(rows, front, out / "study.png", scene.name)
+    print(f"study: wrote {out / 'study.csv'}, {out / 'study.png'}")
+    for t, r in cheapest.items():
+        print(f"  rms error <= {t}: " + (f"{r['solver']} {r['setting']} ({r['wall_s']:.2f} s)" if r else "none"))
+    return summary
+
+
+def _plot(rows, front, path: Path, name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.8), dpi=110)
+    for solver, mk in (("fem", "o"), ("glsm", "s")):
+        sel = [r for r in rows if r["solver"] == solver]
+        ax.loglog([r["wall_s"] for r in sel], [max(r["err_rms"], 1e-16) for r in sel], mk, label=solver, alpha=0.8)
+        for r in sel:
+            lab = ",".join(f"{k}={v}" for k, v in json.loads(r["setting"]).items())
+            ax.annotate(lab, (r["wall_s"], max(r["err_rms"], 1e-16)), fontsize=5, alpha=0.7)
+    fr = sorted((rows[i] for i in front), key=lambda r: r["wall_s"])
+    ax.loglog([r["wall_s"] for r in fr], [max(r["err_rms"], 1e-16) for r in fr], "r-", lw=1.5, label="Pareto front")
+    ax.set_xlabel("wall time [s]")
+    ax.set_ylabel("node RMS error / size (vs FEM Q2 reference)")
+    ax.set_title(f"accuracy against time: {name}")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

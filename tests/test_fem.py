@@ -1,0 +1,220 @@
+"""The FEM solver (dolfinx): UFL law vs the numpy core, exact homogeneous states, the bilayer,
+serial vs mpirun.  The first run compiles the forms (FFCx, ~1 min per law combination,
+cached under $XDG_CACHE_HOME/fenics with PYTHONHASHSEED=0); later runs take seconds."""
+
+from __future__ import annotations
+
+import copy
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+dolfinx = pytest.importorskip("dolfinx")
+
+import ufl  # noqa: E402
+from mpi4py import MPI  # noqa: E402
+
+from fem import compat  # noqa: E402
+from fem.energy import UflLaw, inverse_langevin  # noqa: E402
+from loopgel.analytic import isotropic_roots, uniaxial  # noqa: E402
+from loopgel.effects import Effects  # noqa: E402
+from loopgel.energy import GelLaw  # noqa: E402
+from loopgel.langevin import inverse_langevin as np_linv  # noqa: E402
+from loopgel.params import Material  # noqa: E402
+from loopgel.scene import load_scene, parse_scene  # noqa: E402
+
+pytestmark = pytest.mark.fem
+ROOT = Path(__file__).resolve().parents[1]
+CUBE = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1], [1, 1, 1]], float)
+
+
+@pytest.fixture(scope="module")
+def cube():
+    return compat.create_hex_mesh(MPI.COMM_SELF, np.arange(8)[None, :], CUBE)
+
+
+def _eval(msh, expr, pts):
+    ex = compat.expression(expr, pts)
+    return compat.eval_expression(ex, msh, np.array([0], dtype=np.int32)).reshape(pts.shape[0], -1)
+
+
+def test_inverse_langevin_matches_numpy(cube):
+    xs = np.concatenate([np.linspace(0.005, 0.99, 400), 1.0 - np.geomspace(1e-2, 1e-5, 60)])
+    pts = np.zeros((xs.size, 3))
+    pts[:, 0] = xs
+    X = ufl.SpatialCoordinate(cube)
+    got = _eval(cube, inverse_langevin(X[0]), pts)[:, 0]
+    assert np.max(np.abs(got / np_linv(xs) - 1.0)) < 1e-9
+
+
+@pytest.mark.parametrize(
+    "mat,effects",
+    [
+        (Material(l=0.0), Effects()),
+        (Material(l=5.0), Effects()),
+        (Material(l=3.0), Effects(finite_extensibility=False)),
+    ],
+    ids=["fjc", "fjc_loops", "gaussian"],
+)
+def test_ufl_energy_and_derivatives_match_gellaw(cube, mat, effects):
+    law = GelLaw.of(mat, effects)
+    ul = UflLaw(law)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0.0, 1.0, size=(40, 3))
+    I1n = 2.0 + 9.5 * pts[:, 0]  # lam_bar 0.82 .. 1.96 < sqrt(n)
+    Jn = 0.4 + 5.6 * pts[:, 1]
+    pUn = pts[:, 2]
+    T = 22.0
+    X = ufl.SpatialCoordinate(cube)
+    I1 = ufl.variable(2.0 + 9.5 * X[0])
+    J = ufl.variable(0.4 + 5.6 * X[1])
+    pU = X[2] if law.loops else 0.0
+    W = ul.energy(I1, J, T, pU)
+    vals = _eval(cube, ufl.as_vector([W, ufl.diff(W, I1), ufl.diff(W, J), ul.pU(I1)]), pts)
+    pUw = pUn if law.loops else 0.0
+    ref_W = law.energy(I1n, Jn, T, pUw)
+    ref_1 = law.dI1(I1n, pUw)
+    ref_J = law.dJ(Jn, T, pUw)
+    np.testing.assert_allclose(vals[:, 0], ref_W, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(vals[:, 1], ref_1, rtol=1e-9)
+    np.testing.assert_allclose(vals[:, 2], ref_J, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(vals[:, 3], law.pU_steady(I1n), rtol=1e-8, atol=1e-12)
+
+
+def _fig4(l: float) -> dict:  # noqa: E741
+    raw = tomllib.loads((ROOT / "scenes" / "fig4_homogeneous.toml").read_text())
+    raw["materials"]["gel"]["l"] = l
+    return raw
+
+
+def _lams(pb, lat) -> np.ndarray:
+    from fem.run import lattice_positions
+
+    x = lattice_positions(pb)
+    return lat.extent(x) / lat.extent(lat.X) * lat.pre[0]
+
+
+@pytest.mark.parametrize("l", [0.0, 5.0])
+def test_homogeneous_matches_isotropic_roots(l):  # noqa: E741
+    from fem.run import make_problem
+
+    sc = parse_scene(_fig4(l))
+    pb = make_problem(sc, 1, 1, 2)
+    lat = pb.fm.lattice
+    seen: list[tuple[float, np.ndarray]] = []
+
+    def on_step(p, s):
+        if s.fraction >= 1.0 - 1e-12:
+            seen.append((s.T, _lams(p, lat)))
+
+    rec = pb.continuation(sc.steps, sc.T_init, on_step=on_step)
+    assert all(s.converged for s in rec.steps)
+    assert len(seen) == len(sc.steps)
+    for T, lam in seen:
+        roots = [r.lam for r in isotropic_roots(T, lat.laws[0].mat) if r.stable]
+        ref = min(roots, key=lambda r: abs(r - lam[0]))
+        np.testing.assert_allclose(lam, ref, rtol=1e-6)
+
+
+def test_homogeneous_refined_is_still_exact():
+    from fem.run import make_problem
+
+    raw = _fig4(0.0)
+    raw["grid"]["elements"] = [2, 2, 2]
+    raw["protocol"]["step"] = [{"T": 20.0}]
+    sc = parse_scene(raw)
+    pb = make_problem(sc, 2, 1, 2)
+    pb.continuation(sc.steps, sc.T_init)
+    lat = pb.fm.lattice
+    ref = isotropic_roots(20.0, lat.laws[0].mat)[-1].lam
+    np.testing.assert_allclose(_lams(pb, lat), ref, rtol=1e-6)
+
+
+@pytest.mark.parametrize("l", [0.0, 5.0])
+def test_uniaxial_force_matches_analytic(l):  # noqa: E741
+    from fem.run import make_problem
+
+    T = 25.0
+    raw = {
+        "grid": {"elements": [2, 2, 2]},
+        "materials": {"gel": {"l": l}},
+        "effects": {"loops": True, "finite_extensibility": True, "force": True},
+        "protocol": {"T_init": T, "step": [{"T": T, "force": 1.0, "increments": 4}]},
+        "boundary": {
+            "fix": [{"nodes": "x_min", "dofs": ["x"]}, {"nodes": "y_min", "dofs": ["y"]},
+                    {"nodes": "z_min", "dofs": ["z"]}],
+            "force": [{"nodes": "x_max", "unit": "face", "total": [0.7, 0.0, 0.0]}],
+        },
+    }
+    sc = parse_scene(raw)
+    pb = make_problem(sc, 1, 1, 2)
+    rec = pb.continuation(sc.steps, sc.T_init)
+    assert rec.steps[-1].converged and rec.steps[-1].force == 1.0
+    lat = pb.fm.lattice
+    lam = _lams(pb, lat)
+    la, lp, _ = uniaxial(T, 0.7, lat.laws[0].mat)
+    np.testing.assert_allclose(lam, [la, lp, lp], rtol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def bilayer_serial(tmp_path_factory):
+    from fem.run import run
+
+    out = tmp_path_factory.mktemp("bilayer1")
+    res = run(load_scene(ROOT / "scenes" / "fig5a_bilayer.toml"), out, progress=False)
+    return out, res
+
+
+def test_bilayer_converges_every_step_and_bends(bilayer_serial):
+    out, res = bilayer_serial
+    assert res["converged"] is True
+    steps = [s for s in res["steps"] if s["step"] >= 0]
+    assert steps and all(s["converged"] for s in steps)
+    assert len(res["newton_iterations"]) >= 16  # initial state + 15 increments
+    assert res["curvature_sign"] == 1  # bends away from the (more swollen) loop layer
+    assert res["delta_z"] > 1.0
+    assert res["materials"]["loops"]["pU_mean"] > 0.99
+    for f in ("result.json", "lattice.vtu", "displacement.xdmf"):
+        assert (out / f).exists()
+
+
+@pytest.mark.mpi
+def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
+    import meshio
+
+    mpirun = shutil.which("mpirun")
+    if mpirun is None:
+        pytest.skip("no mpirun")
+    out1, _ = bilayer_serial
+    env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    cmd = [mpirun, "--allow-run-as-root", "-n", "2", sys.executable, "-m", "fem",
+           str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--no-progress"]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a = meshio.read(out1 / "lattice.vtu").points
+    b = meshio.read(tmp_path / "lattice.vtu").points
+    assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+
+
+def test_guard_rejects_inadmissible_state():
+    from fem.run import make_problem
+
+    raw = _fig4(0.0)
+    raw["grid"]["elements"] = [1, 1, 1]
+    sc = parse_scene(raw)
+    pb = make_problem(sc, 1, 1, 2)
+    x = compat.petsc_vec(pb.u).copy()
+    assert pb.admissible(x)
+    y = x.duplicate()
+    arr = copy.deepcopy(pb.V.tabulate_dof_coordinates()[: compat.owned_blocks(pb.V)])
+    y.setArray((0.9 * arr).ravel())  # x - y shrinks the cube to 10 %: phi > 1
+    assert not pb.admissible(x - y)
+    assert pb._precheck(x, y) is True
+    assert pb.admissible(x - y)

@@ -1,0 +1,223 @@
+"""gLSM solver (issue 3): exact forces, homogeneous and uniaxial analytic limits, the
+bilayer bending, loop kinetics, result files."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from glsm.element import HexKernel
+from glsm.law import FastLaw, linv
+from glsm.model import GelEnergy
+from glsm.protocol import solve_scene
+from glsm.run import run
+from glsm.solver import GLSMProblem
+from loopgel.analytic import isotropic_roots, uniaxial
+from loopgel.energy import GelLaw
+from loopgel.langevin import inverse_langevin
+from loopgel.lattice import build_lattice
+from loopgel.params import Material
+from loopgel.scene import load_scene, parse_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+SYM_FIX = [
+    {"nodes": "x_min", "dofs": ["x"]},
+    {"nodes": "y_min", "dofs": ["y"]},
+    {"nodes": "z_min", "dofs": ["z"]},
+]
+
+
+def _bilayer_small():
+    raw = {
+        "grid": {"elements": [3, 2, 2], "size": 1.3},
+        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
+        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
+        "protocol": {"T_init": 30.0},
+    }
+    return build_lattice(parse_scene(raw))
+
+
+def _fd_forces(ge: GelEnergy, x, T, pU, h=1e-6):
+    Fd = np.zeros_like(x)
+    for n in range(x.shape[0]):
+        for i in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[n, i] += h
+            xm[n, i] -= h
+            Fd[n, i] = -(ge.energy(xp, T, pU) - ge.energy(xm, T, pU)) / (2 * h)
+    return Fd
+
+
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_forces_match_finite_differences(mode):
+    lat = _bilayer_small()
+    rng = np.random.default_rng(1)
+    x = lat.X * 1.05 + 0.06 * rng.standard_normal(lat.X.shape)
+    ge = GelEnergy(lat, mode)
+    geo = ge.geometry(x)
+    pU = np.clip(ge.pU_steady(geo) + 0.2, 0, 1) * (lat.cell_mat == 1)  # p_U held fixed, not steady
+    F = ge.forces(x, 24.0, pU)
+    Fd = _fd_forces(ge, x, 24.0, pU)
+    assert np.max(np.abs(F - Fd)) < 1e-6 * np.max(np.abs(F))
+
+
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_tangent_matches_finite_differences(mode):
+    """The Newton tangent, including the steady-state d p_U/d I1 term."""
+    lat = _bilayer_small()
+    rng = np.random.default_rng(2)
+    x = lat.X * 1.1 + 0.04 * rng.standard_normal(lat.X.shape)
+    ge = GelEnergy(lat, mode)
+    geo = ge.geometry(x)
+    pU = ge.pU_steady(geo)
+    K = ge.tangent(geo, 25.0, pU, steady=True).toarray()
+    h = 1e-6
+    Kd = np.zeros_like(K)
+    for n in range(x.shape[0]):
+        for i in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[n, i] += h
+            xm[n, i] -= h
+            fp = ge.forces(xp, 25.0, ge.pU_steady(ge.geometry(xp)))
+            fm = ge.forces(xm, 25.0, ge.pU_steady(ge.geometry(xm)))
+            Kd[:, 3 * n + i] = -(fp - fm).ravel() / (2 * h)
+    assert np.max(np.abs(K - Kd)) < 1e-6 * np.max(np.abs(K))
+
+
+def test_element_invariants_exact_for_affine_maps():
+    lat = _bilayer_small()
+    A = np.array([[1.2, 0.1, 0.0], [0.0, 0.9, 0.2], [0.05, 0.0, 1.1]])
+    geo = HexKernel(lat.size).geometry(np.take((lat.X @ A.T).T, lat.cells, axis=1))
+    assert np.allclose(geo.J, np.linalg.det(A), rtol=1e-14)
+    assert np.allclose(geo.I1, np.trace(A.T @ A), rtol=1e-14)
+
+
+def test_volume_of_distorted_hex_is_exact():
+    """V from 2x2x2 Gauss equals a fine midpoint quadrature of det(dx/dxi)."""
+    k = HexKernel(1.0)
+    rng = np.random.default_rng(3)
+    from loopgel.lattice import HEX_OFFSETS
+
+    xe = HEX_OFFSETS + 0.2 * rng.standard_normal((8, 3))
+    V = k.geometry(xe.T[:, None, :]).J[0]
+    m = 40
+    t = (np.arange(m) + 0.5) / m
+    xi = np.stack(np.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
+    from glsm.element import _shape_derivs
+
+    jac = np.einsum("ai,qad->qid", xe, _shape_derivs(xi))
+    assert abs(V - np.mean(np.linalg.det(jac))) < 1e-4 * V
+
+
+def test_fast_law_equals_gel_law():
+    x = np.concatenate([np.linspace(0, 0.9999, 20001), 1 - np.logspace(-15, -1, 50)])
+    assert np.max(np.abs(linv(x) - inverse_langevin(x)) / np.maximum(inverse_langevin(x), 1e-300)) < 1e-12
+    rng = np.random.default_rng(4)
+    for l in (0.0, 5.0):
+        for finite in (True, False):
+            law = GelLaw(Material(l=l), finite=finite, loops=l > 0)
+            fl = FastLaw(law)
+            I1 = rng.uniform(1.0, 9.5, 500)
+            J = rng.uniform(0.3, 5.0, 500)
+            pU = rng.uniform(0, 1, 500) if l else 0.0
+            for u, v in zip(law.lattice_derivs(I1, J, 22.0, pU, 1.1), fl.lattice_derivs(I1, J, 22.0, pU, 1.1)):
+                assert np.allclose(u, v, rtol=1e-12, atol=0)
+            assert np.allclose(law.pU_steady(I1), fl.pU_steady(I1), rtol=0, atol=1e-13)
+
+
+def _fig4(l: float, Ts) -> dict:
+    raw = tomllib.loads((ROOT / "scenes" / "fig4_homogeneous.toml").read_text())
+    raw["materials"]["gel"]["l"] = l
+    raw["protocol"]["step"] = [{"T": float(T)} for T in Ts]
+    return raw
+
+
+@pytest.mark.parametrize("l", [0, 5])
+def test_homogeneous_isotropic_lambda(l):
+    Ts = [30.0, 27.0, 24.0, 20.0, 15.0]
+    sc = parse_scene(_fig4(l, Ts))
+    lams = []
+
+    def on_step(k, x, pU, srec):
+        lams.append(lat_ref[0].pre[0] * lat_ref[0].extent(x) / lat_ref[0].extent(lat_ref[0].X))
+
+    lat_ref = [build_lattice(sc)]
+    solve_scene(sc, on_step=on_step, lattice=lat_ref[0])
+    mat = lat_ref[0].laws[0].mat
+    for T, lam in zip(Ts, lams):
+        ref = [r.lam for r in isotropic_roots(T, mat) if r.stable]
+        assert len(ref) == 1
+        assert np.allclose(lam, ref[0], rtol=2e-3), (T, lam, ref)
+
+
+@pytest.mark.parametrize("l", [0, 5])
+def test_uniaxial_force(l):
+    raw = {
+        "grid": {"elements": [4, 4, 4]},
+        "materials": {"gel": {"l": l}},
+        "effects": {"force": True},
+        "protocol": {"T_init": 25.0, "step": [{"T": 25.0, "force": 1.0, "increments": 2}]},
+        "boundary": {"fix": SYM_FIX, "force": [{"nodes": "x_max", "total": [0.7, 0, 0], "unit": "face"}]},
+    }
+    lat, x, pU, rec = solve_scene(parse_scene(raw))
+    lam = lat.pre[0] * lat.extent(x) / lat.extent(lat.X)
+    la, lp, _ = uniaxial(25.0, 0.7, lat.laws[0].mat)
+    assert abs(lam[0] / la - 1) < 5e-3 and abs(lam[1] / lp - 1) < 5e-3 and abs(lam[2] / lp - 1) < 5e-3
+
+
+def test_bilayer_bends_towards_the_plain_layer(tmp_path):
+    sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
+    res = run(sc, tmp_path, progress=False)
+    assert res["delta_z"] > 1.0
+    # plain layer (top, +z) on the concave side: the ends rise above the middle
+    assert res["curvature_sign"] == 1
+    assert res["materials"]["loops"]["pU_mean"] > 0.9
+    assert all(s["converged"] for s in res["convergence"])
+    data = json.loads((tmp_path / "result.json").read_text())
+    assert data["solver"] == "glsm" and data["method"] == "newton"
+    assert (tmp_path / "step_000.vtu").exists() and (tmp_path / "series.pvd").exists()
+    # resume: nothing left to do, same state
+    res2 = run(sc, tmp_path, progress=False, resume=True)
+    assert res2["delta_z"] == pytest.approx(res["delta_z"], rel=1e-12)
+
+
+def test_kinetics_relax_to_steady_state():
+    raw = {
+        "grid": {"elements": [2, 2, 2]},
+        "materials": {"gel": {"l": 5, "kr0": 1e-6}},
+        "effects": {"dynamics": True, "kinetics": True},
+        "protocol": {"T_init": 30.0, "step": [{"T": 29.0, "time": 1.0}, {"T": 29.0, "time": 300.0}]},
+        "boundary": {"fix": SYM_FIX},
+    }
+    sc = parse_scene(raw)
+    lat = build_lattice(sc)
+    states = []
+    solve_scene(sc, lattice=lat, on_step=lambda k, x, pU, s: states.append((x.copy(), pU.copy())))
+    pb = GLSMProblem(lat, T=29.0)
+    (x1, p1), (x2, p2) = states
+    # just after the sudden cooling p_U lags behind its steady state ...
+    assert abs(p1.mean() - pb.steady_pU(x1).mean()) > 1e-2
+    # ... and relaxes to it
+    assert np.allclose(p2, pb.steady_pU(x2), atol=2e-3)
+    ref = [r for r in isotropic_roots(29.0, lat.laws[0].mat) if r.stable][0]
+    lam = lat.pre[0] * lat.extent(x2) / lat.extent(lat.X)
+    assert np.allclose(lam, ref.lam, rtol=2e-3)
+    assert np.allclose(p2, ref.pU, atol=3e-3)
+
+
+def test_rupture_force_is_recorded():
+    raw = {
+        "grid": {"elements": [2, 1, 1]},
+        "materials": {"gel": {"l": 0}},
+        "effects": {"force": True},
+        "protocol": {"T_init": 30.0, "step": [{"T": 30.0, "force_rate": 0.5, "until": "rupture"}]},
+        "boundary": {"fix": SYM_FIX, "force": [{"nodes": "x_max", "total": [1.0, 0, 0], "unit": "face"}]},
+    }
+    lat, x, pU, rec = solve_scene(parse_scene(raw))
+    st = rec["steps"][0]
+    assert st["rupture"] and st["force_at_rupture"] > 0.5
+    assert np.all(np.isfinite(x))
