@@ -61,12 +61,18 @@ def chi0(T: Expr, h: float, s: float, kB: float, T0: float) -> Expr:
     return (h - Tk * s) / (kB * Tk)
 
 
+def chain_x(I1: Expr, N: float) -> Expr:
+    """Relative extension of an N-segment chain, x = lam_bar/sqrt(N) = sqrt(I1/(3N)) (eq. 3)."""
+    return ufl.sqrt(I1 / (3.0 * N))
+
+
 def fjc_energy(I1: Expr, J: Expr, N: float, c0v0: float, x_max: float | None = None) -> Expr:
     """W_chain(N) = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J] (MODEL-NOTES).
 
     ``x_max`` clamps x (used for the folded strand, whose term is multiplied by 1 - p_U = 0
-    once the loop is open, so the value there only has to be finite)."""
-    x = ufl.sqrt(I1 / (3.0 * N))
+    once the loop is open, so the value there only has to be finite).  The clamped x and its
+    Linv are built exactly as in :func:`pU_steady`, so the form compiler evaluates them once."""
+    x = chain_x(I1, N)
     if x_max is not None:
         x = ufl.min_value(x, x_max)
     beta = inverse_langevin(x)
@@ -86,26 +92,27 @@ def fh_energy(J: Expr, T: Expr, phi0: float, chi1: float, h: float, s: float, kB
     return J * ((1.0 - phi) * ufl.ln(1.0 - phi) + chi_fh * phi * (1.0 - phi))
 
 
-def log_Pn(R: Expr, N: float, b: float) -> Expr:
-    """ln P_N(R), eq. (5) with csch(Linv(x)) (loopgel.chains), x = R/(N b), in log space."""
-    x = R / (N * b)
-    beta = inverse_langevin(x)
+def log_Pn(x: Expr, beta: Expr, N: float, b: float) -> Expr:
+    """ln P_N(R), eq. (5) with csch(Linv(x)) (loopgel.chains), in log space, given the chain's
+    relative extension x = R/(N b) and beta = Linv(x)."""
     lbs = log_beta_over_sinh(beta)
     pre = ufl.ln(beta) + ufl.ln(beta / x) - 0.5 * ufl.ln(1.0 - ufl.exp(2.0 * lbs))
     return pre - 1.5 * math.log(2.0 * math.pi * N * b * b) - N * lbs - N * x * beta
 
 
-def pU_steady(lam_bar: Expr, n: float, l: float, b: float, K: float, gamma0: float) -> Expr:  # noqa: E741
-    """Steady-state p_U, eq. (6): 1/(1 + K Pc(R) exp(-gamma0/b Linv(x_n))), R = lam_bar sqrt(n) b.
+def pU_steady(I1: Expr, n: float, l: float, b: float, K: float, gamma0: float) -> Expr:  # noqa: E741
+    """Steady-state p_U, eq. (6): 1/(1 + K Pc(R) exp(-gamma0/b Linv(x_n))), at lam_bar = sqrt(I1/3).
 
-    Pc = P_n(R) P_l(0)/P_{n+l}(R); p_U = 1 once the folded strand is (nearly) fully
-    extended, x_n = lam_bar/sqrt(n) >= X_OPEN (the limit of eq. 6)."""
-    xn = lam_bar / math.sqrt(n)
-    lam_c = ufl.min_value(lam_bar, X_OPEN * math.sqrt(n))
-    R = lam_c * math.sqrt(n) * b
+    R = lam_bar sqrt(n) b, so the folded strand's x = R/(n b) = x_n = lam_bar/sqrt(n) (the x of
+    its chain energy too) and the unfolded one's is x_n n/(n+l);  Pc = P_n(R) P_l(0)/P_{n+l}(R).
+    p_U = 1 once the folded strand is (nearly) fully extended, x_n >= X_OPEN (the limit of eq. 6)."""
+    xn = chain_x(I1, n)
+    xc = ufl.min_value(xn, X_OPEN)
+    beta_n = inverse_langevin(xc)
+    x_nl = xc * (n / (n + l))
     log_Pl0 = 1.5 * math.log(3.0 / (2.0 * math.pi * l * b * b))
-    log_Pc = log_Pn(R, n, b) + log_Pl0 - log_Pn(R, n + l, b)
-    a = math.log(K) + log_Pc - (gamma0 / b) * inverse_langevin(lam_c / math.sqrt(n))
+    log_Pc = log_Pn(xc, beta_n, n, b) + log_Pl0 - log_Pn(x_nl, inverse_langevin(x_nl), n + l, b)
+    a = math.log(K) + log_Pc - (gamma0 / b) * beta_n
     p = 0.5 * (1.0 - ufl.tanh(0.5 * a))  # = 1/(1 + e^a) without overflow
     return ufl.conditional(ufl.lt(xn, X_OPEN), p, 1.0)
 
@@ -136,7 +143,7 @@ class UflLaw:
         if not self.law.loops:
             return ufl.as_ufl(0.0)
         m = self.law.mat
-        return pU_steady(ufl.sqrt(I1 / 3.0), m.n, m.l, m.b, m.K, m.gamma0)
+        return pU_steady(I1, m.n, m.l, m.b, m.K, m.gamma0)
 
     def lattice_energy(self, I1_lat: Expr, J_lat: Expr, T: Expr, pU: Expr, pre: Expr) -> Expr:
         """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat) (loopgel.energy)."""

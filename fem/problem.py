@@ -32,6 +32,7 @@ from fem.mesh import FemMesh
 from loopgel.errors import SolverError
 
 PETSc = compat.PETSc
+RUPTURE_DF = 0.05  # nominal force-factor increment of a quasi-static ramp to rupture
 
 
 @dataclass
@@ -46,7 +47,7 @@ class SolverOptions:
     max_cuts: int = 8
     grow: float = 1.5
     easy_its: int = 4
-    ksp_rtol: float = 1e-10
+    ksp_rtol: float = 1e-8
 
     @classmethod
     def from_scene(cls, fem: dict, **over: Any) -> SolverOptions:
@@ -90,9 +91,28 @@ class StepRecord:
 class ContinuationRecord:
     steps: list[StepRecord] = field(default_factory=list)
     cuts: int = 0
+    rupture_force: float | None = None  # quasi-static 'until rupture': the last force with an equilibrium
 
     def converged_steps(self) -> list[StepRecord]:
         return [s for s in self.steps if s.converged]
+
+
+class _DefaultOptions:
+    """Set PETSc options unless the user has set them (PETSC_OPTIONS, command line).
+
+    Options this code set for an earlier problem (same prefix, same process) are not the
+    user's: they are overwritten."""
+
+    ours: set[str] = set()
+
+    def __init__(self, opts: Any) -> None:
+        self.opts = opts
+
+    def __setitem__(self, key: str, value: Any) -> None:
+        if self.opts.hasName(key) and key not in self.ours:
+            return
+        self.opts[key] = value
+        self.ours.add(key)
 
 
 class GelProblem:
@@ -109,10 +129,10 @@ class GelProblem:
 
         self.u = dfem.Function(V, name="displacement")
         self.w = dfem.Function(V)  # work function for the step guard
-        # One vector Constant (T, pre_0, pre_1, ...): UFL sorts the operands of sums and products
-        # of distinct Constants by repr (which holds process-dependent counts), so several
-        # Constants would give process-dependent form signatures and needless FFCx recompiles.
-        # T and pre as Constants: temperature continuation and other T_init reuse the kernels.
+        # One vector Constant (T, pre_0, pre_1, ...).  T and pre as Constants: temperature
+        # continuation and scenes with other T_init reuse the compiled kernels.  One Constant, not
+        # several: UFL orders the operands of sums/products of distinct Constants by repr, which
+        # holds process-dependent counts (a possible source of process-dependent signatures).
         self.params = compat.constant_vector(msh, np.concatenate([[T], lat.pre_mat]))
         self.T = self.params[0]
         self.force = 0.0
@@ -130,8 +150,8 @@ class GelProblem:
                 continue
             pre = self.params[1 + m]
             if ul.loops:
-                # p_U placeholder (a DG0 Function: Coefficients sort by relative count, so the form
-                # signature stays process-independent): the stress is taken with p_U fixed (eq. 11)
+                # p_U placeholder, replaced below (a DG0 Function rather than a Constant, for the
+                # same ordering reason): the stress is taken with p_U held fixed (eq. 11)
                 ph = dfem.Function(compat.scalar_dg0_space(msh))
                 Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
                 Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre)})
@@ -140,6 +160,11 @@ class GelProblem:
             R = Rm if R is None else R + Rm
         self.R_ufl = R
         self.J_ufl = ufl.derivative(R, self.u, du)
+        # Fix both signatures before anything is compiled: otherwise the FFCx module name of the
+        # Jacobian came out different when the residual had just been compiled than when it was
+        # cached, i.e. one needless recompile per new form set.
+        self.R_ufl.signature()
+        self.J_ufl.signature()
         t0 = time.perf_counter()
         self.R_form = compat.form(self.R_ufl)
         self.J_form = compat.form(self.J_ufl)
@@ -196,7 +221,7 @@ class GelProblem:
         self.x = compat.petsc_vec(self.u).copy()
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(prefix)
-        o = PETSc.Options()
+        o = _DefaultOptions(PETSc.Options())  # options given by the user (PETSC_OPTIONS, argv) win
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_rtol"] = self.opts.rtol
@@ -207,6 +232,7 @@ class GelProblem:
             o[f"{prefix}ksp_type"] = "preonly"
             o[f"{prefix}pc_type"] = "lu"
             o[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
+            o[f"{prefix}mat_mumps_icntl_14"] = 100  # workspace +100 %: delayed pivots near instabilities
         elif self.opts.linear == "gamg":
             o[f"{prefix}ksp_type"] = "gmres"
             o[f"{prefix}ksp_rtol"] = self.opts.ksp_rtol
@@ -321,6 +347,10 @@ class GelProblem:
         ok = reason > 0 and math.isfinite(fnorm)
         if ok:
             self._set_u(self.x)
+        elif self.opts.linear in ("mumps", "lu"):
+            # a failed factorization (e.g. MUMPS workspace, FACTOR_OUTMEMORY) would otherwise be
+            # reused through the kept symbolic analysis: start the next solve from a fresh PC
+            self.snes.getKSP().getPC().reset()
         return ok, its, reason, fnorm
 
     def state(self) -> np.ndarray:
@@ -330,6 +360,31 @@ class GelProblem:
         v = compat.petsc_vec(self.u)
         v.setArray(arr)
         compat.ghost_update_forward(v)
+
+    def _ramp_to_rupture(self, rec: ContinuationRecord, si: int, T: float, F0: float, on_step=None,
+                         dF: float = RUPTURE_DF, F_max: float = 1e3) -> float:
+        """Quasi-static reading of a force ramp 'until rupture': raise the force factor at fixed T
+        (adaptive increments from dF) until no equilibrium is found even after max_cuts halvings
+        (the chains reach full extension, x -> 1, or the equilibrium branch ends); returns the
+        last force factor with an equilibrium.  The last converged state is kept."""
+        F, h, cuts = F0, dF, 0
+        while F < F_max and cuts <= self.opts.max_cuts and h >= dF * 0.5**self.opts.max_cuts:
+            saved = self.state()
+            ok, its, reason, fn = self.solve_at(T, F + h)
+            rec.steps.append(StepRecord(T, F + h, its, ok, reason, fn, si, 0.0))
+            if ok:
+                F, cuts = F + h, 0
+                if on_step is not None:
+                    on_step(self, rec.steps[-1])
+                if its <= self.opts.easy_its:
+                    h = min(h * self.opts.grow, 4.0 * dF)
+            else:
+                self.set_state(saved)
+                rec.cuts += 1
+                cuts += 1
+                h *= 0.5
+        self.solve_at(T, F)  # leave the problem at the last equilibrium (T, F)
+        return F
 
     def continuation(self, steps: list, T_start: float, F_start: float = 0.0, on_step=None) -> ContinuationRecord:
         """Follow the protocol: each step goes linearly from the previous (T, F) to its own in
@@ -344,6 +399,9 @@ class GelProblem:
         if not ok:
             raise SolverError(f"fem: no equilibrium at the initial state T = {Tp:g} C (SNES reason {reason})")
         for si, st in enumerate(steps):
+            if st.until == "rupture":
+                rec.rupture_force = self._ramp_to_rupture(rec, si, st.T, Fp, on_step)
+                break
             nominal = 1.0 / max(int(st.increments), 1)
             s, h, cuts = 0.0, nominal, 0
             while s < 1.0 - 1e-12:
@@ -364,11 +422,13 @@ class GelProblem:
                     self.set_state(saved)
                     cuts += 1
                     rec.cuts += 1
-                    if cuts > self.opts.max_cuts:
+                    # give up after max_cuts halvings in a row, or once the increment is below
+                    # nominal / 2^max_cuts (no creeping on with ever smaller steps)
+                    if cuts > self.opts.max_cuts or 0.5 * h < nominal * 0.5**self.opts.max_cuts:
                         Tc = Tp + s * (st.T - Tp)
                         Fc = Fp + s * (st.force - Fp)
                         err = SolverError(
-                            f"fem: step {si} did not converge after {cuts - 1} cuts "
+                            f"fem: step {si} did not converge after {cuts - 1} cuts (increment {h:.3g} of the step) "
                             f"(last converged T = {Tc:g} C, force = {Fc:g}; SNES reason {reason})"
                         )
                         err.record = rec  # type: ignore[attr-defined]

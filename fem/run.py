@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -94,6 +95,11 @@ def solve_scene(scene: Scene, refine: int = 1, degree: int = 1, quadrature: int 
     return pb.fm.lattice, x, (f["pU"] if f is not None else None), rec
 
 
+def _finite(d: dict) -> dict:
+    """JSON has no NaN: non-finite numbers (a failed solve's residual) become null."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
 def _record_dict(pb: GelProblem, rec: ContinuationRecord, wall: float) -> dict:
     t = pb.timers
     ndofs = pb.V.dofmap.index_map.size_global * pb.V.dofmap.index_map_bs
@@ -113,9 +119,11 @@ def _record_dict(pb: GelProblem, rec: ContinuationRecord, wall: float) -> dict:
             "assembly_s": t.assembly_F + t.assembly_J,
             "linear_s": t.linear,
             "cuts": rec.cuts,
+            "quasi_static": bool(pb.fm.lattice.scene.effects.dynamics),
         },
+        "rupture_force": rec.rupture_force,
         "newton_iterations": [s.newton_its for s in rec.steps if s.converged],
-        "steps": [asdict(s) for s in rec.steps],
+        "steps": [_finite(asdict(s)) for s in rec.steps],
         "converged": bool(rec.steps) and rec.steps[-1].converged,
     }
 

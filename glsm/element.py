@@ -90,6 +90,39 @@ class HexKernel:
         self.Gbar = np.einsum("q,qab->ab", self.w, self.Gq)
         # A[q, a, b, k] = sum_{d,d'} eps_{d d' k} dN[q,a,d] dN[q,b,d']  (Hessian of det g)
         self.A = np.einsum("dek,qad,qbe->qkab", _LEVI, self.dN, self.dN).reshape(24, 64)
+        # average mode: dx/dxi_d is independent of xi_d, so only 4 distinct Jacobian columns
+        # per direction: Dred[a, d*4 + 2u + v] = dN_a/dxi_d at the Gauss point whose other two
+        # coordinates (in increasing axis order) have indices (u, v)
+        q_of = {(i, j, k): 4 * i + 2 * j + k for i in range(2) for j in range(2) for k in range(2)}
+        Dred = np.zeros((8, 12))
+        for u in range(2):
+            for v in range(2):
+                Dred[:, 0 * 4 + 2 * u + v] = self.dN[q_of[(0, u, v)], :, 0]
+                Dred[:, 1 * 4 + 2 * u + v] = self.dN[q_of[(u, 0, v)], :, 1]
+                Dred[:, 2 * 4 + 2 * u + v] = self.dN[q_of[(u, v, 0)], :, 2]
+        self.Dred = Dred
+        self.DredT = np.ascontiguousarray(Dred.T)
+        self.Gbar2 = 2.0 * self.Gbar  # d I1_avg / dx = 2 Gbar x
+        # the 24 cross products g_A x g_B whose pair sums give 8 cbar (columns of Dred)
+        ia, ib = [], []
+        for d in range(3):
+            for u in range(2):
+                for v in range(2):
+                    for t in range(2):  # the summed Gauss index
+                        if d == 0:  # c0[j=u, k=v] = sum_i g1[i, k] x g2[i, j]
+                            ia.append(4 + 2 * t + v)
+                            ib.append(8 + 2 * t + u)
+                        elif d == 1:  # c1[i=u, k=v] = sum_j g2[i, j] x g0[j, k]
+                            ia.append(8 + 2 * u + t)
+                            ib.append(0 + 2 * t + v)
+                        else:  # c2[i=u, j=v] = sum_k g0[j, k] x g1[i, k]
+                            ia.append(0 + 2 * v + t)
+                            ib.append(4 + 2 * u + t)
+        self.DA = np.ascontiguousarray(Dred[:, ia])  # (8, 24)
+        self.DB = np.ascontiguousarray(Dred[:, ib])
+        # dV/dx = sum over the 24 products of (g_A x g_B) times the row of their cbar column
+        # (combo c belongs to column c // 2), with the Gauss weight 1/8
+        self.D24 = np.ascontiguousarray(np.repeat(Dred.T / 8.0, 2, axis=0))  # (24, 8)
 
     # ------------------------------------------------------------------------------
     def geometry(self, xc: np.ndarray) -> Geometry:
@@ -106,6 +139,41 @@ class HexKernel:
         Jq = det / s3
         I1q = np.einsum("ieqd,ieqd->eq", g, g) / self.size**2
         return Geometry(g, c, I1q, Jq, I1q @ self.w, Jq @ self.w)
+
+    # --- average mode, fast path ------------------------------------------------------
+    def avg_block(
+        self, xc: np.ndarray, Gx: np.ndarray, GV: np.ndarray, ws: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Element averages for a block xc (3, B, 8) (contiguous): returns (I1, J) and fills
+        Gx (3, B, 8) = d I1_avg/dx and GV (3, B, 8) = dV/dx.  ``ws``: optional flat work
+        buffers ``a``, ``b``, ``cr`` (>= 72 B doubles each) and ``t`` (>= 24 B).
+
+        Each Jacobian column g_d = dx/dxi_d is independent of xi_d, so it takes 4 distinct
+        values per element; the xi-averaged cofactors are cbar_0(j, k) = 1/8 sum_i g_1(i, k) x
+        g_2(i, j) (and cyclically), dV/dx_a = sum cbar . dN_a, and V = (1/3) sum_a x_a . dV/dx_a
+        (V is a homogeneous cubic in the node positions)."""
+        B = xc.shape[1]
+        n = 72 * B
+        if ws is None:
+            ws = {"a": np.empty(n), "b": np.empty(n), "cr": np.empty(n), "t": np.empty(24 * B)}
+        x2 = xc.reshape(3 * B, 8)
+        np.matmul(x2, self.Gbar2, out=Gx.reshape(3 * B, 8))
+        I1 = 0.5 * np.einsum("iea,iea->e", xc, Gx)
+        a = ws["a"][:n].reshape(3 * B, 24)
+        b = ws["b"][:n].reshape(3 * B, 24)
+        np.matmul(x2, self.DA, out=a)
+        np.matmul(x2, self.DB, out=b)
+        a = a.reshape(3, B, 24)
+        b = b.reshape(3, B, 24)
+        cr = ws["cr"][:n].reshape(3, B, 24)
+        t = ws["t"][: 24 * B].reshape(B, 24)
+        for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            np.multiply(a[j], b[k], out=cr[i])
+            np.multiply(a[k], b[j], out=t)
+            cr[i] -= t
+        np.matmul(cr.reshape(3 * B, 24), self.D24, out=GV.reshape(3 * B, 8))  # pair sums folded in
+        V = np.einsum("iea,iea->e", xc, GV) / 3.0
+        return I1, V / self.size**3
 
     def grad(self, geo: Geometry, cI1: np.ndarray, cJ: np.ndarray) -> np.ndarray:
         """sum_q (cI1[e,q] dI1_q/dx + cJ[e,q] dJ_q/dx), as (3, E, 8).

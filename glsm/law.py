@@ -33,7 +33,7 @@ def linv(x: np.ndarray) -> np.ndarray:
     y = 1.0 - xs
     iy = 1.0 / y
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for _ in range(4):
+        for _ in range(3):
             bb = np.maximum(b, 1e-300)
             e = np.exp(-2.0 * bb)
             ome = 1.0 - e

@@ -13,6 +13,8 @@ eq. (6) inside the residual.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -29,6 +31,20 @@ MODES = ("average", "gauss")
 class InvalidState(ArithmeticError):
     """A configuration outside the model's domain (phi >= 1, an inverted element, a
     chain past full extension): the solvers cut the step that led there."""
+
+
+BLOCK = 1024  # elements per block in the average-mode force path (temporaries stay in cache)
+
+
+@dataclass
+class AvgState:
+    """Average-mode kinematics from the fast path: I1, J per element and, per block of
+    elements, (start, Gx = dI1/dx (3, B, 8), GV = dV/dx (3, B, 8))."""
+
+    I1: np.ndarray
+    J: np.ndarray
+    blocks: list[tuple[int, np.ndarray, np.ndarray]]
+    gen: int = 0  # the blocks live in reused buffers: valid while gen is the model's latest
 
 
 class GelEnergy:
@@ -55,7 +71,13 @@ class GelEnergy:
         flat = self.cells.ravel()
         self.S = sp.csr_matrix((np.ones(flat.size), (flat, np.arange(flat.size))), shape=(self.N, flat.size))
         self.fast = [FastLaw(law) for law in lat.laws]
+        self._scat = (flat[None, :] * 3 + np.arange(3)[:, None]).ravel()  # (3, E*8) -> node*3 + i
         self.loop_groups = [(m, s) for m, s in self.groups if lat.laws[m].loops]
+        self._patterns: dict = {}
+        self._ws: dict | None = None
+        self._gxv: list = []
+        self._gen = 0
+        self._fe: np.ndarray | None = None
         self._dof = (self.cells[:, :, None] * 3 + np.arange(3)[None, None, :]).reshape(self.E, 24)
 
     # ----------------------------------------------------------------------------
@@ -75,7 +97,39 @@ class GelEnergy:
                 raise InvalidState("polymer volume fraction phi >= 1 in an element")
         return geo
 
-    def invariants(self, geo: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    def state(self, x: np.ndarray) -> Geometry | AvgState:
+        """Kinematics for energy-free evaluations (forces, p_U, mobility): the blocked fast
+        path in average mode (checks phi < 1 only), the full Gauss geometry otherwise."""
+        if self.mode != "average":
+            return self.geometry(x)
+        xT = np.ascontiguousarray(x.T)
+        E = self.E
+        I1 = np.empty(E)
+        J = np.empty(E)
+        blocks = []
+        kern = self.kernel
+        if self._ws is None:  # work buffers, reused by every call (no page faults)
+            B = min(BLOCK, E)
+            self._ws = {k: np.empty(72 * B) for k in ("a", "b", "cr", "xc")}
+            self._ws["t"] = np.empty(24 * B)
+            self._gxv = [
+                (np.empty((3, min(BLOCK, E - s0), 8)), np.empty((3, min(BLOCK, E - s0), 8)))
+                for s0 in range(0, E, BLOCK)
+            ]
+        self._gen += 1
+        xbuf = self._ws["xc"]
+        for q, s0 in enumerate(range(0, E, BLOCK)):
+            cb_ = self.cells[s0 : s0 + BLOCK]
+            Gx, GV = self._gxv[q]
+            xc = xbuf[: 24 * cb_.shape[0]].reshape(3, cb_.shape[0], 8)
+            np.take(xT, cb_, axis=1, out=xc)
+            I1[s0 : s0 + BLOCK], J[s0 : s0 + BLOCK] = kern.avg_block(xc, Gx, GV, self._ws)
+            blocks.append((s0, Gx, GV))
+        if not np.all(J > self.J_min):
+            raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
+        return AvgState(I1, J, blocks, self._gen)
+
+    def invariants(self, geo: Geometry | AvgState) -> tuple[np.ndarray, np.ndarray]:
         """(I1, J) at which the law is evaluated: (E,) for average, (E, 8) for gauss."""
         return (geo.I1q, geo.Jq) if self.mode == "gauss" else (geo.I1, geo.J)
 
@@ -138,22 +192,36 @@ class GelEnergy:
 
     def scatter(self, fe: np.ndarray) -> np.ndarray:
         """Sum element-node vectors (3, E, 8) into nodal vectors (N, 3)."""
-        return np.asarray(self.S @ fe.reshape(3, -1).T)
+        return np.bincount(self._scat, weights=fe.ravel(), minlength=3 * self.N).reshape(self.N, 3)
 
-    def forces(self, x: np.ndarray, T: float, pU: np.ndarray, geo: Geometry | None = None) -> np.ndarray:
+    def forces(self, x: np.ndarray, T: float, pU: np.ndarray, geo=None) -> np.ndarray:
         """Internal nodal forces F = -dU/dx (eq. 14), p_U fixed, (N, 3)."""
-        geo = self.geometry(x) if geo is None else geo
-        return -self.scatter(self.element_grad(geo, T, pU))
+        geo = self.state(x) if geo is None else geo
+        if not isinstance(geo, AvgState):
+            return -self.scatter(self.element_grad(geo, T, pU))
+        if geo.gen != self._gen:  # its block buffers were overwritten by a later state()
+            geo = self.state(x)
+        a, b = self.derivs(geo, T, pU)
+        ca = (-(self.kernel.size**3)) * a  # -dU/dI1 per element
+        if self._fe is None:
+            self._fe = np.empty((3, self.E, 8))
+        fe = self._fe
+        for s0, Gx, GV in geo.blocks:
+            sl = slice(s0, s0 + Gx.shape[1])
+            # -dU/dx = -(s^3 u_I1) dI1/dx - u_J dV/dx   (dJ/dx = dV/dx / s^3)
+            np.multiply(GV, -b[sl][None, :, None], out=fe[:, sl])
+            fe[:, sl] += ca[sl][None, :, None] * Gx
+        return self.scatter(fe)
 
     # ----------------------------------------------------------------------------
-    def pU_steady(self, geo: Geometry) -> np.ndarray:
+    def pU_steady(self, geo: Geometry | AvgState) -> np.ndarray:
         """Steady-state p_U per element, eq. (6), at lam_bar^2 = pre^2 I1_avg / 3."""
         pU = np.zeros(self.E)
         for m, sel in self.loop_groups:
             pU[sel] = self.fast[m].pU_steady(self.lat.pre_mat[m] ** 2 * geo.I1[sel])
         return pU
 
-    def dpU_dI1(self, geo: Geometry) -> np.ndarray:
+    def dpU_dI1(self, geo: Geometry | AvgState) -> np.ndarray:
         """d p_U_steady / d I1_avg per element (central differences)."""
         d = np.zeros(self.E)
         h = 1e-6
@@ -163,9 +231,11 @@ class GelEnergy:
             d[sel] = (law.pU_steady(pre2 * i1 * (1 + h)) - law.pU_steady(pre2 * i1 * (1 - h))) / (2 * h * i1)
         return d
 
-    def tangent(self, geo: Geometry, T: float, pU: np.ndarray, steady: bool) -> sp.csr_matrix:
-        """d^2 U/dx^2 (3N x 3N, dof n*3 + i); with ``steady`` the Jacobian of the
-        residual -dU/dx(x; p_U(x)) with p_U at steady state (non-symmetric)."""
+    def tangent(
+        self, geo: Geometry, T: float, pU: np.ndarray, steady: bool, dofs: np.ndarray | None = None
+    ) -> sp.csc_matrix:
+        """d^2 U/dx^2 (3N x 3N, dof n*3 + i; restricted to ``dofs`` if given); with ``steady``
+        the Jacobian of the residual -dU/dx(x; p_U(x)) with p_U at steady state (non-symmetric)."""
         kern, s3 = self.kernel, self.kernel.size**3
         a, b, a2, b2 = self.derivs(geo, T, pU, second=True)
         Ke = kern.hess_linear(geo, s3 * self._q_coeffs(a), s3 * self._q_coeffs(b))
@@ -181,10 +251,32 @@ class GelEnergy:
             Ke += (s3 * b2)[:, None, None] * gJa[:, :, None] * gJa[:, None, :]
         if steady and self.loop_groups:
             Ke += self._pU_term(geo, T, pU, gI)
-        rows = np.broadcast_to(self._dof[:, :, None], Ke.shape).ravel()
-        cols = np.broadcast_to(self._dof[:, None, :], Ke.shape).ravel()
-        n = 3 * self.N
-        return sp.csr_matrix((Ke.ravel(), (rows, cols)), shape=(n, n))
+        return self._assemble(Ke, dofs)
+
+    def _assemble(self, Ke: np.ndarray, dofs: np.ndarray | None) -> sp.csc_matrix:
+        """Sum element matrices (E, 24, 24) into a CSC matrix on ``dofs`` (all if None), with
+        the sparsity pattern and the slot of every element entry computed once."""
+        key = None if dofs is None else dofs.tobytes()
+        pat = self._patterns.get(key)
+        if pat is None:
+            n = 3 * self.N
+            rows = np.broadcast_to(self._dof[:, :, None], Ke.shape).ravel()
+            cols = np.broadcast_to(self._dof[:, None, :], Ke.shape).ravel()
+            new = np.arange(n) if dofs is None else np.full(n, -1)
+            m = n if dofs is None else dofs.size
+            if dofs is not None:
+                new[dofs] = np.arange(m)
+            r, c = new[rows], new[cols]
+            keep = np.flatnonzero((r >= 0) & (c >= 0))
+            lin = c[keep].astype(np.int64) * m + r[keep]  # column-major: CSC order
+            uniq, slot = np.unique(lin, return_inverse=True)
+            indices = (uniq % m).astype(np.int32)
+            indptr = np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32)
+            pat = (keep, slot, indices, indptr, m, uniq.size)
+            self._patterns[key] = pat
+        keep, slot, indices, indptr, m, nnz = pat
+        data = np.bincount(slot, weights=Ke.ravel()[keep], minlength=nnz)
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
 
     def _pU_term(self, geo: Geometry, T: float, pU: np.ndarray, gI: np.ndarray) -> np.ndarray:
         """(d grad U / d p_U) (x) (dp_U/dI1 grad I1_avg) per element, (E, 24, 24).

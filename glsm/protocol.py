@@ -5,13 +5,19 @@ equal increments of T and of the force factor from the previous values, with an
 equilibrium (:meth:`GLSMProblem.equilibrate`) at each.  A step with
 ``until = "rupture"`` raises the force factor by ``force_rate`` per increment until a
 chain ruptures (ChainRupture) or the equilibrium fails; the force at rupture is
-recorded.
+recorded.  (Quasi-statically an FJC chain never reaches full extension under a finite
+force, so this variant ends by the failure of the equilibrium; the Fig. 11 protocol is the
+dynamic one below.)
 
 With ``effects.dynamics`` eq. (15) is integrated in time over ``step.time`` with T and
 the force ramped linearly (forward Euler at 0.8 of the largest stable step, re-estimated
 every 10 steps, or ``solver.glsm.dt`` when set and smaller); with ``effects.kinetics``
 p_U follows eq. (1) per element.  ``until = "rupture"``: the force factor grows by
-``force_rate`` every time step until rupture (Fig. 11).
+``force_rate`` every time step until rupture (Fig. 11).  That stretch uses a fixed time
+step (``solver.glsm.dt``, or the stable step at its start): the FJC chain force diverges at
+full extension, and with a step that adapts to the stiffening no finite force would break a
+chain.  Rupture is a step that takes a chain past full extension (ChainRupture) or leaves the
+admissible states (phi >= 1, an inverted element); the force factor of that step is recorded.
 
 The initial state is the lattice (stress-free at T_init); with ``protocol.initial =
 "as_prepared"`` it is first equilibrated at T_init.
@@ -64,6 +70,7 @@ def solve_scene(
     on_frame: FrameCallback | None = None,
     progress=None,
     lattice: Lattice | None = None,
+    t_start: float = 0.0,
 ) -> tuple[Lattice, np.ndarray, np.ndarray, dict]:
     """Run the scene's protocol with the gLSM.  Returns (lattice, x, p_U, record).
 
@@ -84,7 +91,7 @@ def solve_scene(
     if start > 0:
         prev = scene.steps[start - 1]
         pb.T, pb.force = prev.T, prev.force
-    t_model = 0.0
+    t_model = float(t_start)
     for k in range(start, len(scene.steps)):
         step = scene.steps[k]
         t0 = time.perf_counter()
@@ -135,7 +142,7 @@ def _static_rupture(pb, x, step, method, tol, out):
         saved = pb.force
         pb.force = F_try
         try:
-            x_new, rec = pb.equilibrate(x, method, tol)
+            x_new, rec = pb.equilibrate(x, method, tol, max_iter=60 if method == "newton" else None)
         except (ChainRupture, SolverError) as e:
             pb.force = saved
             out.update({"rupture": True, "force_at_rupture": F_try, "last_stable_force": saved, "cause": str(e)})
@@ -157,6 +164,7 @@ def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, 
     duration = step.time
     t, n = 0.0, 0
     dt_stable = pb.stable_dt(x, DT_SAFETY)
+    dt_rupture = dt_stable
     out: dict = {"kind": "dynamics", "rupture": False}
     dts = []
     while (t < duration * (1 - 1e-12)) or (rupture and duration <= 0.0):
@@ -165,9 +173,11 @@ def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, 
                 out["cause"] = f"no rupture within max_steps = {max_steps}"
                 break
             raise SolverError(f"dynamics: step needs more than max_steps = {max_steps} time steps")
-        if n and n % DT_EVERY == 0:
+        if n and n % DT_EVERY == 0 and not rupture:
             dt_stable = pb.stable_dt(x, DT_SAFETY)
         dt = min(dt_user, dt_stable) if dt_user > 0 else dt_stable
+        if rupture:  # a fixed time step: the force grows by force_rate per step (Fig. 11)
+            dt = dt_user if dt_user > 0 else dt_rupture
         if not rupture or duration > 0:
             dt = min(dt, duration - t) if duration > 0 else dt
         s = min((t + dt) / duration, 1.0) if duration > 0 else 1.0
@@ -175,7 +185,7 @@ def _dynamic_step(pb: GLSMProblem, x: np.ndarray, step, scene: Scene, on_frame, 
         if not rupture:
             pb.force = F0 + (step.force - F0) * s
         try:
-            x, dt_used = pb.dyn_step(x, dt)
+            x, dt_used = pb.dyn_step(x, dt, cut=not rupture)
         except ChainRupture as e:
             if rupture:
                 out.update({"rupture": True, "force_at_rupture": pb.force, "cause": str(e)})

@@ -14,6 +14,7 @@ Files in ``out``:
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from loopgel.lattice import Lattice, build_lattice  # noqa: F401
 from loopgel.results import Progress, atomic_write_json, element_fields, summarize, write_pvd, write_vtu
 from loopgel.scene import Scene
 
-__all__ = ["run", "fields_of"]
+__all__ = ["run", "fields_of", "solve_scene"]
 
 
 def fields_of(lat: Lattice, x: np.ndarray, pU: np.ndarray, mode: str = "average") -> dict[str, np.ndarray]:
@@ -41,6 +42,14 @@ def _last_state(out: Path) -> tuple[int, dict] | None:
     f = files[-1]
     with np.load(f) as d:
         return int(d["step"]), {k: d[k] for k in d.files}
+
+
+def _read_pvd(path: Path, out: Path) -> list[tuple[float, str]]:
+    """Entries (time, file) of an existing series.pvd whose files still exist."""
+    if not path.exists():
+        return []
+    found = re.findall(r'timestep="([^"]+)" file="([^"]+)"', path.read_text())
+    return [(float(t), f) for t, f in found if (out / f).exists()]
 
 
 def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progress: bool = True) -> dict:
@@ -61,13 +70,19 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
             if rj.exists():
                 old = json.loads(rj.read_text())
                 prev_steps = [s for s in old.get("steps", []) if s.get("step", -1) <= k]
-            series = [(float(i), f"step_{i:03d}.vtu") for i in range(start) if (out / f"step_{i:03d}.vtu").exists()]
+            series = _read_pvd(out / "series.pvd", out)
     vtu = scene.outputs.get("vtu", True)
     every = int(scene.outputs.get("every", 1))
     mode_used = mode or scene.glsm.get("mode", "average")
     bar = Progress(len(scene.steps), f"glsm {scene.name}", enabled=progress) if progress else None
     t_of_step: dict[int, float] = {}
-    t_acc = [0.0]
+    t_acc = [float(sum(s.get("time", 0.0) or 0.0 for s in prev_steps))]
+    # a resumed run drops the frames of the step that did not complete
+    series = [
+        (t, f)
+        for t, f in series
+        if (f.startswith("step_") and int(f[5:8]) < start) or (f.startswith("frame_") and t <= t_acc[0] + 1e-12)
+    ]
 
     def on_step(k: int, x: np.ndarray, pU: np.ndarray, srec: dict) -> None:
         t_acc[0] += srec.get("time", 0.0)
@@ -81,7 +96,7 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
         np.savez(out / f".state_{k:03d}.tmp.npz", x=x, pU=pU, step=k, T=srec.get("T"), force=srec.get("force_factor"))
         (out / f".state_{k:03d}.tmp.npz").replace(out / f"state_{k:03d}.npz")
 
-    frame_no = [0]
+    frame_no = [1 + max([int(f[6:11]) for _, f in series if f.startswith("frame_")], default=-1)]
 
     def on_frame(t: float, x: np.ndarray, pU: np.ndarray) -> None:
         if not vtu:
@@ -103,6 +118,7 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
             on_frame=on_frame,
             progress=bar,
             lattice=lat,
+            t_start=t_acc[0],
         )
     else:  # everything was done already
         x, pU = x0, pU0

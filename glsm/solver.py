@@ -112,12 +112,12 @@ class GLSMProblem:
         return float(np.max(np.abs(F))) / self.scale if F.size else 0.0
 
     def steady_pU(self, x: np.ndarray, geo=None) -> np.ndarray:
-        geo = self.model.geometry(x) if geo is None else geo
+        geo = self.model.state(x) if geo is None else geo
         return self.model.pU_steady(geo)
 
     def update_pU(self, x: np.ndarray, dt: float | None = None, geo=None) -> np.ndarray:
         """Steady state: p_U = eq. (6).  Kinetic (``dt`` given): eq. (1) over dt per element."""
-        geo = self.model.geometry(x) if geo is None else geo
+        geo = self.model.state(x) if geo is None else geo
         if self.steady or dt is None:
             self.pU = self.model.pU_steady(geo)
             return self.pU
@@ -128,8 +128,8 @@ class GLSMProblem:
         return self.pU
 
     def _eval(self, x: np.ndarray):
-        """(geometry, p_U, F) with p_U at steady state (or the current kinetic p_U)."""
-        geo = self.model.geometry(x)
+        """(state, p_U, F) with p_U at steady state (or the current kinetic p_U)."""
+        geo = self.model.state(x)
         pU = self.model.pU_steady(geo) if self.steady else self.pU
         F = self.forces(x, pU, geo)
         if not np.all(np.isfinite(F)):
@@ -138,7 +138,7 @@ class GLSMProblem:
 
     def mobility(self, x: np.ndarray, geo=None) -> np.ndarray:
         """M_n of eq. (15) from eq. (12) (module docstring), (N,)."""
-        geo = self.model.geometry(x) if geo is None else geo
+        geo = self.model.state(x) if geo is None else geo
         Jref = self.lat.pre**3 * geo.J
         phi = self.model.phi0 / Jref
         f = self.Lambda0_el * Jref**1.5 * (1.0 - phi)  # Lambda0 (phi/phi0)^(-3/2) (1 - phi)
@@ -146,15 +146,14 @@ class GLSMProblem:
         return mean / self.V_node
 
     # --- tangent helpers --------------------------------------------------------------
-    def tangent_free(self, geo, pU) -> sp.csc_matrix:
-        K = self.model.tangent(geo, self.T, pU, self.steady)
-        return K[self.fdofs][:, self.fdofs].tocsc()
+    def tangent_free(self, x: np.ndarray, pU) -> sp.csc_matrix:
+        return self.model.tangent(self.model.geometry(x, check=False), self.T, pU, self.steady, self.fdofs)
 
     def lam_max(self, x: np.ndarray, weight: np.ndarray | None = None) -> float:
         """Largest eigenvalue of W^1/2 K W^1/2 on the free dofs (W per dof, default 1),
         K the symmetric tangent with p_U fixed (Lanczos warm-started from the last call)."""
-        geo, pU, _ = self._eval(x)
-        K = self.model.tangent(geo, self.T, pU, False)[self.fdofs][:, self.fdofs]
+        _, pU, _ = self._eval(x)
+        K = self.model.tangent(self.model.geometry(x, check=False), self.T, pU, False, self.fdofs)
         K = 0.5 * (K + K.T)
         if weight is not None:
             w = np.sqrt(weight)
@@ -198,35 +197,40 @@ class GLSMProblem:
             raise SolverError(f"invalid starting state at T = {self.T:g}, force = {self.force:g}: {e}") from None
 
     def _newton(self, x: np.ndarray, tol: float, max_iter: int):
+        """Damped Newton: K + mu <|diag K|> I with a Levenberg-Marquardt shift mu that grows when
+        steps must be cut (near-singular tangents: mechanisms of corner-connected elements) and
+        shrinks after full steps; a FIRE burst when the residual stalls under strong damping
+        (the end of a branch of the loop state)."""
         rec = SolveRecord("newton")
         x = np.array(x, dtype=float)
         geo, pU, F = self._start(x)
         r = self.residual(F)
         rec.history.append(r)
         cap = 0.25 * self.lat.size
-        shift = 0.0
-        since = 0  # Newton iterations since the start or the last fallback
+        mu = 0.0
+        since = 0  # Newton iterations since the start or the last change of strategy
         while r >= tol:
             if rec.iterations >= max_iter:
                 raise SolverError(f"Newton did not converge in {max_iter} iterations (residual {r:.3g}, tol {tol:g})")
             rec.iterations += 1
             rhs = F.ravel()[self.fdofs]
-            K = self.tangent_free(geo, pU)
-            if shift > 0.0:
-                K = K + shift * sp.identity(K.shape[0], format="csc")
+            K = self.tangent_free(x, pU)
+            if mu > 0.0:
+                d = float(np.mean(np.abs(K.diagonal())))
+                K = K + (mu * d) * sp.identity(K.shape[0], format="csc")
             try:
                 dx = spla.splu(K).solve(rhs)
             except RuntimeError:
                 dx = None
             if dx is None or not np.all(np.isfinite(dx)):
-                shift = max(10.0 * shift, 1e-8 * float(np.max(np.abs(K.diagonal()))))
+                mu = max(1e-8, 10.0 * mu)
                 continue
             m = float(np.max(np.abs(dx))) if dx.size else 0.0
             if m > cap:
                 dx *= cap / m
             n0 = float(np.linalg.norm(rhs))
             alpha, ok = 1.0, False
-            for _ in range(40):
+            for _ in range(30):
                 xt = x.copy()
                 xt.ravel()[self.fdofs] += alpha * dx
                 try:
@@ -241,32 +245,37 @@ class GLSMProblem:
                 alpha *= 0.5
                 rec.cuts += 1
             since += 1
-            stalled = since > 6 and r > 0.7 * rec.history[-6]
-            if not ok or stalled:
-                # no (or slow) decrease along the Newton direction: the branch ends (a jump of
-                # the loop state) or the tangent is near-singular; relax with FIRE, then resume
-                rec.fallbacks += 1
-                if rec.fallbacks > 8:
-                    raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
-                x, sub = self._fire(x, max(tol, 0.1 * r), 5000, raise_on_fail=False)
-                rec.cuts += sub.cuts
-                geo, pU, F = self._eval(x)
-                r_new = self.residual(F)
-                if r_new >= r:
-                    raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
-                r = r_new
-                shift = 0.0
+            # stalled: less than a 50 % drop over 6 iterations (Newton at a singular root still
+            # halves the residual every step)
+            stalled = since > 6 and r > 0.5 * rec.history[-6]
+            if ok:
+                x, pU, F = xt, pt, Ft
+                r = self.residual(F)
                 rec.history.append(r)
+                mu = 0.1 * mu if (alpha == 1.0 and mu > 1e-10) else (0.0 if alpha == 1.0 else max(1e-6, 4.0 * mu))
+            if ok and not stalled:
+                continue
+            if mu < 1e-2:  # first remedy: stronger damping
+                mu = max(1e-4, 100.0 * mu)
                 since = 0
                 continue
-            x, geo, pU, F = xt, gt, pt, Ft
+            # no (or slow) decrease even when damped: relax with FIRE, then resume
+            rec.fallbacks += 1
+            if rec.fallbacks > 8:
+                raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
+            # (at a fold the state must snap to another branch: the residual first grows, so
+            # the FIRE end state is taken whatever its residual, and Newton restarts there)
+            x, sub = self._fire(x, tol, 20000, raise_on_fail=False)
+            rec.cuts += sub.cuts
+            geo, pU, F = self._eval(x)
             r = self.residual(F)
             rec.history.append(r)
-            shift = 0.0
+            mu = 0.0
+            since = 0
         rec.residual, rec.converged = r, True
         return x, rec
 
-    def _fire(self, x: np.ndarray, tol: float, max_iter: int, raise_on_fail: bool = True):
+    def _fire(self, x: np.ndarray, tol: float, max_iter: int, raise_on_fail: bool = True, keep_best: bool = False):
         """FIRE with unit masses; dt from the largest tangent eigenvalue."""
         rec = SolveRecord("fire")
         x = np.array(x, dtype=float)
@@ -278,6 +287,7 @@ class GLSMProblem:
         alpha0, alpha, n_pos = 0.1, 0.1, 0
         v = np.zeros_like(x)
         rec.dt = dt_max
+        best = (r, x)
         while r >= tol:
             if rec.iterations >= max_iter:
                 if raise_on_fail:
@@ -312,12 +322,16 @@ class GLSMProblem:
                 raise SolverError("FIRE: no admissible step after 30 cuts")
             x, v, F = xt, vt, Ft
             r = self.residual(F)
+            if r < best[0]:
+                best = (r, x)
             if rec.iterations % 100 == 0:
                 rec.history.append(r)
+        if not raise_on_fail and keep_best:
+            r, x = best
         rec.residual, rec.converged = r, r < tol
         return x, rec
 
-    def _explicit(self, x: np.ndarray, tol: float, max_iter: int, dt: float | None = None):
+    def _explicit(self, x: np.ndarray, tol: float, max_iter: int, dt: float | None = None, raise_on_fail: bool = True):
         """Plain relaxation of eq. (15), forward Euler at the largest stable step."""
         rec = SolveRecord("explicit")
         x = np.array(x, dtype=float)
@@ -328,6 +342,9 @@ class GLSMProblem:
         M = self.mobility(x, geo)[:, None]
         while r >= tol:
             if rec.iterations >= max_iter:
+                if not raise_on_fail:
+                    rec.residual, rec.converged, rec.dt = r, False, dt
+                    return x, rec
                 raise SolverError(f"explicit relaxation did not converge in {max_iter} steps (residual {r:.3g})")
             rec.iterations += 1
             if rec.iterations % 50 == 0:
@@ -354,23 +371,25 @@ class GLSMProblem:
         return x, rec
 
     # --- dynamics --------------------------------------------------------------------
-    def dyn_step(self, x: np.ndarray, dt: float):
+    def dyn_step(self, x: np.ndarray, dt: float, cut: bool = True):
         """One forward-Euler step of eq. (15) and, kinetic, of eq. (1).  Returns (x, dt_used).
 
-        Cuts dt (and retries) when the step leaves the admissible states; a chain past
-        full extension at the start of the step raises ChainRupture."""
-        geo = self.model.geometry(x)
+        Cuts dt (and retries) when the step leaves the admissible states (``cut=False``:
+        raise SolverError instead); a chain past full extension raises ChainRupture."""
+        geo = self.model.state(x)
         pU = self.model.pU_steady(geo) if self.steady else self.pU
         F = self.forces(x, pU, geo)
         M = self.mobility(x, geo)[:, None]
         for _ in range(30):
             xt = x + dt * M * F
             try:
-                gt = self.model.geometry(xt)
+                gt = self.model.state(xt)
                 if not self.steady:
                     self.model.derivs(gt, self.T, self.pU)  # a ChainRupture propagates
                 break
-            except InvalidState:
+            except InvalidState as e:
+                if not cut:
+                    raise SolverError(f"dynamics: step leaves the admissible states ({e})") from None
                 dt *= 0.5
         else:
             raise SolverError("dynamics: no admissible step after 30 cuts")

@@ -129,7 +129,8 @@ def curvature_sign(lat: Lattice, x: np.ndarray) -> int:
     middle (concave up, +z side), -1 when they drop, 0 when flat (|sag| < 1e-6 size)."""
     xs = x[:, 0]
     z = x[:, 2]
-    mid = np.abs(xs - np.median(xs)) <= 0.26 * (xs.max() - xs.min()) / 2 + 1e-12
+    dist = np.abs(xs - np.median(xs))
+    mid = dist <= np.quantile(dist, 0.1) + 1e-12
     ends = (xs <= np.quantile(xs, 0.1)) | (xs >= np.quantile(xs, 0.9))
     sag = float(np.mean(z[ends]) - np.mean(z[mid]))
     if abs(sag) < 1e-6 * lat.size:

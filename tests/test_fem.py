@@ -218,3 +218,21 @@ def test_guard_rejects_inadmissible_state():
     assert not pb.admissible(x - y)
     assert pb._precheck(x, y) is True
     assert pb.admissible(x - y)
+
+
+def test_failure_is_a_solver_error_with_last_state_saved(tmp_path):
+    import json
+
+    from fem.run import run
+    from loopgel.errors import SolverError
+
+    raw = _fig4(0.0)
+    raw["grid"]["elements"] = [1, 1, 1]
+    raw["solver"] = {"fem": {"max_it": 1, "max_cuts": 2}}
+    sc = parse_scene(raw)
+    with pytest.raises(SolverError, match="did not converge after 2 cuts"):
+        run(sc, tmp_path, progress=False)
+    res = json.loads((tmp_path / "result.json").read_text())
+    assert res["converged"] is False and "error" in res
+    assert res["finite"] is True
+    assert (tmp_path / "lattice.vtu").exists()

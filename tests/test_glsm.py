@@ -136,10 +136,11 @@ def _fig4(l: float, Ts) -> dict:
     return raw
 
 
-@pytest.mark.parametrize("l", [0, 5])
-def test_homogeneous_isotropic_lambda(l):
-    Ts = [30.0, 27.0, 24.0, 20.0, 15.0]
+@pytest.mark.parametrize("l,mode", [(0, "average"), (5, "average"), (5, "gauss")])
+def test_homogeneous_isotropic_lambda(l, mode):
+    Ts = [33.0, 30.0, 27.0, 24.0, 20.0, 15.0]
     sc = parse_scene(_fig4(l, Ts))
+    sc.glsm["mode"] = mode
     lams = []
 
     def on_step(k, x, pU, srec):
@@ -188,9 +189,9 @@ def test_bilayer_bends_towards_the_plain_layer(tmp_path):
 def test_kinetics_relax_to_steady_state():
     raw = {
         "grid": {"elements": [2, 2, 2]},
-        "materials": {"gel": {"l": 5, "kr0": 1e-6}},
+        "materials": {"gel": {"l": 5, "kr0": 1e-5}},
         "effects": {"dynamics": True, "kinetics": True},
-        "protocol": {"T_init": 30.0, "step": [{"T": 29.0, "time": 1.0}, {"T": 29.0, "time": 300.0}]},
+        "protocol": {"T_init": 30.0, "step": [{"T": 29.0, "time": 0.5}, {"T": 29.0, "time": 40.0}]},
         "boundary": {"fix": SYM_FIX},
     }
     sc = parse_scene(raw)
@@ -210,14 +211,39 @@ def test_kinetics_relax_to_steady_state():
 
 
 def test_rupture_force_is_recorded():
+    """Fig. 11 protocol: the force grows by force_rate every time step until rupture."""
     raw = {
         "grid": {"elements": [2, 1, 1]},
-        "materials": {"gel": {"l": 0}},
-        "effects": {"force": True},
-        "protocol": {"T_init": 30.0, "step": [{"T": 30.0, "force_rate": 0.5, "until": "rupture"}]},
+        "materials": {"gel": {"l": 5}},
+        "effects": {"force": True, "dynamics": True},
+        "protocol": {"T_init": 30.0, "step": [{"T": 30.0, "force_rate": 0.02, "until": "rupture"}]},
         "boundary": {"fix": SYM_FIX, "force": [{"nodes": "x_max", "total": [1.0, 0, 0], "unit": "face"}]},
     }
     lat, x, pU, rec = solve_scene(parse_scene(raw))
     st = rec["steps"][0]
-    assert st["rupture"] and st["force_at_rupture"] > 0.5
-    assert np.all(np.isfinite(x))
+    assert st["rupture"] and st["force_at_rupture"] > 1.0
+    assert np.all(np.isfinite(x)) and st["dt_min"] == st["dt_max"]
+
+
+def test_dynamic_run_resumes_after_the_last_completed_step(tmp_path):
+    raw = {
+        "name": "dyn",
+        "grid": {"elements": [4, 2, 2]},
+        "materials": {"gel": {"l": 5, "kr0": 1e-4}},
+        "effects": {"dynamics": True, "kinetics": True},
+        "protocol": {"T_init": 30.0, "step": [{"T": 25.0, "time": 3.0}, {"T": 25.0, "time": 3.0}]},
+        "solver": {"glsm": {"record_every": 10}},
+        "boundary": {"fix": SYM_FIX},
+    }
+    sc = parse_scene(raw)
+    full = run(sc, tmp_path / "a", progress=False)
+    run(sc, tmp_path / "b", progress=False)
+    (tmp_path / "b" / "state_001.npz").unlink()
+    res = run(sc, tmp_path / "b", progress=False, resume=True)
+    assert res["resumed_from_step"] == 1
+    assert res["extent"] == pytest.approx(full["extent"], rel=1e-12)
+    xa = np.load(tmp_path / "a" / "state_001.npz")["x"]
+    xb = np.load(tmp_path / "b" / "state_001.npz")["x"]
+    assert np.array_equal(xa, xb)
+    pvd = (tmp_path / "b" / "series.pvd").read_text()
+    assert pvd.count("step_001.vtu") == 1 and "frame_" in pvd
