@@ -12,6 +12,16 @@ from loopgel.lattice import Lattice
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 
 
+def _quiet_vtk() -> None:
+    """No 'bad X server connection' warnings: rendering is off screen."""
+    try:
+        import vtk
+
+        vtk.vtkObject.GlobalWarningDisplayOff()
+    except Exception:  # noqa: BLE001 - cosmetic only
+        pass
+
+
 def _grid(lat: Lattice, x: np.ndarray):
     import pyvista as pv
 
@@ -36,6 +46,7 @@ def render_lattice(
     import pyvista as pv
 
     pv.OFF_SCREEN = True
+    _quiet_vtk()
     g = _grid(lat, x)
     p = pv.Plotter(off_screen=True, window_size=list(size))
     p.set_background("white")

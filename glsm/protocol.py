@@ -41,6 +41,7 @@ __all__ = ["solve_scene", "DEFAULT_METHOD"]
 DEFAULT_METHOD = "newton"
 DT_SAFETY = 0.8  # dynamics: dt = 0.8 * 2 / lam_max(M K), re-estimated every DT_EVERY steps
 DT_EVERY = 10
+MAX_CUTS = 8  # static steps: halvings of a failed increment in a row (solver.glsm.max_cuts)
 
 StepCallback = Callable[[int, np.ndarray, np.ndarray, dict], None]
 FrameCallback = Callable[[float, np.ndarray, np.ndarray], None]
@@ -85,6 +86,8 @@ def solve_scene(
     x = lat.X.copy() if x0 is None else np.array(x0, dtype=float)
     record: dict = {"mode": mode, "method": method, "tol": tol, "steps": []}
     dyn = scene.effects.dynamics
+    max_cuts = int(scene.glsm.get("max_cuts", MAX_CUTS))
+    max_iter = int(scene.glsm.get("max_iter", 0)) or None
     if start == 0 and scene.initial == "as_prepared":
         x, rec = pb.equilibrate(x, method, tol)
         record["initial_equilibrium"] = rec.to_dict()
@@ -95,11 +98,25 @@ def solve_scene(
     for k in range(start, len(scene.steps)):
         step = scene.steps[k]
         t0 = time.perf_counter()
-        if dyn:
-            x, srec = _dynamic_step(pb, x, step, scene, on_frame, t_model, tol)
-            t_model += srec.get("time", 0.0)
-        else:
-            x, srec = _static_step(pb, x, step, method, tol)
+        good = {"x": x.copy(), "pU": pb.pU.copy(), "T": pb.T, "force": pb.force}  # the last completed step
+        try:
+            if dyn:
+                x, srec = _dynamic_step(pb, x, step, scene, on_frame, t_model, tol)
+                t_model += srec.get("time", 0.0)
+            else:
+                x, srec = _static_step(pb, x, step, method, tol, k, max_cuts, max_iter)
+        except SolverError as e:
+            # report the failed step, its residual history and the last good state
+            if not hasattr(e, "step"):
+                e.step = k  # type: ignore[attr-defined]
+            if not hasattr(e, "state"):
+                e.state = good  # type: ignore[attr-defined]
+            if not hasattr(e, "history"):
+                e.history = []  # type: ignore[attr-defined]
+            record["wall_time_s"] = time.perf_counter() - t_wall
+            record["force_evals"] = pb.n_evals
+            e.record = record  # type: ignore[attr-defined]
+            raise
         srec.update({"step": k, "T": pb.T, "force_factor": pb.force, "wall_time_s": time.perf_counter() - t0})
         record["steps"].append(srec)
         if on_step is not None:
@@ -113,21 +130,57 @@ def solve_scene(
     return lat, x, pb.pU.copy(), record
 
 
-def _static_step(pb: GLSMProblem, x: np.ndarray, step, method: str, tol: float):
+def _static_step(pb: GLSMProblem, x: np.ndarray, step, method: str, tol: float, k: int = 0,
+                 max_cuts: int = MAX_CUTS, max_iter: int | None = None):
+    """``step.increments`` equal increments of (T, force), an equilibrium at each; an increment
+    whose equilibrium fails is restored and retried at half size (automatic step cutting, up to
+    ``max_cuts`` halvings in a row); after a success the increment doubles again, never beyond
+    the nominal one.  A final failure raises :class:`SolverError` with ``.step``,
+    ``.history`` (the failed attempts with their residual histories) and ``.state`` (the last
+    converged x, p_U, T, force)."""
     T0, F0 = pb.T, pb.force
-    out = {"kind": "equilibrium", "increments": [], "iterations": 0, "converged": True}
+    out = {"kind": "equilibrium", "increments": [], "iterations": 0, "converged": True, "cuts": 0}
     if step.until == "rupture":
         return _static_rupture(pb, x, step, method, tol, out)
-    for i in range(1, step.increments + 1):
-        s = i / step.increments
-        pb.T = T0 + (step.T - T0) * s
-        pb.force = F0 + (step.force - F0) * s
-        x, rec = pb.equilibrate(x, method, tol)
+    nominal = 1.0 / max(int(step.increments), 1)
+    s, h, cuts = 0.0, nominal, 0
+    attempts: list[dict] = []
+    while s < 1.0 - 1e-12:
+        s_new = 1.0 if s + h >= 1.0 - 1e-9 else s + h
+        T_ok, F_ok, pU_ok = pb.T, pb.force, pb.pU.copy()
+        pb.T = T0 + (step.T - T0) * s_new
+        pb.force = F0 + (step.force - F0) * s_new
+        try:
+            x_new, rec = pb.equilibrate(x, method, tol, max_iter=max_iter)
+        except (SolverError, ChainRupture) as e:
+            failed = {"T": pb.T, "force_factor": pb.force, "fraction": s_new, "error": str(e),
+                      "residual_history": [float(v) for v in getattr(e, "history", [])]}
+            attempts.append(failed)
+            pb.T, pb.force, pb.pU = T_ok, F_ok, pU_ok
+            cuts += 1
+            out["cuts"] += 1
+            if cuts > max_cuts:
+                err = SolverError(
+                    f"glsm: step {k} failed after {max_cuts} step cuts at T = {failed['T']:g} C, "
+                    f"force = {failed['force_factor']:g} (last converged T = {T_ok:g} C, force = {F_ok:g}): {e}"
+                )
+                err.step = k  # type: ignore[attr-defined]
+                err.history = attempts  # type: ignore[attr-defined]
+                err.state = {"x": x.copy(), "pU": pU_ok, "T": T_ok, "force": F_ok}  # type: ignore[attr-defined]
+                out.update({"converged": False, "failed_attempts": attempts})
+                err.step_record = out  # type: ignore[attr-defined]
+                raise err from None
+            h *= 0.5
+            continue
+        x, s, cuts = x_new, s_new, 0
         d = rec.to_dict()
-        d.update({"T": pb.T, "force_factor": pb.force})
+        d.update({"T": pb.T, "force_factor": pb.force, "fraction": s})
         out["increments"].append(d)
         out["iterations"] += rec.iterations
         out["residual"] = rec.residual
+        h = min(2.0 * h, nominal)
+    if attempts:
+        out["failed_attempts"] = attempts
     return x, out
 
 

@@ -22,11 +22,14 @@ import numpy as np
 
 from glsm.model import GelEnergy
 from glsm.protocol import solve_scene
+from loopgel.errors import SolverError
 from loopgel.lattice import Lattice, build_lattice  # noqa: F401
 from loopgel.results import Progress, atomic_write_json, element_fields, summarize, write_pvd, write_vtu
 from loopgel.scene import Scene
 
 __all__ = ["run", "fields_of", "solve_scene"]
+
+STEPS_FILE = "steps.json"  # the completed steps' records, rewritten (atomically) after every step
 
 
 def fields_of(lat: Lattice, x: np.ndarray, pU: np.ndarray, mode: str = "average") -> dict[str, np.ndarray]:
@@ -66,16 +69,22 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
         if last is not None:
             k, st = last
             start, x0, pU0 = k + 1, st["x"], st["pU"]
-            rj = out / "result.json"
-            if rj.exists():
-                old = json.loads(rj.read_text())
-                prev_steps = [s for s in old.get("steps", []) if s.get("step", -1) <= k]
+            for name in (STEPS_FILE, "result.json"):  # steps.json survives an interrupted run
+                rj = out / name
+                if rj.exists():
+                    old = json.loads(rj.read_text())
+                    prev_steps = [s for s in old.get("steps", []) if s.get("step", -1) <= k]
+                    break
             series = _read_pvd(out / "series.pvd", out)
+    else:  # a fresh run: state files of an earlier run must not be resumed from later
+        for f in list(out.glob("state_*.npz")) + [out / STEPS_FILE, out / "last_good_state.npz"]:
+            f.unlink(missing_ok=True)
     vtu = scene.outputs.get("vtu", True)
     every = int(scene.outputs.get("every", 1))
     mode_used = mode or scene.glsm.get("mode", "average")
     bar = Progress(len(scene.steps), f"glsm {scene.name}", enabled=progress) if progress else None
     t_of_step: dict[int, float] = {}
+    done_steps: list[dict] = []
     t_acc = [float(sum(s.get("time", 0.0) or 0.0 for s in prev_steps))]
     # a resumed run drops the frames of the step that did not complete
     series = [
@@ -95,6 +104,8 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
             write_pvd(out / "series.pvd", sorted(series))
         np.savez(out / f".state_{k:03d}.tmp.npz", x=x, pU=pU, step=k, T=srec.get("T"), force=srec.get("force_factor"))
         (out / f".state_{k:03d}.tmp.npz").replace(out / f"state_{k:03d}.npz")
+        done_steps.append(srec)
+        atomic_write_json(out / STEPS_FILE, _clean({"steps": prev_steps + done_steps}))
 
     frame_no = [1 + max([int(f[6:11]) for _, f in series if f.startswith("frame_")], default=-1)]
 
@@ -108,18 +119,24 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
         write_pvd(out / "series.pvd", sorted(series))
 
     if start < len(scene.steps):
-        lat, x, pU, rec = solve_scene(
-            scene,
-            mode=mode,
-            start=start,
-            x0=x0,
-            pU0=pU0,
-            on_step=on_step,
-            on_frame=on_frame,
-            progress=bar,
-            lattice=lat,
-            t_start=t_acc[0],
-        )
+        try:
+            lat, x, pU, rec = solve_scene(
+                scene,
+                mode=mode,
+                start=start,
+                x0=x0,
+                pU0=pU0,
+                on_step=on_step,
+                on_frame=on_frame,
+                progress=bar,
+                lattice=lat,
+                t_start=t_acc[0],
+            )
+        except SolverError as e:
+            if bar is not None:
+                bar.close()
+            _write_failure(out, scene, lat, e, prev_steps + done_steps, mode_used, start if resume else None, t0)
+            raise
     else:  # everything was done already
         x, pU = x0, pU0
         rec = {"mode": mode_used, "method": scene.glsm.get("method"), "steps": [], "force_evals": 0}
@@ -154,6 +171,42 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
     res = summarize(lat, x, fields, "glsm", extra)
     atomic_write_json(out / "result.json", _clean(res))
     return res
+
+
+def _write_failure(out: Path, scene: Scene, lat: Lattice, e: SolverError, steps: list, mode: str, resumed, t0) -> None:
+    """A solve that failed after all step cutting: result.json (``converged: false``, the failed
+    step, its residual history), ``last_good_state.npz`` and ``last_good.vtu`` (the last
+    converged state; the completed steps' files stay as they are)."""
+    st = getattr(e, "state", None)
+    rec = getattr(e, "record", {}) or {}
+    k = getattr(e, "step", None)
+    extra = {
+        "mode": rec.get("mode", mode),
+        "method": rec.get("method", scene.glsm.get("method")),
+        "tol": rec.get("tol"),
+        "steps": steps,
+        "converged": False,
+        "error": str(e),
+        "failed_step": k,
+        "failed_attempts": getattr(e, "history", []),
+        "resumed_from_step": resumed,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    if st is None:
+        atomic_write_json(out / "result.json", _clean(extra))
+        return
+    x, pU = np.asarray(st["x"]), np.asarray(st["pU"])
+    extra["last_good"] = {"T": st["T"], "force_factor": st["force"], "file": "last_good_state.npz"}
+    tmp = out / ".last_good_state.tmp.npz"
+    np.savez(tmp, x=x, pU=pU, step=-1 if k is None else k - 1, T=st["T"], force=st["force"])
+    tmp.replace(out / "last_good_state.npz")
+    try:
+        fields = fields_of(lat, x, pU, mode)
+        write_vtu(out / "last_good.vtu", lat, x, fields)
+        res = summarize(lat, x, fields, "glsm", extra)
+    except Exception:  # noqa: BLE001 - the report must be written even if the state is odd
+        res = extra
+    atomic_write_json(out / "result.json", _clean(res))
 
 
 def _clean(o):

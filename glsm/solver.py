@@ -178,12 +178,19 @@ class GLSMProblem:
             raise ValueError(f"unknown gLSM method {method!r} (one of {', '.join(METHODS)})")
         t0 = time.perf_counter()
         e0 = self.n_evals
-        if method == "newton":
-            x, rec = self._newton(x, tol, max_iter or 200)
-        elif method == "fire":
-            x, rec = self._fire(x, tol, max_iter or 500000)
-        else:
-            x, rec = self._explicit(x, tol, max_iter or 2000000)
+        self._rec = None
+        try:
+            if method == "newton":
+                x, rec = self._newton(x, tol, max_iter or 200)
+            elif method == "fire":
+                x, rec = self._fire(x, tol, max_iter or 500000)
+            else:
+                x, rec = self._explicit(x, tol, max_iter or 2000000)
+        except SolverError as e:
+            # the residual history of the failed solve travels with the error
+            if not hasattr(e, "history"):
+                e.history = list(self._rec.history) if self._rec is not None else []  # type: ignore[attr-defined]
+            raise
         rec.wall_time_s = time.perf_counter() - t0
         rec.force_evals = self.n_evals - e0
         if self.steady:
@@ -201,7 +208,7 @@ class GLSMProblem:
         steps must be cut (near-singular tangents: mechanisms of corner-connected elements) and
         shrinks after full steps; a FIRE burst when the residual stalls under strong damping
         (the end of a branch of the loop state)."""
-        rec = SolveRecord("newton")
+        rec = self._rec = SolveRecord("newton")
         x = np.array(x, dtype=float)
         geo, pU, F = self._start(x)
         r = self.residual(F)
@@ -266,6 +273,7 @@ class GLSMProblem:
             # (at a fold the state must snap to another branch: the residual first grows, so
             # the FIRE end state is taken whatever its residual, and Newton restarts there)
             x, sub = self._fire(x, tol, 20000, raise_on_fail=False)
+            self._rec = rec
             rec.cuts += sub.cuts
             geo, pU, F = self._eval(x)
             r = self.residual(F)
@@ -277,7 +285,7 @@ class GLSMProblem:
 
     def _fire(self, x: np.ndarray, tol: float, max_iter: int, raise_on_fail: bool = True, keep_best: bool = False):
         """FIRE with unit masses; dt from the largest tangent eigenvalue."""
-        rec = SolveRecord("fire")
+        rec = self._rec = SolveRecord("fire")
         x = np.array(x, dtype=float)
         geo, pU, F = self._start(x)
         r = self.residual(F)
@@ -333,7 +341,7 @@ class GLSMProblem:
 
     def _explicit(self, x: np.ndarray, tol: float, max_iter: int, dt: float | None = None, raise_on_fail: bool = True):
         """Plain relaxation of eq. (15), forward Euler at the largest stable step."""
-        rec = SolveRecord("explicit")
+        rec = self._rec = SolveRecord("explicit")
         x = np.array(x, dtype=float)
         geo, pU, F = self._start(x)
         r = self.residual(F)

@@ -8,12 +8,14 @@
     loopgel gallery --out DIR [--quick]
 
 Exit codes: 0 success, 2 bad input (one line naming file, key and problem),
-3 a solve that failed after all step cutting.
+3 a solve that failed after all step cutting, 130 SIGINT, 143 SIGTERM (both keep the
+completed steps' output; ``run --resume`` continues).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from loopgel.errors import LoopgelError
@@ -49,8 +51,20 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like SIGINT (completed steps are kept); exit code 128 + 15."""
+
+
+def _on_sigterm(signum, frame):  # noqa: ARG001
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (main() called from a worker thread)
+        pass
     try:
         if args.cmd == "curves":
             from loopgel.curves import make
@@ -97,9 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     except LoopgelError as e:
         print(f"loopgel: error: {e}", file=sys.stderr)
         return e.exit_code
-    except KeyboardInterrupt:
-        print("loopgel: interrupted; completed steps are kept", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        what = "terminated (SIGTERM)" if isinstance(e, _Terminated) else "interrupted"
+        print(f"loopgel: {what}; completed steps are kept (continue with --resume)", file=sys.stderr)
+        return 143 if isinstance(e, _Terminated) else 130
     return 1
 
 

@@ -32,6 +32,8 @@ GLSM_KEYS = {
     "dt": (float, 0.0),
     "max_steps": (int, 200000),
     "record_every": (int, 0),
+    "max_cuts": (int, 8),  # static steps: halvings of a failed increment in a row
+    "max_iter": (int, 0),  # iterations per equilibrium solve (0: the method's default)
 }
 FEM_KEYS = {
     "refine": (int, 1),
