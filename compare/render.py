@@ -30,8 +30,38 @@ def _grid(lat: Lattice, x: np.ndarray):
     return pv.UnstructuredGrid(cells, types, np.asarray(x, dtype=float))
 
 
-def render_lattice(
-    lat: Lattice,
+def render_lattice(lat: Lattice, x: np.ndarray, **kw) -> bytes:
+    """Render one lattice state (see :func:`render_many`)."""
+    return render_many([(lat.X if x is None else x, lat.cells, kw)])[0]
+
+
+def render_many(jobs: list[tuple[np.ndarray, np.ndarray, dict]]) -> list[bytes]:
+    """Render (x, cells, options) jobs to PNG bytes in a fresh interpreter.
+
+    VTK's std::regex (in the scalar bar) crashes in a process that has loaded Debian's
+    dolfinx/PETSc stack, so rendering always runs in a child process that imports
+    only numpy and pyvista."""
+    import pickle
+    import subprocess
+    import sys
+
+    payload = pickle.dumps([(np.asarray(x, float), np.asarray(c, np.int64), kw) for x, c, kw in jobs])
+    r = subprocess.run([sys.executable, "-m", "compare.render"], input=payload, capture_output=True, check=False)
+    if r.returncode != 0:
+        raise RuntimeError(f"render worker failed: {r.stderr.decode(errors='replace')[-2000:]}")
+    return pickle.loads(r.stdout)
+
+
+class _Cells:
+    """The two attributes of a Lattice the renderer needs."""
+
+    def __init__(self, cells: np.ndarray) -> None:
+        self.cells = cells
+        self.n_cells = cells.shape[0]
+
+
+def _render_one(
+    lat,
     x: np.ndarray,
     cell_scalars: np.ndarray | None = None,
     point_scalars: np.ndarray | None = None,
@@ -92,3 +122,16 @@ def figure_bytes(fig) -> bytes:
 
     plt.close(fig)
     return buf.getvalue()
+
+
+def _worker() -> None:
+    import pickle
+    import sys
+
+    jobs = pickle.loads(sys.stdin.buffer.read())
+    out = [_render_one(_Cells(c), x, **kw) for x, c, kw in jobs]
+    sys.stdout.buffer.write(pickle.dumps(out))
+
+
+if __name__ == "__main__":
+    _worker()

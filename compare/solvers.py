@@ -30,11 +30,16 @@ def solve_glsm(scene: Scene, mode: str = "average", **overrides):
 
 
 def solve_fem(scene: Scene, refine: int = 1, degree: int = 1, quadrature: int = 2, **overrides):
-    from fem.run import solve_scene
+    from fem.run import _record_dict, lattice_element_fields, lattice_positions, make_problem
 
     sc = _with(scene, "fem", {"refine": refine, "degree": degree, "quadrature": quadrature, **overrides})
     t = time.perf_counter()
-    lat, x, pU, rec = solve_scene(sc, refine=refine, degree=degree, quadrature=quadrature)
-    rec = dict(rec)
-    rec.setdefault("wall_time_s", time.perf_counter() - t)
-    return lat, x, pU, rec
+    pb = make_problem(sc, refine, degree, quadrature, sc.fem.get("linear"))
+    rec = pb.continuation(sc.steps, sc.T_init, 0.0)
+    x = lattice_positions(pb)
+    f = lattice_element_fields(pb)
+    wall = time.perf_counter() - t
+    out = _record_dict(pb, rec, wall)
+    out["wall_time_s"] = wall
+    out["dofs"] = out["fem"]["dofs"]
+    return pb.fm.lattice, x, f["pU"], out

@@ -1,4 +1,4 @@
-"""``python -m fem SCENE --out DIR [--refine K] [--degree P] [--linear mumps|gamg]``, also under mpirun."""
+"""``python -m fem SCENE --out DIR [--refine K] [--degree P] [--linear mumps|gamg] [--resume]``, also under mpirun."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine", type=int, default=None)
     ap.add_argument("--degree", type=int, default=None)
     ap.add_argument("--linear", choices=["mumps", "lu", "gamg"], default=None)
+    ap.add_argument("--resume", action="store_true", help="continue after the last completed step in --out")
+    ap.add_argument("--stop-after", type=int, default=None, help="solve only the first N protocol steps")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     from mpi4py import MPI
@@ -24,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         scene = load_scene(a.scene)
-        res = run(scene, a.out, refine=a.refine, degree=a.degree, linear=a.linear, progress=not a.no_progress)
+        res = run(scene, a.out, refine=a.refine, degree=a.degree, linear=a.linear,
+                  progress=not a.no_progress, resume=a.resume, stop_after=a.stop_after)
     except LoopgelError as e:
         if MPI.COMM_WORLD.rank == 0:
             print(f"error: {e}", file=sys.stderr)

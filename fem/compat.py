@@ -7,12 +7,25 @@ Everything else in ``fem/`` goes through these helpers for
 * mesh creation from points + cells (hexahedra, Q1 coordinate element),
 * vector Lagrange function spaces,
 * forms, expressions and PETSc assembly (vectors, matrices, lifting, BCs),
-* the MPI communicator and dof/ghost bookkeeping.
+* the MPI communicator and dof/ghost bookkeeping,
+* the MPI launcher that belongs to the running interpreter (:func:`mpiexec_command`).
+
+Detected: the ``dolfinx_solver`` bootstrap of the PyPI wheels (imported first when present),
+``ufl.VectorElement`` vs ``basix.ufl``, the argument order of ``create_mesh``, ``functionspace``
+vs ``(Vector)FunctionSpace``, ``Function.vector`` vs ``x.petsc_vec``, ``Expression.eval``'s
+arguments, ``jit_params`` vs ``jit_options``, ``petsc.create_vector`` of a form or a space.
+Checked on dolfinx 0.5.2 (Debian) and 0.11 (``dolfinx-solver-real``).
 """
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
+
+try:  # the dolfinx-solver-* wheels (dolfinx >= 0.10 on PyPI) must be imported before dolfinx
+    import dolfinx_solver  # noqa: F401
+except ImportError:  # Debian's dolfinx and other builds
+    pass
 
 import dolfinx
 import dolfinx.fem as _fem
@@ -36,6 +49,7 @@ __all__ = [
     "meshtags_cells",
     "original_cell_index",
     "num_owned_cells",
+    "mpiexec_command",
     "owned_blocks",
     "assemble_vector",
     "assemble_matrix",
@@ -67,6 +81,17 @@ def _hex_coordinate_domain(gdim: int = 3) -> Any:
     return ufl.Mesh(basix.ufl.element("Lagrange", "hexahedron", 1, shape=(gdim,)))
 
 
+def _params(fn: Any) -> list[str]:
+    try:
+        return list(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):  # pragma: no cover - a builtin without a signature
+        return []
+
+
+# create_mesh(comm, cells, x, domain) (<= 0.9) or create_mesh(comm, cells, e, x) (>= 0.10)
+_MESH_X_BEFORE_ELEMENT = _params(_mesh.create_mesh)[2:3] == ["x"]
+
+
 def create_hex_mesh(comm: MPI.Comm, cells: np.ndarray, points: np.ndarray) -> Any:
     """A hexahedral mesh from global arrays (DOLFINx tensor-product node order).
 
@@ -75,7 +100,9 @@ def create_hex_mesh(comm: MPI.Comm, cells: np.ndarray, points: np.ndarray) -> An
     domain = _hex_coordinate_domain(points.shape[1] if points.ndim == 2 else 3)
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     points = np.ascontiguousarray(points, dtype=np.float64)
-    return _mesh.create_mesh(comm, cells, points, domain)
+    if _MESH_X_BEFORE_ELEMENT:
+        return _mesh.create_mesh(comm, cells, points, domain)
+    return _mesh.create_mesh(comm, cells, domain, points)
 
 
 def original_cell_index(msh: Any) -> np.ndarray:
@@ -84,6 +111,8 @@ def original_cell_index(msh: Any) -> np.ndarray:
     oci = getattr(top, "original_cell_index", None)
     if oci is None:  # pragma: no cover - very old dolfinx
         raise RuntimeError("this dolfinx does not expose topology.original_cell_index")
+    if isinstance(oci, (list, tuple)):  # one array per cell type (mixed-topology API)
+        oci = oci[0]
     return np.asarray(oci, dtype=np.int64)
 
 
@@ -99,16 +128,21 @@ def meshtags_cells(msh: Any, values: np.ndarray) -> Any:
 
 
 # --- spaces ----------------------------------------------------------------------------
+# dolfinx >= 0.7: the factory ``functionspace`` (``FunctionSpace`` is then a plain class);
+# before: the ``FunctionSpace`` / ``VectorFunctionSpace`` constructors.
+_HAS_FUNCTIONSPACE = hasattr(_fem, "functionspace")
+
+
 def vector_space(msh: Any, degree: int) -> Any:
-    if hasattr(_fem, "VectorFunctionSpace"):
-        return _fem.VectorFunctionSpace(msh, ("Lagrange", degree))
-    return _fem.functionspace(msh, ("Lagrange", degree, (msh.geometry.dim,)))  # pragma: no cover
+    if _HAS_FUNCTIONSPACE:
+        return _fem.functionspace(msh, ("Lagrange", degree, (msh.geometry.dim,)))
+    return _fem.VectorFunctionSpace(msh, ("Lagrange", degree))
 
 
 def scalar_dg0_space(msh: Any) -> Any:
-    if hasattr(_fem, "FunctionSpace"):
-        return _fem.FunctionSpace(msh, ("DG", 0))
-    return _fem.functionspace(msh, ("DG", 0))  # pragma: no cover
+    if _HAS_FUNCTIONSPACE:
+        return _fem.functionspace(msh, ("DG", 0))
+    return _fem.FunctionSpace(msh, ("DG", 0))
 
 
 def owned_blocks(V: Any) -> int:
@@ -125,12 +159,12 @@ def constant_vector(msh: Any, values: np.ndarray) -> Any:
 
 
 # --- forms and expressions ---------------------------------------------------------------
+_JIT_KEY = "jit_options" if "jit_options" in _params(_fem.form) else "jit_params"  # 0.5: jit_params
+
+
 def form(f: Any, jit_options: dict | None = None) -> Any:
     if jit_options:
-        try:
-            return _fem.form(f, jit_params=jit_options)
-        except TypeError:  # pragma: no cover - newer name
-            return _fem.form(f, jit_options=jit_options)
+        return _fem.form(f, **{_JIT_KEY: jit_options})
     return _fem.form(f)
 
 
@@ -138,17 +172,29 @@ def expression(expr: Any, points: np.ndarray) -> Any:
     return _fem.Expression(expr, points)
 
 
+# Expression.eval(cells) (0.5) or Expression.eval(mesh, cells) (>= 0.7)
+_EVAL_TAKES_MESH = "mesh" in _params(_fem.Expression.eval)
+
+
 def eval_expression(ex: Any, msh: Any, cells: np.ndarray) -> np.ndarray:
     """Values of an Expression at its points on the given local cells, shape (cells, points*size)."""
-    try:
-        return np.asarray(ex.eval(cells))
-    except TypeError:  # pragma: no cover - dolfinx >= 0.7 takes the mesh first
+    cells = np.asarray(cells, dtype=np.int32)
+    if _EVAL_TAKES_MESH:
         return np.asarray(ex.eval(msh, cells))
+    return np.asarray(ex.eval(cells))
 
 
 # --- PETSc assembly ------------------------------------------------------------------------
-create_vector = _fpetsc.create_vector
 create_matrix = _fpetsc.create_matrix
+# create_vector(L: Form) (<= 0.9) or create_vector(V: FunctionSpace) (>= 0.10)
+_VECTOR_FROM_SPACE = _params(_fpetsc.create_vector)[:1] == ["V"]
+
+
+def create_vector(L: Any) -> Any:
+    """A ghosted PETSc vector for the test space of the linear form L."""
+    if _VECTOR_FROM_SPACE:
+        return _fpetsc.create_vector(L.function_spaces[0])
+    return _fpetsc.create_vector(L)
 
 
 def assemble_vector(b: Any, L: Any) -> None:
@@ -164,7 +210,8 @@ def assemble_matrix(A: Any, a: Any, bcs: list) -> None:
 
 
 def apply_lifting(b: Any, a: Any, bcs: list, x0: Any, scale: float) -> None:
-    _fpetsc.apply_lifting(b, [a], bcs=[bcs], x0=[x0], scale=scale)
+    # the factor is ``scale`` (0.5) or ``alpha`` (>= 0.8): pass it by position
+    _fpetsc.apply_lifting(b, [a], [bcs], [x0], scale)
 
 
 def set_bc(b: Any, bcs: list, x0: Any = None, scale: float = 1.0) -> None:
@@ -193,9 +240,34 @@ def ghost_update_reverse_add(v: Any) -> None:
 
 
 def orthonormalize(vecs: list) -> None:
-    import dolfinx.la as la
+    """Modified Gram-Schmidt on PETSc vectors (dolfinx.la.orthonormalize takes PETSc Vecs in
+    0.5 but dolfinx.la.Vector in later versions: done here with PETSc operations only)."""
+    for i, v in enumerate(vecs):
+        for w in vecs[:i]:
+            v.axpy(-w.dot(v), w)
+        v.normalize()
 
-    la.orthonormalize(vecs)
+
+def mpiexec_command(python: str | None = None) -> list[str] | None:
+    """The MPI launcher that goes with this interpreter's MPI, as an argv prefix before ``-n N``.
+
+    A launcher next to the interpreter (a venv holding its own MPI, e.g. the MPICH of the
+    dolfinx-solver wheels) wins; otherwise ``mpirun --allow-run-as-root`` (Open MPI, Debian)
+    or ``mpiexec`` from PATH.  None when there is none."""
+    import os
+    import shutil
+    import sys
+
+    bindir = os.path.dirname(python or sys.executable)
+    for name in ("mpiexec", "mpirun"):
+        cand = os.path.join(bindir, name)
+        if os.path.isfile(cand) and os.access(cand, os.X_OK):
+            return [cand]
+    mpirun = shutil.which("mpirun")
+    if mpirun is not None:
+        return [mpirun, "--allow-run-as-root"]
+    mpiexec = shutil.which("mpiexec")
+    return [mpiexec] if mpiexec else None
 
 
 def scatter_function(u: Any) -> None:

@@ -383,32 +383,54 @@ class GelProblem:
                 rec.cuts += 1
                 cuts += 1
                 h *= 0.5
-        self.solve_at(T, F)  # leave the problem at the last equilibrium (T, F)
+        # leave the problem at the last equilibrium (T, F), recorded as the step's end state
+        # (fraction 1): rec.steps[-1] describes the final state, not the last failed attempt
+        ok, its, reason, fn = self.solve_at(T, F)
+        rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, 1.0))
         return F
 
-    def continuation(self, steps: list, T_start: float, F_start: float = 0.0, on_step=None) -> ContinuationRecord:
+    def continuation(self, steps: list, T_start: float, F_start: float = 0.0, on_step=None, start: int = 0,
+                     stop: int | None = None, on_step_done=None,
+                     record: ContinuationRecord | None = None) -> ContinuationRecord:
         """Follow the protocol: each step goes linearly from the previous (T, F) to its own in
         ``increments`` increments; a diverged increment is retried at half size (up to
         max_cuts halvings in a row), an easy one (<= easy_its Newton iterations) lets the
-        next grow by ``grow`` (never beyond the nominal increment)."""
-        rec = ContinuationRecord()
-        Tp, Fp = T_start, F_start
-        # equilibrium at the start (trivial for a stress-free start)
+        next grow by ``grow`` (never beyond the nominal increment).
+
+        ``start > 0`` resumes after protocol step ``start - 1``: the current state (restored by
+        the caller) is that step's end state at (steps[start-1].T, .force); its re-equilibration
+        is not recorded.  Only steps ``start .. stop - 1`` are solved.  ``on_step_done(self, si,
+        rec)`` is called after every completed protocol step (the checkpoint hook).  ``record``
+        continues an earlier record (the steps before ``start``)."""
+        rec = record if record is not None else ContinuationRecord()
+        if start > 0:
+            Tp, Fp = steps[start - 1].T, steps[start - 1].force
+        else:
+            Tp, Fp = T_start, F_start
+        # equilibrium at the start (trivial for a stress-free start; a no-op for a resumed state)
         ok, its, reason, fn = self.solve_at(Tp, Fp)
-        rec.steps.append(StepRecord(Tp, Fp, its, ok, reason, fn, -1, 0.0))
+        if start == 0:
+            rec.steps.append(StepRecord(Tp, Fp, its, ok, reason, fn, -1, 0.0))
         if not ok:
             raise SolverError(f"fem: no equilibrium at the initial state T = {Tp:g} C (SNES reason {reason})")
-        for si, st in enumerate(steps):
+        stop = len(steps) if stop is None else min(int(stop), len(steps))
+        for si in range(start, stop):
+            st = steps[si]
             if st.until == "rupture":
                 rec.rupture_force = self._ramp_to_rupture(rec, si, st.T, Fp, on_step)
+                if on_step_done is not None:
+                    on_step_done(self, si, rec)
                 break
             nominal = 1.0 / max(int(st.increments), 1)
             s, h, cuts = 0.0, nominal, 0
             while s < 1.0 - 1e-12:
                 h = min(h, 1.0 - s)
                 s_new = s + h
-                T = Tp + s_new * (st.T - Tp)
-                F = Fp + s_new * (st.force - Fp)
+                if s_new >= 1.0 - 1e-12:  # the step's last increment lands exactly on its (T, force)
+                    s_new, T, F = 1.0, float(st.T), float(st.force)
+                else:
+                    T = Tp + s_new * (st.T - Tp)
+                    F = Fp + s_new * (st.force - Fp)
                 saved = self.state()
                 ok, its, reason, fn = self.solve_at(T, F)
                 rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, s_new))
@@ -436,4 +458,6 @@ class GelProblem:
                         raise err
                     h *= 0.5
             Tp, Fp = st.T, st.force
+            if on_step_done is not None:
+                on_step_done(self, si, rec)
         return rec

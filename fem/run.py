@@ -4,11 +4,14 @@
   nodes, p_U per lattice element, record).
 * :func:`run` -- what ``loopgel run --solver fem`` and ``python -m fem`` call: writes
   ``out/result.json`` (loopgel.results.summarize, the gLSM's fields plus the FEM's record),
-  ``out/displacement.xdmf`` (ParaView) and ``out/lattice.vtu`` (the lattice nodes).
+  ``out/displacement.xdmf`` (ParaView) and ``out/lattice.vtu`` (the lattice nodes), and after
+  every completed protocol step the checkpoint ``out/fem_state.npz`` (:func:`save_state`):
+  ``resume=True`` continues after the last completed step.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import asdict
@@ -19,7 +22,7 @@ import numpy as np
 
 from fem import compat
 from fem.mesh import build_mesh
-from fem.problem import ContinuationRecord, GelProblem, SolverOptions
+from fem.problem import ContinuationRecord, GelProblem, SolverOptions, StepRecord
 from loopgel.errors import SolverError
 from loopgel.lattice import Lattice, build_lattice
 from loopgel.results import Progress, atomic_write_json, element_fields, summarize, write_vtu
@@ -43,6 +46,95 @@ def lattice_positions(pb: GelProblem) -> np.ndarray | None:
     if not np.all(seen):
         raise RuntimeError("fem: some lattice nodes have no dof (mesh/lattice mismatch)")
     return x
+
+
+STATE_FILE = "fem_state.npz"
+
+
+def _dof_keys(pb: GelProblem) -> np.ndarray:
+    """A partition-independent key (int64) of every owned dof block: the index of its point on
+    the grid of spacing size / (refine * degree) in the lattice configuration (Lagrange nodes of
+    Q1/Q2 on the refined lattice all lie on that grid, one block per point)."""
+    lat = pb.fm.lattice
+    m = pb.fm.refine * pb.opts.degree
+    nown = compat.owned_blocks(pb.V)
+    X = pb.V.tabulate_dof_coordinates()[:nown, :3]
+    g = np.rint(X * (m / lat.size)).astype(np.int64)
+    NX, NY, NZ = (np.asarray(lat.scene.node_shape, dtype=np.int64) - 1) * m + 1
+    return (g[:, 0] * NY + g[:, 1]) * NZ + g[:, 2]
+
+
+def _fingerprint(pb: GelProblem, scene: Scene) -> dict:
+    """What a checkpoint must agree on to be resumed: discretisation and protocol."""
+    return {
+        "scene": scene.name,
+        "refine": int(pb.fm.refine),
+        "degree": int(pb.opts.degree),
+        "dofs": int(pb.V.dofmap.index_map.size_global * pb.V.dofmap.index_map_bs),
+        "T_init": float(scene.T_init),
+        "steps": [[float(st.T), float(st.force), int(st.increments), str(st.until)] for st in scene.steps],
+    }
+
+
+def save_state(pb: GelProblem, scene: Scene, path: Path, step: int, rec: ContinuationRecord) -> None:
+    """Checkpoint after protocol step ``step``: the full displacement dof vector (every dof of
+    the possibly refined / Q2 mesh, not only the lattice nodes), gathered on rank 0 with
+    partition-independent keys (a run may resume on another number of ranks), the step
+    index, (T, force) and the continuation record so far.  Written atomically on rank 0."""
+    keys = _dof_keys(pb)
+    nown = compat.owned_blocks(pb.V)
+    u = pb.u.x.array.reshape(-1, 3)[:nown]
+    parts = pb.comm.gather((keys, u), root=0)
+    if pb.comm.rank != 0:
+        return
+    K = np.concatenate([k for k, _ in parts])
+    U = np.concatenate([v for _, v in parts])
+    order = np.argsort(K, kind="stable")
+    st = scene.steps[step]
+    meta = {
+        "fingerprint": _fingerprint(pb, scene),
+        "steps": [_finite(asdict(s)) for s in rec.steps],
+        "cuts": rec.cuts,
+        "rupture_force": rec.rupture_force,
+    }
+    tmp = path.with_name(f".{path.stem}.tmp.npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(tmp, step=step, T=float(st.T), force=float(st.force), keys=K[order], u=U[order],
+             meta=np.array(json.dumps(meta)))
+    tmp.replace(path)
+
+
+def load_state(pb: GelProblem, scene: Scene, path: Path) -> tuple[int, ContinuationRecord] | None:
+    """Restore a checkpoint of :func:`save_state` into ``pb.u``: (last completed step, record so
+    far), or None when there is none.  A checkpoint of another discretisation or protocol is an
+    error (not silently restarted)."""
+    data = None
+    if pb.comm.rank == 0 and path.exists():
+        with np.load(path) as d:
+            data = {k: d[k] for k in d.files}
+    data = pb.comm.bcast(data, root=0)
+    if data is None:
+        return None
+    meta = json.loads(str(data["meta"]))
+    want = _fingerprint(pb, scene)
+    if meta["fingerprint"] != want:
+        raise SolverError(f"fem: {path} does not belong to this run (saved {meta['fingerprint']}, now {want}); "
+                          "run without --resume to start afresh")
+    keys, U = data["keys"], data["u"]
+    mine = _dof_keys(pb)
+    pos = np.searchsorted(keys, mine)
+    ok = (pos < keys.size) & (keys[np.minimum(pos, keys.size - 1)] == mine)
+    if not pb.comm.allreduce(bool(np.all(ok)), op=compat.MPI.LAND):
+        raise SolverError(f"fem: {path}: dofs of this mesh are missing from the checkpoint")
+    pb.set_state(np.ascontiguousarray(U[pos].ravel()))
+    compat.scatter_function(pb.u)
+    rec = ContinuationRecord(
+        steps=[StepRecord(**{k: (float("nan") if v is None and k == "residual" else v) for k, v in s.items()})
+               for s in meta["steps"]],
+        cuts=int(meta["cuts"]),
+        rupture_force=meta["rupture_force"],
+    )
+    return int(data["step"]), rec
 
 
 def lattice_element_fields(pb: GelProblem) -> dict[str, np.ndarray] | None:
@@ -129,18 +221,31 @@ def _record_dict(pb: GelProblem, rec: ContinuationRecord, wall: float) -> dict:
 
 
 def run(scene: Scene, out: str | Path, refine: int | None = None, degree: int | None = None,
-        resume: bool = False, progress: bool = True, linear: str | None = None, comm: Any = None) -> dict:
+        resume: bool = False, progress: bool = True, linear: str | None = None, comm: Any = None,
+        stop_after: int | None = None) -> dict:
     """Solve a scene and write result.json, displacement.xdmf and lattice.vtu into ``out``.
 
-    ``resume`` is accepted for CLI symmetry: the equilibrium continuation is restarted
-    from the initial state (no partial FEM state is stored)."""
+    After every completed protocol step the full state is checkpointed in ``out/fem_state.npz``;
+    ``resume=True`` continues after the last completed step found there (a fresh run otherwise;
+    a run without ``resume`` removes an old checkpoint).  ``stop_after=N`` solves only the first
+    N protocol steps (a partial run to be resumed later; result.json has ``partial: true``)."""
     out = Path(out)
     refine = int(refine if refine is not None else scene.fem["refine"])
     degree = int(degree if degree is not None else scene.fem["degree"])
     t0 = time.perf_counter()
     pb = make_problem(scene, refine, degree, None, linear, comm)
     rank0 = pb.comm.rank == 0
-    n_inc = sum(s.increments for s in scene.steps)
+    state_file = out / STATE_FILE
+    start, prev = 0, None
+    if resume:
+        loaded = load_state(pb, scene, state_file)
+        if loaded is not None:
+            last, prev = loaded
+            start = last + 1
+    elif rank0:
+        state_file.unlink(missing_ok=True)
+    pb.comm.barrier()
+    n_inc = sum(s.increments for s in scene.steps[start:])
     bar = Progress(n_inc, f"fem {scene.name}", enabled=progress and rank0)
     done = [0]
 
@@ -148,12 +253,20 @@ def run(scene: Scene, out: str | Path, refine: int | None = None, degree: int | 
         done[0] = min(done[0] + 1, n_inc)
         bar.update(done[0], f"T={s.T:.3g} F={s.force:.3g} its={s.newton_its}")
 
+    def on_step_done(p: GelProblem, si: int, r: ContinuationRecord) -> None:
+        save_state(p, scene, state_file, si, r)
+
     failed: SolverError | None = None
-    try:
-        rec = pb.continuation(scene.steps, scene.T_init, 0.0, on_step=on_step)
-    except SolverError as e:
-        failed = e
-        rec = getattr(e, "record", ContinuationRecord())
+    finished = start >= len(scene.steps) or (prev is not None and prev.rupture_force is not None)
+    if finished:  # everything was done already: only the output files are rewritten
+        rec = prev if prev is not None else ContinuationRecord()
+    else:
+        try:
+            rec = pb.continuation(scene.steps, scene.T_init, 0.0, on_step=on_step, start=start, stop=stop_after,
+                                  on_step_done=on_step_done, record=prev)
+        except SolverError as e:
+            failed = e
+            rec = getattr(e, "record", prev if prev is not None else ContinuationRecord())
     bar.close()
     x = lattice_positions(pb)
     fields = lattice_element_fields(pb)
@@ -165,6 +278,10 @@ def run(scene: Scene, out: str | Path, refine: int | None = None, degree: int | 
         extra = _record_dict(pb, rec, time.perf_counter() - t0)
         extra["converged"] = failed is None
         extra["wall_time_s"] = time.perf_counter() - t0
+        extra["resumed_from_step"] = start if start > 0 else None
+        if stop_after is not None and stop_after < len(scene.steps) and failed is None:
+            extra["partial"] = True  # only the first stop_after protocol steps: resume to go on
+            extra["completed_steps"] = int(stop_after)
         if failed is not None:
             extra["error"] = str(failed)
         result = summarize(pb.fm.lattice, x, fields, "fem", extra)

@@ -2,12 +2,12 @@
 
 Without ``effects.dynamics`` every protocol step is a continuation: ``increments``
 equal increments of T and of the force factor from the previous values, with an
-equilibrium (:meth:`GLSMProblem.equilibrate`) at each.  A step with
-``until = "rupture"`` raises the force factor by ``force_rate`` per increment until a
-chain ruptures (ChainRupture) or the equilibrium fails; the force at rupture is
-recorded.  (Quasi-statically an FJC chain never reaches full extension under a finite
-force, so this variant ends by the failure of the equilibrium; the Fig. 11 protocol is the
-dynamic one below.)
+equilibrium (:meth:`GLSMProblem.equilibrate`) at each; a failed increment is cut in
+halves (``solver.glsm.max_cuts``).  A step with ``until = "rupture"`` raises the force
+factor by ``force_rate`` per increment until the most extended chain reaches
+``solver.glsm.rupture_x`` (quasi-statically an FJC chain never reaches full extension under
+a finite force), a chain ruptures (ChainRupture) or the equilibrium fails; the force at
+rupture is recorded.  The Fig. 11 protocol is the dynamic one below.
 
 With ``effects.dynamics`` eq. (15) is integrated in time over ``step.time`` with T and
 the force ramped linearly (forward Euler at 0.8 of the largest stable step, re-estimated
@@ -41,6 +41,8 @@ __all__ = ["solve_scene", "DEFAULT_METHOD"]
 DEFAULT_METHOD = "newton"
 DT_SAFETY = 0.8  # dynamics: dt = 0.8 * 2 / lam_max(M K), re-estimated every DT_EVERY steps
 DT_EVERY = 10
+RUPTURE_X = 0.99  # quasi-static ramps: chains count as broken at this relative extension
+MAX_RAMP = 200000  # quasi-static ramps: at most this many increments (solver.glsm.max_steps)
 MAX_CUTS = 8  # static steps: halvings of a failed increment in a row (solver.glsm.max_cuts)
 
 StepCallback = Callable[[int, np.ndarray, np.ndarray, dict], None]
@@ -88,6 +90,8 @@ def solve_scene(
     dyn = scene.effects.dynamics
     max_cuts = int(scene.glsm.get("max_cuts", MAX_CUTS))
     max_iter = int(scene.glsm.get("max_iter", 0)) or None
+    rupture_x = float(scene.glsm.get("rupture_x", RUPTURE_X))
+    max_inc = int(scene.glsm.get("max_steps", MAX_RAMP))
     if start == 0 and scene.initial == "as_prepared":
         x, rec = pb.equilibrate(x, method, tol)
         record["initial_equilibrium"] = rec.to_dict()
@@ -104,7 +108,7 @@ def solve_scene(
                 x, srec = _dynamic_step(pb, x, step, scene, on_frame, t_model, tol)
                 t_model += srec.get("time", 0.0)
             else:
-                x, srec = _static_step(pb, x, step, method, tol, k, max_cuts, max_iter)
+                x, srec = _static_step(pb, x, step, method, tol, k, max_cuts, max_iter, rupture_x, max_inc)
         except SolverError as e:
             # report the failed step, its residual history and the last good state
             if not hasattr(e, "step"):
@@ -131,7 +135,8 @@ def solve_scene(
 
 
 def _static_step(pb: GLSMProblem, x: np.ndarray, step, method: str, tol: float, k: int = 0,
-                 max_cuts: int = MAX_CUTS, max_iter: int | None = None):
+                 max_cuts: int = MAX_CUTS, max_iter: int | None = None, rupture_x: float = RUPTURE_X,
+                 max_inc: int = MAX_RAMP):
     """``step.increments`` equal increments of (T, force), an equilibrium at each; an increment
     whose equilibrium fails is restored and retried at half size (automatic step cutting, up to
     ``max_cuts`` halvings in a row); after a success the increment doubles again, never beyond
@@ -141,7 +146,7 @@ def _static_step(pb: GLSMProblem, x: np.ndarray, step, method: str, tol: float, 
     T0, F0 = pb.T, pb.force
     out = {"kind": "equilibrium", "increments": [], "iterations": 0, "converged": True, "cuts": 0}
     if step.until == "rupture":
-        return _static_rupture(pb, x, step, method, tol, out)
+        return _static_rupture(pb, x, step, method, tol, out, rupture_x, max_inc)
     nominal = 1.0 / max(int(step.increments), 1)
     s, h, cuts = 0.0, nominal, 0
     attempts: list[dict] = []
@@ -184,12 +189,30 @@ def _static_step(pb: GLSMProblem, x: np.ndarray, step, method: str, tol: float, 
     return x, out
 
 
-def _static_rupture(pb, x, step, method, tol, out):
-    """Quasi-static force ramp: +force_rate per increment until rupture or failure."""
+def chain_extension(pb: GLSMProblem, x: np.ndarray) -> float:
+    """Largest relative extension x = R/(N b) = lam_bar/sqrt(N) of a load-bearing chain over
+    the elements: N = n for a plain gel, n + l (the unfolded strand, whose pole is the
+    material's limit) for a loop gel; Gaussian chains never reach full extension (0)."""
+    lat = pb.lat
+    geo = pb.model.geometry(x, check=False)
+    lam = np.sqrt(lat.pre**2 * geo.I1 / 3.0)
+    N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf for law in lat.laws])
+    return float(np.max(lam / np.sqrt(N[lat.cell_mat])))
+
+
+def _static_rupture(pb, x, step, method, tol, out, rupture_x: float = RUPTURE_X, max_inc: int = MAX_RAMP):
+    """Quasi-static force ramp at the step's T: +force_rate per increment until the most
+    extended chain reaches ``rupture_x`` (FJC chains: the force diverges at full extension,
+    so an equilibrium exists at every finite force and the ramp needs a threshold), or the
+    equilibrium fails (ChainRupture / SolverError), or ``max_inc`` increments."""
     pb.T = step.T
     n = 0
     out["rupture"] = False
-    while n < 100000:
+    out["chain_extension"] = chain_extension(pb, x)
+    while True:
+        if n >= max_inc:
+            out["cause"] = f"no rupture within {max_inc} increments (force factor {pb.force:g})"
+            break
         n += 1
         F_try = pb.force + step.force_rate
         saved = pb.force
@@ -201,9 +224,15 @@ def _static_rupture(pb, x, step, method, tol, out):
             out.update({"rupture": True, "force_at_rupture": F_try, "last_stable_force": saved, "cause": str(e)})
             break
         x = x_new
+        xc = chain_extension(pb, x)
         out["iterations"] += rec.iterations
         out["residual"] = rec.residual
-        out["increments"].append({**rec.to_dict(), "force_factor": pb.force})
+        out["chain_extension"] = xc
+        out["increments"].append({**rec.to_dict(), "force_factor": pb.force, "chain_extension": xc})
+        if xc >= rupture_x:
+            out.update({"rupture": True, "force_at_rupture": pb.force, "last_stable_force": saved,
+                        "cause": f"chain extension x = {xc:.6g} >= rupture_x = {rupture_x:g} (full extension)"})
+            break
     return x, out
 
 

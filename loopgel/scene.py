@@ -34,6 +34,7 @@ GLSM_KEYS = {
     "record_every": (int, 0),
     "max_cuts": (int, 8),  # static steps: halvings of a failed increment in a row
     "max_iter": (int, 0),  # iterations per equilibrium solve (0: the method's default)
+    "rupture_x": (float, 0.99),  # quasi-static force ramps: rupture at this relative chain extension
 }
 FEM_KEYS = {
     "refine": (int, 1),
@@ -460,6 +461,8 @@ def _solver_table(sv: dict, name: str, spec: dict, r: _Reader) -> dict:
             out[k] = r.string(t, k, full, default=dflt)
         else:
             out[k] = r.num(t, k, full, default=dflt, kind=typ, lo=0.0 if typ is float else 0)
+    if "rupture_x" in out and not 0.0 < out["rupture_x"] <= 1.0:
+        raise r.fail(f"solver.{name}.rupture_x", f"must be in (0, 1], got {out['rupture_x']:g}")
     return out
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import copy
 import os
-import shutil
 import subprocess
 import sys
 import tomllib
@@ -15,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-dolfinx = pytest.importorskip("dolfinx")
+# fem.compat imports the dolfinx-solver wheel's bootstrap (when present) before dolfinx
+pytest.importorskip("fem.compat")
 
 import ufl  # noqa: E402
 from mpi4py import MPI  # noqa: E402
@@ -188,13 +188,14 @@ def test_bilayer_converges_every_step_and_bends(bilayer_serial):
 def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     import meshio
 
-    mpirun = shutil.which("mpirun")
-    if mpirun is None:
-        pytest.skip("no mpirun")
+    # the launcher of this interpreter's MPI: the venv's own (the wheel's MPICH) or Open MPI's mpirun
+    launcher = compat.mpiexec_command(sys.executable)
+    if launcher is None:
+        pytest.skip("no mpirun/mpiexec")
     out1, _ = bilayer_serial
     env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
-    cmd = [mpirun, "--allow-run-as-root", "-n", "2", sys.executable, "-m", "fem",
+    cmd = [*launcher, "-n", "2", sys.executable, "-m", "fem",
            str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--no-progress"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -236,3 +237,94 @@ def test_failure_is_a_solver_error_with_last_state_saved(tmp_path):
     assert res["converged"] is False and "error" in res
     assert res["finite"] is True
     assert (tmp_path / "lattice.vtu").exists()
+
+
+def _small_bilayer() -> dict:
+    """The bilayer's materials and effects (same kernels) on 6x2x2, cooled in two protocol steps."""
+    raw = tomllib.loads((ROOT / "scenes" / "fig5a_bilayer.toml").read_text())
+    raw["name"] = "small_bilayer"
+    raw["grid"]["elements"] = [6, 2, 2]
+    raw["protocol"]["step"] = [{"T": 24.0, "increments": 3}, {"T": 18.0, "increments": 3}]
+    raw["boundary"]["fix"] = [
+        {"nodes": {"i": 3}, "dofs": ["x"]},
+        {"nodes": {"i": 3, "j": 0, "k": 0}, "dofs": ["y", "z"]},
+        {"nodes": {"i": 3, "j": 2, "k": 0}, "dofs": ["z"]},
+    ]
+    return raw
+
+
+def test_interrupted_then_resumed_run_matches_uninterrupted(tmp_path):
+    import meshio
+
+    from fem.run import STATE_FILE, run
+    from loopgel.errors import SolverError
+
+    sc = parse_scene(_small_bilayer())
+    k = 2  # refined: the checkpoint must hold every dof, not only the lattice nodes
+    full = run(sc, tmp_path / "full", refine=k, progress=False)
+    assert full["converged"] is True and full["resumed_from_step"] is None
+    # "interrupted" after the first protocol step
+    part = run(sc, tmp_path / "res", refine=k, progress=False, stop_after=1)
+    assert part["partial"] is True and part["completed_steps"] == 1
+    with np.load(tmp_path / "res" / STATE_FILE) as d:
+        assert int(d["step"]) == 0 and float(d["T"]) == 24.0
+        n_blocks = d["u"].shape[0]
+    lat_nodes = 7 * 3 * 3
+    assert n_blocks == (6 * k + 1) * (2 * k + 1) * (2 * k + 1) > lat_nodes
+    # a checkpoint of another discretisation is refused
+    with pytest.raises(SolverError, match="does not belong"):
+        run(sc, tmp_path / "res", refine=1, progress=False, resume=True)
+    res = run(sc, tmp_path / "res", refine=k, progress=False, resume=True)
+    assert res["converged"] is True and res["resumed_from_step"] == 1
+    assert "partial" not in res
+    # the record covers both steps, as in the uninterrupted run
+    assert [s["step"] for s in res["steps"] if s["converged"]] == [s["step"] for s in full["steps"] if s["converged"]]
+    a = meshio.read(tmp_path / "full" / "lattice.vtu").points
+    b = meshio.read(tmp_path / "res" / "lattice.vtu").points
+    assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+    assert res["delta_z"] == pytest.approx(full["delta_z"], rel=1e-8)
+    # the final checkpoints (every dof of the refined mesh) agree too
+    with np.load(tmp_path / "full" / STATE_FILE) as f, np.load(tmp_path / "res" / STATE_FILE) as r:
+        assert int(f["step"]) == int(r["step"]) == 1
+        np.testing.assert_array_equal(f["keys"], r["keys"])
+        assert np.max(np.abs(f["u"] - r["u"])) <= 1e-8 * np.max(np.abs(f["u"]))
+    # resuming a finished run only rewrites the outputs
+    again = run(sc, tmp_path / "res", refine=k, progress=False, resume=True)
+    assert again["resumed_from_step"] == 2
+    np.testing.assert_allclose(meshio.read(tmp_path / "res" / "lattice.vtu").points, b, rtol=0, atol=1e-14)
+
+
+@pytest.mark.mpi
+def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
+    """The checkpoint is partition-independent: a serial first step, resumed on 2 ranks."""
+    import meshio
+
+    from fem.run import run
+
+    launcher = compat.mpiexec_command(sys.executable)
+    if launcher is None:
+        pytest.skip("no mpirun/mpiexec")
+    text = (ROOT / "scenes" / "fig5a_bilayer.toml").read_text()
+    text = text.replace('name = "fig5a_bilayer"', 'name = "small_bilayer"').replace("[18, 6, 2]", "[6, 2, 2]")
+    text = text.replace("T = 15.0\nincrements = 15", "T = 24.0\nincrements = 3\n[[protocol.step]]\nT = 18.0\nincrements = 3")
+    text = text.replace("i = 9", "i = 3").replace("j = 6", "j = 2")
+    path = tmp_path / "small_bilayer.toml"
+    path.write_text(text)
+    sc = load_scene(path)
+    assert sc.shape == (6, 2, 2) and [s.T for s in sc.steps] == [24.0, 18.0]
+    full = run(sc, tmp_path / "full", refine=2, progress=False)
+    run(sc, tmp_path / "res", refine=2, progress=False, stop_after=1)
+    env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    cmd = [*launcher, "-n", "2", sys.executable, "-m", "fem", str(path), "--out", str(tmp_path / "res"),
+           "--refine", "2", "--resume", "--no-progress"]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a = meshio.read(tmp_path / "full" / "lattice.vtu").points
+    b = meshio.read(tmp_path / "res" / "lattice.vtu").points
+    assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+    import json
+
+    res = json.loads((tmp_path / "res" / "result.json").read_text())
+    assert res["resumed_from_step"] == 1 and res["fem"]["ranks"] == 2 and res["converged"] is True
+    assert res["delta_z"] == pytest.approx(full["delta_z"], rel=1e-8)
