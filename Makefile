@@ -16,6 +16,7 @@ setup:
 
 demo: setup
 	$(PY) -m loopgel curves all --out out/curves
+	$(PY) -m loopgel compare --out out/compare
 
 test: setup
 	$(PY) -m pytest -q

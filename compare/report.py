@@ -43,20 +43,28 @@ def _table(rows: list[dict], cols: list[str]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1, 2), progress: bool = True) -> dict:
+def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) -> dict:
     """Solve the scene by every rung and collect metrics and solutions."""
     t = time.perf_counter()
     lat, xg, pg, recg = solve_glsm(scene, mode="gauss")
     lat_a, xa, pa, reca = solve_glsm(scene, mode="average")
     lat_f, xf, pf, recf = solve_fem(scene, refine=1, degree=1, quadrature=2)
+    if progress:
+        print(f"compare: gLSM (Gauss, average) and FEM Q1 k=1 done in {time.perf_counter() - t:.1f} s", flush=True)
     step2 = compare_solutions(lat, xg, pg, xf, pf)
     step2["wall_glsm_s"], step2["wall_fem_s"] = recg["wall_time_s"], recf["wall_time_s"]
     gap = []
     sols = {}
     for deg, klist in ((1, ks), (2, q2_ks)):
         for k in klist:
-            latk, xk, pk, reck = solve_fem(scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4)
+            # the iterative solver past ~15k dofs (bench/fem_bench.py: 1.45 against 2.85 s per Newton
+            # iteration at k = 3 on the 18x6x2 bilayer)
+            big = deg == 1 and k >= 3 or deg == 2 and k >= 2
+            latk, xk, pk, reck = solve_fem(scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4,
+                                           **({"linear": "gamg"} if big else {}))
             m = compare_solutions(lat, xa, pa, xk, pk)
+            if progress:
+                print(f"compare: FEM Q{deg} k={k}: {reck.get('dofs', 0)} dofs, {reck['wall_time_s']:.1f} s", flush=True)
             m.update({"refine": k, "degree": deg, "dofs": reck.get("dofs", 0), "wall_s": reck["wall_time_s"]})
             gap.append(m)
             sols[(k, deg)] = (xk, pk)
@@ -85,7 +93,7 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1, 2), progress: bool = True) 
     return out
 
 
-def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1, 2)) -> dict:
+def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,)) -> dict:
     scene = load_scene(path or DEFAULT_SCENE)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -7,9 +7,13 @@ tables, so every setting the scene format knows can be varied by a study.
 from __future__ import annotations
 
 import copy
+import logging
 import time
 
 from loopgel.scene import Scene
+
+# FFCx reports every JIT compile at INFO on the root logger
+logging.getLogger().setLevel(logging.WARNING)
 
 
 def _with(scene: Scene, table: str, overrides: dict) -> Scene:

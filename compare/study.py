@@ -24,16 +24,16 @@ from loopgel.scene import load_scene
 TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4)
 
 FEM_SETTINGS = (
-    [{"refine": k, "degree": 1, "quadrature": 2} for k in (1, 2, 3)]
-    + [{"refine": 1, "degree": 1, "quadrature": q} for q in (1, 3)]
-    + [{"refine": k, "degree": 2, "quadrature": 4} for k in (1, 2)]
-    + [{"refine": 2, "degree": 2, "quadrature": 3}]
-    + [{"refine": 2, "degree": 1, "quadrature": 2, "rtol": r} for r in (1e-4, 1e-6)]
+    [{"refine": 1, "degree": 1, "quadrature": q} for q in (1, 2, 3)]
+    + [{"refine": 2, "degree": 1, "quadrature": 2, "rtol": r} for r in (1e-4, 1e-6, 1e-10)]
+    + [{"refine": 3, "degree": 1, "quadrature": 2, "linear": "gamg"}]
+    + [{"refine": 1, "degree": 2, "quadrature": q} for q in (3, 4)]
 )
-GLSM_SETTINGS = [{"mode": "average", "tol": t} for t in (1e-3, 1e-5, 1e-7, 1e-9)] + [
-    {"mode": "gauss", "tol": t} for t in (1e-5, 1e-8)
+GLSM_SETTINGS = [{"mode": "average", "tol": t} for t in (1e-2, 1e-3, 1e-5, 1e-7, 1e-9)] + [
+    {"mode": "gauss", "tol": t} for t in (1e-3, 1e-5, 1e-8)
 ]
-REFERENCE = {"refine": 3, "degree": 2, "quadrature": 4, "rtol": 1e-12}
+# converged reference: Q2 on the k = 2 refinement (49k dofs), tight Newton tolerance
+REFERENCE = {"refine": 2, "degree": 2, "quadrature": 4, "rtol": 1e-12, "linear": "gamg"}
 
 
 def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:

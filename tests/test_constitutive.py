@@ -96,7 +96,7 @@ def test_normalisation_of_Pn():
     n = 20.0
     R = np.linspace(1e-6, n * (1 - 1e-9), 200001)
     P = np.exp(chains.log_Pn(R, n))
-    total = np.trapz(4 * np.pi * R**2 * P, R)
+    total = _trapezoid(4 * np.pi * R**2 * P, R)
     assert total == pytest.approx(1.0, rel=0.05)
 
 
@@ -107,3 +107,8 @@ def test_pU_steady_and_kinetic_rates_agree():
     # exact step: converges to the steady state for long dt
     p = chains.pU_step(np.zeros_like(lam), lam, MAT, 1e9)
     assert np.allclose(p, chains.pU_steady(lam, MAT), rtol=1e-12)
+
+
+def _trapezoid(y, x):
+    """The trapezoidal rule (np.trapz is gone in numpy 2)."""
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
