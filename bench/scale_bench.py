@@ -10,7 +10,7 @@ Forms are compiled once (FFCx cache, PYTHONHASHSEED=0) and excluded from the fig
 
     .venv/bin/python bench/scale_bench.py                # refine 2, 3, 5 (25k, 80k, 358k dofs), -n 1 and -n 2
     .venv/bin/python bench/scale_bench.py --refine 2 4   # other sizes
-    .venv/bin/python bench/scale_bench.py --large        # + refine 8 (1.43M dofs), -n 2 only (docs/scale.md)
+    .venv/bin/python bench/scale_bench.py --large        # + refine 8 (1.43M dofs), -n 2 only, ~12 min
 
 Slab dofs: 3 (8k+1)^2 (14k+1) for refinement k.
 """

@@ -3,12 +3,13 @@
 # Q1, GMRES(100) + GAMG (the iterative solver, --linear gamg).
 #
 #   dofs:   3 (8k+1)^2 (14k+1) = 3 * 65^2 * 113 = 1,432,275 (k = 8; 458,752 hexahedra)
-#   memory: ~2.6 GB in total (sum of ru_maxrss over the ranks; measured at k = 5 -n 2: see
-#           docs/scale.md), rank 0 more than the others (it builds the refined mesh); 8 GB free is plenty
-#   time:   ~100-130 s per Newton iteration at -n 2 on this machine (2 cores, GAMG), extrapolated
-#           from k = 5 (358k dofs); the default short protocol (one increment 30 -> 29.5 C, ~3 Newton
-#           iterations) takes ~6-8 min including mesh building; the full protocol (30 -> 15 C in
-#           15 increments, ~4-6 Newton iterations each) ~2-3 hours at -n 2.
+#   memory: measured 6.7 GB in total at -n 2 (peak RSS of both ranks, 4.7 kB/dof; ~3.2-3.5 GB per
+#           rank, rank 0 a little more: it builds the refined mesh). Per-rank memory does not halve
+#           with the ranks (k = 5: 0.93 GB serial, 0.82 GB per rank at -n 2), so budget ~3 GB a rank.
+#   time:   measured at -n 2 (this machine, 2 cores, another job on one of them): the default short
+#           protocol (one increment 30 -> 29.5 C) converged in 3 Newton iterations, 231 s each
+#           (assembly 60 s, linear 171 s), 12 min wall in all; the full protocol (30 -> 15 C in 15
+#           increments, ~3-5 Newton iterations each) would take ~3-5 hours at -n 2.
 #
 # Run (from anywhere; forms are compiled on first use, ~80 s, cached with PYTHONHASHSEED=0):
 #
@@ -44,7 +45,7 @@ while [[ $# -gt 0 ]]; do
         --increments) INCR="$2"; shift 2 ;;
         --out) OUT="$2"; shift 2 ;;
         --scene) SCENE="$2"; shift 2 ;;
-        -h|--help) sed -n '2,30p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        -h|--help) sed -n '2,26p' "${BASH_SOURCE[0]}"; exit 0 ;;
         *) echo "unknown option: $1 (see --help)" >&2; exit 2 ;;
     esac
 done
