@@ -12,28 +12,42 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
 from compare.metrics import compare_positions
 from compare.solvers import solve_fem, solve_glsm
+from loopgel.errors import LoopgelError
 from loopgel.results import atomic_write_json
 from loopgel.scene import load_scene
 
 TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4)
 
 FEM_SETTINGS = (
-    [{"refine": 1, "degree": 1, "quadrature": q} for q in (1, 2, 3)]
+    [{"refine": 1, "degree": 1, "quadrature": q} for q in (2, 3)]  # q = 1: hourglass modes, no convergence
     + [{"refine": 2, "degree": 1, "quadrature": 2, "rtol": r} for r in (1e-4, 1e-6, 1e-10)]
     + [{"refine": 3, "degree": 1, "quadrature": 2, "linear": "gamg"}]
-    + [{"refine": 1, "degree": 2, "quadrature": q} for q in (3, 4)]
+    + [{"refine": 1, "degree": 2, "quadrature": 3}]
 )
 GLSM_SETTINGS = [{"mode": "average", "tol": t} for t in (1e-2, 1e-3, 1e-5, 1e-7, 1e-9)] + [
     {"mode": "gauss", "tol": t} for t in (1e-3, 1e-5, 1e-8)
 ]
-# converged reference: Q2 on the k = 2 refinement (49k dofs), tight Newton tolerance
-REFERENCE = {"refine": 2, "degree": 2, "quadrature": 4, "rtol": 1e-12, "linear": "gamg"}
+# Reference: Q2 on the lattice (k = 1, 3x3x3-exact quadrature 4), the highest-order setting
+# affordable in a study run here (Q2 at k = 2, 49k dofs, takes > 10 min with GAMG).
+REFERENCE = {"refine": 1, "degree": 2, "quadrature": 4}
+
+
+def _finite(o):
+    """JSON has no inf: a failed setting's error becomes null."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_finite(v) for v in o]
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
 
 
 def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
@@ -67,12 +81,28 @@ def accuracy_study(
         if progress:
             print(f"study [{q + 1}/{len(runs)}] {solver} {s}", flush=True)
         s = dict(s)
-        if solver == "fem":
-            _, x, _, rec = solve_fem(scene, **s)
-        else:
-            mode = s.pop("mode")
-            _, x, _, rec = solve_glsm(scene, mode, **s)
-            s["mode"] = mode
+        t0 = time.perf_counter()
+        try:
+            if solver == "fem":
+                _, x, _, rec = solve_fem(scene, **s)
+            else:
+                mode = s.pop("mode")
+                _, x, _, rec = solve_glsm(scene, mode, **s)
+                s["mode"] = mode
+        except LoopgelError as e:  # a setting that does not converge is a result too
+            print(f"  failed: {e}", flush=True)
+            rows.append(
+                {
+                    "solver": solver,
+                    "setting": json.dumps(s, sort_keys=True),
+                    "wall_s": time.perf_counter() - t0,
+                    "err_rms": float("inf"),
+                    "err_max": float("inf"),
+                    "err_dz": float("inf"),
+                    "dofs": "",
+                }
+            )
+            continue
         m = compare_positions(lat, x, xr)
         rows.append(
             {
@@ -85,6 +115,8 @@ def accuracy_study(
                 "dofs": rec.get("dofs", ""),
             }
         )
+    # a setting the solver maps onto the reference itself (Q2 raises quadrature 3 to 4) says nothing
+    rows = [r for r in rows if r["err_rms"] > 0.0]
     times = np.array([r["wall_s"] for r in rows])
     errs = np.array([r["err_rms"] for r in rows])
     front = pareto(times, errs)
@@ -105,7 +137,7 @@ def accuracy_study(
         "rows": rows,
         "cheapest_for_rms_error": cheapest,
     }
-    atomic_write_json(out / "study.json", summary)
+    atomic_write_json(out / "study.json", _finite(summary))
     _plot(rows, front, out / "study.png", scene.name)
     print(f"study: wrote {out / 'study.csv'}, {out / 'study.png'}")
     for t, r in cheapest.items():
