@@ -27,6 +27,10 @@ HEX_OFFSETS = np.array(
 )
 
 
+# local node numbers of the two hexahedron faces normal to each axis (VTK order)
+HEX_FACES = {0: ([0, 3, 7, 4], [1, 2, 6, 5]), 1: ([0, 1, 5, 4], [3, 2, 6, 7]), 2: ([0, 1, 2, 3], [4, 5, 6, 7])}
+
+
 @dataclass
 class Lattice:
     """Compact (hole-free) numbering of the kept elements and their nodes."""
@@ -119,14 +123,18 @@ def build_lattice(scene: Scene) -> Lattice:
     return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
 
 
+def _loaded_faces(flat, fs):
+    """(local face nodes, element mask) for the element faces, normal to the force's main
+    axis, whose four nodes all lie in the force set."""
+    inset = np.isin(flat, fs.nodes)
+    for f in HEX_FACES[int(np.argmax(np.abs(fs.total)))]:
+        yield f, np.all(inset[:, f], axis=1)
+
+
 def _face_ref_area(scene: Scene, keep, flat, pre, fs) -> float:
     """Reference area of the element faces whose 4 nodes all lie in the force set."""
-    ax = int(np.argmax(np.abs(fs.total)))
-    inset = np.isin(flat, fs.nodes)
-    face_nodes = {0: ([0, 3, 7, 4], [1, 2, 6, 5]), 1: ([0, 1, 5, 4], [3, 2, 6, 7]), 2: ([0, 1, 2, 3], [4, 5, 6, 7])}[ax]
     area = 0.0
-    for f in face_nodes:
-        on = np.all(inset[:, f], axis=1)
+    for _, on in _loaded_faces(flat, fs):
         area += float(np.sum((scene.size / pre[on]) ** 2))
     if area == 0.0:
         # no full face in the set (e.g. a few nodes): the lattice area they stand for
@@ -140,13 +148,9 @@ def _node_weights(scene: Scene, keep, flat, fs, renum) -> np.ndarray:
     Area weighting: each element face lying in the set gives 1/4 of its lattice area
     to its four nodes (the consistent load of a uniform traction on Q1 faces);
     sets without full faces share the force equally."""
-    ax = int(np.argmax(np.abs(fs.total)))
-    inset = np.isin(flat, fs.nodes)
-    face_nodes = {0: ([0, 3, 7, 4], [1, 2, 6, 5]), 1: ([0, 1, 5, 4], [3, 2, 6, 7]), 2: ([0, 1, 2, 3], [4, 5, 6, 7])}[ax]
     pos = {int(n): q for q, n in enumerate(fs.nodes)}
     w = np.zeros(len(fs.nodes))
-    for f in face_nodes:
-        on = np.all(inset[:, f], axis=1)
+    for f, on in _loaded_faces(flat, fs):
         for row in flat[on][:, f]:
             for n in row:
                 w[pos[int(n)]] += 0.25
