@@ -40,20 +40,32 @@ def _sample(shape):
     return build_lattice(parse_scene(raw))
 
 
-def force_rate(shape, mode: str, seconds: float = 2.0) -> tuple[float, float]:
-    """(element force evaluations per second, ms per force evaluation), p_U fixed."""
+def force_rate(shape, mode: str, seconds: float = 2.0, reference: bool = False) -> tuple[float, float]:
+    """(element force evaluations per second, ms per force evaluation), p_U fixed: the best of
+    5 timing windows (the machine's other load only ever slows a window down).
+
+    ``reference``: the average-mode forces through the general Gauss-point kinematics (8
+    cofactors per element, the unblocked path of the gauss mode): the baseline of the fast path."""
     lat = _sample(shape)
     ge = GelEnergy(lat, mode)
     rng = np.random.default_rng(0)
     x = lat.X * 1.01 + 0.01 * rng.standard_normal(lat.X.shape)
     pU = ge.pU_steady(ge.geometry(x))
-    ge.forces(x, 25.0, pU)
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or n < 3:
-        ge.forces(x, 25.0, pU)
-        n += 1
-    dt = (time.perf_counter() - t0) / n
-    return lat.n_cells / dt, dt * 1e3
+
+    def f():
+        if reference:
+            return -ge.scatter(ge.element_grad(ge.geometry(x), 25.0, pU))
+        return ge.forces(x, 25.0, pU)
+
+    f()
+    best = np.inf
+    for _ in range(5):
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds / 5 or n < 3:
+            f()
+            n += 1
+        best = min(best, (time.perf_counter() - t0) / n)
+    return lat.n_cells / best, best * 1e3
 
 
 def bilayer_newton(tol: float, method: str = "newton"):
@@ -110,13 +122,18 @@ def main() -> None:
     sec = 0.5 if args.quick else 2.0
     print("gLSM benchmark (one core; bottom-layer loop bilayer layouts, T = 25 C)")
     print("1. element force evaluations per second (forces = -dU/dx, p_U fixed)")
+    print("   (average: the paper's gLSM, fast path; reference: the same forces through 8 Gauss-point")
+    print("    cofactors per element, the baseline; gauss: the Q1 energy at 2x2x2 Gauss points)")
     for shape in [(18, 6, 2), (8, 8, 14), (40, 40, 4)]:
-        for mode in ("average", "gauss"):
-            rate, ms = force_rate(shape, mode, sec)
+        rates = {}
+        for mode, ref in (("average", False), ("reference", True), ("gauss", False)):
+            rate, ms = force_rate(shape, "average" if ref else mode, sec, reference=ref)
+            rates[mode] = rate
             print(
-                f"   {shape[0]}x{shape[1]}x{shape[2]:<3d} {mode:8s} {rate:10.3g} elements/s"
+                f"   {shape[0]}x{shape[1]}x{shape[2]:<3d} {mode:9s} {rate:10.3g} elements/s"
                 f"  ({ms:.2f} ms per force evaluation)"
             )
+        print(f"   {'':9s} fast path / reference = {rates['average'] / rates['reference']:.1f}x")
     print("2. bilayer 18x6x2, 30 C -> 15 C, time to equilibrium")
     for tol in (1e-4, 1e-7):
         tn, its, xn, lat = bilayer_newton(tol)

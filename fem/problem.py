@@ -14,6 +14,13 @@ This class alone talks to PETSc (through :mod:`fem.compat`).
   full extension at every quadrature point.
 * Continuation in (T, force) over scene.steps with automatic step cutting and growth;
   a final failure raises loopgel.errors.SolverError, the last converged state kept.
+* Pseudo-transient continuation (PTC) where natural continuation fails (a fold of the
+  equilibrium branch, where the gel jumps -- the volume transition inside the bistable window --
+  or a near-singular tangent): backward-Euler steps of the gradient flow
+  m (u_k - u_{k-1}) / dtau_k = -R(u_k) with the lumped mass m, the pseudo-time step grown by
+  switched evolution relaxation (dtau_k = dtau_{k-1} |R(u_{k-2})| / |R(u_{k-1})|; Mulder & van
+  Leer 1985, Kelley & Keyes 1998) until plain Newton converges.  It follows the same
+  relaxational dynamics as the gLSM (eq. 15), so both land on the branch the gel jumps to.
 """
 
 from __future__ import annotations
@@ -48,10 +55,14 @@ class SolverOptions:
     grow: float = 1.5
     easy_its: int = 4
     ksp_rtol: float = 1e-8
+    pseudo_transient: bool = True  # PTC where an increment keeps failing (a fold, a jump)
+    ptc_after: int = 3  # failed attempts of one increment in a row before PTC is tried
+    ptc_max_steps: int = 300  # pseudo-time steps per PTC attempt
 
     @classmethod
     def from_scene(cls, fem: dict, **over: Any) -> SolverOptions:
-        kw = {k: fem[k] for k in ("degree", "quadrature", "linear", "rtol", "atol", "max_it", "max_cuts") if k in fem}
+        keys = ("degree", "quadrature", "linear", "rtol", "atol", "max_it", "max_cuts", "pseudo_transient", "ptc_after")
+        kw = {k: fem[k] for k in keys if k in fem}
         kw.update({k: v for k, v in over.items() if v is not None})
         if kw.get("degree", 1) == 2 and kw.get("quadrature", 2) < 4:
             kw["quadrature"] = 4  # 3x3x3 Gauss for Q2
@@ -85,12 +96,15 @@ class StepRecord:
     residual: float
     step: int
     fraction: float
+    method: str = "newton"  # "ptc": reached by pseudo-transient continuation (a jump)
+    ptc_steps: int = 0  # pseudo-time steps taken (0 for Newton)
 
 
 @dataclass
 class ContinuationRecord:
     steps: list[StepRecord] = field(default_factory=list)
     cuts: int = 0
+    ptc: int = 0  # increments reached by pseudo-transient continuation
     rupture_force: float | None = None  # quasi-static 'until rupture': the last force with an equilibrium
 
     def converged_steps(self) -> list[StepRecord]:
@@ -189,6 +203,8 @@ class GelProblem:
         self._setup_bcs_and_loads()
         self._setup_solver(prefix)
         self.timers = Timers()
+        self._ptc: tuple | None = None  # (c = 1/dtau, x_prev, lumped mass, work) during PTC
+        self._mass: Any | None = None
 
     # --- boundary conditions, loads ---------------------------------------------------------
     def _setup_bcs_and_loads(self) -> None:
@@ -285,6 +301,12 @@ class GelProblem:
         if self.force != 0.0:
             b.axpy(-self.force, self.load)
         compat.set_bc(b, self.bcs, x, -1.0)
+        if self._ptc is not None:  # + c m (x - x_prev); m is zero on Dirichlet dofs
+            c, xprev, m, work = self._ptc
+            x.copy(work)
+            work.axpy(-1.0, xprev)
+            work.pointwiseMult(work, m)
+            b.axpy(c, work)
         self.timers.assembly_F += time.perf_counter() - t0
         self.timers.n_F += 1
 
@@ -292,6 +314,11 @@ class GelProblem:
         t0 = time.perf_counter()
         self._set_u(x)
         compat.assemble_matrix(A, self.J_form, self.bcs)
+        if self._ptc is not None:  # + c diag(m)
+            c, _, m, work = self._ptc
+            m.copy(work)
+            work.scale(c)
+            A.setDiagonal(work, addv=PETSc.InsertMode.ADD_VALUES)
         self.timers.assembly_J += time.perf_counter() - t0
         self.timers.n_J += 1
 
@@ -353,6 +380,99 @@ class GelProblem:
             self.snes.getKSP().getPC().reset()
         return ok, its, reason, fnorm
 
+    # --- pseudo-transient continuation -------------------------------------------------------
+    def lumped_mass(self) -> Any:
+        """Row sums of the consistent mass matrix, int N_a dx per dof (zero on Dirichlet dofs);
+        a small linear form compiled the first time PTC is needed."""
+        if self._mass is None:
+            v = ufl.TestFunction(self.V)
+            dx = ufl.Measure("dx", domain=self.fm.mesh, metadata={"quadrature_degree": self.opts.quadrature})
+            L = compat.form(ufl.inner(ufl.as_vector([1.0, 1.0, 1.0]), v) * dx)
+            m = compat.create_vector(L)
+            with m.localForm() as loc:
+                loc.set(0.0)
+            compat.assemble_vector(m, L)
+            compat.ghost_update_reverse_add(m)
+            compat.set_bc(m, self.bcs, None, 0.0)  # value 0 on the Dirichlet dofs
+            self._mass = m
+        return self._mass
+
+    def residual_norm(self, T: float, force: float) -> float:
+        """|R(u)| of the equilibrium problem at (T, force) in the current state."""
+        self.params.value[0] = T
+        self.force = force
+        xv = compat.petsc_vec(self.u).copy()
+        self._F(None, xv, self.b)
+        nrm = float(self.b.norm())
+        xv.destroy()
+        return nrm
+
+    def pseudo_transient(self, T: float, force: float) -> tuple[bool, int, int, int, float]:
+        """Relax to an equilibrium at (T, force) from the current (admissible) state by PTC;
+        returns (converged, pseudo steps, Newton iterations, SNES reason, |R|).  On failure the
+        state is left where it was.
+
+        Each pseudo-time step solves R(u) + c m (u - u_prev) = 0 with SNES (the step guard
+        applies), c = 1/dtau; c starts at the median of diag(dR/du)/m (a step that damps the
+        stiffest modes like a Newton step, the soft ones like gradient flow), shrinks by SER
+        while steps succeed, grows x4 after a failed step.  Once c has fallen below 1e-8 of its
+        start, or the residual below 100x the absolute tolerance, plain Newton finishes."""
+        saved = self.state()
+        self.params.value[0] = T
+        self.force = force
+        m = self.lumped_mass()
+        xprev = compat.petsc_vec(self.u).copy()
+        work = xprev.duplicate()
+        # the scale of c: diag of the tangent over the mass at the start
+        self._J(None, xprev, self.A, self.A)
+        d = self.A.getDiagonal()
+        dm = d.getArray()
+        mm = m.getArray()
+        sel = mm > 0
+        ratio = np.abs(dm[sel]) / mm[sel]
+        loc = [float(np.median(ratio))] if ratio.size else []
+        vals = [v for part in self.comm.allgather(loc) for v in part]
+        c0 = max(float(np.median(vals)) if vals else 1.0, 1e-300)
+        d.destroy()
+        c, r_prev = c0, self.residual_norm(T, force)
+        r0 = r_prev
+        steps = its_total = 0
+        ok = False
+        reason, fn = 0, r_prev
+        try:
+            while steps < self.opts.ptc_max_steps:
+                steps += 1
+                compat.petsc_vec(self.u).copy(xprev)
+                self._ptc = (c, xprev, m, work)
+                good, its, reason, _ = self.solve_at(T, force)
+                self._ptc = None
+                its_total += its
+                if not good:
+                    c *= 4.0  # a shorter pseudo-time step
+                    if c > 1e12 * c0:
+                        break
+                    continue
+                r = self.residual_norm(T, force)
+                if not math.isfinite(r):
+                    break
+                if r < 100.0 * self.opts.atol or c < 1e-8 * c0 or r < 1e-6 * r0:
+                    ok, its, reason, fn = self.solve_at(T, force)
+                    its_total += its
+                    if ok:
+                        break
+                    c = max(c, 1e-8 * c0) * 4.0
+                    continue
+                c = c * min(r / r_prev, 1.0) if r_prev > 0 else c  # SER: dtau_k = dtau_{k-1} r_{k-1}/r_k
+                r_prev = r
+        finally:
+            self._ptc = None
+            xprev.destroy()
+            work.destroy()
+        if not ok:
+            self.set_state(saved)
+            fn = float("nan") if not math.isfinite(fn) else fn
+        return ok, steps, its_total, reason, fn
+
     def state(self) -> np.ndarray:
         return compat.petsc_vec(self.u).getArray().copy()
 
@@ -388,6 +508,20 @@ class GelProblem:
         ok, its, reason, fn = self.solve_at(T, F)
         rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, 1.0))
         return F
+
+    def _try_ptc(self, rec: ContinuationRecord, si: int, s_new: float, T: float, F: float, cuts: int,
+                 on_step=None) -> bool:
+        """After ``ptc_after`` failed attempts at one increment in a row (once), try to reach its end
+        (T, F) by pseudo-transient continuation; recorded as a step with method "ptc"."""
+        if not self.opts.pseudo_transient or cuts + 1 != self.opts.ptc_after:
+            return False  # once per run of failures: when no equilibrium exists PTC is costly
+        ok, n, its, reason, fn = self.pseudo_transient(T, F)
+        rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, s_new, "ptc", n))
+        if ok:
+            rec.ptc += 1
+            if on_step is not None:
+                on_step(self, rec.steps[-1])
+        return ok
 
     def continuation(self, steps: list, T_start: float, F_start: float = 0.0, on_step=None, start: int = 0,
                      stop: int | None = None, on_step_done=None,
@@ -440,6 +574,8 @@ class GelProblem:
                         on_step(self, rec.steps[-1])
                     if its <= self.opts.easy_its:
                         h = min(h * self.opts.grow, nominal)
+                elif self._try_ptc(rec, si, s_new, T, F, cuts, on_step):
+                    s, cuts = s_new, 0
                 else:
                     self.set_state(saved)
                     cuts += 1

@@ -90,39 +90,41 @@ class HexKernel:
         self.Gbar = np.einsum("q,qab->ab", self.w, self.Gq)
         # A[q, a, b, k] = sum_{d,d'} eps_{d d' k} dN[q,a,d] dN[q,b,d']  (Hessian of det g)
         self.A = np.einsum("dek,qad,qbe->qkab", _LEVI, self.dN, self.dN).reshape(24, 64)
-        # average mode: dx/dxi_d is independent of xi_d, so only 4 distinct Jacobian columns
-        # per direction: Dred[a, d*4 + 2u + v] = dN_a/dxi_d at the Gauss point whose other two
-        # coordinates (in increasing axis order) have indices (u, v)
-        q_of = {(i, j, k): 4 * i + 2 * j + k for i in range(2) for j in range(2) for k in range(2)}
-        Dred = np.zeros((8, 12))
-        for u in range(2):
-            for v in range(2):
-                Dred[:, 0 * 4 + 2 * u + v] = self.dN[q_of[(0, u, v)], :, 0]
-                Dred[:, 1 * 4 + 2 * u + v] = self.dN[q_of[(u, 0, v)], :, 1]
-                Dred[:, 2 * 4 + 2 * u + v] = self.dN[q_of[(u, v, 0)], :, 2]
-        self.Dred = Dred
-        self.DredT = np.ascontiguousarray(Dred.T)
-        self.Gbar2 = 2.0 * self.Gbar  # d I1_avg / dx = 2 Gbar x
-        # the 24 cross products g_A x g_B whose pair sums give 8 cbar (columns of Dred)
-        ia, ib = [], []
-        for d in range(3):
-            for u in range(2):
-                for v in range(2):
-                    for t in range(2):  # the summed Gauss index
-                        if d == 0:  # c0[j=u, k=v] = sum_i g1[i, k] x g2[i, j]
-                            ia.append(4 + 2 * t + v)
-                            ib.append(8 + 2 * t + u)
-                        elif d == 1:  # c1[i=u, k=v] = sum_j g2[i, j] x g0[j, k]
-                            ia.append(8 + 2 * u + t)
-                            ib.append(0 + 2 * t + v)
-                        else:  # c2[i=u, j=v] = sum_k g0[j, k] x g1[i, k]
-                            ia.append(0 + 2 * v + t)
-                            ib.append(4 + 2 * u + t)
-        self.DA = np.ascontiguousarray(Dred[:, ia])  # (8, 24)
-        self.DB = np.ascontiguousarray(Dred[:, ib])
-        # dV/dx = sum over the 24 products of (g_A x g_B) times the row of their cbar column
-        # (combo c belongs to column c // 2), with the Gauss weight 1/8
-        self.D24 = np.ascontiguousarray(np.repeat(Dred.T / 8.0, 2, axis=0))  # (24, 8)
+        self._init_average()
+
+    def _init_average(self) -> None:
+        """Constants of the average-mode fast path (:meth:`avg_block`).
+
+        On the centred cube eta in [-1, 1]^3 the trilinear map is
+        x(eta) = sum_alpha e_alpha m_alpha(eta) with the monomials m = (1, eta1, eta2, eta3,
+        eta1 eta2, eta1 eta3, eta2 eta3, eta1 eta2 eta3) and coefficient vectors
+        e = X M (``M`` (8, 8), entries +-1/8).  Integrating exactly over the cube:
+
+            V   = 8 [e1, e2, e3] + (8/3) ([e12, e2, e23] + [e13, e23, e3] + [e1, e12, e13])
+            <tr C> = (4/size^2) (|e1|^2 + |e2|^2 + |e3|^2 + (2/3)(|e12|^2 + |e13|^2 + |e23|^2)
+                                 + (1/3)|e123|^2)
+
+        ([a, b, c] = a . (b x c)).  dV/de needs only the 12 cross products of those four
+        triple products (half of what 8 Gauss-point cofactors need), dV/dx = (dV/de) M^T."""
+        sgn = 2 * HEX_OFFSETS - 1  # node a at eta = sgn[a]
+        mono = [(), (0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2)]
+        M = np.array([[float(np.prod([sgn[a, d] for d in m])) for m in mono] for a in range(8)]) / 8.0
+        col = {n: i for i, n in enumerate(("0", "1", "2", "3", "12", "13", "23", "123"))}
+        # (left, right, target, weight): d[a, b, c]/da = b x c etc. for the four triple products
+        trip = [(("1", "2", "3"), 8.0), (("12", "2", "23"), 8.0 / 3.0), (("13", "23", "3"), 8.0 / 3.0),
+                (("1", "12", "13"), 8.0 / 3.0)]
+        left, right, Wc = [], [], np.zeros((12, 8))
+        for t, ((p, q, r), w) in enumerate(trip):
+            for k, (u, v, tgt) in enumerate(((q, r, p), (r, p, q), (p, q, r))):
+                left.append(col[u])
+                right.append(col[v])
+                Wc[3 * t + k, col[tgt]] = w
+        # one product x @ Mall gives e (8 columns) and the 12 left and 12 right factors
+        self.MallT = np.ascontiguousarray(np.hstack([M, M[:, left], M[:, right]]).T)  # (32, 8)
+        self.WcT = np.ascontiguousarray(Wc.T)  # (8, 12): cross products -> dV/de
+        self.wI = (4.0 / self.size**2) * np.array([0, 1, 1, 1, 2 / 3, 2 / 3, 2 / 3, 1 / 3])
+        self.wI2 = (2.0 * self.wI)[:, None]  # d<tr C>/de_alpha = 2 wI_alpha e_alpha
+        self.M2 = np.ascontiguousarray(np.hstack([M, M]))  # node vectors from e-basis gradients
 
     # ------------------------------------------------------------------------------
     def geometry(self, xc: np.ndarray) -> Geometry:
@@ -142,38 +144,42 @@ class HexKernel:
 
     # --- average mode, fast path ------------------------------------------------------
     def avg_block(
-        self, xc: np.ndarray, Gx: np.ndarray, GV: np.ndarray, ws: dict | None = None
+        self, xc: np.ndarray, P: np.ndarray, dVe: np.ndarray, ws: dict | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Element averages for a block xc (3, B, 8) (contiguous): returns (I1, J) and fills
-        Gx (3, B, 8) = d I1_avg/dx and GV (3, B, 8) = dV/dx.  ``ws``: optional flat work
-        buffers ``a``, ``b``, ``cr`` (>= 72 B doubles each) and ``t`` (>= 24 B).
+        """Element averages (I1, J) for a block of B elements, node positions
+        ``xc[i, a, e]`` (3, 8, B): element index fastest, so every slice below is contiguous.
 
-        Each Jacobian column g_d = dx/dxi_d is independent of xi_d, so it takes 4 distinct
-        values per element; the xi-averaged cofactors are cbar_0(j, k) = 1/8 sum_i g_1(i, k) x
-        g_2(i, j) (and cyclically), dV/dx_a = sum cbar . dN_a, and V = (1/3) sum_a x_a . dV/dx_a
-        (V is a homogeneous cubic in the node positions)."""
-        B = xc.shape[1]
-        n = 72 * B
+        Fills ``P`` (3, 32, B): rows 0-7 the coefficient vectors e (see
+        :meth:`_init_average`), rows 8-31 the factors of the 12 cross products; and ``dVe``
+        (3, 8, B) = dV/de.  :meth:`avg_forces` turns law derivatives into nodal forces
+        from them.  ``ws``: optional work buffers ``cr`` (>= 36 B doubles), ``t`` (>= 12 B)."""
+        B = xc.shape[2]
         if ws is None:
-            ws = {"a": np.empty(n), "b": np.empty(n), "cr": np.empty(n), "t": np.empty(24 * B)}
-        x2 = xc.reshape(3 * B, 8)
-        np.matmul(x2, self.Gbar2, out=Gx.reshape(3 * B, 8))
-        I1 = 0.5 * np.einsum("iea,iea->e", xc, Gx)
-        a = ws["a"][:n].reshape(3 * B, 24)
-        b = ws["b"][:n].reshape(3 * B, 24)
-        np.matmul(x2, self.DA, out=a)
-        np.matmul(x2, self.DB, out=b)
-        a = a.reshape(3, B, 24)
-        b = b.reshape(3, B, 24)
-        cr = ws["cr"][:n].reshape(3, B, 24)
-        t = ws["t"][: 24 * B].reshape(B, 24)
+            ws = {"cr": np.empty(36 * B), "t": np.empty(12 * B)}
+        np.matmul(self.MallT, xc, out=P)
+        e, L, R = P[:, :8], P[:, 8:20], P[:, 20:32]
+        cr = ws["cr"][: 36 * B].reshape(3, 12, B)
+        t = ws["t"][: 12 * B].reshape(12, B)
         for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-            np.multiply(a[j], b[k], out=cr[i])
-            np.multiply(a[k], b[j], out=t)
+            np.multiply(L[j], R[k], out=cr[i])
+            np.multiply(L[k], R[j], out=t)
             cr[i] -= t
-        np.matmul(cr.reshape(3 * B, 24), self.D24, out=GV.reshape(3 * B, 8))  # pair sums folded in
-        V = np.einsum("iea,iea->e", xc, GV) / 3.0
+        np.matmul(self.WcT, cr, out=dVe)
+        V = np.einsum("iab,iab->b", e, dVe) / 3.0  # V is a homogeneous cubic in e
+        I1 = np.einsum("iab,iab,a->b", e, e, self.wI)
         return I1, V / self.size**3
+
+    def avg_forces(
+        self, P: np.ndarray, dVe: np.ndarray, cI: np.ndarray, cV: np.ndarray, out: np.ndarray, tmp: np.ndarray
+    ) -> None:
+        """out[i, a, e] (3, 8, B) = cI dI1/dx_a + cV dV/dx_a for a block from :meth:`avg_block`
+        (with cI = -size^3 du/dI1, cV = -du/dJ these are the nodal forces of eq. 14).
+
+        In the e-basis dI1/de = 2 wI e and dV/de = ``dVe``; both map to the nodes with
+        M, so one product M2 @ [2 wI cI e ; cV dVe] does it.  ``tmp``: (3, 16, B) scratch."""
+        np.multiply(P[:, :8], self.wI2 * cI, out=tmp[:, :8])
+        np.multiply(dVe, cV, out=tmp[:, 8:])
+        np.matmul(self.M2, tmp, out=out)
 
     def grad(self, geo: Geometry, cI1: np.ndarray, cJ: np.ndarray) -> np.ndarray:
         """sum_q (cI1[e,q] dI1_q/dx + cJ[e,q] dJ_q/dx), as (3, E, 8).

@@ -19,7 +19,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from glsm.element import Geometry, HexKernel
-from glsm.law import FastLaw
 from loopgel.langevin import zeta, zeta0
 from loopgel.lattice import Lattice
 
@@ -39,7 +38,7 @@ BLOCK = 1024  # elements per block in the average-mode force path (temporaries s
 @dataclass
 class AvgState:
     """Average-mode kinematics from the fast path: I1, J per element and, per block of
-    elements, (start, Gx = dI1/dx (3, B, 8), GV = dV/dx (3, B, 8))."""
+    elements, (start, e, dV/de), both (3, B, 8) (:meth:`glsm.element.HexKernel.avg_block`)."""
 
     I1: np.ndarray
     J: np.ndarray
@@ -70,7 +69,6 @@ class GelEnergy:
         # scatter (E*8 element-node slots -> N nodes) as a sparse 0/1 matrix
         flat = self.cells.ravel()
         self.S = sp.csr_matrix((np.ones(flat.size), (flat, np.arange(flat.size))), shape=(self.N, flat.size))
-        self.fast = [FastLaw(law) for law in lat.laws]
         self._scat = (flat[None, :] * 3 + np.arange(3)[:, None]).ravel()  # (3, E*8) -> node*3 + i
         self.loop_groups = [(m, s) for m, s in self.groups if lat.laws[m].loops]
         self._patterns: dict = {}
@@ -110,21 +108,21 @@ class GelEnergy:
         kern = self.kernel
         if self._ws is None:  # work buffers, reused by every call (no page faults)
             B = min(BLOCK, E)
-            self._ws = {k: np.empty(72 * B) for k in ("a", "b", "cr", "xc")}
-            self._ws["t"] = np.empty(24 * B)
+            self._ws = {"cr": np.empty(36 * B), "t": np.empty(12 * B), "xc": np.empty(24 * B)}
             self._gxv = [
-                (np.empty((3, min(BLOCK, E - s0), 8)), np.empty((3, min(BLOCK, E - s0), 8)))
+                (np.empty((3, 32, min(BLOCK, E - s0))), np.empty((3, 8, min(BLOCK, E - s0))))
                 for s0 in range(0, E, BLOCK)
             ]
+            self._cellsT = [np.ascontiguousarray(self.cells[s0 : s0 + BLOCK].T) for s0 in range(0, E, BLOCK)]
         self._gen += 1
         xbuf = self._ws["xc"]
         for q, s0 in enumerate(range(0, E, BLOCK)):
-            cb_ = self.cells[s0 : s0 + BLOCK]
-            Gx, GV = self._gxv[q]
-            xc = xbuf[: 24 * cb_.shape[0]].reshape(3, cb_.shape[0], 8)
-            np.take(xT, cb_, axis=1, out=xc)
-            I1[s0 : s0 + BLOCK], J[s0 : s0 + BLOCK] = kern.avg_block(xc, Gx, GV, self._ws)
-            blocks.append((s0, Gx, GV))
+            cT = self._cellsT[q]
+            P, dVe = self._gxv[q]
+            xc = xbuf[: 24 * cT.shape[1]].reshape(3, 8, cT.shape[1])
+            np.take(xT, cT, axis=1, out=xc)
+            I1[s0 : s0 + BLOCK], J[s0 : s0 + BLOCK] = kern.avg_block(xc, P, dVe, self._ws)
+            blocks.append((s0, P, dVe))
         if not np.all(J > self.J_min):
             raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
         return AvgState(I1, J, blocks, self._gen)
@@ -164,7 +162,7 @@ class GelEnergy:
         a2 = np.empty_like(I1) if second else None
         b2 = np.empty_like(I1) if second else None
         for m, sel in self.groups:
-            law, pre, p = self.fast[m], lat.pre_mat[m], self._pU_b(pU, sel)
+            law, pre, p = lat.laws[m], lat.pre_mat[m], self._pU_b(pU, sel)
             i1, j = I1[sel], J[sel]
             a[sel], b[sel] = law.lattice_derivs(i1, j, T, p, pre)
             if second:
@@ -202,23 +200,29 @@ class GelEnergy:
         if geo.gen != self._gen:  # its block buffers were overwritten by a later state()
             geo = self.state(x)
         a, b = self.derivs(geo, T, pU)
-        ca = (-(self.kernel.size**3)) * a  # -dU/dI1 per element
-        if self._fe is None:
-            self._fe = np.empty((3, self.E, 8))
-        fe = self._fe
-        for s0, Gx, GV in geo.blocks:
-            sl = slice(s0, s0 + Gx.shape[1])
-            # -dU/dx = -(s^3 u_I1) dI1/dx - u_J dV/dx   (dJ/dx = dV/dx / s^3)
-            np.multiply(GV, -b[sl][None, :, None], out=fe[:, sl])
-            fe[:, sl] += ca[sl][None, :, None] * Gx
-        return self.scatter(fe)
+        cI = (-(self.kernel.size**3)) * a  # -dU/dI1 per element
+        cV = -b  # -dU/dV = -(du/dJ)  (J = V / size^3, U = size^3 u)
+        if self._fe is None:  # element-node forces, block after block, (3, 8, B) each
+            self._fe = np.empty(24 * self.E)
+            self._fe_tmp = np.empty(48 * min(BLOCK, self.E))
+            idx = np.concatenate([(cT[None, :, :] * 3 + np.arange(3)[:, None, None]).ravel() for cT in self._cellsT])
+            # the scatter as a 0/1 matrix: one sparse product (faster than np.bincount)
+            self._S_blk = sp.csr_matrix(
+                (np.ones(idx.size), (idx, np.arange(idx.size))), shape=(3 * self.N, idx.size)
+            )
+        for s0, P, dVe in geo.blocks:
+            n = P.shape[2]
+            out = self._fe[24 * s0 : 24 * (s0 + n)].reshape(3, 8, n)
+            self.kernel.avg_forces(P, dVe, cI[s0 : s0 + n], cV[s0 : s0 + n], out,
+                                   self._fe_tmp[: 48 * n].reshape(3, 16, n))
+        return (self._S_blk @ self._fe).reshape(self.N, 3)
 
     # ----------------------------------------------------------------------------
     def pU_steady(self, geo: Geometry | AvgState) -> np.ndarray:
         """Steady-state p_U per element, eq. (6), at lam_bar^2 = pre^2 I1_avg / 3."""
         pU = np.zeros(self.E)
         for m, sel in self.loop_groups:
-            pU[sel] = self.fast[m].pU_steady(self.lat.pre_mat[m] ** 2 * geo.I1[sel])
+            pU[sel] = self.lat.laws[m].pU_steady(self.lat.pre_mat[m] ** 2 * geo.I1[sel])
         return pU
 
     def dpU_dI1(self, geo: Geometry | AvgState) -> np.ndarray:
@@ -226,7 +230,7 @@ class GelEnergy:
         d = np.zeros(self.E)
         h = 1e-6
         for m, sel in self.loop_groups:
-            law, pre2 = self.fast[m], self.lat.pre_mat[m] ** 2
+            law, pre2 = self.lat.laws[m], self.lat.pre_mat[m] ** 2
             i1 = geo.I1[sel]
             d[sel] = (law.pU_steady(pre2 * i1 * (1 + h)) - law.pU_steady(pre2 * i1 * (1 - h))) / (2 * h * i1)
         return d

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from loopgel.langevin import inverse_langevin, log_beta_over_sinh, zeta, zeta0
+from loopgel.langevin import inverse_langevin, log_beta_over_sinh, zeta, zeta0, zeta_of
 from loopgel.params import Material
 
 __all__ = [
@@ -66,32 +66,36 @@ def gaussian_energy(I1, J, c0v0: float):
     return 0.5 * c0v0 * (np.asarray(I1, dtype=float) - 3.0 - np.log(J))
 
 
-def log_Pn(R, n: float, b: float = 1.0):
-    """ln P_n(R), eq. (5), in log space; finite for 0 <= R/(n b) < 1."""
-    Ra = np.asarray(R, dtype=float)
-    x = Ra / (n * b)
-    beta = inverse_langevin(x)
+def log_Pn(R, n: float, b: float = 1.0, beta=None):
+    """ln P_n(R), eq. (5), in log space; finite for 0 <= R/(n b) < 1.
+
+    ``beta`` = Linv(R/(n b)) if the caller has it (it is computed otherwise)."""
+    x = np.asarray(R, dtype=float) / (n * b)
+    beta = inverse_langevin(x) if beta is None else beta
     lbs = log_beta_over_sinh(beta)  # ln(beta/sinh beta)
     with np.errstate(divide="ignore", invalid="ignore"):
         # ln(beta^2/x) - 1/2 ln(1 - (beta/sinh beta)^2) with the x -> 0 limit ln(3 sqrt 3)/..
         one_minus_q2 = -np.expm1(2.0 * lbs)
-        pre = np.log(beta) + np.log(3.0 * zeta(x)) - 0.5 * np.log(one_minus_q2)
+        pre = np.log(beta) + np.log(3.0 * zeta_of(x, beta)) - 0.5 * np.log(one_minus_q2)
     pre = np.where(x > 0.0, pre, 1.5 * np.log(3.0))
     return pre - 1.5 * np.log(2.0 * np.pi * n * b * b) - n * lbs - n * x * beta
 
 
-def log_Pc(lam_bar, mat: Material):
-    """ln Pc(R) = ln P_n(R) + ln P_l(0) - ln P_{n+l}(R), R = lam_bar sqrt(n) b (section II.A)."""
+def log_Pc(lam_bar, mat: Material, beta_n=None):
+    """ln Pc(R) = ln P_n(R) + ln P_l(0) - ln P_{n+l}(R), R = lam_bar sqrt(n) b (section II.A).
+
+    ``beta_n`` = Linv(lam_bar/sqrt(n)) (the folded strand) if the caller has it."""
     n, l_, b = mat.n, mat.l, mat.b
     R = np.asarray(lam_bar, dtype=float) * np.sqrt(n) * b
     log_Pl0 = 1.5 * np.log(3.0 / (2.0 * np.pi * l_ * b * b))
-    return log_Pn(R, n, b) + log_Pl0 - log_Pn(R, n + l_, b)
+    return log_Pn(R, n, b, beta_n) + log_Pl0 - log_Pn(R, n + l_, b)
 
 
 def _log_affinity(lam_bar, mat: Material):
     """ln(K Pc exp(-gamma0/b Linv(x_n))): the folded-over-unfolded ratio of eq. (6)."""
     xn = np.asarray(lam_bar, dtype=float) / np.sqrt(mat.n)
-    return np.log(mat.K) + log_Pc(lam_bar, mat) - (mat.gamma0 / mat.b) * inverse_langevin(xn)
+    bn = inverse_langevin(xn)  # one evaluation serves Pc (eq. 5) and the Bell term (eq. 2)
+    return np.log(mat.K) + log_Pc(lam_bar, mat, bn) - (mat.gamma0 / mat.b) * bn
 
 
 def pU_steady(lam_bar, mat: Material):
@@ -113,9 +117,9 @@ def pU_steady(lam_bar, mat: Material):
 def rates(lam_bar, mat: Material):
     """(k_r, k_f) of eqs. (1)-(2): k_r = kr0 exp(gamma0/b Linv(x_n)), k_f = Pc K kr0."""
     lam = np.asarray(lam_bar, dtype=float)
-    xn = lam / np.sqrt(mat.n)
-    kr = mat.kr0 * np.exp(np.minimum((mat.gamma0 / mat.b) * inverse_langevin(xn), 700.0))
-    kf = mat.K * mat.kr0 * np.exp(log_Pc(lam, mat))
+    bn = inverse_langevin(lam / np.sqrt(mat.n))
+    kr = mat.kr0 * np.exp(np.minimum((mat.gamma0 / mat.b) * bn, 700.0))
+    kf = mat.K * mat.kr0 * np.exp(log_Pc(lam, mat, bn))
     return kr, kf
 
 

@@ -19,12 +19,14 @@ pre^-3 W(I1_ref, J_ref).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from loopgel import chains, mixing
 from loopgel.effects import Effects
-from loopgel.langevin import zeta0
+from loopgel.errors import ChainRupture
+from loopgel.langevin import linv_core, zeta0, zeta_of
 from loopgel.params import Material
 
 __all__ = ["GelLaw"]
@@ -70,28 +72,44 @@ class GelLaw:
         return self.chain_energy(I1, J, pU, on_pole) + mixing.fh_energy(J, T, self.mat)
 
     def P(self, I1, pU=0.0):
-        """P = (1-p_U) zeta(x_n) + p_U zeta(x_{n+l}) (section III.B); 1 for Gaussian chains."""
+        """P = (1-p_U) zeta(x_n) + p_U zeta(x_{n+l}) (section III.B); 1 for Gaussian chains.
+
+        x_N = sqrt(I1/(3N)).  One inverse Langevin evaluation per strand length; raises
+        :class:`ChainRupture` when the chain that carries the load (n+l with loops, n
+        without) reaches full extension.  Past the folded strand's pole p_U = 1 (eq. 6)
+        and P = zeta(x_{n+l})."""
         I1 = np.asarray(I1, dtype=float)
         if not self.finite:
             return np.ones_like(I1)
         m = self.mat
+        xn = np.sqrt(I1 / (3.0 * m.n))
         if not self.loops:
-            return chains.fjc_dI1(I1, m.n, 2.0)
-        z = chains.fjc_dI1(I1, m.n, 2.0, on_pole="inf")
-        zl = chains.fjc_dI1(I1, m.n + m.l, 2.0)
+            if np.any(xn >= 1.0):
+                raise ChainRupture(float(np.max(xn)))
+            return zeta_of(xn, linv_core(xn))
+        xl = np.sqrt(I1 / (3.0 * (m.n + m.l)))
+        if np.any(xl >= 1.0):
+            raise ChainRupture(float(np.max(xl)))
+        z = zeta_of(xn, linv_core(xn))  # inf past the folded strand's pole
+        zl = zeta_of(xl, linv_core(xl))
         pU = np.asarray(pU, dtype=float)
         with np.errstate(invalid="ignore"):
             return np.where(pU >= 1.0, zl, (1.0 - pU) * z + pU * zl)
+
+    @cached_property
+    def _z0(self) -> tuple[float, float]:
+        """(zeta0(n), zeta0(n+l)), eq. (10)."""
+        m = self.mat
+        return float(zeta0(m.n)), float(zeta0(m.n + m.l)) if self.loops else float(zeta0(m.n))
 
     def P0(self, pU=0.0):
         """P0 = (1-p_U) zeta0(n) + p_U zeta0(n+l); 1 for Gaussian chains."""
         pU = np.asarray(pU, dtype=float)
         if not self.finite:
             return np.ones_like(pU)
-        m = self.mat
-        z0 = float(zeta0(m.n))
+        z0, z0l = self._z0
         if self.loops:
-            return (1.0 - pU) * z0 + pU * float(zeta0(m.n + m.l))
+            return (1.0 - pU) * z0 + pU * z0l
         return z0 + 0.0 * pU
 
     def dI1(self, I1, pU=0.0):

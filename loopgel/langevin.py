@@ -7,8 +7,10 @@ evaluated to full double precision:
 * small beta uses Taylor series (no cancellation in coth - 1/beta);
 * large beta uses 1 - L(beta) = 1/beta - 2/expm1(2 beta), so x close to 1 keeps
   the digits of 1 - x, which are exact in floating point for x >= 1/2;
-* Linv starts from Jedynak's (2015) rational approximation and polishes with
-  Newton steps on whichever residual is well conditioned.
+* Linv starts from Jedynak's (2018) rational approximation (max. relative error
+  7.7e-4) and polishes with two Newton steps on a well-conditioned residual:
+  g(b) = 1/(1 - L(b)) - 1/(1 - x), nearly linear in b up to the pole, and the series
+  of L for b < 0.1 (quadratic convergence: 7.7e-4 -> 3e-8 -> ~1e-16).
 
 ``x >= 1`` is not a number we silently fill in: :func:`inverse_langevin` raises
 :class:`ChainRupture` (or returns ``inf`` with ``on_pole="inf"``), never NaN.
@@ -25,6 +27,8 @@ __all__ = [
     "langevin_prime",
     "one_minus_langevin",
     "inverse_langevin",
+    "linv_core",
+    "zeta_of",
     "log_beta_over_sinh",
     "zeta",
     "zeta0",
@@ -82,8 +86,40 @@ def langevin_prime(beta) -> np.ndarray:
     return out
 
 
+def linv_core(x: np.ndarray) -> np.ndarray:
+    """Linv(x) for x in [0, 1) (inf for x >= 1), no checks: the hot path of both solvers.
+
+    All branches are evaluated with ``np.where`` on the whole array (no masked fancy
+    indexing), so the cost is a fixed ~40 elementwise operations per argument."""
+    pole = x >= 1.0
+    xs = np.where(pole, 0.5, np.maximum(x, 0.0))
+    x2 = xs * xs
+    # Jedynak (2018): x (3 - 773/768 x^2 - 1300/1351 x^4 + 501/340 x^6 - 678/1385 x^8)
+    #                 / ((1 - x)(1 + 866/853 x))
+    num = 3.0 + x2 * (-773 / 768 + x2 * (-1300 / 1351 + x2 * (501 / 340 - x2 * (678 / 1385))))
+    b = xs * num / ((1.0 - xs) * (1.0 + (866 / 853) * xs))
+    iy = 1.0 / (1.0 - xs)  # 1 - x is exact for x >= 1/2 (Sterbenz)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(2):
+            bb = np.maximum(b, 1e-300)
+            e = np.exp(-2.0 * bb)
+            ome = 1.0 - e
+            om = 1.0 / bb - 2.0 * e / ome  # 1 - L(b)
+            lp = 1.0 / (bb * bb) - 4.0 * e / (ome * ome)  # L'(b)
+            step = (1.0 / om - iy) * (om * om) / lp
+            small = bb < _SMALL
+            if np.any(small):  # Newton on L(b) - x with the series (no cancellation)
+                b2 = bb * bb
+                Ls = bb * (1 / 3 + b2 * (-1 / 45 + b2 * (2 / 945 + b2 * (-1 / 4725 + b2 * 2 / 93555))))
+                lps = 1 / 3 + b2 * (-1 / 15 + b2 * (2 / 189 + b2 * (-1 / 675 + b2 * 2 / 10395)))
+                step = np.where(small, (Ls - xs) / lps, step)
+            b = np.maximum(b - step, 0.0)
+    b = np.where(xs > 0.0, b, 0.0)
+    return np.where(pole, np.inf, b)
+
+
 def inverse_langevin(x, on_pole: str = "raise") -> np.ndarray:
-    """beta = Linv(x) for 0 <= x < 1, to about 1e-15 relative (residual in x and 1 - x).
+    """beta = Linv(x) for 0 <= x < 1, to about 1e-15 relative (:func:`linv_core`).
 
     Parameters
     ----------
@@ -95,59 +131,36 @@ def inverse_langevin(x, on_pole: str = "raise") -> np.ndarray:
         :class:`ChainRupture`, or return ``inf`` there.
     """
     xa = _asarray(x)
-    sign = np.sign(xa)
     ax = np.abs(xa)
     if not np.all(np.isfinite(ax)):
         raise ValueError("inverse_langevin: non-finite chain extension")
-    pole = ax >= 1.0
-    if np.any(pole):
-        if on_pole == "raise":
-            raise ChainRupture(float(np.max(ax)))
-        ax = np.where(pole, 0.5, ax)
-    # Jedynak (2015): x (3 - 2.6x + 0.7x^2) / ((1 - x)(1 + 0.1x)), max rel. error ~1.5 %
-    beta = ax * (3.0 - 2.6 * ax + 0.7 * ax * ax) / ((1.0 - ax) * (1.0 + 0.1 * ax))
-    y = 1.0 - ax  # exact for ax >= 0.5 (Sterbenz)
-    high = ax >= 0.5
-    for _ in range(6):
-        # Near the pole: Newton on g(b) = 1/(1 - L(b)) - 1/y, which is ~ linear in b.
-        # Elsewhere: Newton on L(b) - x.
-        lp = langevin_prime(beta)
-        om = one_minus_langevin(beta)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            step_hi = (1.0 / om - 1.0 / y) / (lp / (om * om))
-            step_lo = (langevin(beta) - ax) / lp
-        step = np.where(high, step_hi, step_lo)
-        step = np.where(beta > 0, step, 0.0)
-        beta = beta - step
-        beta = np.maximum(beta, 0.0)
-    if np.any(pole):
-        beta = np.where(pole, np.inf, beta)
-    return sign * beta if np.any(sign < 0) else beta
+    if on_pole == "raise" and np.any(ax >= 1.0):
+        raise ChainRupture(float(np.max(ax)))
+    beta = linv_core(ax)
+    return np.where(xa < 0, -beta, beta) if np.any(xa < 0) else beta
+
+
+def zeta_of(x: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """zeta = beta/(3x) given beta = Linv(x) (eq. 10); 1 at x = 0, inf at the pole."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(x != 0.0, beta / (3.0 * np.where(x != 0.0, x, 1.0)), 1.0)
 
 
 def log_beta_over_sinh(beta) -> np.ndarray:
     """ln(beta / sinh beta), finite for every beta >= 0 (series near 0, log form for large)."""
     b = _asarray(beta)
-    out = np.empty_like(b)
-    small = np.abs(b) < _SMALL
-    b2 = b[small] ** 2
-    # -(b^2/6 - b^4/180 + b^6/2835 - b^8/37800)
-    out[small] = -b2 * (1 / 6 + b2 * (-1 / 180 + b2 * (1 / 2835 - b2 / 37800)))
-    bl = b[~small]
-    # sinh b = e^b (1 - e^{-2b}) / 2
-    out[~small] = np.log(2.0 * bl) - bl - np.log1p(-np.exp(-2.0 * bl))
-    return out
+    b2 = b * b
+    bl = np.maximum(np.abs(b), _SMALL)
+    # sinh b = e^b (1 - e^{-2b}) / 2;  series -(b^2/6 - b^4/180 + b^6/2835 - b^8/37800)
+    big = np.log(2.0 * bl) - bl - np.log1p(-np.exp(-2.0 * bl))
+    ser = -b2 * (1 / 6 + b2 * (-1 / 180 + b2 * (1 / 2835 - b2 / 37800)))
+    return np.where(np.abs(b) < _SMALL, ser, big)
 
 
 def zeta(x, on_pole: str = "raise") -> np.ndarray:
     """zeta(x) = Linv(x) / (3x), eq. (10); zeta(0) = 1 (Gaussian limit)."""
     xa = _asarray(x)
-    beta = inverse_langevin(xa, on_pole=on_pole)
-    out = np.ones_like(xa)
-    nz = xa != 0
-    with np.errstate(invalid="ignore"):
-        out[nz] = beta[nz] / (3.0 * xa[nz])
-    return out
+    return zeta_of(xa, inverse_langevin(xa, on_pole=on_pole))
 
 
 def zeta0(n) -> np.ndarray:

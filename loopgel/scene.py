@@ -45,6 +45,8 @@ FEM_KEYS = {
     "atol": (float, 1e-12),
     "max_it": (int, 30),
     "max_cuts": (int, 8),
+    "pseudo_transient": (bool, True),  # pseudo-transient continuation past folds (fem.problem)
+    "ptc_after": (int, 3),  # ... tried once an increment has failed this many times in a row
 }
 ENUMS = {
     "solver.glsm.mode": ("average", "gauss"),
@@ -459,6 +461,8 @@ def _solver_table(sv: dict, name: str, spec: dict, r: _Reader) -> dict:
         full = f"solver.{name}.{k}"
         if typ is str:
             out[k] = r.string(t, k, full, default=dflt)
+        elif typ is bool:
+            out[k] = r.boolean(t, k, full, dflt)
         else:
             out[k] = r.num(t, k, full, default=dflt, kind=typ, lo=0.0 if typ is float else 0)
     if "rupture_x" in out and not 0.0 < out["rupture_x"] <= 1.0:

@@ -229,7 +229,7 @@ def test_failure_is_a_solver_error_with_last_state_saved(tmp_path):
 
     raw = _fig4(0.0)
     raw["grid"]["elements"] = [1, 1, 1]
-    raw["solver"] = {"fem": {"max_it": 1, "max_cuts": 2}}
+    raw["solver"] = {"fem": {"max_it": 1, "max_cuts": 2, "pseudo_transient": False}}
     sc = parse_scene(raw)
     with pytest.raises(SolverError, match="did not converge after 2 cuts"):
         run(sc, tmp_path, progress=False)

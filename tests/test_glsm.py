@@ -11,16 +11,12 @@ import numpy as np
 import pytest
 
 from glsm.element import HexKernel
-from glsm.law import FastLaw, linv
 from glsm.model import GelEnergy
 from glsm.protocol import solve_scene
 from glsm.run import run
 from glsm.solver import GLSMProblem
 from loopgel.analytic import isotropic_roots, uniaxial
-from loopgel.energy import GelLaw
-from loopgel.langevin import inverse_langevin
 from loopgel.lattice import build_lattice
-from loopgel.params import Material
 from loopgel.scene import load_scene, parse_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,20 +109,29 @@ def test_volume_of_distorted_hex_is_exact():
     assert abs(V - np.mean(np.linalg.det(jac))) < 1e-4 * V
 
 
-def test_fast_law_equals_gel_law():
-    x = np.concatenate([np.linspace(0, 0.9999, 20001), 1 - np.logspace(-15, -1, 50)])
-    assert np.max(np.abs(linv(x) - inverse_langevin(x)) / np.maximum(inverse_langevin(x), 1e-300)) < 1e-12
-    rng = np.random.default_rng(4)
-    for l in (0.0, 5.0):
-        for finite in (True, False):
-            law = GelLaw(Material(l=l), finite=finite, loops=l > 0)
-            fl = FastLaw(law)
-            I1 = rng.uniform(1.0, 9.5, 500)
-            J = rng.uniform(0.3, 5.0, 500)
-            pU = rng.uniform(0, 1, 500) if l else 0.0
-            for u, v in zip(law.lattice_derivs(I1, J, 22.0, pU, 1.1), fl.lattice_derivs(I1, J, 22.0, pU, 1.1)):
-                assert np.allclose(u, v, rtol=1e-12, atol=0)
-            assert np.allclose(law.pU_steady(I1), fl.pU_steady(I1), rtol=0, atol=1e-13)
+def test_average_fast_path_equals_gauss_point_path():
+    """The coefficient-basis kernel (closed-form V and <tr C>) against the general 8-Gauss-point
+    kinematics on strongly distorted elements: invariants and forces to round-off."""
+    from glsm.model import GelEnergy
+
+    raw = {
+        "grid": {"elements": [7, 5, 3]},
+        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
+        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
+        "protocol": {"T_init": 30.0},
+    }
+    lat = build_lattice(parse_scene(raw))
+    ge = GelEnergy(lat, "average")
+    rng = np.random.default_rng(11)
+    x = lat.X * 1.05 + 0.12 * lat.size * rng.standard_normal(lat.X.shape)
+    geo = ge.geometry(x)
+    st = ge.state(x)
+    assert np.allclose(st.I1, geo.I1, rtol=1e-13, atol=0)
+    assert np.allclose(st.J, geo.J, rtol=1e-12, atol=0)
+    pU = ge.pU_steady(geo)
+    f_fast = ge.forces(x, 25.0, pU)
+    f_ref = -ge.scatter(ge.element_grad(geo, 25.0, pU))
+    assert np.max(np.abs(f_fast - f_ref)) < 1e-11 * np.max(np.abs(f_ref))
 
 
 def _fig4(l: float, Ts) -> dict:

@@ -24,6 +24,7 @@ import pytest
 from glsm.protocol import solve_scene as glsm_solve
 from glsm.run import fields_of
 from loopgel.analytic import isotropic_branch, isotropic_roots
+from loopgel.errors import SolverError
 from loopgel.geometry import hex_invariants
 from loopgel.lattice import build_lattice
 from loopgel.results import element_fields
@@ -292,16 +293,30 @@ def test_glsm_bistable_window_hysteresis():
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
-@pytest.mark.xfail(
-    strict=False,
-    reason="FEM continuation in T cannot pass the fold at the end of the collapsed branch "
-    "(SolverError at T ~ 24.43 C on cooling: Newton fails, increments cut below nominal/2^8)",
-)
 def test_fem_bistable_window_hysteresis():
+    """Natural continuation cannot pass the folds at the ends of the window; pseudo-transient
+    continuation takes the jump (one PTC increment on cooling, one on heating)."""
     mat = _three_roots_in_window()
     lat, pb, rec, seen = fem_continuation(bistable_scene())
     check_fem(pb, rec)
     _check_hysteresis(seen, lat, mat)
+    jumps = [s for s in rec.steps if s.method == "ptc" and s.converged]
+    assert len(jumps) == 2 and rec.ptc == 2
+    assert jumps[0].T < 24.5 and jumps[1].T > 24.9  # just past each fold
+
+
+@pytest.mark.fem
+@pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
+def test_fem_without_pseudo_transient_stops_at_the_fold():
+    """The same protocol with PTC switched off fails cleanly at the cooling fold (the fold is
+    real: no equilibrium continues the swollen branch), with the last good state kept."""
+    raw = bistable_scene()
+    raw.setdefault("solver", {}).setdefault("fem", {})["pseudo_transient"] = False
+    with pytest.raises(SolverError) as ei:
+        fem_continuation(raw)
+    assert "did not converge" in str(ei.value)
+    T_last = [s.T for s in ei.value.record.steps if s.converged][-1]
+    assert 24.4 < T_last < 24.5
 
 
 # --- 3. approach to full chain extension: rupture -----------------------------------------

@@ -56,6 +56,7 @@ CASES = [
     ("kinetics_without_dynamics", BASE + "\n[effects]\nkinetics = true\n", "effects.kinetics", "need dynamics"),
     ("solver_enum", BASE + '\n[solver.fem]\nlinear = "cholesky"\n', "solver.fem.linear", "must be one of"),
     ("fem_degree", BASE + "\n[solver.fem]\ndegree = 3\n", "solver.fem.degree", "1 or 2"),
+    ("fem_ptc_bool", BASE + "\n[solver.fem]\npseudo_transient = 1\n", "solver.fem.pseudo_transient", "true or false"),
     ("force_missing_sets", BASE + "\n[effects]\nforce = true\n", "boundary.force", "no force set"),
     ("rupture_needs_rate", BASE.replace("T = 15.0", 'T = 15.0\nuntil = "rupture"'), "protocol.step[0].force_rate", "force_rate > 0"),
 ]
