@@ -510,11 +510,13 @@ class GelProblem:
         return F
 
     def _try_ptc(self, rec: ContinuationRecord, si: int, s_new: float, T: float, F: float, cuts: int,
-                 on_step=None) -> bool:
-        """After ``ptc_after`` failed attempts at one increment in a row (once), try to reach its end
-        (T, F) by pseudo-transient continuation; recorded as a step with method "ptc"."""
-        if not self.opts.pseudo_transient or cuts + 1 != self.opts.ptc_after:
-            return False  # once per run of failures: when no equilibrium exists PTC is costly
+                 final: bool, on_step=None) -> bool:
+        """After ``ptc_after`` failed attempts at one increment in a row, and before giving up
+        (``final``), try to reach the increment's end (T, F) by pseudo-transient continuation;
+        recorded as a step with method "ptc".  At most twice per run of failures: where no
+        equilibrium exists PTC is costly."""
+        if not self.opts.pseudo_transient or not (final or cuts + 1 == self.opts.ptc_after):
+            return False
         ok, n, its, reason, fn = self.pseudo_transient(T, F)
         rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, s_new, "ptc", n))
         if ok:
@@ -574,15 +576,17 @@ class GelProblem:
                         on_step(self, rec.steps[-1])
                     if its <= self.opts.easy_its:
                         h = min(h * self.opts.grow, nominal)
-                elif self._try_ptc(rec, si, s_new, T, F, cuts, on_step):
+                    continue
+                # give up after max_cuts halvings in a row, or once the increment is below
+                # nominal / 2^max_cuts (no creeping on with ever smaller steps)
+                final = cuts + 1 > self.opts.max_cuts or 0.5 * h < nominal * 0.5**self.opts.max_cuts
+                if self._try_ptc(rec, si, s_new, T, F, cuts, final, on_step):
                     s, cuts = s_new, 0
                 else:
                     self.set_state(saved)
                     cuts += 1
                     rec.cuts += 1
-                    # give up after max_cuts halvings in a row, or once the increment is below
-                    # nominal / 2^max_cuts (no creeping on with ever smaller steps)
-                    if cuts > self.opts.max_cuts or 0.5 * h < nominal * 0.5**self.opts.max_cuts:
+                    if final:
                         Tc = Tp + s * (st.T - Tp)
                         Fc = Fp + s * (st.force - Fp)
                         err = SolverError(
