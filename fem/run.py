@@ -95,6 +95,7 @@ def save_state(pb: GelProblem, scene: Scene, path: Path, step: int, rec: Continu
         "fingerprint": _fingerprint(pb, scene),
         "steps": [_finite(asdict(s)) for s in rec.steps],
         "cuts": rec.cuts,
+        "ptc": rec.ptc,
         "rupture_force": rec.rupture_force,
     }
     tmp = path.with_name(f".{path.stem}.tmp.npz")
@@ -132,6 +133,7 @@ def load_state(pb: GelProblem, scene: Scene, path: Path) -> tuple[int, Continuat
         steps=[StepRecord(**{k: (float("nan") if v is None and k == "residual" else v) for k, v in s.items()})
                for s in meta["steps"]],
         cuts=int(meta["cuts"]),
+        ptc=int(meta.get("ptc", 0)),
         rupture_force=meta["rupture_force"],
     )
     return int(data["step"]), rec
@@ -211,6 +213,7 @@ def _record_dict(pb: GelProblem, rec: ContinuationRecord, wall: float) -> dict:
             "assembly_s": t.assembly_F + t.assembly_J,
             "linear_s": t.linear,
             "cuts": rec.cuts,
+            "ptc_increments": rec.ptc,  # increments reached by pseudo-transient continuation
             "quasi_static": bool(pb.fm.lattice.scene.effects.dynamics),
         },
         "rupture_force": rec.rupture_force,
@@ -247,11 +250,15 @@ def run(scene: Scene, out: str | Path, refine: int | None = None, degree: int | 
     pb.comm.barrier()
     n_inc = sum(s.increments for s in scene.steps[start:])
     bar = Progress(n_inc, f"fem {scene.name}", enabled=progress and rank0)
-    done = [0]
+    before = np.concatenate([[0], np.cumsum([st.increments for st in scene.steps[start:]])])
 
     def on_step(p: GelProblem, s: Any) -> None:
-        done[0] = min(done[0] + 1, n_inc)
-        bar.update(done[0], f"T={s.T:.3g} F={s.force:.3g} its={s.newton_its}")
+        # progress in nominal increments: the protocol step's start plus its completed fraction
+        # (cut and pseudo-transient increments advance it by their share, not by one each)
+        k = s.step - start
+        if 0 <= k < len(before) - 1:
+            done = int(before[k] + round(s.fraction * (before[k + 1] - before[k])))
+            bar.update(min(done, n_inc), f"T={s.T:.3g} F={s.force:.3g} its={s.newton_its}")
 
     def on_step_done(p: GelProblem, si: int, r: ContinuationRecord) -> None:
         save_state(p, scene, state_file, si, r)
