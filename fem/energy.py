@@ -12,8 +12,9 @@ Mirrors :class:`loopgel.energy.GelLaw` term by term (per unit reference volume):
 
 and the lattice form: energy per lattice volume pre^-3 W(pre^2 I1_lat, pre^3 J_lat).
 Every function takes UFL expressions (or numbers) and returns a UFL expression; the
-material constants are Python floats, T may be a dolfinx Constant (no recompilation
-under temperature continuation).
+material constants are Python floats, except those a problem may pass as dolfinx Constants:
+T (no recompilation under temperature continuation), ln K and gamma0 of eq. (6) (one compiled
+kernel serves every K and gamma0: parameter scans, the bistable and extreme-parameter cases).
 """
 
 from __future__ import annotations
@@ -100,8 +101,10 @@ def log_Pn(x: Expr, beta: Expr, N: float, b: float) -> Expr:
     return pre - 1.5 * math.log(2.0 * math.pi * N * b * b) - N * lbs - N * x * beta
 
 
-def pU_steady(I1: Expr, n: float, l: float, b: float, K: float, gamma0: float) -> Expr:  # noqa: E741
+def pU_steady(I1: Expr, n: float, l: float, b: float, log_K: Expr, gamma0: Expr) -> Expr:  # noqa: E741
     """Steady-state p_U, eq. (6): 1/(1 + K Pc(R) exp(-gamma0/b Linv(x_n))), at lam_bar = sqrt(I1/3).
+
+    ``log_K`` = ln K and ``gamma0`` may be numbers or Constants.
 
     R = lam_bar sqrt(n) b, so the folded strand's x = R/(n b) = x_n = lam_bar/sqrt(n) (the x of
     its chain energy too) and the unfolded one's is x_n n/(n+l);  Pc = P_n(R) P_l(0)/P_{n+l}(R).
@@ -112,7 +115,7 @@ def pU_steady(I1: Expr, n: float, l: float, b: float, K: float, gamma0: float) -
     x_nl = xc * (n / (n + l))
     log_Pl0 = 1.5 * math.log(3.0 / (2.0 * math.pi * l * b * b))
     log_Pc = log_Pn(xc, beta_n, n, b) + log_Pl0 - log_Pn(x_nl, inverse_langevin(x_nl), n + l, b)
-    a = math.log(K) + log_Pc - (gamma0 / b) * beta_n
+    a = log_K + log_Pc - (gamma0 / b) * beta_n
     p = 0.5 * (1.0 - ufl.tanh(0.5 * a))  # = 1/(1 + e^a) without overflow
     return ufl.conditional(ufl.lt(xn, X_OPEN), p, 1.0)
 
@@ -138,19 +141,22 @@ class UflLaw:
             w = (1.0 - pU) * fjc_energy(I1, J, m.n, m.c0v0, x_max=X_OPEN) + pU * fjc_energy(I1, J, m.n + m.l, m.c0v0)
         return w + fh_energy(J, T, m.phi0_eff, m.chi1, m.h, m.s, m.kB, m.T0)
 
-    def pU(self, I1: Expr) -> Expr:
-        """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3) (reference I1)."""
+    def pU(self, I1: Expr, log_K: Expr | None = None, gamma0: Expr | None = None) -> Expr:
+        """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3) (reference I1); ln K and gamma0
+        default to the material's numbers (pass Constants to keep them out of the kernel)."""
         if not self.law.loops:
             return ufl.as_ufl(0.0)
         m = self.law.mat
-        return pU_steady(I1, m.n, m.l, m.b, m.K, m.gamma0)
+        log_K = math.log(m.K) if log_K is None else log_K
+        gamma0 = m.gamma0 if gamma0 is None else gamma0
+        return pU_steady(I1, m.n, m.l, m.b, log_K, gamma0)
 
     def lattice_energy(self, I1_lat: Expr, J_lat: Expr, T: Expr, pU: Expr, pre: Expr) -> Expr:
         """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat) (loopgel.energy)."""
         return self.energy(pre**2 * I1_lat, pre**3 * J_lat, T, pU) / pre**3
 
-    def lattice_pU(self, I1_lat: Expr, pre: Expr) -> Expr:
-        return self.pU(pre**2 * I1_lat)
+    def lattice_pU(self, I1_lat: Expr, pre: Expr, log_K: Expr | None = None, gamma0: Expr | None = None) -> Expr:
+        return self.pU(pre**2 * I1_lat, log_K, gamma0)
 
     def n_max(self) -> float:
         """Kuhn segments of the longest chain: its full extension is lam_bar = sqrt(n_max)."""

@@ -143,11 +143,16 @@ class GelProblem:
 
         self.u = dfem.Function(V, name="displacement")
         self.w = dfem.Function(V)  # work function for the step guard
-        # One vector Constant (T, pre_0, pre_1, ...).  T and pre as Constants: temperature
-        # continuation and scenes with other T_init reuse the compiled kernels.  One Constant, not
+        # One vector Constant (T, pre_0, pre_1, ..., ln K_m, gamma0_m).  T, pre, K and gamma0 as
+        # Constants: temperature continuation, scenes with other T_init and parameter variants
+        # reuse the compiled kernels.  One Constant, not
         # several: UFL orders the operands of sums/products of distinct Constants by repr, which
         # holds process-dependent counts (a possible source of process-dependent signatures).
-        self.params = compat.constant_vector(msh, np.concatenate([[T], lat.pre_mat]))
+        # (T, pre_0 .. pre_{M-1}, ln K_0 .., gamma0_0 ..): K and gamma0 enter only p_U (eq. 6)
+        M = len(lat.laws)
+        logK = [math.log(law.mat.K) if law.loops else 0.0 for law in lat.laws]
+        gam = [law.mat.gamma0 if law.loops else 0.0 for law in lat.laws]
+        self.params = compat.constant_vector(msh, np.concatenate([[T], lat.pre_mat, logK, gam]))
         self.T = self.params[0]
         self.force = 0.0
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
@@ -168,7 +173,7 @@ class GelProblem:
                 # same ordering reason): the stress is taken with p_U held fixed (eq. 11)
                 ph = dfem.Function(compat.scalar_dg0_space(msh))
                 Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
-                Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre)})
+                Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre, self.params[1 + M + m], self.params[1 + 2 * M + m])})
             else:
                 Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, 0.0, pre) * dx(m), self.u, v)
             R = Rm if R is None else R + Rm
