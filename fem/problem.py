@@ -421,7 +421,8 @@ class GelProblem:
         applies), c = 1/dtau; c starts at the median of diag(dR/du)/m (a step that damps the
         stiffest modes like a Newton step, the soft ones like gradient flow), shrinks by SER
         while steps succeed, grows x4 after a failed step.  Once c has fallen below 1e-8 of its
-        start, or the residual below 100x the absolute tolerance, plain Newton finishes."""
+        start, or the residual below 100x the absolute tolerance or 1e-6 of its start, plain
+        Newton finishes."""
         saved = self.state()
         self.params.value[0] = T
         self.force = force
@@ -475,7 +476,6 @@ class GelProblem:
             work.destroy()
         if not ok:
             self.set_state(saved)
-            fn = float("nan") if not math.isfinite(fn) else fn
         return ok, steps, its_total, reason, fn
 
     def state(self) -> np.ndarray:

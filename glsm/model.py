@@ -46,6 +46,11 @@ class AvgState:
     gen: int = 0  # the blocks live in reused buffers: valid while gen is the model's latest
 
 
+def _scatter_matrix(rows: np.ndarray, n_rows: int) -> sp.csr_matrix:
+    """The 0/1 matrix summing slot k of a flat vector into row rows[k]."""
+    return sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(n_rows, rows.size))
+
+
 class GelEnergy:
     """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``."""
 
@@ -68,8 +73,14 @@ class GelEnergy:
         self.c0v0 = float(lat.laws[0].mat.c0v0)
         # scatter (E*8 element-node slots -> N nodes) as a sparse 0/1 matrix
         flat = self.cells.ravel()
-        self.S = sp.csr_matrix((np.ones(flat.size), (flat, np.arange(flat.size))), shape=(self.N, flat.size))
+        self.S = _scatter_matrix(flat, self.N)
         self._scat = (flat[None, :] * 3 + np.arange(3)[:, None]).ravel()  # (3, E*8) -> node*3 + i
+        # average-mode fast path: element blocks laid out element-fastest, (8, B) node ids each,
+        # and the scatter of their (3, 8, B) element-node forces into node*3 + i
+        self._cellsT = [np.ascontiguousarray(self.cells[s0 : s0 + BLOCK].T) for s0 in range(0, self.E, BLOCK)]
+        if mode == "average":
+            idx = np.concatenate([(cT[None, :, :] * 3 + np.arange(3)[:, None, None]).ravel() for cT in self._cellsT])
+            self._S_blk = _scatter_matrix(idx, 3 * self.N)  # one sparse product: faster than np.bincount
         self.loop_groups = [(m, s) for m, s in self.groups if lat.laws[m].loops]
         self._patterns: dict = {}
         self._ws: dict | None = None
@@ -113,7 +124,6 @@ class GelEnergy:
                 (np.empty((3, 32, min(BLOCK, E - s0))), np.empty((3, 8, min(BLOCK, E - s0))))
                 for s0 in range(0, E, BLOCK)
             ]
-            self._cellsT = [np.ascontiguousarray(self.cells[s0 : s0 + BLOCK].T) for s0 in range(0, E, BLOCK)]
         self._gen += 1
         xbuf = self._ws["xc"]
         for q, s0 in enumerate(range(0, E, BLOCK)):
@@ -205,11 +215,6 @@ class GelEnergy:
         if self._fe is None:  # element-node forces, block after block, (3, 8, B) each
             self._fe = np.empty(24 * self.E)
             self._fe_tmp = np.empty(48 * min(BLOCK, self.E))
-            idx = np.concatenate([(cT[None, :, :] * 3 + np.arange(3)[:, None, None]).ravel() for cT in self._cellsT])
-            # the scatter as a 0/1 matrix: one sparse product (faster than np.bincount)
-            self._S_blk = sp.csr_matrix(
-                (np.ones(idx.size), (idx, np.arange(idx.size))), shape=(3 * self.N, idx.size)
-            )
         for s0, P, dVe in geo.blocks:
             n = P.shape[2]
             out = self._fe[24 * s0 : 24 * (s0 + n)].reshape(3, 8, n)

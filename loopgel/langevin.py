@@ -41,15 +41,24 @@ def _asarray(x) -> np.ndarray:
     return np.asarray(x, dtype=float)
 
 
+def _langevin_series(b: np.ndarray) -> np.ndarray:
+    """L(b) for |b| < _SMALL: b/3 - b^3/45 + 2 b^5/945 - b^7/4725 + 2 b^9/93555."""
+    b2 = b * b
+    return b * (1 / 3 + b2 * (-1 / 45 + b2 * (2 / 945 + b2 * (-1 / 4725 + b2 * 2 / 93555))))
+
+
+def _langevin_prime_series(b: np.ndarray) -> np.ndarray:
+    """L'(b) for |b| < _SMALL: 1/3 - b^2/15 + 2 b^4/189 - b^6/675 + 2 b^8/10395."""
+    b2 = b * b
+    return 1 / 3 + b2 * (-1 / 15 + b2 * (2 / 189 + b2 * (-1 / 675 + b2 * 2 / 10395)))
+
+
 def langevin(beta) -> np.ndarray:
     """L(beta) = coth(beta) - 1/beta, eq. (4), stable for all beta >= 0."""
     b = _asarray(beta)
     out = np.empty_like(b)
     small = np.abs(b) < _SMALL
-    bs = b[small]
-    b2 = bs * bs
-    # beta/3 - beta^3/45 + 2 beta^5/945 - beta^7/4725 + 2 beta^9/93555
-    out[small] = bs * (1 / 3 + b2 * (-1 / 45 + b2 * (2 / 945 + b2 * (-1 / 4725 + b2 * 2 / 93555))))
+    out[small] = _langevin_series(b[small])
     bl = b[~small]
     out[~small] = 1.0 - _one_minus_large(bl)
     return out
@@ -76,8 +85,7 @@ def langevin_prime(beta) -> np.ndarray:
     b = _asarray(beta)
     out = np.empty_like(b)
     small = np.abs(b) < _SMALL
-    b2 = b[small] ** 2
-    out[small] = 1 / 3 + b2 * (-1 / 15 + b2 * (2 / 189 + b2 * (-1 / 675 + b2 * 2 / 10395)))
+    out[small] = _langevin_prime_series(b[small])
     bl = b[~small]
     with np.errstate(over="ignore"):
         # 1/sinh^2 = 4 e^{-2b} / (1 - e^{-2b})^2
@@ -109,10 +117,7 @@ def linv_core(x: np.ndarray) -> np.ndarray:
             step = (1.0 / om - iy) * (om * om) / lp
             small = bb < _SMALL
             if np.any(small):  # Newton on L(b) - x with the series (no cancellation)
-                b2 = bb * bb
-                Ls = bb * (1 / 3 + b2 * (-1 / 45 + b2 * (2 / 945 + b2 * (-1 / 4725 + b2 * 2 / 93555))))
-                lps = 1 / 3 + b2 * (-1 / 15 + b2 * (2 / 189 + b2 * (-1 / 675 + b2 * 2 / 10395)))
-                step = np.where(small, (Ls - xs) / lps, step)
+                step = np.where(small, (_langevin_series(bb) - xs) / _langevin_prime_series(bb), step)
             b = np.maximum(b - step, 0.0)
     b = np.where(xs > 0.0, b, 0.0)
     return np.where(pole, np.inf, b)
