@@ -15,8 +15,8 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(PY) -m loopgel curves all --out out/curves
-	$(PY) -m loopgel compare --out out/compare
+	.venv/bin/loopgel curves all --out out/curves
+	.venv/bin/loopgel compare --out out/compare
 
 test: setup
 	$(PY) -m pytest -q

@@ -39,14 +39,14 @@ def _scene(T_end: float = 29.0, increments: int = 2):
 
 def case(refine: int, linear: str, degree: int = 1) -> dict:
     """Solve the short protocol once; timings per Newton iteration."""
-    from fem.run import make_problem
+    from fem.api import make_problem, walk_problem
 
     sc = _scene()
     t0 = time.perf_counter()
-    pb = make_problem(sc, refine, degree, None, linear)
+    pb = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear=linear))
     setup = time.perf_counter() - t0
     t1 = time.perf_counter()
-    rec = pb.continuation(sc.steps, sc.T_init)
+    rec = walk_problem(pb, sc)
     wall = time.perf_counter() - t1
     t = pb.timers
     its = max(t.newton_its, 1)
@@ -59,7 +59,7 @@ def case(refine: int, linear: str, degree: int = 1) -> dict:
         "dofs": int(im.size_global * pb.V.dofmap.index_map_bs),
         "newton": t.newton_its,
         "ksp_its": t.ksp_its,
-        "cuts": rec.cuts,
+        "cuts": len(rec.failed_attempts),
         "setup_s": setup,
         "compile_s": pb.compile_time,
         "solve_wall_s": wall,

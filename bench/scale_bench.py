@@ -42,7 +42,7 @@ def case(refine: int, T_end: float = T_END, increments: int = 1) -> dict | None:
     """Solve the short protocol once in this (MPI) process; returns the figures on rank 0."""
     from mpi4py import MPI
 
-    from fem.run import make_problem
+    from fem.api import make_problem, walk_problem
     from loopgel.scene import Step, load_scene
 
     comm = MPI.COMM_WORLD
@@ -50,10 +50,10 @@ def case(refine: int, T_end: float = T_END, increments: int = 1) -> dict | None:
     sc.steps = [Step(T_end, 0.0, increments)]
     base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # after the imports: interpreter + libraries
     t0 = time.perf_counter()
-    pb = make_problem(sc, refine, 1, None, "gamg")
+    pb = make_problem(sc, sc.fem.replace(refine=refine, linear="gamg"))
     setup = time.perf_counter() - t0
     t1 = time.perf_counter()
-    rec = pb.continuation(sc.steps, sc.T_init)
+    rec = walk_problem(pb, sc)
     wall = time.perf_counter() - t1
     t = pb.timers
     its = max(t.newton_its, 1)
@@ -75,8 +75,8 @@ def case(refine: int, T_end: float = T_END, increments: int = 1) -> dict | None:
         "cells": int(pb.fm.mesh.topology.index_map(3).size_global),
         "newton": t.newton_its,
         "ksp_its": t.ksp_its,
-        "cuts": rec.cuts,
-        "converged": bool(rec.steps) and rec.steps[-1].converged,
+        "cuts": len(rec.failed_attempts),
+        "converged": bool(rec.records),
         "setup_s": setup,
         "compile_s": pb.compile_time,
         "solve_wall_s": wall,

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from compare import registry
 from compare.metrics import element_fields_from_positions, mean_curvature
 from compare.report import _img, _table
-from compare.solvers import solve_fem, solve_glsm
 from loopgel.errors import LoopgelError
 from loopgel.results import atomic_write_json, atomic_write_text
 from loopgel.scene import Scene, parse_scene
@@ -58,6 +58,16 @@ def _stretch(lat, x) -> float:
 
 def _statement(text: str, value: str, holds: bool, solver: str) -> dict:
     return {"solver": solver, "paper": text, "computed": value, "holds": "yes" if holds else "NO"}
+
+
+def solve_glsm(sc: Scene, mode: str = "average", **kw):
+    s = registry.solve("glsm", sc, mode=mode, **kw)
+    return s.lattice, s.x, s.pU, s
+
+
+def solve_fem(sc: Scene, **kw):
+    s = registry.solve("fem", sc, **kw)
+    return s.lattice, s.x, s.pU, s
 
 
 class Gallery:
@@ -298,13 +308,13 @@ class Gallery:
         for name in ("fig11a_force_ramp", "fig11b_force_ramp"):
             sc = load(name)
             with self.guard(s, "glsm"):
-                lat, x, pU, rec = solve_glsm(sc, "average", **self.glsm_kw)
+                lat, x, pU, sol = solve_glsm(sc, "average", **self.glsm_kw)
                 self.pictures(s, lat, x, pU, f"glsm ({sc.T_init:g} C)")
                 f = element_fields_from_positions(lat, x, pU)
                 phi0 = np.array([law.mat.phi0_eff for law in lat.laws])[lat.cell_mat]
                 swell = phi0 / f["phi"]  # volume relative to the as-prepared state
                 loops = lat.cell_mat == sc.material_names.index("loops")
-                Fr = next((st.get("force_at_rupture") for st in rec["steps"] if st.get("rupture")), None)
+                Fr = None if sol.rupture is None else sol.rupture.force
                 res[name] = (Fr, float(swell.mean()), float(swell[loops].mean()), float(swell[~loops].mean()))
         if len(res) < 2:
             return s

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from compare.metrics import compare_solutions, element_fields_from_positions, mean_curvature
-from compare.solvers import solve_fem, solve_glsm
+from compare.registry import solve
 from loopgel.results import atomic_write_json, atomic_write_text
-from loopgel.scene import Scene, load_scene
+from loopgel.scene import Scene, load_scene, split_increments
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "fig5a_bilayer.toml"
 
@@ -43,16 +43,43 @@ def _table(rows: list[dict], cols: list[str]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def step2_every_increment(scene: Scene) -> dict:
+    """Ladder step 2 at every increment of the protocol: gLSM (Gauss points) against FEM Q1 k = 1
+    (2x2x2 quadrature), the same discrete energy, compared at every accepted (T, F) point
+    (the protocol split into one step per increment: both solvers walk the same points).
+    Rows carry the range of p_U there: the identity must hold where loops are partly open."""
+    sc = split_increments(scene)
+    g = solve("glsm", sc, mode="gauss", tol=1e-10)
+    f = solve("fem", sc, refine=1, degree=1, quadrature=2, tol=1e-10)
+    lat = g.lattice
+    rows = []
+    for sg, sf in zip(g.snapshots, f.snapshots):
+        L = float(np.max(lat.extent(sf.x)))
+        d = np.linalg.norm(sg.x - sf.x, axis=1)
+        p = sg.fields["pU"][lat.cell_mat >= 0]
+        rows.append({"T": sg.T, "force": sg.force, "rms_rel": float(np.sqrt(np.mean(d * d)) / L),
+                     "max_rel": float(d.max() / L), "pU_min": float(p.min()), "pU_max": float(p.max()),
+                     "partly_open": int(np.sum((p > 0.05) & (p < 0.95))),
+                     "pU_max_abs_diff": float(np.max(np.abs(sg.fields["pU"] - sf.fields["pU"])))})
+    return {"rows": rows, "same_points": g.points() == f.points(), "wall_glsm_s": g.wall_s, "wall_fem_s": f.wall_s,
+            "max_rms_rel": max(r["rms_rel"] for r in rows),
+            "max_rms_rel_partly_open": max((r["rms_rel"] for r in rows if r["partly_open"]), default=None)}
+
+
 def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) -> dict:
     """Solve the scene by every rung and collect metrics and solutions."""
     t = time.perf_counter()
-    lat, xg, pg, recg = solve_glsm(scene, mode="gauss")
-    lat_a, xa, pa, reca = solve_glsm(scene, mode="average")
-    lat_f, xf, pf, recf = solve_fem(scene, refine=1, degree=1, quadrature=2)
+    g = solve("glsm", scene, mode="gauss")
+    a = solve("glsm", scene, mode="average")
+    f = solve("fem", scene, refine=1, degree=1, quadrature=2)
+    lat = g.lattice
     if progress:
         print(f"compare: gLSM (Gauss, average) and FEM Q1 k=1 done in {time.perf_counter() - t:.1f} s", flush=True)
-    step2 = compare_solutions(lat, xg, pg, xf, pf)
-    step2["wall_glsm_s"], step2["wall_fem_s"] = recg["wall_time_s"], recf["wall_time_s"]
+    step2 = compare_solutions(lat, g.x, g.pU, f.x, f.pU)
+    step2["wall_glsm_s"], step2["wall_fem_s"] = g.wall_s, f.wall_s
+    step2_inc = step2_every_increment(scene)
+    if progress:
+        print(f"compare: step 2 at every increment: max node RMS {step2_inc['max_rms_rel']:.3g}", flush=True)
     gap = []
     sols = {}
     for deg, klist in ((1, ks), (2, q2_ks)):
@@ -60,23 +87,24 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
             # the iterative solver past ~15k dofs (bench/fem_bench.py: 1.45 against 2.85 s per Newton
             # iteration at k = 3 on the 18x6x2 bilayer)
             big = deg == 1 and k >= 3 or deg == 2 and k >= 2
-            latk, xk, pk, reck = solve_fem(scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4,
-                                           **({"linear": "gamg"} if big else {}))
-            m = compare_solutions(lat, xa, pa, xk, pk)
+            sk = solve("fem", scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4,
+                       **({"linear": "gamg"} if big else {}))
+            m = compare_solutions(lat, a.x, a.pU, sk.x, sk.pU)
             if progress:
-                print(f"compare: FEM Q{deg} k={k}: {reck.get('dofs', 0)} dofs, {reck['wall_time_s']:.1f} s", flush=True)
-            m.update({"refine": k, "degree": deg, "dofs": reck.get("dofs", 0), "wall_s": reck["wall_time_s"]})
+                print(f"compare: FEM Q{deg} k={k}: {sk.info['dofs']} dofs, {sk.wall_s:.1f} s", flush=True)
+            m.update({"refine": k, "degree": deg, "dofs": sk.info["dofs"], "wall_s": sk.wall_s})
             gap.append(m)
-            sols[(k, deg)] = (xk, pk)
+            sols[(k, deg)] = (sk.x, sk.pU)
     out = {
         "scene": scene.name,
         "step2_gauss_vs_fem_q1": step2,
+        "step2_every_increment": step2_inc,
         "step3_average_vs_fem_refined": gap,
-        "glsm_gauss_record": recg,
-        "glsm_average_record": reca,
-        "fem_q1_record": recf,
+        "glsm_gauss_info": g.info,
+        "glsm_average_info": a.info,
+        "fem_q1_info": f.info,
         "wall_total_s": time.perf_counter() - t,
-        "_solutions": {"lat": lat, "gauss": (xg, pg), "average": (xa, pa), "fem1": (xf, pf), "fem": sols},
+        "_solutions": {"lat": lat, "gauss": (g.x, g.pU), "average": (a.x, a.pU), "fem1": (f.x, f.pU), "fem": sols},
     }
     homog = len(scene.material_names) == 1 and np.all(scene.element_material >= 0)
     if homog:
@@ -87,13 +115,13 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
         ext0 = lat.extent(lat.X)
         out["step1_analytic"] = {
             "lam_analytic": r.lam,
-            "lam_glsm": float(np.mean(lat.extent(xa) / ext0) * lat.pre[0]),
-            "lam_fem": float(np.mean(lat.extent(xf) / ext0) * lat.pre[0]),
+            "lam_glsm": float(np.mean(lat.extent(a.x) / ext0) * lat.pre[0]),
+            "lam_fem": float(np.mean(lat.extent(f.x) / ext0) * lat.pre[0]),
         }
     return out
 
 
-def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,)) -> dict:
+def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,), full: bool = False) -> dict:
     scene = load_scene(path or DEFAULT_SCENE)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -104,6 +132,9 @@ def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,)) -
     print(f"compare: wrote {out / 'report.html'} and {out / 'metrics.json'}")
     s2 = res["step2_gauss_vs_fem_q1"]
     print(f"  gLSM (Gauss) vs FEM Q1 k=1: node RMS {s2['rms_rel']:.3g}, max {s2['max_rel']:.3g} (relative)")
+    s2i = res["step2_every_increment"]
+    print(f"  ... at every increment: max node RMS {s2i['max_rms_rel']:.3g} "
+          f"(where loops are partly open: {s2i['max_rms_rel_partly_open']})")
     for g in res["step3_average_vs_fem_refined"]:
         print(
             f"  gLSM (average) vs FEM Q{g['degree']} k={g['refine']}: RMS {g['rms_rel']:.3g}, "
@@ -213,6 +244,10 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
         "<h2>Ladder step 2: gLSM (2x2x2 Gauss points) against FEM Q1, k = 1, 2x2x2 quadrature</h2>",
         "<p>The same discrete energy: positions must agree to solver tolerance.</p>",
         _table(rows2, ["metric", "value"]),
+        "<p>At every increment of the protocol (p_U per Gauss point in both; rows where loops are partly "
+        "open, 0.05 &lt; p_U &lt; 0.95 in some element, test the identity where p_U is not saturated):</p>",
+        _table(res["step2_every_increment"]["rows"],
+               ["T", "force", "rms_rel", "max_rel", "pU_min", "pU_max", "partly_open", "pU_max_abs_diff"]),
         imgs[3],
         "<h2>Ladder step 3: gLSM as published (element averages) against FEM refined</h2>",
         _table(gap, cols3),

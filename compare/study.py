@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from compare.metrics import compare_positions
-from compare.solvers import solve_fem, solve_glsm
+from compare.registry import solve
 from loopgel.errors import LoopgelError
 from loopgel.results import atomic_write_json
 from loopgel.scene import load_scene
@@ -27,7 +27,7 @@ TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4)
 
 FEM_SETTINGS = (
     [{"refine": 1, "degree": 1, "quadrature": q} for q in (2, 3)]  # q = 1: hourglass modes, no convergence
-    + [{"refine": 2, "degree": 1, "quadrature": 2, "rtol": r} for r in (1e-4, 1e-6, 1e-10)]
+    + [{"refine": 2, "degree": 1, "quadrature": 2, "tol": r} for r in (1e-5, 1e-7, 1e-9)]
     + [{"refine": 3, "degree": 1, "quadrature": 2, "linear": "gamg"}]
     + [{"refine": 1, "degree": 2, "quadrature": 3}]
 )
@@ -48,6 +48,16 @@ def _finite(o):
     if isinstance(o, float) and not np.isfinite(o):
         return None
     return o
+
+
+def solve_glsm(scene, mode: str = "average", **kw):
+    s = solve("glsm", scene, mode=mode, **kw)
+    return s.lattice, s.x, s.pU, {"wall_time_s": s.wall_s}
+
+
+def solve_fem(scene, **kw):
+    s = solve("fem", scene, **kw)
+    return s.lattice, s.x, s.pU, {"wall_time_s": s.wall_s, "dofs": s.info["dofs"]}
 
 
 def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:

@@ -12,22 +12,20 @@ This class alone talks to PETSc (through :mod:`fem.compat`).
 * Newton: SNES newtonls + backtracking line search, with a pre-check that shortens the
   Newton step until J > 0 and phi < 1 (J_ref > phi0_eff) and, for FJC chains, lam_bar below
   full extension at every quadrature point.
-* Continuation in (T, force) over scene.steps with automatic step cutting and growth;
-  a final failure raises loopgel.errors.SolverError, the last converged state kept.
-* Pseudo-transient continuation (PTC) where natural continuation fails (a fold of the
-  equilibrium branch, where the gel jumps -- the volume transition inside the bistable window --
-  or a near-singular tangent): backward-Euler steps of the gradient flow
-  m (u_k - u_{k-1}) / dtau_k = -R(u_k) with the lumped mass m, the pseudo-time step grown by
-  switched evolution relaxation (dtau_k = dtau_{k-1} |R(u_{k-2})| / |R(u_{k-1})|; Mulder & van
-  Leer 1985, Kelley & Keyes 1998) until plain Newton converges.  It follows the same
-  relaxational dynamics as the gLSM (eq. 15), so both land on the branch the gel jumps to.
+* Convergence: max |R| over the free dofs / (c0v0 h^2) < ``solver.fem.tol``, h = size / (refine
+  degree) the node spacing (a SNES convergence test), so the tolerance means the same at every
+  sample size and refinement.
+* Dynamics (eq. 15, backward Euler): R(u) + (u - u_n) m / dt = 0 with the nodal friction
+  m = 1/M of the gLSM's mobility (:meth:`GelProblem.friction`), frozen at the step's start.
+  The protocol (increments, cuts, time steps, relaxation, rupture) is walked by
+  ``loopgel.stepper`` through ``fem.backend``.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -36,37 +34,17 @@ import ufl
 from fem import compat
 from fem.energy import UflLaw, kinematics
 from fem.mesh import FemMesh
-from loopgel.errors import SolverError
+from loopgel.settings import FemSettings
 
 PETSc = compat.PETSc
-RUPTURE_DF = 0.05  # nominal force-factor increment of a quasi-static ramp to rupture
+KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/fem.md)
+MUMPS_WORKSPACE = 100  # ICNTL(14): +100 % workspace (delayed pivots near instabilities)
+GUARD_HALVINGS = 40  # the step guard halves a Newton step at most this often
 
 
-@dataclass
-class SolverOptions:
-    degree: int = 1
-    quadrature: int = 2
-    linear: str = "mumps"  # "mumps" | "lu" | "gamg"
-    rtol: float = 1e-10
-    atol: float = 1e-12
-    stol: float = 0.0
-    max_it: int = 30
-    max_cuts: int = 8
-    grow: float = 1.5
-    easy_its: int = 4
-    ksp_rtol: float = 1e-8
-    pseudo_transient: bool = True  # PTC where an increment keeps failing (a fold, a jump)
-    ptc_after: int = 3  # failed attempts of one increment in a row before PTC is tried
-    ptc_max_steps: int = 300  # pseudo-time steps per PTC attempt
-
-    @classmethod
-    def from_scene(cls, fem: dict, **over: Any) -> SolverOptions:
-        keys = ("degree", "quadrature", "linear", "rtol", "atol", "max_it", "max_cuts", "pseudo_transient", "ptc_after")
-        kw = {k: fem[k] for k in keys if k in fem}
-        kw.update({k: v for k, v in over.items() if v is not None})
-        if kw.get("degree", 1) == 2 and kw.get("quadrature", 2) < 4:
-            kw["quadrature"] = 4  # 3x3x3 Gauss for Q2
-        return cls(**kw)
+def quadrature_degree(settings: FemSettings) -> int:
+    """The quadrature degree used: the setting, at least 4 (3x3x3 Gauss) for Q2."""
+    return max(settings.quadrature, 4) if settings.degree == 2 else settings.quadrature
 
 
 @dataclass
@@ -84,31 +62,6 @@ class Timers:
     def linear(self) -> float:
         """Time in SNES not spent assembling or checking: the linear solves (and vector ops)."""
         return max(self.solve_total - self.assembly_F - self.assembly_J - self.guard, 0.0)
-
-
-@dataclass
-class StepRecord:
-    T: float
-    force: float
-    newton_its: int
-    converged: bool
-    reason: int
-    residual: float
-    step: int
-    fraction: float
-    method: str = "newton"  # "ptc": reached by pseudo-transient continuation (a jump)
-    ptc_steps: int = 0  # pseudo-time steps taken (0 for Newton)
-
-
-@dataclass
-class ContinuationRecord:
-    steps: list[StepRecord] = field(default_factory=list)
-    cuts: int = 0
-    ptc: int = 0  # increments reached by pseudo-transient continuation
-    rupture_force: float | None = None  # quasi-static 'until rupture': the last force with an equilibrium
-
-    def converged_steps(self) -> list[StepRecord]:
-        return [s for s in self.steps if s.converged]
 
 
 class _DefaultOptions:
@@ -132,7 +85,7 @@ class _DefaultOptions:
 class GelProblem:
     """Equilibrium of the loop gel on a :class:`fem.mesh.FemMesh`."""
 
-    def __init__(self, fm: FemMesh, opts: SolverOptions, T: float, prefix: str = "gel_") -> None:
+    def __init__(self, fm: FemMesh, opts: FemSettings, T: float, prefix: str = "gel_") -> None:
         self.fm, self.opts = fm, opts
         lat = fm.lattice
         msh = fm.mesh
@@ -156,7 +109,7 @@ class GelProblem:
         self.T = self.params[0]
         self.force = 0.0
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
-        q = opts.quadrature
+        q = self.quadrature = quadrature_degree(opts)
         dx = ufl.Measure("dx", domain=msh, subdomain_data=fm.cell_tags, metadata={"quadrature_degree": q})
         present = np.zeros(len(lat.laws), dtype=np.int64)
         np.add.at(present, lat.cell_mat[fm.cell_element[: fm.n_owned_cells]], 1)
@@ -208,8 +161,10 @@ class GelProblem:
         self._setup_bcs_and_loads()
         self._setup_solver(prefix)
         self.timers = Timers()
-        self._ptc: tuple | None = None  # (c = 1/dtau, x_prev, lumped mass, work) during PTC
-        self._mass: Any | None = None
+        self._ptc: tuple | None = None  # implicit time step: (1/dt, x_n, friction, work)
+        self._fric: tuple | None = None
+        h = lat.size / (fm.refine * opts.degree)
+        self.force_scale = float(lat.laws[0].mat.c0v0) * h * h  # residual unit (c0v0 h^2)
 
     # --- boundary conditions, loads ---------------------------------------------------------
     def _setup_bcs_and_loads(self) -> None:
@@ -245,18 +200,15 @@ class GelProblem:
         o = _DefaultOptions(PETSc.Options())  # options given by the user (PETSC_OPTIONS, argv) win
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
-        o[f"{prefix}snes_rtol"] = self.opts.rtol
-        o[f"{prefix}snes_atol"] = self.opts.atol
-        o[f"{prefix}snes_stol"] = self.opts.stol
         o[f"{prefix}snes_max_it"] = self.opts.max_it
         if self.opts.linear in ("mumps", "lu"):
             o[f"{prefix}ksp_type"] = "preonly"
             o[f"{prefix}pc_type"] = "lu"
             o[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
-            o[f"{prefix}mat_mumps_icntl_14"] = 100  # workspace +100 %: delayed pivots near instabilities
+            o[f"{prefix}mat_mumps_icntl_14"] = MUMPS_WORKSPACE
         elif self.opts.linear == "gamg":
             o[f"{prefix}ksp_type"] = "gmres"
-            o[f"{prefix}ksp_rtol"] = self.opts.ksp_rtol
+            o[f"{prefix}ksp_rtol"] = KSP_RTOL
             o[f"{prefix}ksp_gmres_restart"] = 100
             o[f"{prefix}ksp_max_it"] = 1000
             o[f"{prefix}pc_type"] = "gamg"
@@ -272,7 +224,22 @@ class GelProblem:
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
         snes.setLineSearchPreCheck(self._precheck)
+        snes.setConvergenceTest(self._converged)
         self.snes = snes
+        self.history: list[float] = []
+
+    def _converged(self, snes: Any, it: int, norms: tuple) -> int:
+        """SNES convergence test: max |R_free| / (c0v0 h^2) < tol (scale-free; module docstring)."""
+        fnorm = norms[2]
+        if not math.isfinite(fnorm):
+            return -4  # SNES_DIVERGED_FNORM_NAN
+        r = float(snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)) / self.force_scale
+        self.history.append(r)
+        if r < self.opts.tol:
+            return 3  # SNES_CONVERGED_FNORM_ABS
+        if it >= self.opts.max_it:
+            return -5  # SNES_DIVERGED_MAX_IT
+        return 0
 
     def _rigid_body_modes(self) -> Any:
         """The six rigid-body modes on the dof coordinates (GAMG near-nullspace)."""
@@ -349,7 +316,7 @@ class GelProblem:
         """Shorten the Newton step y (x_new = x - y) until the candidate state is admissible."""
         trial = x.duplicate()
         changed = False
-        for _ in range(40):
+        for _ in range(GUARD_HALVINGS):
             x.copy(trial)
             trial.axpy(-1.0, y)
             if self.admissible(trial):
@@ -361,16 +328,18 @@ class GelProblem:
 
     # --- solving ----------------------------------------------------------------------------------
     def solve_at(self, T: float, force: float) -> tuple[bool, int, int, float]:
-        """Newton from the current state at (T, force): (converged, iterations, reason, |R|)."""
+        """Newton from the current state at (T, force): (converged, iterations, reason, residual
+        relative to c0v0 h^2); with :meth:`set_dynamics` on, one backward-Euler step."""
         self.params.value[0] = T
         self.force = force
+        self.history = []
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
         try:
             self.snes.solve(None, self.x)
             reason = self.snes.getConvergedReason()
             its = self.snes.getIterationNumber()
-            fnorm = float(self.snes.getFunctionNorm())
+            fnorm = self.history[-1] if self.history else float("nan")
             self.timers.ksp_its += int(self.snes.getLinearSolveIterations())
         except PETSc.Error:
             reason, its, fnorm = -100, self.snes.getIterationNumber(), float("nan")
@@ -385,98 +354,69 @@ class GelProblem:
             self.snes.getKSP().getPC().reset()
         return ok, its, reason, fnorm
 
-    # --- pseudo-transient continuation -------------------------------------------------------
-    def lumped_mass(self) -> Any:
-        """Row sums of the consistent mass matrix, int N_a dx per dof (zero on Dirichlet dofs);
-        a small linear form compiled the first time PTC is needed."""
-        if self._mass is None:
-            v = ufl.TestFunction(self.V)
-            dx = ufl.Measure("dx", domain=self.fm.mesh, metadata={"quadrature_degree": self.opts.quadrature})
-            L = compat.form(ufl.inner(ufl.as_vector([1.0, 1.0, 1.0]), v) * dx)
-            m = compat.create_vector(L)
-            with m.localForm() as loc:
-                loc.set(0.0)
-            compat.assemble_vector(m, L)
-            compat.ghost_update_reverse_add(m)
-            compat.set_bc(m, self.bcs, None, 0.0)  # value 0 on the Dirichlet dofs
-            self._mass = m
-        return self._mass
+    # --- dynamics: friction of eq. (15) ---------------------------------------------------------
+    def friction(self) -> Any:
+        """Nodal friction m_a = V_a^2 / int f N_a dX_ref (the inverse of the gLSM's mobility):
+        f = Lambda0 (phi/phi0)^(-3/2) (1 - phi) per cell (eq. 12) from the cell's mean J, V_a =
+        int N_a dX_ref the dof's lumped reference volume (zero rows on Dirichlet dofs get 0).
+        At refine 1, Q1: exactly the gLSM's M_n of ``glsm.solver``.  A PETSc vector."""
+        import dolfinx.fem as dfem
 
-    def residual_norm(self, T: float, force: float) -> float:
-        """|R(u)| of the equilibrium problem at (T, force) in the current state."""
+        fm, lat = self.fm, self.fm.lattice
+        if self._fric is None:
+            Q = compat.scalar_dg0_space(fm.mesh)
+            self._fric_f = dfem.Function(Q)
+            v = ufl.TestFunction(self.V)
+            dxm = ufl.Measure("dx", domain=fm.mesh, subdomain_data=fm.cell_tags,
+                              metadata={"quadrature_degree": self.quadrature})
+            one = ufl.as_vector([1.0, 1.0, 1.0])
+            M = len(lat.laws)
+            vol = sum(ufl.inner(one, v) / self.params[1 + m] ** 3 * dxm(m) for m in range(M))
+            num = sum(ufl.inner(one, v) * self._fric_f / self.params[1 + m] ** 3 * dxm(m) for m in range(M))
+            self._fric = (compat.form(vol), compat.form(num))
+            self._fric_vecs = [compat.create_vector(self._fric[0]) for _ in range(3)]
+        fvol, fnum = self._fric
+        Jq, _ = self.kinematics_at_qp()
+        w = np.asarray(self.qw) / np.sum(self.qw)
+        J_ref = (Jq @ w) * self.cell_pre**3
+        el = fm.cell_element[: fm.n_owned_cells]
+        phi = lat.phi0_cell[el] / J_ref
+        lam0 = np.array([law.mat.Lambda0 for law in lat.laws])[lat.cell_mat[el]]
+        arr = self._fric_f.x.array
+        arr[: fm.n_owned_cells] = lam0 * J_ref**1.5 * (1.0 - phi)
+        compat.scatter_function(self._fric_f)
+        Va, Na, m = self._fric_vecs
+        for vec, form in ((Va, fvol), (Na, fnum)):
+            compat.assemble_vector(vec, form)
+            compat.ghost_update_reverse_add(vec)
+        a, b = Va.getArray(), Na.getArray()
+        out = np.where(b > 0, a * a / np.where(b > 0, b, 1.0), 0.0)
+        m.setArray(out)
+        compat.set_bc(m, self.bcs, None, 0.0)
+        compat.ghost_update_forward(m)
+        return m
+
+    def set_dynamics(self, dt: float | None) -> None:
+        """Switch the backward-Euler friction term on (from the current state, step dt) or off."""
+        if dt is None:
+            self._ptc = None
+            return
+        m = self.friction()
+        xprev = compat.petsc_vec(self.u).copy()
+        self._ptc = (1.0 / dt, xprev, m, xprev.duplicate())
+
+    def residual_scaled(self, T: float, force: float) -> float:
+        """max |R| over the free dofs / (c0v0 h^2) of the equilibrium problem at (T, force)."""
         self.params.value[0] = T
         self.force = force
         xv = compat.petsc_vec(self.u).copy()
-        self._F(None, xv, self.b)
-        nrm = float(self.b.norm())
-        xv.destroy()
-        return nrm
-
-    def pseudo_transient(self, T: float, force: float) -> tuple[bool, int, int, int, float]:
-        """Relax to an equilibrium at (T, force) from the current (admissible) state by PTC;
-        returns (converged, pseudo steps, Newton iterations, SNES reason, |R|).  On failure the
-        state is left where it was.
-
-        Each pseudo-time step solves R(u) + c m (u - u_prev) = 0 with SNES (the step guard
-        applies), c = 1/dtau; c starts at the median of diag(dR/du)/m (a step that damps the
-        stiffest modes like a Newton step, the soft ones like gradient flow), shrinks by SER
-        while steps succeed, grows x4 after a failed step.  Once c has fallen below 1e-8 of its
-        start, or the residual below 100x the absolute tolerance or 1e-6 of its start, plain
-        Newton finishes."""
-        saved = self.state()
-        self.params.value[0] = T
-        self.force = force
-        m = self.lumped_mass()
-        xprev = compat.petsc_vec(self.u).copy()
-        work = xprev.duplicate()
-        # the scale of c: diag of the tangent over the mass at the start
-        self._J(None, xprev, self.A, self.A)
-        d = self.A.getDiagonal()
-        dm = d.getArray()
-        mm = m.getArray()
-        sel = mm > 0
-        ratio = np.abs(dm[sel]) / mm[sel]
-        loc = [float(np.median(ratio))] if ratio.size else []
-        vals = [v for part in self.comm.allgather(loc) for v in part]
-        c0 = max(float(np.median(vals)) if vals else 1.0, 1e-300)
-        d.destroy()
-        c, r_prev = c0, self.residual_norm(T, force)
-        r0 = r_prev
-        steps = its_total = 0
-        ok = False
-        reason, fn = 0, r_prev
+        saved, self._ptc = self._ptc, None
         try:
-            while steps < self.opts.ptc_max_steps:
-                steps += 1
-                compat.petsc_vec(self.u).copy(xprev)
-                self._ptc = (c, xprev, m, work)
-                good, its, reason, _ = self.solve_at(T, force)
-                self._ptc = None
-                its_total += its
-                if not good:
-                    c *= 4.0  # a shorter pseudo-time step
-                    if c > 1e12 * c0:
-                        break
-                    continue
-                r = self.residual_norm(T, force)
-                if not math.isfinite(r):
-                    break
-                if r < 100.0 * self.opts.atol or c < 1e-8 * c0 or r < 1e-6 * r0:
-                    ok, its, reason, fn = self.solve_at(T, force)
-                    its_total += its
-                    if ok:
-                        break
-                    c = max(c, 1e-8 * c0) * 4.0
-                    continue
-                c = c * min(r / r_prev, 1.0) if r_prev > 0 else c  # SER: dtau_k = dtau_{k-1} r_{k-1}/r_k
-                r_prev = r
+            self._F(None, xv, self.b)
         finally:
-            self._ptc = None
-            xprev.destroy()
-            work.destroy()
-        if not ok:
-            self.set_state(saved)
-        return ok, steps, its_total, reason, fn
+            self._ptc = saved
+        xv.destroy()
+        return float(self.b.norm(PETSc.NormType.NORM_INFINITY)) / self.force_scale
 
     def state(self) -> np.ndarray:
         return compat.petsc_vec(self.u).getArray().copy()
@@ -485,124 +425,3 @@ class GelProblem:
         v = compat.petsc_vec(self.u)
         v.setArray(arr)
         compat.ghost_update_forward(v)
-
-    def _ramp_to_rupture(self, rec: ContinuationRecord, si: int, T: float, F0: float, on_step=None,
-                         dF: float = RUPTURE_DF, F_max: float = 1e3) -> float:
-        """Quasi-static reading of a force ramp 'until rupture': raise the force factor at fixed T
-        (adaptive increments from dF) until no equilibrium is found even after max_cuts halvings
-        (the chains reach full extension, x -> 1, or the equilibrium branch ends); returns the
-        last force factor with an equilibrium.  The last converged state is kept."""
-        F, h, cuts = F0, dF, 0
-        while F < F_max and cuts <= self.opts.max_cuts and h >= dF * 0.5**self.opts.max_cuts:
-            saved = self.state()
-            ok, its, reason, fn = self.solve_at(T, F + h)
-            rec.steps.append(StepRecord(T, F + h, its, ok, reason, fn, si, 0.0))
-            if ok:
-                F, cuts = F + h, 0
-                if on_step is not None:
-                    on_step(self, rec.steps[-1])
-                if its <= self.opts.easy_its:
-                    h = min(h * self.opts.grow, 4.0 * dF)
-            else:
-                self.set_state(saved)
-                rec.cuts += 1
-                cuts += 1
-                h *= 0.5
-        # leave the problem at the last equilibrium (T, F), recorded as the step's end state
-        # (fraction 1): rec.steps[-1] describes the final state, not the last failed attempt
-        ok, its, reason, fn = self.solve_at(T, F)
-        rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, 1.0))
-        return F
-
-    def _try_ptc(self, rec: ContinuationRecord, si: int, s_new: float, T: float, F: float, cuts: int,
-                 final: bool, on_step=None) -> bool:
-        """After ``ptc_after`` failed attempts at one increment in a row, and before giving up
-        (``final``), try to reach the increment's end (T, F) by pseudo-transient continuation;
-        recorded as a step with method "ptc".  At most twice per run of failures: where no
-        equilibrium exists PTC is costly."""
-        if not self.opts.pseudo_transient or not (final or cuts + 1 == self.opts.ptc_after):
-            return False
-        ok, n, its, reason, fn = self.pseudo_transient(T, F)
-        rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, s_new, "ptc", n))
-        if ok:
-            rec.ptc += 1
-            if on_step is not None:
-                on_step(self, rec.steps[-1])
-        return ok
-
-    def continuation(self, steps: list, T_start: float, F_start: float = 0.0, on_step=None, start: int = 0,
-                     stop: int | None = None, on_step_done=None,
-                     record: ContinuationRecord | None = None) -> ContinuationRecord:
-        """Follow the protocol: each step goes linearly from the previous (T, F) to its own in
-        ``increments`` increments; a diverged increment is retried at half size (up to
-        max_cuts halvings in a row), an easy one (<= easy_its Newton iterations) lets the
-        next grow by ``grow`` (never beyond the nominal increment).
-
-        ``start > 0`` resumes after protocol step ``start - 1``: the current state (restored by
-        the caller) is that step's end state at (steps[start-1].T, .force); its re-equilibration
-        is not recorded.  Only steps ``start .. stop - 1`` are solved.  ``on_step_done(self, si,
-        rec)`` is called after every completed protocol step (the checkpoint hook).  ``record``
-        continues an earlier record (the steps before ``start``)."""
-        rec = record if record is not None else ContinuationRecord()
-        if start > 0:
-            Tp, Fp = steps[start - 1].T, steps[start - 1].force
-        else:
-            Tp, Fp = T_start, F_start
-        # equilibrium at the start (trivial for a stress-free start; a no-op for a resumed state)
-        ok, its, reason, fn = self.solve_at(Tp, Fp)
-        if start == 0:
-            rec.steps.append(StepRecord(Tp, Fp, its, ok, reason, fn, -1, 0.0))
-        if not ok:
-            raise SolverError(f"fem: no equilibrium at the initial state T = {Tp:g} C (SNES reason {reason})")
-        stop = len(steps) if stop is None else min(int(stop), len(steps))
-        for si in range(start, stop):
-            st = steps[si]
-            if st.until == "rupture":
-                rec.rupture_force = self._ramp_to_rupture(rec, si, st.T, Fp, on_step)
-                if on_step_done is not None:
-                    on_step_done(self, si, rec)
-                break
-            nominal = 1.0 / max(int(st.increments), 1)
-            s, h, cuts = 0.0, nominal, 0
-            while s < 1.0 - 1e-12:
-                h = min(h, 1.0 - s)
-                s_new = s + h
-                if s_new >= 1.0 - 1e-12:  # the step's last increment lands exactly on its (T, force)
-                    s_new, T, F = 1.0, float(st.T), float(st.force)
-                else:
-                    T = Tp + s_new * (st.T - Tp)
-                    F = Fp + s_new * (st.force - Fp)
-                saved = self.state()
-                ok, its, reason, fn = self.solve_at(T, F)
-                rec.steps.append(StepRecord(T, F, its, ok, reason, fn, si, s_new))
-                if ok:
-                    s, cuts = s_new, 0
-                    if on_step is not None:
-                        on_step(self, rec.steps[-1])
-                    if its <= self.opts.easy_its:
-                        h = min(h * self.opts.grow, nominal)
-                    continue
-                # give up after max_cuts halvings in a row, or once the increment is below
-                # nominal / 2^max_cuts (no creeping on with ever smaller steps)
-                final = cuts + 1 > self.opts.max_cuts or 0.5 * h < nominal * 0.5**self.opts.max_cuts
-                if self._try_ptc(rec, si, s_new, T, F, cuts, final, on_step):
-                    s, cuts = s_new, 0
-                else:
-                    self.set_state(saved)
-                    cuts += 1
-                    rec.cuts += 1
-                    if final:
-                        Tc = Tp + s * (st.T - Tp)
-                        Fc = Fp + s * (st.force - Fp)
-                        err = SolverError(
-                            f"fem: step {si} did not converge after {cuts - 1} cuts (increment {h:.3g} of the step) "
-                            f"(last converged T = {Tc:g} C, force = {Fc:g}; SNES reason {reason})"
-                        )
-                        err.record = rec  # type: ignore[attr-defined]
-                        err.state = self.state()  # type: ignore[attr-defined]  # the last converged state
-                        raise err
-                    h *= 0.5
-            Tp, Fp = st.T, st.force
-            if on_step_done is not None:
-                on_step_done(self, si, rec)
-        return rec

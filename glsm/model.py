@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from glsm.element import Geometry, HexKernel
+from loopgel import chains
 from loopgel.langevin import zeta, zeta0
 from loopgel.lattice import Lattice
 
@@ -142,8 +143,16 @@ class GelEnergy:
         return (geo.I1q, geo.Jq) if self.mode == "gauss" else (geo.I1, geo.J)
 
     def _pU_b(self, pU: np.ndarray, sel) -> np.ndarray:
+        """p_U of the elements ``sel`` shaped like their invariants: (E_sel,) in average mode,
+        (E_sel, 8) in gauss mode (one p_U per Gauss point; a per-element p_U is broadcast)."""
         p = pU[sel]
-        return p[:, None] if self.mode == "gauss" else p
+        if self.mode == "gauss" and p.ndim == 1:
+            return p[:, None]
+        return p
+
+    def pU_shape(self) -> tuple[int, ...]:
+        """Shape of the loop state: one p_U per element (average) or per Gauss point (gauss)."""
+        return (self.E, 8) if self.mode == "gauss" else (self.E,)
 
     # ----------------------------------------------------------------------------
     def element_energy(self, geo: Geometry, T: float, pU: np.ndarray) -> np.ndarray:
@@ -224,27 +233,54 @@ class GelEnergy:
 
     # ----------------------------------------------------------------------------
     def pU_steady(self, geo: Geometry | AvgState) -> np.ndarray:
-        """Steady-state p_U per element, eq. (6), at lam_bar^2 = pre^2 I1_avg / 3."""
-        pU = np.zeros(self.E)
+        """Steady-state p_U, eq. (6), at every evaluation point (element averages in average
+        mode, Gauss points in gauss mode), lam_bar^2 = pre^2 I1 / 3."""
+        I1, _ = self.invariants(geo)
+        pU = np.zeros(self.pU_shape())
         for m, sel in self.loop_groups:
-            pU[sel] = self.lat.laws[m].pU_steady(self.lat.pre_mat[m] ** 2 * geo.I1[sel])
+            pU[sel] = self.lat.laws[m].pU_steady(self.lat.pre_mat[m] ** 2 * I1[sel])
         return pU
 
-    def dpU_dI1(self, geo: Geometry | AvgState) -> np.ndarray:
-        """d p_U_steady / d I1_avg per element (central differences)."""
-        d = np.zeros(self.E)
+    def pU_kinetic(self, geo: Geometry | AvgState, pU_old: np.ndarray, dt: float) -> np.ndarray:
+        """p_U after a step dt of eq. (1) from ``pU_old`` with the rates of the state ``geo``,
+        integrated exactly for frozen strain (:func:`loopgel.chains.pU_step`)."""
+        I1, _ = self.invariants(geo)
+        pU = np.zeros(self.pU_shape())
+        for m, sel in self.loop_groups:
+            lam = np.sqrt(self.lat.pre_mat[m] ** 2 * I1[sel] / 3.0)
+            pU[sel] = chains.pU_step(self._pU_b(pU_old, sel), lam, self.lat.laws[m].mat, dt)
+        return pU
+
+    def dpU_dI1(self, geo: Geometry | AvgState, pU_of) -> np.ndarray:
+        """d p_U / d I1 at every evaluation point for the loop state ``pU_of(I1, m, sel)`` of
+        material m (steady or kinetic), by central differences (relative step 1e-6)."""
+        I1, _ = self.invariants(geo)
+        d = np.zeros(self.pU_shape())
         h = 1e-6
         for m, sel in self.loop_groups:
-            law, pre2 = self.lat.laws[m], self.lat.pre_mat[m] ** 2
-            i1 = geo.I1[sel]
-            d[sel] = (law.pU_steady(pre2 * i1 * (1 + h)) - law.pU_steady(pre2 * i1 * (1 - h))) / (2 * h * i1)
+            i1 = I1[sel]
+            d[sel] = (pU_of(i1 * (1 + h), m, sel) - pU_of(i1 * (1 - h), m, sel)) / (2 * h * i1)
         return d
 
+    def dpU_dI1_steady(self, geo: Geometry | AvgState) -> np.ndarray:
+        """d p_U / d I1 of the steady state, eq. (6), at every evaluation point."""
+        lat = self.lat
+        return self.dpU_dI1(geo, lambda i1, m, sel: lat.laws[m].pU_steady(lat.pre_mat[m] ** 2 * i1))
+
+    def chain_extension(self, geo: Geometry | AvgState) -> float:
+        """Largest x = lam_bar / sqrt(N) of a load-bearing chain over the evaluation points."""
+        I1, _ = self.invariants(geo)
+        lam2 = self.lat.reference_invariants(I1, np.ones_like(I1))[0] / 3.0
+        N = self.lat.n_max_cell()
+        N = N[:, None] if I1.ndim == 2 else N
+        return float(np.max(np.sqrt(lam2 / N)))
+
     def tangent(
-        self, geo: Geometry, T: float, pU: np.ndarray, steady: bool, dofs: np.ndarray | None = None
+        self, geo: Geometry, T: float, pU: np.ndarray, dpU: np.ndarray | None, dofs: np.ndarray | None = None
     ) -> sp.csc_matrix:
-        """d^2 U/dx^2 (3N x 3N, dof n*3 + i; restricted to ``dofs`` if given); with ``steady``
-        the Jacobian of the residual -dU/dx(x; p_U(x)) with p_U at steady state (non-symmetric)."""
+        """d^2 U/dx^2 (3N x 3N, dof n*3 + i; restricted to ``dofs`` if given); with ``dpU`` (d p_U /
+        d I1 at the evaluation points, p_U a function of the state: steady state or an implicit
+        kinetic step) the Jacobian of the residual -dU/dx(x; p_U(x)) (non-symmetric)."""
         kern, s3 = self.kernel, self.kernel.size**3
         a, b, a2, b2 = self.derivs(geo, T, pU, second=True)
         Ke = kern.hess_linear(geo, s3 * self._q_coeffs(a), s3 * self._q_coeffs(b))
@@ -258,8 +294,8 @@ class GelEnergy:
             gJa = np.einsum("q,eqa->ea", kern.w, gJ)
             Ke += (s3 * a2)[:, None, None] * gIa[:, :, None] * gIa[:, None, :]
             Ke += (s3 * b2)[:, None, None] * gJa[:, :, None] * gJa[:, None, :]
-        if steady and self.loop_groups:
-            Ke += self._pU_term(geo, T, pU, gI)
+        if dpU is not None and self.loop_groups:
+            Ke += self._pU_term(geo, T, pU, dpU, gI, gJ)
         return self._assemble(Ke, dofs)
 
     def _assemble(self, Ke: np.ndarray, dofs: np.ndarray | None) -> sp.csc_matrix:
@@ -287,13 +323,13 @@ class GelEnergy:
         data = np.bincount(slot, weights=Ke.ravel()[keep], minlength=nnz)
         return sp.csc_matrix((data, indices, indptr), shape=(m, m))
 
-    def _pU_term(self, geo: Geometry, T: float, pU: np.ndarray, gI: np.ndarray) -> np.ndarray:
-        """(d grad U / d p_U) (x) (dp_U/dI1 grad I1_avg) per element, (E, 24, 24).
+    def _pU_term(self, geo: Geometry, T: float, pU: np.ndarray, dp: np.ndarray, gI: np.ndarray,
+                 gJ: np.ndarray) -> np.ndarray:
+        """sum over evaluation points of (d grad U / d p_U) (x) (dp_U/dI1 grad I1), (E, 24, 24).
 
         The law is linear in p_U: d u_I1/d p_U = (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre and
         d u_J/d p_U = -(c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref (eqs. 10, 23).  Where the folded
         strand is past its pole p_U = 1 is flat and the term vanishes."""
-        dp = self.dpU_dI1(geo)
         I1, J = self.invariants(geo)
         da = np.zeros_like(I1)
         db = np.zeros_like(I1)
@@ -313,7 +349,11 @@ class GelEnergy:
             da[sel] = np.where(ok, dam, 0.0)
             db[sel] = np.where(ok, dbm, 0.0)
         s3 = self.kernel.size**3
-        dgrad = self.kernel.grad(geo, s3 * self._q_coeffs(da), s3 * self._q_coeffs(db))  # (3, E, 8)
-        dgrad = dgrad.transpose(1, 2, 0).reshape(self.E, 24)
-        gIa = np.einsum("q,eqa->ea", self.kernel.w, gI)
+        w = self.kernel.w
+        if self.mode == "gauss":  # per Gauss point q: s3 w_q (da_q gI_q + db_q gJ_q) (x) dp_q gI_q
+            dg = s3 * w[None, :, None] * (da[:, :, None] * gI + db[:, :, None] * gJ)  # (E, q, 24)
+            return np.einsum("eqa,eqb->eab", dg, dp[:, :, None] * gI)
+        gIa = np.einsum("q,eqa->ea", w, gI)
+        gJa = np.einsum("q,eqa->ea", w, gJ)
+        dgrad = s3 * (da[:, None] * gIa + db[:, None] * gJa)
         return dgrad[:, :, None] * (dp[:, None] * gIa)[:, None, :]

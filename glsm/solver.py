@@ -2,14 +2,17 @@
 
 * Forces: F = -dU/dx (eqs. 13-14, p_U fixed) plus the dead load
   ``force * lattice.load_dirs``; the components ``lattice.fixed`` are zeroed.
-* Loop state: at steady state p_U = p_U(lam_bar) of eq. (6) with lam_bar^2 =
-  pre^2 I1_avg / 3 per element; kinetic: eq. (1) per element, advanced exactly
-  over a time step with frozen rates (:func:`loopgel.chains.pU_step`).
+* Loop state, one p_U per evaluation point (element averages in ``average`` mode, the 8 Gauss
+  points in ``gauss`` mode): at steady state p_U = p_U(lam_bar) of eq. (6) with lam_bar^2 =
+  pre^2 I1 / 3; kinetic: eq. (1), advanced exactly over a time step with the rates of the
+  step's end state (:func:`loopgel.chains.pU_step`), inside the implicit step's residual.
 * Dynamics, eq. (15): dr_n/dt = M_n F_n with the mobility of eq. (12),
   M_n = <Lambda0 (phi/phi0)^(-3/2) (1 - phi)>_n / V_n, the bracket the mean over the
-  elements around node n and V_n the node's lumped reference (as-prepared) volume,
-  sum over adjacent elements of (size/pre)^3 / 8.  Eq. (12) gives a velocity per unit
+  elements around node n weighted by their reference volumes, V_n the node's lumped reference
+  (as-prepared) volume, sum over adjacent elements of (size/pre)^3 / 8.  Eq. (12) gives a velocity per unit
   force density; the lumped volume turns the nodal force into a force density.
+* Implicit dynamics (backward Euler of eq. 15): G(x) = F(x) - (x - x_n) / (dt M_n) = 0 with the
+  mobility frozen at the step's start, solved by the same Newton (tangent K + diag(1/(dt M_n))).
 * Equilibrium: max |F_free| / (c0v0 size^2) < tol.  Methods
 
   ``newton`` (default)  Newton on the force residual with p_U(state) inside it: the
@@ -79,17 +82,19 @@ class GLSMProblem:
         self.T = float(lat.scene.T_init if T is None else T)
         self.force = float(force)
         self.steady = not lat.scene.effects.kinetics
+        self.kin: tuple[np.ndarray, float] | None = None  # kinetic implicit step: (p_U at t_n, dt)
+        self.dyn: tuple[np.ndarray, np.ndarray] | None = None  # implicit step: (x_n, friction/dt (N, 3))
         self.free = ~lat.fixed
         self.fdofs = np.flatnonzero(self.free.ravel())
         self.scale = self.model.c0v0 * lat.size**2
         if pU is None:
-            pU = self.model.pU_steady(self.model.geometry(lat.X, check=False))
+            pU = self.model.pU_steady(self.model.state(lat.X) if mode == "average"
+                                      else self.model.geometry(lat.X, check=False))
         self.pU = np.asarray(pU, dtype=float).copy()
         self.n_evals = 0
         # lumped reference volume and material Lambda0 per node
-        Vref = lat.ref_volume() / 8.0
-        self.V_node = np.asarray(self.model.S @ np.repeat(Vref, 8))
-        self.count_node = np.asarray(self.model.S @ np.ones(8 * lat.n_cells))
+        self.Vref8 = lat.ref_volume() / 8.0
+        self.V_node = np.asarray(self.model.S @ np.repeat(self.Vref8, 8))
         self.Lambda0_el = np.array([law.mat.Lambda0 for law in lat.laws])[lat.cell_mat]
 
     # --- state functions ----------------------------------------------------------
@@ -104,6 +109,9 @@ class GLSMProblem:
         pU = self.pU if pU is None else pU
         self.n_evals += 1
         F = self.model.forces(x, self.T, pU, geo) + self.force * self.lat.load_dirs
+        if self.dyn is not None:  # backward Euler of eq. (15): minus friction (x - x_n) / (dt M_n)
+            x_n, c = self.dyn
+            F -= c * (x - x_n)
         F[~self.free] = 0.0
         return F
 
@@ -111,49 +119,81 @@ class GLSMProblem:
         """max |F_free| / (c0v0 size^2), the convergence measure."""
         return float(np.max(np.abs(F))) / self.scale if F.size else 0.0
 
-    def steady_pU(self, x: np.ndarray, geo=None) -> np.ndarray:
-        geo = self.model.state(x) if geo is None else geo
-        return self.model.pU_steady(geo)
+    @property
+    def state_dependent_pU(self) -> bool:
+        """p_U is a function of the state inside the residual: steady state, or an implicit
+        kinetic step."""
+        return self.steady or self.kin is not None
+
+    def pU_of(self, geo) -> np.ndarray:
+        """The loop state that goes with kinematics ``geo``: eq. (6), an implicit step of eq. (1),
+        or the current (frozen) p_U."""
+        if self.steady:
+            return self.model.pU_steady(geo)
+        if self.kin is not None:
+            pU_n, dt = self.kin
+            return self.model.pU_kinetic(geo, pU_n, dt)
+        return self.pU
+
+    def dpU_dI1(self, geo) -> np.ndarray | None:
+        """d p_U / d I1 of :meth:`pU_of` (None when p_U is frozen)."""
+        if not self.state_dependent_pU or not self.model.loop_groups:
+            return None
+        lat = self.lat
+        if self.steady:
+            return self.model.dpU_dI1_steady(geo)
+        pU_n, dt = self.kin
+
+        def f(i1, m, sel):
+            lam = np.sqrt(lat.pre_mat[m] ** 2 * i1 / 3.0)
+            return chains.pU_step(self.model._pU_b(pU_n, sel), lam, lat.laws[m].mat, dt)
+        return self.model.dpU_dI1(geo, f)
 
     def update_pU(self, x: np.ndarray, dt: float | None = None, geo=None) -> np.ndarray:
-        """Steady state: p_U = eq. (6).  Kinetic (``dt`` given): eq. (1) over dt per element."""
+        """Steady state: p_U = eq. (6).  Kinetic (``dt`` given, explicit scheme): eq. (1) over dt
+        with the rates of the state x."""
         geo = self.model.state(x) if geo is None else geo
         if self.steady or dt is None:
-            self.pU = self.model.pU_steady(geo)
+            self.pU = self.pU_of(geo)
             return self.pU
-        lat = self.lat
-        for m, sel in self.model.loop_groups:
-            lam = np.sqrt(lat.pre_mat[m] ** 2 * geo.I1[sel] / 3.0)
-            self.pU[sel] = chains.pU_step(self.pU[sel], lam, lat.laws[m].mat, dt)
+        self.pU = self.model.pU_kinetic(geo, self.pU, dt)
         return self.pU
 
     def _eval(self, x: np.ndarray):
-        """(state, p_U, F) with p_U at steady state (or the current kinetic p_U)."""
+        """(state, p_U, F) with p_U of :meth:`pU_of`."""
         geo = self.model.state(x)
-        pU = self.model.pU_steady(geo) if self.steady else self.pU
+        pU = self.pU_of(geo)
         F = self.forces(x, pU, geo)
         if not np.all(np.isfinite(F)):
             raise InvalidState("non-finite forces")
         return geo, pU, F
 
     def mobility(self, x: np.ndarray, geo=None) -> np.ndarray:
-        """M_n of eq. (15) from eq. (12) (module docstring), (N,)."""
+        """M_n of eq. (15) from eq. (12), (N,): <f>_n / V_n with f = Lambda0 (phi/phi0)^(-3/2)
+        (1 - phi) per element, <.>_n the mean over the node's elements weighted by their share
+        V_ref/8 of the node's lumped reference volume V_n (docs/stepping.md)."""
         geo = self.model.state(x) if geo is None else geo
         Jref = self.lat.pre**3 * geo.J
         phi = self.model.phi0 / Jref
         f = self.Lambda0_el * Jref**1.5 * (1.0 - phi)  # Lambda0 (phi/phi0)^(-3/2) (1 - phi)
-        mean = np.asarray(self.model.S @ np.repeat(f, 8)) / self.count_node
-        return mean / self.V_node
+        num = np.asarray(self.model.S @ np.repeat(f * self.Vref8, 8))
+        return num / self.V_node**2
 
     # --- tangent helpers --------------------------------------------------------------
     def tangent_free(self, x: np.ndarray, pU) -> sp.csc_matrix:
-        return self.model.tangent(self.model.geometry(x, check=False), self.T, pU, self.steady, self.fdofs)
+        """Jacobian of the (negative) residual on the free dofs, with the p_U dependence and,
+        in an implicit step, the friction term diag(1/(dt M_n))."""
+        geo = self.model.geometry(x, check=False)
+        K = self.model.tangent(geo, self.T, pU, self.dpU_dI1(geo), self.fdofs)
+        if self.dyn is not None:
+            K = K + sp.diags(self.dyn[1].ravel()[self.fdofs], format="csc")
+        return K
 
     def lam_max(self, x: np.ndarray, weight: np.ndarray | None = None) -> float:
         """Largest eigenvalue of W^1/2 K W^1/2 on the free dofs (W per dof, default 1),
         K the symmetric tangent with p_U fixed (Lanczos warm-started from the last call)."""
         _, pU, _ = self._eval(x)
-        K = self.model.tangent(self.model.geometry(x, check=False), self.T, pU, False, self.fdofs)
+        K = self.model.tangent(self.model.geometry(x, check=False), self.T, pU, None, self.fdofs)
         K = 0.5 * (K + K.T)
         if weight is not None:
             w = np.sqrt(weight)
@@ -193,8 +233,8 @@ class GLSMProblem:
             raise
         rec.wall_time_s = time.perf_counter() - t0
         rec.force_evals = self.n_evals - e0
-        if self.steady:
-            self.update_pU(x)
+        if self.state_dependent_pU:
+            self.pU = self.pU_of(self.model.state(x))
         return x, rec
 
     def _start(self, x):
@@ -385,7 +425,7 @@ class GLSMProblem:
         Cuts dt (and retries) when the step leaves the admissible states (``cut=False``:
         raise SolverError instead); a chain past full extension raises ChainRupture."""
         geo = self.model.state(x)
-        pU = self.model.pU_steady(geo) if self.steady else self.pU
+        pU = self.pU_of(geo)
         F = self.forces(x, pU, geo)
         M = self.mobility(x, geo)[:, None]
         for _ in range(30):
@@ -403,3 +443,18 @@ class GLSMProblem:
             raise SolverError("dynamics: no admissible step after 30 cuts")
         self.update_pU(xt, dt, gt)
         return xt, dt
+
+    def implicit_step(self, x: np.ndarray, dt: float, tol: float, max_iter: int | None = None):
+        """One backward-Euler step of eq. (15) (and of eq. 1 with kinetics) from x: Newton on
+        F(x') - (x' - x) / (dt M(x)) = 0 (module docstring).  Returns (x', SolveRecord)."""
+        M = self.mobility(x)
+        c = np.repeat((1.0 / (dt * M))[:, None], 3, axis=1)
+        self.dyn = (x.copy(), c)
+        if not self.steady:
+            self.kin = (self.pU.copy(), dt)
+        try:
+            x_new, rec = self.equilibrate(x, "newton", tol, max_iter=max_iter)
+        finally:
+            self.dyn = None
+            self.kin = None
+        return x_new, rec

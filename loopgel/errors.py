@@ -28,6 +28,16 @@ class SceneError(LoopgelError):
         super().__init__(f"{self.path}: {key}: {problem}")
 
 
+class SettingError(LoopgelError, ValueError):
+    """An impossible solver setting: ``key: problem`` (the scene layer adds the file)."""
+
+    exit_code = EXIT_BAD_INPUT
+
+    def __init__(self, key: str, problem: str) -> None:
+        self.key, self.problem = key, problem
+        super().__init__(f"{key}: {problem}")
+
+
 class ChainRupture(LoopgelError, ArithmeticError):
     """A chain reached full extension, x = R/(N b) >= 1 (the pole of Linv)."""
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from loopgel.analytic import isotropic_roots
 from loopgel.energy import GelLaw
+from loopgel.errors import SceneError
 from loopgel.scene import Scene
 
 HEX_OFFSETS = np.array(
@@ -63,19 +64,40 @@ class Lattice:
         """Reference (as-prepared) volume of every element, (size/pre)^3."""
         return (self.size / self.pre) ** 3
 
+    @property
+    def phi0_cell(self) -> np.ndarray:
+        """As-prepared polymer fraction phi0 (1 + l/n) of every element's material (E,)."""
+        return np.array([law.mat.phi0_eff for law in self.laws])[self.cell_mat]
+
+    def reference_invariants(self, I1_lat, J_lat, cells=None) -> tuple[np.ndarray, np.ndarray]:
+        """(I1, J) relative to the as-prepared reference from lattice invariants of the
+        elements ``cells`` (all if None; leading axis): I1 = pre^2 I1_lat, J = pre^3 J_lat."""
+        pre = self.pre if cells is None else self.pre[cells]
+        pre = pre.reshape(pre.shape + (1,) * (np.ndim(I1_lat) - 1))
+        return pre**2 * np.asarray(I1_lat), pre**3 * np.asarray(J_lat)
+
+    def n_max_cell(self) -> np.ndarray:
+        """Kuhn segments N of every element's load-bearing chain (n + l with loops, n without;
+        inf for Gaussian chains): the chain extension is x = lam_bar / sqrt(N)."""
+        N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf
+                      for law in self.laws])
+        return N[self.cell_mat]
+
     def extent(self, x: np.ndarray) -> np.ndarray:
         return x.max(axis=0) - x.min(axis=0)
 
 
-def initial_stretch(scene: Scene, law: GelLaw) -> float:
+def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
     """lam_m(T_init): the free-swelling stretch of a material at the initial temperature.
 
-    The swollen (largest) stable root where eq. (11) has several."""
+    The swollen (largest) stable root where eq. (11) has several.  A material without a stable
+    free-swelling state at T_init raises SceneError naming it."""
     if scene.initial == "as_prepared":
         return 1.0
     roots = [r for r in isotropic_roots(scene.T_init, law.mat, _effects_of(law)) if r.stable]
     if not roots:
-        raise RuntimeError(f"no stable free-swelling state at T_init = {scene.T_init}")
+        raise SceneError(scene.path, f"materials.{name}" if name else "materials",
+                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (no stress-free start)")
     return roots[-1].lam
 
 
@@ -101,7 +123,7 @@ def build_lattice(scene: Scene) -> Lattice:
     X = np.stack([ii, jj, kk], axis=1).astype(float) * scene.size
 
     laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
-    pre_mat = np.array([initial_stretch(scene, law) for law in laws])
+    pre_mat = np.array([initial_stretch(scene, law, nm) for law, nm in zip(laws, scene.material_names)])
     pre = pre_mat[cell_mat]
 
     fixed = np.zeros((used.size, 3), dtype=bool)

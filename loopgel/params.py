@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
 
 from loopgel.errors import ParameterError
 
@@ -47,7 +46,7 @@ class Material:
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool, str]] = [
-            ("n", self.n >= 1.0, "must be >= 1 Kuhn segment"),
+            ("n", self.n > 1.0, "must be > 1 (n <= 1 segments: fully extended in the reference state)"),
             ("l", self.l >= 0.0, "must be >= 0"),
             ("phi0", 0.0 < self.phi0 < 1.0, "must lie in (0, 1)"),
             ("c0v0", self.c0v0 > 0.0, "must be > 0"),
@@ -78,9 +77,6 @@ class Material:
     def phi0_eff(self) -> float:
         """As-prepared polymer fraction, phi0 (1 + l/n) (section II.C)."""
         return self.phi0 * (1.0 + self.l / self.n)
-
-    def with_(self, **kw: Any) -> Material:
-        return replace(self, **kw)
 
     def without_loops(self) -> Material:
         """The same material with the loop length set to zero (effect 'loops' off)."""

@@ -1,8 +1,9 @@
-"""The scene format (TOML): grid, materials, layout, protocol, boundary, effects, solvers.
+"""The scene format (TOML): grid, materials, layout, protocol, boundary, effects, solvers, outputs.
 
 ``load_scene(path)`` validates a file and returns a :class:`Scene`; any problem raises
-:class:`~loopgel.errors.SceneError` whose message is one line ``file: key: problem``.
-The format is documented, with an example per feature, in ``docs/scenes.md``.
+:class:`~loopgel.errors.SceneError` whose message is one line ``file: key: problem``.  Every
+value that would make a run fail later, or mean nothing, is refused here.  The format is
+documented, with an example per feature, in ``docs/scenes.md``.
 
 Index conventions: element (i, j, k) with 0 <= i < nx etc.; node (i, j, k) with
 0 <= i <= nx.  Ranges are inclusive ``[lo, hi]`` or a single integer.
@@ -10,6 +11,9 @@ Index conventions: element (i, j, k) with 0 <= i < nx etc.; node (i, j, k) with
 
 from __future__ import annotations
 
+import hashlib
+import json
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,53 +22,32 @@ from typing import Any
 import numpy as np
 
 from loopgel.effects import Effects
-from loopgel.errors import ParameterError, SceneError
+from loopgel.errors import ParameterError, SceneError, SettingError
 from loopgel.params import Material
+from loopgel.settings import FemSettings, GlsmSettings, Settings, Stepping
 
 VOID = "void"
 AXES = {"x": 0, "y": 1, "z": 2}
 FACES = {"x_min": (0, 0), "x_max": (0, 1), "y_min": (1, 0), "y_max": (1, 1), "z_min": (2, 0), "z_max": (2, 1)}
-
-GLSM_KEYS = {
-    "mode": (str, "average"),
-    "method": (str, "newton"),
-    "tol": (float, 1e-7),
-    "dt": (float, 0.0),
-    "max_steps": (int, 200000),
-    "record_every": (int, 0),
-    "max_cuts": (int, 8),  # static steps: halvings of a failed increment in a row
-    "max_iter": (int, 0),  # iterations per equilibrium solve (0: the method's default)
-    "rupture_x": (float, 0.99),  # quasi-static force ramps: rupture at this relative chain extension
-}
-FEM_KEYS = {
-    "refine": (int, 1),
-    "degree": (int, 1),
-    "quadrature": (int, 2),
-    "linear": (str, "mumps"),
-    "rtol": (float, 1e-10),
-    "atol": (float, 1e-12),
-    "max_it": (int, 30),
-    "max_cuts": (int, 8),
-    "pseudo_transient": (bool, True),  # pseudo-transient continuation past folds (fem.problem)
-    "ptc_after": (int, 3),  # ... tried once an increment has failed this many times in a row
-}
-ENUMS = {
-    "solver.glsm.mode": ("average", "gauss"),
-    "solver.glsm.method": ("fire", "newton", "explicit"),
-    "solver.fem.linear": ("mumps", "gamg", "lu"),
-    "protocol.initial": ("stress_free", "as_prepared"),
-}
+MAX_ELEMENTS = 5_000_000
+MAX_FILE_BYTES = 16 * 2**20  # a scene is a small text file; anything longer is refused unread
+RUPTURE_X = 0.99  # default protocol.rupture_x (docs/stepping.md)
+# sections that define the physics and the protocol (a checkpoint must agree on them)
+PHYSICS_SECTIONS = ("grid", "materials", "layout", "protocol", "boundary", "effects")
 
 
 @dataclass(frozen=True)
 class Step:
-    """One protocol step: go from the previous (T, force) to (T, force)."""
+    """One protocol step: go from the previous (T, force) to (T, force).
+
+    ``time`` is the duration (dynamics); ``force_rate`` the growth of the force factor per
+    increment (quasi-static) or per unit time (dynamics) of a ramp ``until = "rupture"``."""
 
     T: float
     force: float
     increments: int = 1
-    time: float = 0.0  # dynamics: duration of the step
-    force_rate: float = 0.0  # force factor added per time step (dynamics) until rupture
+    time: float = 0.0
+    force_rate: float = 0.0
     until: str = "end"  # "end" or "rupture"
 
 
@@ -97,9 +80,12 @@ class Scene:
     fixes: list[FixSet]
     forces: list[ForceSet]
     effects: Effects
-    glsm: dict[str, Any]
-    fem: dict[str, Any]
+    glsm: GlsmSettings = field(default_factory=GlsmSettings)
+    fem: FemSettings = field(default_factory=FemSettings)
+    stepping: Stepping = field(default_factory=Stepping)
+    rupture_x: float = RUPTURE_X
     outputs: dict[str, Any] = field(default_factory=dict)
+    raw: dict[str, Any] = field(default_factory=dict)
 
     # --- derived -------------------------------------------------------------------
     @property
@@ -108,8 +94,13 @@ class Scene:
         return nx + 1, ny + 1, nz + 1
 
     def node_id(self, i, j, k):
+        """Flat lattice id of node (i, j, k) (arrays broadcast)."""
         _, NY, NZ = self.node_shape
         return (np.asarray(i) * NY + np.asarray(j)) * NZ + np.asarray(k)
+
+    def node_ijk(self, ids) -> np.ndarray:
+        """(i, j, k) of flat lattice node ids, shape (..., 3): the inverse of :meth:`node_id`."""
+        return np.stack(np.unravel_index(np.asarray(ids), self.node_shape), axis=-1)
 
     def used_nodes_mask(self) -> np.ndarray:
         """Lattice nodes touched by at least one kept element, shape node_shape."""
@@ -130,26 +121,68 @@ class Scene:
     def law_materials(self) -> list[Material]:
         return [self.materials[n] for n in self.material_names]
 
+    def fingerprint(self, discretisation: dict | None = None) -> str:
+        """A hash of the physics and protocol (and a solver's discretisation): a checkpoint
+        may only be resumed by a run with the same fingerprint."""
+        data = {k: self.raw.get(k) for k in PHYSICS_SECTIONS}
+        data["discretisation"] = discretisation or {}
+        text = json.dumps(data, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
     def summary(self) -> str:
         used = self.used_nodes_mask()
         counts = self.material_counts()
         kept = sum(v for k, v in counts.items() if k != VOID)
         lines = [
-            f"scene {self.name}: {self.path}",
+            f"scene {_printable(self.name)}: {_printable(self.path)}",
             f"  grid {self.shape[0]}x{self.shape[1]}x{self.shape[2]} elements of size {self.size:g}; "
             f"{kept} kept, {counts[VOID]} removed; {int(used.sum())} nodes",
             "  materials: "
             + ", ".join(
-                f"{n} (n={self.materials[n].n:g}, l={self.materials[n].l:g}): {counts[n]}" for n in self.material_names
+                f"{_printable(n)} (n={self.materials[n].n:g}, l={self.materials[n].l:g}): {counts[n]}"
+                for n in self.material_names
             ),
             f"  effects: {', '.join(self.effects.names()) or 'none'}",
             f"  protocol: T_init={self.T_init:g} C ({self.initial}), {len(self.steps)} step(s): "
             + ", ".join(
-                f"T={s.T:g} F={s.force:g}" + (" until rupture" if s.until == "rupture" else "") for s in self.steps
+                f"T={s.T:g} F={s.force:g}"
+                + (f" t={s.time:g}" if s.time > 0 else "")
+                + (f" until rupture (rate {s.force_rate:g})" if s.until == "rupture" else "")
+                for s in self.steps
             ),
             f"  boundary: {len(self.fixes)} fixed set(s), {len(self.forces)} force set(s)",
         ]
         return "\n".join(lines)
+
+
+def split_increments(scene: Scene) -> Scene:
+    """The same scene with every quasi-static step of n increments split into n steps of one:
+    the same (T, F) points, each one a protocol step (a snapshot after every increment)."""
+    import copy
+
+    if scene.effects.dynamics:
+        return scene
+    out: list[Step] = []
+    Tp, Fp = scene.T_init, 0.0
+    for st in scene.steps:
+        if st.until == "rupture" or st.increments == 1:
+            out.append(st)
+        else:
+            n = st.increments
+            for i in range(1, n + 1):
+                s = i / n
+                T = st.T if i == n else Tp + (st.T - Tp) * s
+                F = st.force if i == n else Fp + (st.force - Fp) * s
+                out.append(Step(T, F, 1))
+        Tp, Fp = st.T, st.force
+    sc = copy.copy(scene)
+    sc.steps = out
+    return sc
+
+
+def _printable(s: str) -> str:
+    """A name as it may be printed on a terminal: control characters escaped."""
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in str(s))
 
 
 # ------------------------------------------------------------------------------------
@@ -192,7 +225,7 @@ class _Reader:
             raise self.fail(full, f"must be <= {hi}, got {v!r}")
         return v
 
-    def string(self, d: dict, key: str, full: str, default=None) -> str:
+    def string(self, d: dict, key: str, full: str, default=None, choices: tuple | None = None) -> str:
         if key not in d:
             if default is None:
                 raise self.fail(full, "missing")
@@ -200,8 +233,8 @@ class _Reader:
         v = d[key]
         if not isinstance(v, str):
             raise self.fail(full, f"must be a string, got {type(v).__name__} {v!r}")
-        if full in ENUMS and v not in ENUMS[full]:
-            raise self.fail(full, f"must be one of {', '.join(ENUMS[full])}, got {v!r}")
+        if choices is not None and v not in choices:
+            raise self.fail(full, f"must be one of {', '.join(choices)}, got {v!r}")
         return v
 
     def boolean(self, d: dict, key: str, full: str, default: bool) -> bool:
@@ -213,7 +246,7 @@ class _Reader:
         return v
 
     def index_range(self, v: Any, full: str, n: int) -> tuple[int, int]:
-        """An int or [lo, hi] inclusive, within 0..n-1."""
+        """An int or [lo, hi] inclusive, within 0..n-1 (negative indices count from the end)."""
         if isinstance(v, bool):
             raise self.fail(full, f"must be an integer or [lo, hi], got {v!r}")
         if isinstance(v, int):
@@ -228,18 +261,39 @@ class _Reader:
             raise self.fail(full, f"index range {v!r} outside the grid (0..{n - 1})")
         return lo, hi
 
+    def array(self, d: dict, key: str, full: str) -> list:
+        v = d.get(key, [])
+        if not isinstance(v, list):
+            raise self.fail(full, f"must be an array of tables [[{full}]]")
+        return v
 
-def _section(raw: dict, key: str, r: _Reader) -> dict:
-    return r.table(raw.get(key, {}), key)
+    def settings(self, cls: type[Settings], d: dict) -> Settings:
+        try:
+            return cls.from_table(d)
+        except SettingError as e:
+            raise self.fail(e.key, e.problem) from None
+
+
+def read_text(p: str) -> str:
+    """The text of a scene file: at most MAX_FILE_BYTES, UTF-8 (one SceneError otherwise)."""
+    try:
+        with open(p, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+    except OSError as e:
+        raise SceneError(p, "file", f"cannot be read ({e.strerror})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise SceneError(p, "file", f"is longer than {MAX_FILE_BYTES // 2**20} MiB: not a scene file")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(p, "file", f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); "
+                         "save it as UTF-8") from None
 
 
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file.  Raises SceneError (one line) on any problem."""
     p = str(path)
-    try:
-        text = Path(p).read_text()
-    except OSError as e:
-        raise SceneError(p, "file", f"cannot be read ({e.strerror})") from None
+    text = read_text(p)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -248,16 +302,32 @@ def load_scene(path: str | Path) -> Scene:
 
 
 def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
+    """Validate a parsed TOML document (see :func:`load_scene`)."""
     r = _Reader(p)
-    r.keys(
-        raw,
-        "",
-        {"name", "description", "grid", "materials", "layout", "protocol", "boundary", "effects", "solver", "outputs"},
-    )
+    r.keys(raw, "", {"name", "description", "grid", "materials", "layout", "protocol", "boundary", "effects",
+                     "solver", "outputs"})
     name = r.string(raw, "name", "name", default=Path(p).stem)
     description = r.string(raw, "description", "description", default="")
+    shape, size = _grid(raw, r)
+    effects = _effects(raw, r)
+    materials = _materials(raw, r)
+    names = list(materials)
+    emat = _layout(raw, r, shape, materials, names)
+    sc = Scene(p, name, description, shape, size, materials, names, emat, 30.0, "stress_free", [], [], [], effects)
+    sc.T_init, sc.initial, sc.rupture_x, sc.steps = _protocol(raw, r, effects, materials)
+    sc.fixes, sc.forces = _boundary(raw, r, sc, effects)
+    sc.glsm, sc.fem, sc.stepping = _solvers(raw, r)
+    sc.outputs = _outputs(raw, r)
+    sc.raw = raw
+    return sc
 
-    # grid -----------------------------------------------------------------------
+
+# --- sections --------------------------------------------------------------------------
+def _section(raw: dict, key: str, r: _Reader) -> dict:
+    return r.table(raw.get(key, {}), key)
+
+
+def _grid(raw: dict, r: _Reader) -> tuple[tuple[int, int, int], float]:
     if "grid" not in raw:
         raise r.fail("grid", "missing")
     g = r.table(raw["grid"], "grid")
@@ -267,19 +337,26 @@ def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
         raise r.fail("grid.elements", f"must be three integers [nx, ny, nz], got {el!r}")
     if min(el) < 1:
         raise r.fail("grid.elements", f"every count must be >= 1, got {el!r}")
-    if int(np.prod(el)) > 5_000_000:
-        raise r.fail("grid.elements", f"{int(np.prod(el))} elements is more than 5e6")
-    shape = (el[0], el[1], el[2])
+    if math.prod(el) > MAX_ELEMENTS:
+        raise r.fail("grid.elements", f"{math.prod(el)} elements is more than {MAX_ELEMENTS:.0e}")
     size = r.num(g, "size", "grid.size", default=1.0, lo=0.0, lo_open=True)
+    if not 1e-12 < size < 1e12:
+        raise r.fail("grid.size", f"must lie in (1e-12, 1e12), got {size!r}")
+    return (el[0], el[1], el[2]), size
 
-    # effects --------------------------------------------------------------------
+
+def _effects(raw: dict, r: _Reader) -> Effects:
     e = _section(raw, "effects", r)
     r.keys(e, "effects", set(Effects().to_dict()))
     effects = Effects(**{k: r.boolean(e, k, f"effects.{k}", v) for k, v in Effects().to_dict().items()})
     if effects.kinetics and not effects.dynamics:
         raise r.fail("effects.kinetics", "loop kinetics need dynamics = true (eq. 1 is integrated in time)")
+    if effects.kinetics and not effects.loops:
+        raise r.fail("effects.kinetics", "loop kinetics need loops = true")
+    return effects
 
-    # materials ------------------------------------------------------------------
+
+def _materials(raw: dict, r: _Reader) -> dict[str, Material]:
     mats_raw = r.table(raw.get("materials", {"gel": {}}), "materials")
     if not mats_raw:
         raise r.fail("materials", "at least one material is needed")
@@ -296,20 +373,22 @@ def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
         except ParameterError as ex:
             bad = str(ex).split()[1]
             raise r.fail(f"materials.{mname}.{bad}", str(ex).split(": ", 1)[1]) from None
-    names = list(materials)
+    c0 = {m.c0v0 for m in materials.values()}
+    if len(c0) > 1:
+        raise r.fail("materials", f"every material must have the same c0v0 (the force unit F0 = c0v0 size^2), "
+                     f"got {sorted(c0)}")
+    return materials
 
-    # layout ---------------------------------------------------------------------
+
+def _layout(raw: dict, r: _Reader, shape, materials: dict, names: list[str]) -> np.ndarray:
     lay = _section(raw, "layout", r)
     r.keys(lay, "layout", {"default", "region"})
     default = r.string(lay, "default", "layout.default", default=names[0])
     if default not in materials and default != VOID:
         raise r.fail("layout.default", f"unknown material {default!r}")
     emat = np.full(shape, -1 if default == VOID else names.index(default), dtype=np.int64)
-    regions = lay.get("region", [])
-    if not isinstance(regions, list):
-        raise r.fail("layout.region", "must be an array of tables [[layout.region]]")
     ii, jj, kk = np.meshgrid(*(np.arange(n) for n in shape), indexing="ij")
-    for q, reg in enumerate(regions):
+    for q, reg in enumerate(r.array(lay, "region", "layout.region")):
         key = f"layout.region[{q}]"
         reg = r.table(reg, key)
         r.keys(reg, key, {"material", "i", "j", "k", "checker", "pattern", "legend"})
@@ -322,152 +401,158 @@ def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
             par = r.num(reg, "checker", f"{key}.checker", kind=int, lo=0, hi=1)
             sel &= (ii + jj) % 2 == par
         if "pattern" in reg:
-            pat = reg["pattern"]
-            legend = r.table(reg.get("legend", {}), f"{key}.legend")
-            if "material" in reg:
-                raise r.fail(f"{key}.material", "a pattern region takes its materials from 'legend'")
-            if not (isinstance(pat, list) and all(isinstance(s, str) for s in pat)):
-                raise r.fail(f"{key}.pattern", "must be a list of strings (rows, top row = largest j)")
-            if len(pat) != shape[1] or any(len(s) != shape[0] for s in pat):
-                raise r.fail(f"{key}.pattern", f"must have {shape[1]} rows of {shape[0]} characters")
-            codes = {}
-            for ch, mn in legend.items():
-                if not isinstance(mn, str) or (mn not in materials and mn != VOID):
-                    raise r.fail(f"{key}.legend.{ch}", f"unknown material {mn!r}")
-                codes[ch] = -1 if mn == VOID else names.index(mn)
-            for row, s in enumerate(pat):
-                j = shape[1] - 1 - row
-                for i, ch in enumerate(s):
-                    if ch not in codes:
-                        raise r.fail(f"{key}.pattern", f"character {ch!r} (row {row}) is not in the legend")
-                    emat[i, j, :][sel[i, j, :]] = codes[ch]
+            _pattern(reg, key, r, shape, materials, names, sel, emat)
             continue
+        if "legend" in reg:
+            raise r.fail(f"{key}.legend", "a legend needs a pattern")
         mn = r.string(reg, "material", f"{key}.material")
         if mn != VOID and mn not in materials:
             raise r.fail(f"{key}.material", f"unknown material {mn!r}")
         emat[sel] = -1 if mn == VOID else names.index(mn)
     if not np.any(emat >= 0):
         raise r.fail("layout", "every element is removed")
+    return emat
 
-    scene_tmp = Scene(
-        p, name, description, shape, size, materials, names, emat, 0.0, "stress_free", [], [], [], effects, {}, {}
-    )
-    used = scene_tmp.used_nodes_mask()
 
-    # protocol -------------------------------------------------------------------
+def _pattern(reg: dict, key: str, r: _Reader, shape, materials, names, sel, emat) -> None:
+    pat = reg["pattern"]
+    legend = r.table(reg.get("legend", {}), f"{key}.legend")
+    if "material" in reg:
+        raise r.fail(f"{key}.material", "a pattern region takes its materials from 'legend'")
+    if not (isinstance(pat, list) and all(isinstance(s, str) for s in pat)):
+        raise r.fail(f"{key}.pattern", "must be a list of strings (rows, top row = largest j)")
+    if len(pat) != shape[1] or any(len(s) != shape[0] for s in pat):
+        raise r.fail(f"{key}.pattern", f"must have {shape[1]} rows of {shape[0]} characters")
+    codes = {}
+    for ch, mn in legend.items():
+        if len(ch) != 1:
+            raise r.fail(f"{key}.legend.{ch}", "legend keys are single characters")
+        if not isinstance(mn, str) or (mn not in materials and mn != VOID):
+            raise r.fail(f"{key}.legend.{ch}", f"unknown material {mn!r}")
+        codes[ch] = -1 if mn == VOID else names.index(mn)
+    for row, s in enumerate(pat):
+        j = shape[1] - 1 - row
+        for i, ch in enumerate(s):
+            if ch not in codes:
+                raise r.fail(f"{key}.pattern", f"character {ch!r} (row {row}) is not in the legend")
+            emat[i, j, :][sel[i, j, :]] = codes[ch]
+
+
+STEP_KEYS = {"T", "force", "increments", "time", "force_rate", "until"}
+
+
+def _protocol(raw: dict, r: _Reader, effects: Effects, materials: dict) -> tuple[float, str, float, list[Step]]:
     pr = _section(raw, "protocol", r)
-    r.keys(pr, "protocol", {"T_init", "initial", "step"})
+    r.keys(pr, "protocol", {"T_init", "initial", "step", "rupture_x"})
     T_init = r.num(pr, "T_init", "protocol.T_init", default=30.0, lo=-20.0, hi=100.0)
-    initial = r.string(pr, "initial", "protocol.initial", default="stress_free")
-    steps_raw = pr.get("step", [])
-    if not isinstance(steps_raw, list):
-        raise r.fail("protocol.step", "must be an array of tables [[protocol.step]]")
+    initial = r.string(pr, "initial", "protocol.initial", default="stress_free", choices=("stress_free", "as_prepared"))
+    rupture_x = r.num(pr, "rupture_x", "protocol.rupture_x", default=RUPTURE_X, lo=0.0, hi=1.0, lo_open=True)
+    if rupture_x >= 1.0:
+        raise r.fail("protocol.rupture_x", "must be < 1 (x = 1 is full extension, where the chain force diverges)")
+    steps_raw = r.array(pr, "step", "protocol.step")
+    if not steps_raw:
+        raise r.fail("protocol.step", "at least one [[protocol.step]] is needed (e.g. T = 15.0)")
     steps: list[Step] = []
     Tprev, Fprev = T_init, 0.0
     for q, st in enumerate(steps_raw):
         key = f"protocol.step[{q}]"
         st = r.table(st, key)
-        r.keys(st, key, {"T", "force", "increments", "time", "force_rate", "until"})
+        r.keys(st, key, STEP_KEYS)
         T = r.num(st, "T", f"{key}.T", default=Tprev, lo=-20.0, hi=100.0)
         F = r.num(st, "force", f"{key}.force", default=Fprev)
         inc = r.num(st, "increments", f"{key}.increments", default=1, kind=int, lo=1, hi=100000)
         time = r.num(st, "time", f"{key}.time", default=0.0, lo=0.0)
         rate = r.num(st, "force_rate", f"{key}.force_rate", default=0.0, lo=0.0)
-        until = r.string(st, "until", f"{key}.until", default="end")
-        if until not in ("end", "rupture"):
-            raise r.fail(f"{key}.until", f"must be 'end' or 'rupture', got {until!r}")
-        if until == "rupture" and rate <= 0.0:
-            raise r.fail(f"{key}.force_rate", "until = 'rupture' needs a force_rate > 0")
+        until = r.string(st, "until", f"{key}.until", default="end", choices=("end", "rupture"))
         if (F != 0.0 or rate > 0.0) and not effects.force:
             raise r.fail(f"{key}.force", "a force is applied but effects.force is false")
-        if effects.dynamics and time <= 0.0 and until == "end":
-            raise r.fail(f"{key}.time", "with dynamics every step needs a duration time > 0")
+        if until == "rupture":
+            if rate <= 0.0:
+                raise r.fail(f"{key}.force_rate", "until = 'rupture' needs a force_rate > 0")
+            if "force" in st:
+                raise r.fail(f"{key}.force", "a ramp to rupture sets the force by force_rate (leave force out)")
+            if T != Tprev:
+                raise r.fail(f"{key}.T", f"a ramp to rupture holds T (here {Tprev:g} C): change T in a step before it")
+            if not effects.finite_extensibility:
+                raise r.fail(f"{key}.until", "Gaussian chains (finite_extensibility = false) never reach rupture_x")
+            if q != len(steps_raw) - 1:
+                raise r.fail(f"{key}.until", "a ramp to rupture ends the protocol: it must be the last step")
+        elif rate > 0.0:
+            raise r.fail(f"{key}.force_rate", "a force_rate needs until = 'rupture'")
+        if effects.dynamics:
+            if "increments" in st:
+                raise r.fail(f"{key}.increments", "with dynamics the time steps come from solver.stepping "
+                             "(dt or dt_tol), not increments")
+            if time <= 0.0 and until == "end":
+                raise r.fail(f"{key}.time", "with dynamics every step needs a duration time > 0")
+        elif "time" in st:
+            raise r.fail(f"{key}.time", "a duration needs effects.dynamics = true (quasi-static steps have none)")
         steps.append(Step(T, F, inc, time, rate, until))
         Tprev, Fprev = T, F
-    if not steps:
-        steps = [Step(T_init, 0.0)]
+    return T_init, initial, rupture_x, steps
 
-    # boundary -------------------------------------------------------------------
+
+def _boundary(raw: dict, r: _Reader, sc: Scene, effects: Effects) -> tuple[list[FixSet], list[ForceSet]]:
     bd = _section(raw, "boundary", r)
     r.keys(bd, "boundary", {"fix", "force"})
+    used = sc.used_nodes_mask()
     fixes: list[FixSet] = []
     forces: list[ForceSet] = []
-    for q, fx in enumerate(_array(bd, "fix", r)):
+    for q, fx in enumerate(r.array(bd, "fix", "boundary.fix")):
         key = f"boundary.fix[{q}]"
         fx = r.table(fx, key)
         r.keys(fx, key, {"nodes", "dofs"})
-        nodes = _node_set(fx, key, scene_tmp, used, r)
+        nodes = _node_set(fx, key, sc, used, r)
         dofs = fx.get("dofs", ["x", "y", "z"])
         if not (isinstance(dofs, list) and dofs and all(isinstance(d, str) and d in AXES for d in dofs)):
             raise r.fail(f"{key}.dofs", f"must be a non-empty list of 'x', 'y', 'z', got {dofs!r}")
         fixes.append(FixSet(nodes, tuple(sorted({AXES[d] for d in dofs}))))
-    for q, fc in enumerate(_array(bd, "force", r)):
+    for q, fc in enumerate(r.array(bd, "force", "boundary.force")):
         key = f"boundary.force[{q}]"
         fc = r.table(fc, key)
         r.keys(fc, key, {"nodes", "total", "unit"})
         if not effects.force:
             raise r.fail(key, "a force set is given but effects.force is false")
-        nodes = _node_set(fc, key, scene_tmp, used, r)
+        nodes = _node_set(fc, key, sc, used, r)
         tot = fc.get("total")
-        if not (
-            isinstance(tot, list)
-            and len(tot) == 3
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in tot)
-        ):
+        if not (isinstance(tot, list) and len(tot) == 3
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in tot)):
             raise r.fail(f"{key}.total", f"must be a vector [Fx, Fy, Fz], got {tot!r}")
-        unit = r.string(fc, "unit", f"{key}.unit", default="element")
-        if unit not in ("element", "face"):
-            raise r.fail(f"{key}.unit", f"must be 'element' or 'face', got {unit!r}")
-        forces.append(ForceSet(nodes, np.asarray(tot, dtype=float), unit))
+        if not all(math.isfinite(v) for v in tot):
+            raise r.fail(f"{key}.total", f"must be finite, got {tot!r}")
+        if not any(v != 0.0 for v in tot):
+            raise r.fail(f"{key}.total", "is the zero vector (no force)")
+        unit = r.string(fc, "unit", f"{key}.unit", default="element", choices=("element", "face"))
+        total = np.asarray(tot, dtype=float)
+        for f in fixes:
+            both = np.intersect1d(f.nodes, nodes)
+            clash = [d for d in f.dofs if total[d] != 0.0]
+            if both.size and clash:
+                i, j, k = sc.node_ijk(both[0])
+                raise r.fail(f"{key}.nodes", f"node ({i}, {j}, {k}) is fixed in {'xyz'[clash[0]]} and loaded in "
+                             "that direction (the load would do nothing)")
+        forces.append(ForceSet(nodes, total, unit))
     if effects.force and not forces:
         raise r.fail("boundary.force", "effects.force is true but no force set is given")
+    return fixes, forces
 
-    # solver and outputs -----------------------------------------------------------
+
+def _solvers(raw: dict, r: _Reader) -> tuple[GlsmSettings, FemSettings, Stepping]:
     sv = _section(raw, "solver", r)
-    r.keys(sv, "solver", {"glsm", "fem"})
-    glsm = _solver_table(sv, "glsm", GLSM_KEYS, r)
-    fem = _solver_table(sv, "fem", FEM_KEYS, r)
-    if fem["degree"] not in (1, 2):
-        raise r.fail("solver.fem.degree", f"must be 1 or 2, got {fem['degree']}")
-    if fem["refine"] < 1 or fem["refine"] > 8:
-        raise r.fail("solver.fem.refine", f"must be in 1..8, got {fem['refine']}")
-    if fem["quadrature"] < 1 or fem["quadrature"] > 12:
-        raise r.fail("solver.fem.quadrature", f"must be in 1..12, got {fem['quadrature']}")
+    r.keys(sv, "solver", {"glsm", "fem", "stepping"})
+    glsm = r.settings(GlsmSettings, r.table(sv.get("glsm", {}), "solver.glsm"))
+    fem = r.settings(FemSettings, r.table(sv.get("fem", {}), "solver.fem"))
+    stepping = r.settings(Stepping, r.table(sv.get("stepping", {}), "solver.stepping"))
+    return glsm, fem, stepping  # type: ignore[return-value]
+
+
+def _outputs(raw: dict, r: _Reader) -> dict[str, Any]:
     out = _section(raw, "outputs", r)
     r.keys(out, "outputs", {"vtu", "every"})
-    outputs = {
+    return {
         "vtu": r.boolean(out, "vtu", "outputs.vtu", True),
         "every": r.num(out, "every", "outputs.every", 1, int, 1),
     }
-
-    sc = scene_tmp
-    sc.T_init, sc.initial, sc.steps, sc.fixes, sc.forces = T_init, initial, steps, fixes, forces
-    sc.glsm, sc.fem, sc.outputs = glsm, fem, outputs
-    return sc
-
-
-def _array(d: dict, key: str, r: _Reader) -> list:
-    v = d.get(key, [])
-    if not isinstance(v, list):
-        raise r.fail(f"boundary.{key}", f"must be an array of tables [[boundary.{key}]]")
-    return v
-
-
-def _solver_table(sv: dict, name: str, spec: dict, r: _Reader) -> dict:
-    t = r.table(sv.get(name, {}), f"solver.{name}")
-    r.keys(t, f"solver.{name}", set(spec))
-    out = {}
-    for k, (typ, dflt) in spec.items():
-        full = f"solver.{name}.{k}"
-        if typ is str:
-            out[k] = r.string(t, k, full, default=dflt)
-        elif typ is bool:
-            out[k] = r.boolean(t, k, full, dflt)
-        else:
-            out[k] = r.num(t, k, full, default=dflt, kind=typ, lo=0.0 if typ is float else 0)
-    if "rupture_x" in out and not 0.0 < out["rupture_x"] <= 1.0:
-        raise r.fail(f"solver.{name}.rupture_x", f"must be in (0, 1], got {out['rupture_x']:g}")
-    return out
 
 
 def _node_set(d: dict, key: str, sc: Scene, used: np.ndarray, r: _Reader) -> np.ndarray:

@@ -10,8 +10,9 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
+from conftest import solve  # noqa: E402
+
 from compare.metrics import compare_solutions  # noqa: E402
-from compare.solvers import solve_fem, solve_glsm  # noqa: E402
 from loopgel.analytic import isotropic_roots  # noqa: E402
 from loopgel.scene import load_scene, parse_scene  # noqa: E402
 
@@ -41,8 +42,8 @@ def test_step1_homogeneous_analytic_glsm_fem():
                                 {"nodes": "z_min", "dofs": ["z"]}]}}
     sc = parse_scene(raw, "homog")
     lam = [r for r in isotropic_roots(20.0, sc.law_materials()[0]) if r.stable][-1].lam
-    for solve in (lambda s: solve_glsm(s, "average", tol=1e-10), lambda s: solve_fem(s, 1, 1, 2)):
-        lat, x, _, _ = solve(sc)
+    for sol in (solve("glsm", sc, mode="average", tol=1e-10), solve("fem", sc)):
+        lat, x = sol.lattice, sol.x
         got = lat.extent(x) / lat.extent(lat.X) * lat.pre[0]
         assert np.allclose(got, lam, rtol=1e-6)
 
@@ -50,9 +51,9 @@ def test_step1_homogeneous_analytic_glsm_fem():
 @pytest.mark.parametrize("holes", [False, True], ids=["bilayer", "checkerboard_holes"])
 def test_step2_gauss_mode_equals_fem_q1(holes):
     sc = bilayer(holes)
-    lat, xg, pg, _ = solve_glsm(sc, "gauss", tol=1e-10)
-    _, xf, pf, _ = solve_fem(sc, 1, 1, 2)
-    m = compare_solutions(lat, xg, pg, xf, pf)
+    g = solve("glsm", sc, mode="gauss", tol=1e-10)
+    f = solve("fem", sc, tol=1e-10)
+    m = compare_solutions(g.lattice, g.x, g.pU, f.x, f.pU)
     assert m["delta_z_b"] > 1.0  # it bent: the agreement is not that of two flat sheets
     assert m["max_rel"] < 1e-6 and m["rms_rel"] < 1e-6, m
     assert m["pU_max_abs_diff"] < 1e-6
@@ -60,12 +61,12 @@ def test_step2_gauss_mode_equals_fem_q1(holes):
 
 def test_step3_gap_shrinks_with_refinement():
     sc = bilayer()
-    lat, xa, pa, _ = solve_glsm(sc, "average", tol=1e-10)
+    a = solve("glsm", sc, mode="average", tol=1e-10)
     gaps, dz = [], []
     for k in (1, 2, 3):
-        _, xk, pk, _ = solve_fem(sc, k, 1, 2)
-        gaps.append(compare_solutions(lat, xa, pa, xk, pk)["rms_rel"])
-        dz.append(float(np.ptp(xk[:, 2])))
+        f = solve("fem", sc, refine=k)
+        gaps.append(compare_solutions(a.lattice, a.x, a.pU, f.x, f.pU)["rms_rel"])
+        dz.append(float(np.ptp(f.x[:, 2])))
     assert gaps[2] < gaps[1] < gaps[0], gaps
     # the FEM itself converges: successive changes of delta_z shrink
     assert abs(dz[2] - dz[1]) < abs(dz[1] - dz[0]), dz
@@ -114,4 +115,7 @@ dofs = ["z"]
         assert a.std() > 0.01  # not a blank picture
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["step2_gauss_vs_fem_q1"]["max_rel"] < 1e-5
+    inc = m["step2_every_increment"]  # the identity at every increment, where loops are partly open too
+    assert inc["same_points"] is True and len(inc["rows"]) == 11
+    assert any(r["partly_open"] > 0 for r in inc["rows"]) and inc["max_rms_rel_partly_open"] < 1e-6
     assert [g["refine"] for g in m["step3_average_vs_fem_refined"]] == [1, 2]

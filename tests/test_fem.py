@@ -18,6 +18,7 @@ import pytest
 pytest.importorskip("fem.compat")
 
 import ufl  # noqa: E402
+from conftest import lam_of, solve  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from fem import compat  # noqa: E402
@@ -28,6 +29,7 @@ from loopgel.energy import GelLaw  # noqa: E402
 from loopgel.langevin import inverse_langevin as np_linv  # noqa: E402
 from loopgel.params import Material  # noqa: E402
 from loopgel.scene import load_scene, parse_scene  # noqa: E402
+from loopgel_cli.run import run  # noqa: E402
 
 pytestmark = pytest.mark.fem
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,28 +95,21 @@ def _fig4(l: float) -> dict:  # noqa: E741
     return raw
 
 
-def _lams(pb, lat) -> np.ndarray:
-    from fem.run import lattice_positions
+def _vtu_x(path) -> np.ndarray:
+    """Deformed node positions of a VTU (initial points + displacement)."""
+    import meshio
 
-    x = lattice_positions(pb)
-    return lat.extent(x) / lat.extent(lat.X) * lat.pre[0]
+    m = meshio.read(path)
+    return m.points + m.point_data["displacement"]
 
 
 @pytest.mark.parametrize("l", [0.0, 5.0])
 def test_homogeneous_matches_isotropic_roots(l):  # noqa: E741
-    from fem.run import make_problem
-
     sc = parse_scene(_fig4(l))
-    pb = make_problem(sc, 1, 1, 2)
-    lat = pb.fm.lattice
-    seen: list[tuple[float, np.ndarray]] = []
-
-    def on_step(p, s):
-        if s.fraction >= 1.0 - 1e-12:
-            seen.append((s.T, _lams(p, lat)))
-
-    rec = pb.continuation(sc.steps, sc.T_init, on_step=on_step)
-    assert all(s.converged for s in rec.steps)
+    sol = solve("fem", sc)
+    lat = sol.lattice
+    seen = [(s.T, lam_of(lat, s.x)) for s in sol.snapshots if s.step >= 0]
+    assert all(r.residual < sc.fem.tol for r in sol.records)
     assert len(seen) == len(sc.steps)
     for T, lam in seen:
         roots = [r.lam for r in isotropic_roots(T, lat.laws[0].mat) if r.stable]
@@ -123,23 +118,17 @@ def test_homogeneous_matches_isotropic_roots(l):  # noqa: E741
 
 
 def test_homogeneous_refined_is_still_exact():
-    from fem.run import make_problem
-
     raw = _fig4(0.0)
     raw["grid"]["elements"] = [2, 2, 2]
     raw["protocol"]["step"] = [{"T": 20.0}]
-    sc = parse_scene(raw)
-    pb = make_problem(sc, 2, 1, 2)
-    pb.continuation(sc.steps, sc.T_init)
-    lat = pb.fm.lattice
+    sol = solve("fem", raw, refine=2)
+    lat = sol.lattice
     ref = isotropic_roots(20.0, lat.laws[0].mat)[-1].lam
-    np.testing.assert_allclose(_lams(pb, lat), ref, rtol=1e-6)
+    np.testing.assert_allclose(lam_of(lat, sol.x), ref, rtol=1e-6)
 
 
 @pytest.mark.parametrize("l", [0.0, 5.0])
 def test_uniaxial_force_matches_analytic(l):  # noqa: E741
-    from fem.run import make_problem
-
     T = 25.0
     raw = {
         "grid": {"elements": [2, 2, 2]},
@@ -152,22 +141,17 @@ def test_uniaxial_force_matches_analytic(l):  # noqa: E741
             "force": [{"nodes": "x_max", "unit": "face", "total": [0.7, 0.0, 0.0]}],
         },
     }
-    sc = parse_scene(raw)
-    pb = make_problem(sc, 1, 1, 2)
-    rec = pb.continuation(sc.steps, sc.T_init)
-    assert rec.steps[-1].converged and rec.steps[-1].force == 1.0
-    lat = pb.fm.lattice
-    lam = _lams(pb, lat)
+    sol = solve("fem", raw)
+    assert sol.records[-1].force == 1.0
+    lat = sol.lattice
     la, lp, _ = uniaxial(T, 0.7, lat.laws[0].mat)
-    np.testing.assert_allclose(lam, [la, lp, lp], rtol=1e-5)
+    np.testing.assert_allclose(lam_of(lat, sol.x), [la, lp, lp], rtol=1e-5)
 
 
 @pytest.fixture(scope="module")
 def bilayer_serial(tmp_path_factory):
-    from fem.run import run
-
     out = tmp_path_factory.mktemp("bilayer1")
-    res = run(load_scene(ROOT / "scenes" / "fig5a_bilayer.toml"), out, progress=False)
+    res = run(load_scene(ROOT / "scenes" / "fig5a_bilayer.toml"), "fem", out, progress=False)
     return out, res
 
 
@@ -175,19 +159,16 @@ def test_bilayer_converges_every_step_and_bends(bilayer_serial):
     out, res = bilayer_serial
     assert res["converged"] is True
     steps = [s for s in res["steps"] if s["step"] >= 0]
-    assert steps and all(s["converged"] for s in steps)
-    assert len(res["newton_iterations"]) >= 16  # initial state + 15 increments
+    assert len(steps) == 15 and all(s["residual"] < 1e-9 for s in steps)  # 15 increments, none cut
     assert res["curvature_sign"] == 1  # bends away from the (more swollen) loop layer
     assert res["delta_z"] > 1.0
     assert res["materials"]["loops"]["pU_mean"] > 0.99
-    for f in ("result.json", "lattice.vtu", "displacement.xdmf"):
+    for f in ("result.json", "step_000.vtu", "initial.vtu", "series.pvd"):
         assert (out / f).exists()
 
 
 @pytest.mark.mpi
 def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
-    import meshio
-
     # the launcher of this interpreter's MPI: the venv's own (the wheel's MPICH) or Open MPI's mpirun
     launcher = compat.mpiexec_command(sys.executable)
     if launcher is None:
@@ -196,21 +177,21 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
     cmd = [*launcher, "-n", "2", sys.executable, "-m", "fem",
-           str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--no-progress"]
+           str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
-    a = meshio.read(out1 / "lattice.vtu").points
-    b = meshio.read(tmp_path / "lattice.vtu").points
+    a = _vtu_x(out1 / "step_000.vtu")
+    b = _vtu_x(tmp_path / "step_000.vtu")
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
 
 
 def test_guard_rejects_inadmissible_state():
-    from fem.run import make_problem
+    from fem.api import make_problem
 
     raw = _fig4(0.0)
     raw["grid"]["elements"] = [1, 1, 1]
     sc = parse_scene(raw)
-    pb = make_problem(sc, 1, 1, 2)
+    pb = make_problem(sc)
     x = compat.petsc_vec(pb.u).copy()
     assert pb.admissible(x)
     y = x.duplicate()
@@ -224,19 +205,18 @@ def test_guard_rejects_inadmissible_state():
 def test_failure_is_a_solver_error_with_last_state_saved(tmp_path):
     import json
 
-    from fem.run import run
     from loopgel.errors import SolverError
 
     raw = _fig4(0.0)
     raw["grid"]["elements"] = [1, 1, 1]
-    raw["solver"] = {"fem": {"max_it": 1, "max_cuts": 2, "pseudo_transient": False}}
+    raw["solver"] = {"fem": {"max_it": 1}, "stepping": {"max_cuts": 2, "relax": False}}
     sc = parse_scene(raw)
-    with pytest.raises(SolverError, match="did not converge after 2 cuts"):
-        run(sc, tmp_path, progress=False)
+    with pytest.raises(SolverError, match="failed after 2 step cuts"):
+        run(sc, "fem", tmp_path, progress=False)
     res = json.loads((tmp_path / "result.json").read_text())
-    assert res["converged"] is False and "error" in res
-    assert res["finite"] is True
-    assert (tmp_path / "lattice.vtu").exists()
+    assert res["converged"] is False and res["error"] and res["failed_step"] == 0
+    assert res["finite"] is True and len(res["failed_attempts"]) == 3
+    assert (tmp_path / "last_good.vtu").exists() and (tmp_path / "initial.vtu").exists()
 
 
 def _small_bilayer() -> dict:
@@ -254,53 +234,41 @@ def _small_bilayer() -> dict:
 
 
 def test_interrupted_then_resumed_run_matches_uninterrupted(tmp_path):
-    import meshio
-
-    from fem.run import STATE_FILE, run
-    from loopgel.errors import SolverError
+    from loopgel_cli.run import OutputError
 
     sc = parse_scene(_small_bilayer())
     k = 2  # refined: the checkpoint must hold every dof, not only the lattice nodes
-    full = run(sc, tmp_path / "full", refine=k, progress=False)
+    full = run(sc, "fem", tmp_path / "full", overrides={"refine": k}, progress=False)
     assert full["converged"] is True and full["resumed_from_step"] is None
     # "interrupted" after the first protocol step
-    part = run(sc, tmp_path / "res", refine=k, progress=False, stop_after=1)
-    assert part["partial"] is True and part["completed_steps"] == 1
-    with np.load(tmp_path / "res" / STATE_FILE) as d:
-        assert int(d["step"]) == 0 and float(d["T"]) == 24.0
-        n_blocks = d["u"].shape[0]
-    lat_nodes = 7 * 3 * 3
-    assert n_blocks == (6 * k + 1) * (2 * k + 1) * (2 * k + 1) > lat_nodes
+    part = run(sc, "fem", tmp_path / "res", overrides={"refine": k}, progress=False, stop_after=1)
+    assert part["partial"] is True and part["final"]["step"] == 0
+    with np.load(tmp_path / "res" / "state_000.npz") as d:
+        assert d["ck_u"].shape[0] == (6 * k + 1) * (2 * k + 1) * (2 * k + 1) > 7 * 3 * 3
     # a checkpoint of another discretisation is refused
-    with pytest.raises(SolverError, match="does not belong"):
-        run(sc, tmp_path / "res", refine=1, progress=False, resume=True)
-    res = run(sc, tmp_path / "res", refine=k, progress=False, resume=True)
-    assert res["converged"] is True and res["resumed_from_step"] == 1
-    assert "partial" not in res
+    with pytest.raises(OutputError, match="not this one"):
+        run(sc, "fem", tmp_path / "res", overrides={"refine": 1}, progress=False, resume=True)
+    res = run(sc, "fem", tmp_path / "res", overrides={"refine": k}, progress=False, resume=True)
+    assert res["converged"] is True and res["resumed_from_step"] == 1 and res["partial"] is False
     # the record covers both steps, as in the uninterrupted run
-    assert [s["step"] for s in res["steps"] if s["converged"]] == [s["step"] for s in full["steps"] if s["converged"]]
-    a = meshio.read(tmp_path / "full" / "lattice.vtu").points
-    b = meshio.read(tmp_path / "res" / "lattice.vtu").points
+    assert [(s["step"], s["T"]) for s in res["steps"]] == [(s["step"], s["T"]) for s in full["steps"]]
+    a = _vtu_x(tmp_path / "full" / "step_001.vtu")
+    b = _vtu_x(tmp_path / "res" / "step_001.vtu")
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
     assert res["delta_z"] == pytest.approx(full["delta_z"], rel=1e-8)
     # the final checkpoints (every dof of the refined mesh) agree too
-    with np.load(tmp_path / "full" / STATE_FILE) as f, np.load(tmp_path / "res" / STATE_FILE) as r:
-        assert int(f["step"]) == int(r["step"]) == 1
-        np.testing.assert_array_equal(f["keys"], r["keys"])
-        assert np.max(np.abs(f["u"] - r["u"])) <= 1e-8 * np.max(np.abs(f["u"]))
-    # resuming a finished run only rewrites the outputs
-    again = run(sc, tmp_path / "res", refine=k, progress=False, resume=True)
-    assert again["resumed_from_step"] == 2
-    np.testing.assert_allclose(meshio.read(tmp_path / "res" / "lattice.vtu").points, b, rtol=0, atol=1e-14)
+    with np.load(tmp_path / "full" / "state_001.npz") as f, np.load(tmp_path / "res" / "state_001.npz") as r:
+        np.testing.assert_array_equal(f["ck_keys"], r["ck_keys"])
+        assert np.max(np.abs(f["ck_u"] - r["ck_u"])) <= 1e-8 * np.max(np.abs(f["ck_u"]))
+    # resuming a finished run leaves its result intact
+    before = (tmp_path / "res" / "result.json").read_bytes()
+    run(sc, "fem", tmp_path / "res", overrides={"refine": k}, progress=False, resume=True)
+    assert (tmp_path / "res" / "result.json").read_bytes() == before
 
 
 @pytest.mark.mpi
 def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
     """The checkpoint is partition-independent: a serial first step, resumed on 2 ranks."""
-    import meshio
-
-    from fem.run import run
-
     launcher = compat.mpiexec_command(sys.executable)
     if launcher is None:
         pytest.skip("no mpirun/mpiexec")
@@ -312,16 +280,16 @@ def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
     path.write_text(text)
     sc = load_scene(path)
     assert sc.shape == (6, 2, 2) and [s.T for s in sc.steps] == [24.0, 18.0]
-    full = run(sc, tmp_path / "full", refine=2, progress=False)
-    run(sc, tmp_path / "res", refine=2, progress=False, stop_after=1)
+    full = run(sc, "fem", tmp_path / "full", overrides={"refine": 2}, progress=False)
+    run(sc, "fem", tmp_path / "res", overrides={"refine": 2}, progress=False, stop_after=1)
     env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
     cmd = [*launcher, "-n", "2", sys.executable, "-m", "fem", str(path), "--out", str(tmp_path / "res"),
-           "--refine", "2", "--resume", "--no-progress"]
+           "--refine", "2", "--resume", "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
-    a = meshio.read(tmp_path / "full" / "lattice.vtu").points
-    b = meshio.read(tmp_path / "res" / "lattice.vtu").points
+    a = _vtu_x(tmp_path / "full" / "step_001.vtu")
+    b = _vtu_x(tmp_path / "res" / "step_001.vtu")
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
     import json
 

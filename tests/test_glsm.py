@@ -9,22 +9,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SYM_FIX, lam_of, solve, step_states
 
 from glsm.element import HexKernel
 from glsm.model import GelEnergy
-from glsm.protocol import solve_scene
-from glsm.run import run
 from glsm.solver import GLSMProblem
 from loopgel.analytic import isotropic_roots, uniaxial
 from loopgel.lattice import build_lattice
 from loopgel.scene import load_scene, parse_scene
+from loopgel_cli.run import run
 
 ROOT = Path(__file__).resolve().parents[1]
-SYM_FIX = [
-    {"nodes": "x_min", "dofs": ["x"]},
-    {"nodes": "y_min", "dofs": ["y"]},
-    {"nodes": "z_min", "dofs": ["z"]},
-]
 
 
 def _bilayer_small():
@@ -32,7 +27,7 @@ def _bilayer_small():
         "grid": {"elements": [3, 2, 2], "size": 1.3},
         "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
         "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-        "protocol": {"T_init": 30.0},
+        "protocol": {"T_init": 30.0, "step": [{"T": 30.0}]},
     }
     return build_lattice(parse_scene(raw))
 
@@ -55,7 +50,8 @@ def test_forces_match_finite_differences(mode):
     x = lat.X * 1.05 + 0.06 * rng.standard_normal(lat.X.shape)
     ge = GelEnergy(lat, mode)
     geo = ge.geometry(x)
-    pU = np.clip(ge.pU_steady(geo) + 0.2, 0, 1) * (lat.cell_mat == 1)  # p_U held fixed, not steady
+    loops = (lat.cell_mat == 1).reshape((-1,) + (1,) * (len(ge.pU_shape()) - 1))
+    pU = np.clip(ge.pU_steady(geo) + 0.2, 0, 1) * loops  # p_U held fixed, not steady
     F = ge.forces(x, 24.0, pU)
     Fd = _fd_forces(ge, x, 24.0, pU)
     assert np.max(np.abs(F - Fd)) < 1e-6 * np.max(np.abs(F))
@@ -70,7 +66,8 @@ def test_tangent_matches_finite_differences(mode):
     ge = GelEnergy(lat, mode)
     geo = ge.geometry(x)
     pU = ge.pU_steady(geo)
-    K = ge.tangent(geo, 25.0, pU, steady=True).toarray()
+    assert np.any((pU > 0.05) & (pU < 0.95))  # loops partly open: the d p_U/d I1 term matters
+    K = ge.tangent(geo, 25.0, pU, ge.dpU_dI1_steady(geo)).toarray()
     h = 1e-6
     Kd = np.zeros_like(K)
     for n in range(x.shape[0]):
@@ -118,7 +115,7 @@ def test_average_fast_path_equals_gauss_point_path():
         "grid": {"elements": [7, 5, 3]},
         "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
         "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-        "protocol": {"T_init": 30.0},
+        "protocol": {"T_init": 30.0, "step": [{"T": 30.0}]},
     }
     lat = build_lattice(parse_scene(raw))
     ge = GelEnergy(lat, "average")
@@ -144,16 +141,11 @@ def _fig4(l: float, Ts) -> dict:
 @pytest.mark.parametrize("l,mode", [(0, "average"), (5, "average"), (5, "gauss")])
 def test_homogeneous_isotropic_lambda(l, mode):
     Ts = [33.0, 30.0, 27.0, 24.0, 20.0, 15.0]
-    sc = parse_scene(_fig4(l, Ts))
-    sc.glsm["mode"] = mode
-    lams = []
-
-    def on_step(k, x, pU, srec):
-        lams.append(lat_ref[0].pre[0] * lat_ref[0].extent(x) / lat_ref[0].extent(lat_ref[0].X))
-
-    lat_ref = [build_lattice(sc)]
-    solve_scene(sc, on_step=on_step, lattice=lat_ref[0])
-    mat = lat_ref[0].laws[0].mat
+    sol = solve("glsm", _fig4(l, Ts), mode=mode)
+    lat = sol.lattice
+    lams = [lam_of(lat, x) for _, x in step_states(sol)]
+    assert len(lams) == len(Ts)
+    mat = lat.laws[0].mat
     for T, lam in zip(Ts, lams):
         ref = [r.lam for r in isotropic_roots(T, mat) if r.stable]
         assert len(ref) == 1
@@ -169,7 +161,8 @@ def test_uniaxial_force(l):
         "protocol": {"T_init": 25.0, "step": [{"T": 25.0, "force": 1.0, "increments": 2}]},
         "boundary": {"fix": SYM_FIX, "force": [{"nodes": "x_max", "total": [0.7, 0, 0], "unit": "face"}]},
     }
-    lat, x, pU, rec = solve_scene(parse_scene(raw))
+    sol = solve("glsm", raw)
+    lat, x = sol.lattice, sol.x
     lam = lat.pre[0] * lat.extent(x) / lat.extent(lat.X)
     la, lp, _ = uniaxial(25.0, 0.7, lat.laws[0].mat)
     assert abs(lam[0] / la - 1) < 5e-3 and abs(lam[1] / lp - 1) < 5e-3 and abs(lam[2] / lp - 1) < 5e-3
@@ -177,18 +170,21 @@ def test_uniaxial_force(l):
 
 def test_bilayer_bends_towards_the_plain_layer(tmp_path):
     sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
-    res = run(sc, tmp_path, progress=False)
-    assert res["delta_z"] > 1.0
+    res = run(sc, "glsm", tmp_path, progress=False)
+    # published-gLSM average mode unchanged by the solver contract (issue 11): Delta z at 15 C
+    assert res["delta_z"] == pytest.approx(6.9687, abs=1e-4)
     # plain layer (top, +z) on the concave side: the ends rise above the middle
     assert res["curvature_sign"] == 1
     assert res["materials"]["loops"]["pU_mean"] > 0.9
-    assert all(s["converged"] for s in res["convergence"])
+    assert res["converged"] is True and all(s["residual"] < 1e-7 for s in res["steps"])
     data = json.loads((tmp_path / "result.json").read_text())
-    assert data["solver"] == "glsm" and data["method"] == "newton"
+    assert data["solver"] == "glsm" and data["glsm"]["method"] == "newton"
     assert (tmp_path / "step_000.vtu").exists() and (tmp_path / "series.pvd").exists()
-    # resume: nothing left to do, same state
-    res2 = run(sc, tmp_path, progress=False, resume=True)
+    # resume: nothing left to do, the result stays as it is
+    before = (tmp_path / "result.json").read_bytes()
+    res2 = run(sc, "glsm", tmp_path, progress=False, resume=True)
     assert res2["delta_z"] == pytest.approx(res["delta_z"], rel=1e-12)
+    assert (tmp_path / "result.json").read_bytes() == before
 
 
 def test_kinetics_relax_to_steady_state():
@@ -199,35 +195,38 @@ def test_kinetics_relax_to_steady_state():
         "protocol": {"T_init": 30.0, "step": [{"T": 29.0, "time": 0.5}, {"T": 29.0, "time": 40.0}]},
         "boundary": {"fix": SYM_FIX},
     }
-    sc = parse_scene(raw)
-    lat = build_lattice(sc)
-    states = []
-    solve_scene(sc, lattice=lat, on_step=lambda k, x, pU, s: states.append((x.copy(), pU.copy())))
+    sol = solve("glsm", raw)
+    lat = sol.lattice
     pb = GLSMProblem(lat, T=29.0)
-    (x1, p1), (x2, p2) = states
+    (x1, p1), (x2, p2) = [(s.x, s.fields["pU"]) for s in sol.snapshots if s.step >= 0]
     # just after the sudden cooling p_U lags behind its steady state ...
-    assert abs(p1.mean() - pb.steady_pU(x1).mean()) > 1e-2
+    assert abs(p1.mean() - pb.model.pU_steady(pb.model.state(x1)).mean()) > 1e-2
     # ... and relaxes to it
-    assert np.allclose(p2, pb.steady_pU(x2), atol=2e-3)
+    assert np.allclose(p2, pb.model.pU_steady(pb.model.state(x2)), atol=2e-3)
     ref = [r for r in isotropic_roots(29.0, lat.laws[0].mat) if r.stable][0]
     lam = lat.pre[0] * lat.extent(x2) / lat.extent(lat.X)
     assert np.allclose(lam, ref.lam, rtol=2e-3)
     assert np.allclose(p2, ref.pU, atol=3e-3)
 
 
-def test_rupture_force_is_recorded():
-    """Fig. 11 protocol: the force grows by force_rate every time step until rupture."""
+def test_dynamic_ramp_locates_rupture():
+    """Fig. 11 protocol: the force grows at force_rate per unit time until a chain reaches
+    rupture_x; the rupture is located inside the last time step."""
     raw = {
         "grid": {"elements": [2, 1, 1]},
         "materials": {"gel": {"l": 5}},
         "effects": {"force": True, "dynamics": True},
-        "protocol": {"T_init": 30.0, "step": [{"T": 30.0, "force_rate": 0.02, "until": "rupture"}]},
+        "protocol": {"T_init": 30.0, "step": [{"force_rate": 0.5, "until": "rupture"}]},
         "boundary": {"fix": SYM_FIX, "force": [{"nodes": "x_max", "total": [1.0, 0, 0], "unit": "face"}]},
     }
-    lat, x, pU, rec = solve_scene(parse_scene(raw))
-    st = rec["steps"][0]
-    assert st["rupture"] and st["force_at_rupture"] > 1.0
-    assert np.all(np.isfinite(x)) and st["dt_min"] == st["dt_max"]
+    sol = solve("glsm", raw)
+    r = sol.rupture
+    assert r is not None and r.force > 1.0
+    assert 0.99 - 1e-4 <= r.chain_extension <= 0.99
+    assert sol.records[-1].kind == "rupture" and sol.records[-1].chain_extension == r.chain_extension
+    assert all(rec.chain_extension <= 0.99 for rec in sol.records)  # nothing past rupture was accepted
+    assert r.force == pytest.approx(0.5 * r.time, rel=1e-9)  # F = rate * t
+    assert np.all(np.isfinite(sol.x))
 
 
 def test_dynamic_run_resumes_after_the_last_completed_step(tmp_path):
@@ -237,18 +236,19 @@ def test_dynamic_run_resumes_after_the_last_completed_step(tmp_path):
         "materials": {"gel": {"l": 5, "kr0": 1e-4}},
         "effects": {"dynamics": True, "kinetics": True},
         "protocol": {"T_init": 30.0, "step": [{"T": 25.0, "time": 3.0}, {"T": 25.0, "time": 3.0}]},
-        "solver": {"glsm": {"record_every": 10}},
         "boundary": {"fix": SYM_FIX},
     }
     sc = parse_scene(raw)
-    full = run(sc, tmp_path / "a", progress=False)
-    run(sc, tmp_path / "b", progress=False)
+    full = run(sc, "glsm", tmp_path / "a", progress=False)
+    run(sc, "glsm", tmp_path / "b", progress=False)
     (tmp_path / "b" / "state_001.npz").unlink()
-    res = run(sc, tmp_path / "b", progress=False, resume=True)
+    (tmp_path / "b" / "result.json").unlink()
+    res = run(sc, "glsm", tmp_path / "b", progress=False, resume=True)
     assert res["resumed_from_step"] == 1
     assert res["extent"] == pytest.approx(full["extent"], rel=1e-12)
-    xa = np.load(tmp_path / "a" / "state_001.npz")["x"]
-    xb = np.load(tmp_path / "b" / "state_001.npz")["x"]
+    xa = np.load(tmp_path / "a" / "state_001.npz")["ck_x"]
+    xb = np.load(tmp_path / "b" / "state_001.npz")["ck_x"]
     assert np.array_equal(xa, xb)
     pvd = (tmp_path / "b" / "series.pvd").read_text()
-    assert pvd.count("step_001.vtu") == 1 and "frame_" in pvd
+    assert pvd.count("step_001.vtu") == 1 and pvd.count("step_000.vtu") == 1 and "initial.vtu" in pvd
+    assert [s["time"] for s in res["snapshots"]] == pytest.approx([0.0, 3.0, 6.0])

@@ -10,36 +10,23 @@ choices behind each case: ``docs/hard-cases.md``.
 from __future__ import annotations
 
 import functools
-import importlib.util
 import json
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import HAVE_DOLFINX, LOOPGEL, SYM_FIX, lam_of, solve, step_states
 
-from glsm.protocol import solve_scene as glsm_solve
-from glsm.run import fields_of
 from loopgel.analytic import isotropic_branch, isotropic_roots
 from loopgel.errors import SolverError
 from loopgel.geometry import hex_invariants
-from loopgel.lattice import build_lattice
 from loopgel.results import element_fields
 from loopgel.scene import load_scene, parse_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv" / "bin" / "python").exists() else sys.executable
-HAVE_DOLFINX = importlib.util.find_spec("dolfinx") is not None
-fem_only = [pytest.mark.fem, pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")]
-
-SYM_FIX = [
-    {"nodes": "x_min", "dofs": ["x"]},
-    {"nodes": "y_min", "dofs": ["y"]},
-    {"nodes": "z_min", "dofs": ["z"]},
-]
 TOL = 1e-7  # gLSM residual tolerance (max nodal force / c0v0 size^2)
 
 # the bistable window of the isotropic l = 5 gel at K = 5e6 (three roots at 24.5 ... 24.9 C)
@@ -141,82 +128,42 @@ def check_state(lat, x, phi) -> None:
     assert np.all((phi > 0) & (phi < 1))
 
 
-def check_glsm(lat, x, pU, record, tol: float = TOL) -> None:
-    f = fields_of(lat, x, pU, record["mode"])
+def check_solution(sol) -> None:
+    """Finite fields and polymer conservation in the final state; every accepted point of the
+    path below the solver's tolerance (the rupture record too)."""
+    lat, x, f = sol.lattice, sol.x, sol.fields
     check_state(lat, x, f["phi"])
-    # the independent geometry gives the same phi (element_fields on hex_invariants)
-    J, I1 = hex_invariants(x, lat.cells, lat.size)
-    np.testing.assert_allclose(element_fields(lat, J, I1, pU)["phi"], f["phi"], rtol=1e-10)
-    for s in record["steps"]:
-        if s.get("kind") == "equilibrium":
-            assert s["converged"] is True
-            assert all(inc["converged"] and inc["residual"] < tol for inc in s["increments"])
-            if s["increments"]:
-                assert s["residual"] < tol
-
-
-def lam_of(lat, x) -> np.ndarray:
-    """Stretch per axis from the as-prepared state (homogeneous samples)."""
-    return lat.extent(x) / lat.extent(lat.X) * lat.pre[0]
+    J, I1 = hex_invariants(x, lat.cells, lat.size)  # the independent geometry gives the same phi
+    np.testing.assert_allclose(element_fields(lat, J, I1, f["pU"])["phi"], f["phi"], rtol=1e-10)
+    tol = sol.settings[sol.solver]["tol"]
+    assert sol.records and all(np.isfinite(r.residual) and r.residual < tol for r in sol.records
+                               if r.method != "explicit")
 
 
 def glsm_run_steps(raw: dict, **kw):
-    """gLSM with the state after every step: (lattice, x, pU, record, [(T, x), ...])."""
-    sc = parse_scene(raw)
-    lat = build_lattice(sc)
-    seen: list[tuple[float, np.ndarray]] = []
-    _, x, pU, rec = glsm_solve(sc, lattice=lat, on_step=lambda k, x, pU, s: seen.append((s["T"], x.copy())), **kw)
-    return lat, x, pU, rec, seen
+    """gLSM with the state after every protocol step: (solution, [(T, x), ...])."""
+    sol = solve("glsm", raw, **kw)
+    return sol, step_states(sol)
 
 
-def fem_problem(raw_or_scene):
-    from fem.run import make_problem
-
-    sc = raw_or_scene if not isinstance(raw_or_scene, dict) else parse_scene(raw_or_scene)
-    return sc, make_problem(sc, 1, 1, 2)
-
-
-def fem_continuation(raw_or_scene):
-    """FEM with the state at the end of every protocol step: (lattice, pb, record, [(T, x)])."""
-    from fem.run import lattice_positions
-
-    sc, pb = fem_problem(raw_or_scene)
-    seen: list[tuple[float, np.ndarray]] = []
-
-    def on_step(p, s):
-        if s.fraction >= 1.0 - 1e-12:
-            seen.append((s.T, lattice_positions(p)))
-
-    rec = pb.continuation(sc.steps, sc.T_init, on_step=on_step)
-    return pb.fm.lattice, pb, rec, seen
-
-
-def check_fem(pb, rec) -> None:
-    from fem.run import lattice_element_fields, lattice_positions
-
-    lat = pb.fm.lattice
-    x = lattice_positions(pb)
-    check_state(lat, x, lattice_element_fields(pb)["phi"])
-    ok = [s for s in rec.steps if s.converged]
-    assert ok and all(np.isfinite(s.residual) for s in ok)
-    if rec.rupture_force is None:
-        assert rec.steps[-1].converged
-    else:  # a ramp ends with failed attempts; the state kept is the last equilibrium
-        assert ok[-1].force == rec.rupture_force
+def fem_run_steps(raw_or_scene, **kw):
+    sol = solve("fem", raw_or_scene, **kw)
+    return sol, step_states(sol)
 
 
 # --- 1. a temperature step across the volume transition, one increment each way --------
 def test_glsm_temperature_jump_across_transition():
     raw = homogeneous(5.0, 30.0, [{"T": 34.0, "increments": 1}, {"T": 30.0, "increments": 1}])
-    lat, x, pU, rec, seen = glsm_run_steps(raw)
-    check_glsm(lat, x, pU, rec)
+    sol, seen = glsm_run_steps(raw)
+    check_solution(sol)
+    lat = sol.lattice
     mat = lat.laws[0].mat
     for T, xs in seen:
         (root,) = [r for r in isotropic_roots(T, mat) if r.stable]  # one stable root at 30 and 34 C
         np.testing.assert_allclose(lam_of(lat, xs), root.lam, rtol=1e-6)
     assert lam_of(lat, seen[0][1])[0] < 0.95 < 1.35 < lam_of(lat, seen[1][1])[0]  # collapsed, swollen
     # the jump is subdivided inside the solve (Newton steps capped and cut by the line search)
-    assert rec["steps"][0]["increments"][0]["cuts"] > 0
+    assert sol.records[1].extra["cuts"] > 0
 
 
 def test_glsm_step_cutting_subdivides_a_failed_increment():
@@ -224,29 +171,30 @@ def test_glsm_step_cutting_subdivides_a_failed_increment():
     until it passes; the end state is still the analytic one."""
     raw = homogeneous(5.0, 30.0, [{"T": 34.0, "increments": 1}, {"T": 30.0, "increments": 1}])
     raw["solver"] = {"glsm": {"max_iter": 6}}
-    lat, x, pU, rec, seen = glsm_run_steps(raw)
-    check_glsm(lat, x, pU, rec)
-    up = rec["steps"][0]
-    assert up["cuts"] >= 1 and len(up["increments"]) >= 2
-    assert up["increments"][-1]["fraction"] == 1.0 and up["T"] == 34.0
-    assert all(len(a["residual_history"]) >= 1 for a in up["failed_attempts"])
-    mat = lat.laws[0].mat
+    sol, seen = glsm_run_steps(raw)
+    check_solution(sol)
+    up = [r for r in sol.records if r.step == 0]
+    assert len(up) >= 2 and up[0].cuts >= 1
+    assert up[-1].fraction == 1.0 and up[-1].T == 34.0
+    failed = [a for a in sol.failed_attempts if a["step"] == 0]
+    assert failed and all(len(a["residual_history"]) >= 1 for a in failed)
+    mat = sol.lattice.laws[0].mat
     for T, xs in seen:
         (root,) = [r for r in isotropic_roots(T, mat) if r.stable]
-        np.testing.assert_allclose(lam_of(lat, xs), root.lam, rtol=1e-6)
+        np.testing.assert_allclose(lam_of(sol.lattice, xs), root.lam, rtol=1e-6)
 
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 def test_fem_temperature_jump_across_transition():
     raw = homogeneous(5.0, 30.0, [{"T": 34.0, "increments": 1}, {"T": 30.0, "increments": 1}])
-    lat, pb, rec, seen = fem_continuation(raw)
-    check_fem(pb, rec)
+    sol, seen = fem_run_steps(raw)
+    check_solution(sol)
     np.testing.assert_allclose([T for T, _ in seen], [34.0, 30.0], atol=1e-9)
-    mat = lat.laws[0].mat
+    mat = sol.lattice.laws[0].mat
     for T, xs in seen:
         (root,) = [r for r in isotropic_roots(T, mat) if r.stable]
-        np.testing.assert_allclose(lam_of(lat, xs), root.lam, rtol=1e-6)
+        np.testing.assert_allclose(lam_of(sol.lattice, xs), root.lam, rtol=1e-6)
 
 
 # --- 2. the bistable window: a hysteresis loop -------------------------------------------
@@ -286,125 +234,136 @@ def _check_hysteresis(seen, lat, mat):
 
 def test_glsm_bistable_window_hysteresis():
     mat = _three_roots_in_window()
-    lat, x, pU, rec, seen = glsm_run_steps(bistable_scene())
-    check_glsm(lat, x, pU, rec)
-    _check_hysteresis(seen, lat, mat)
+    sol, seen = glsm_run_steps(bistable_scene())
+    check_solution(sol)
+    _check_hysteresis(seen, sol.lattice, mat)
 
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 def test_fem_bistable_window_hysteresis():
     """Natural continuation cannot pass the fold at the end of the collapsed branch (cooling);
-    pseudo-transient continuation takes the jump.  On heating Newton sometimes lands on the
-    other branch by itself (its basin reaches across at 25.0 C); where PTC is needed there,
-    it jumps just past that fold too."""
+    pseudo-transient relaxation takes the jump.  On heating Newton sometimes lands on the
+    other branch by itself (its basin reaches across at 25.0 C); where relaxation is needed
+    there, it jumps just past that fold too."""
     mat = _three_roots_in_window()
-    lat, pb, rec, seen = fem_continuation(bistable_scene())
-    check_fem(pb, rec)
-    _check_hysteresis(seen, lat, mat)
-    jumps = [s for s in rec.steps if s.method == "ptc" and s.converged]
-    assert 1 <= len(jumps) == rec.ptc <= 2
-    cooling = [s.T for s in jumps if s.step < len(T_COOL)]
-    heating = [s.T for s in jumps if s.step >= len(T_COOL)]
+    sol, seen = fem_run_steps(bistable_scene())
+    check_solution(sol)
+    _check_hysteresis(seen, sol.lattice, mat)
+    jumps = [r for r in sol.records if r.kind == "relaxation"]
+    assert 1 <= len(jumps) == sol.info["relaxations"] <= 2
+    cooling = [r.T for r in jumps if r.step < len(T_COOL)]
+    heating = [r.T for r in jumps if r.step >= len(T_COOL)]
     assert len(cooling) == 1 and 24.4 <= cooling[0] < 24.5  # just past the fold
     assert all(24.9 < T <= 25.0 for T in heating)
 
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
-def test_fem_without_pseudo_transient_stops_at_the_fold():
-    """The same protocol with PTC switched off fails cleanly at the cooling fold (the fold is
-    real: no equilibrium continues the swollen branch), with the last good state kept."""
+def test_fem_without_relaxation_stops_at_the_fold():
+    """The same protocol with relaxation switched off fails cleanly at the cooling fold (the
+    fold is real: no equilibrium continues the swollen branch), with the last good state kept."""
     raw = bistable_scene()
-    raw.setdefault("solver", {}).setdefault("fem", {})["pseudo_transient"] = False
+    raw["solver"] = {"stepping": {"relax": False}}
     with pytest.raises(SolverError) as ei:
-        fem_continuation(raw)
-    assert "did not converge" in str(ei.value)
-    T_last = [s.T for s in ei.value.record.steps if s.converged][-1]
+        fem_run_steps(raw)
+    assert "failed after" in str(ei.value)
+    T_last = ei.value.last_good.T
     assert 24.4 < T_last < 24.5
 
 
 # --- 3. approach to full chain extension: rupture -----------------------------------------
+def _check_rupture(sol, rupture_x: float = 0.99, xtol: float = 1e-4) -> None:
+    r = sol.rupture
+    assert r is not None and np.isfinite(r.force)
+    assert rupture_x - xtol <= r.chain_extension <= rupture_x
+    assert sol.records[-1].kind == "rupture"
+    assert all(rec.chain_extension <= rupture_x for rec in sol.records)  # nothing past rupture accepted
+
+
 @pytest.mark.parametrize("l", [0.0, 5.0])
 def test_glsm_quasistatic_force_ramp_ruptures(l):  # noqa: E741
-    lat, x, pU, rec, _ = glsm_run_steps(force_ramp(l, rate=2.0))
-    s = rec["steps"][0]
-    assert s["rupture"] is True
-    F = s["force_at_rupture"]
-    assert np.isfinite(F) and 20.0 < F < 1e3
-    assert s["chain_extension"] >= 0.99 and "rupture_x" in s["cause"]
-    f = fields_of(lat, x, pU)
-    check_state(lat, x, f["phi"])
-    assert s["residual"] < TOL and all(inc["converged"] for inc in s["increments"])
-    lam = lam_of(lat, x)
+    sol, _ = glsm_run_steps(force_ramp(l, rate=2.0))
+    _check_rupture(sol)
+    assert 20.0 < sol.rupture.force < 1e3
+    check_solution(sol)
+    lam = lam_of(sol.lattice, sol.x)
     assert lam[0] > 3.0 * lam[1]  # strongly stretched along the force
 
 
+def test_glsm_coarse_quasistatic_ramp_is_cut_not_ruptured():
+    """A force_rate far too coarse for Newton: the ramp's increments are cut like any other
+    (no 'rupture' at the first failure), and the rupture is located at rupture_x."""
+    fine, _ = glsm_run_steps(force_ramp(0.0, rate=2.0))
+    coarse, _ = glsm_run_steps(force_ramp(0.0, rate=500.0))
+    _check_rupture(coarse)
+    assert coarse.rupture.force == pytest.approx(fine.rupture.force, rel=2e-3)
+
+
 def test_glsm_dynamic_force_ramp_ruptures():
-    lat, x, pU, rec, _ = glsm_run_steps(force_ramp(0.0, rate=0.01, dynamics=True))
-    s = rec["steps"][0]
-    assert s["rupture"] is True and np.isfinite(s["force_at_rupture"]) and s["force_at_rupture"] > 0.5
-    assert np.all(np.isfinite(x))
+    """A dynamic ramp without kinetics (issue 13, item 2): the rupture is located at rupture_x,
+    no state past it is kept."""
+    sol, _ = glsm_run_steps(force_ramp(0.0, rate=0.01, dynamics=True))
+    _check_rupture(sol)
+    assert sol.rupture.force > 0.5 and np.all(np.isfinite(sol.x))
+    assert sol.rupture.force == pytest.approx(0.01 * sol.rupture.time, rel=1e-9)
 
 
 def test_cli_force_ramp_reports_rupture(tmp_path):
     scene = write_scene(tmp_path / "ramp.toml", force_ramp(0.0, rate=2.0))
     out = tmp_path / "out"
     r = subprocess.run(
-        [PY, "-m", "loopgel", "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet"],
+        [LOOPGEL, "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet"],
         capture_output=True, text=True, cwd=ROOT, timeout=120,
     )
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "result.json").read_text())
     assert res["finite"] is True
-    F = res["force_at_rupture"]
+    F = res["rupture"]["force"]
     assert isinstance(F, float) and 20.0 < F < 1e3
-    assert res["steps"][0]["rupture"] is True
-    assert "full extension" in res["steps"][0]["cause"]
+    assert res["steps"][-1]["kind"] == "rupture"
+    assert 0.99 - 1e-4 <= res["rupture"]["chain_extension"] <= 0.99 == res["rupture_x"]
 
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 def test_fem_quasistatic_force_ramp_ruptures():
-    from fem.run import lattice_positions
-
-    sc, pb = fem_problem(force_ramp(0.0, rate=2.0) | {"grid": {"elements": [1, 1, 1]}})
-    rec = pb.continuation(sc.steps, sc.T_init)
-    F = rec.rupture_force
-    assert F is not None and np.isfinite(F) and 20.0 < F < 1e3  # below the ramp's cap F_max = 1e3
-    check_fem(pb, rec)
-    lat = pb.fm.lattice
-    lam = lam_of(lat, lattice_positions(pb))
+    raw = force_ramp(0.0, rate=2.0) | {"grid": {"elements": [1, 1, 1]}}
+    sol, _ = fem_run_steps(raw)
+    _check_rupture(sol)
+    assert 20.0 < sol.rupture.force < 1e3
+    check_solution(sol)
+    lam = lam_of(sol.lattice, sol.x)
     assert lam[0] > 3.0 * lam[1]
+    g, _ = glsm_run_steps(raw)  # the same definition of rupture in both solvers
+    assert sol.rupture.force == pytest.approx(g.rupture.force, rel=1e-3)
 
 
 # --- 4. checkerboard holes: hinges, non-unique equilibria ----------------------------------
 def test_glsm_checkerboard_holes():
     sc = load_scene(ROOT / "scenes" / "fig7b_checkerboard.toml")
-    lat, x, pU, rec = glsm_solve(sc)
-    check_glsm(lat, x, pU, rec)
-    assert float(np.ptp(x[:, 2])) > 0.0
-    assert rec["steps"][0]["increments"][-1]["T"] == 15.0
+    sol = solve("glsm", sc)
+    check_solution(sol)
+    assert float(np.ptp(sol.x[:, 2])) > 0.0
+    assert sol.records[-1].T == 15.0
 
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 def test_fem_checkerboard_holes():
-    from fem.run import lattice_positions
-
-    lat, pb, rec, seen = fem_continuation(load_scene(ROOT / "scenes" / "fig7b_checkerboard.toml"))
-    check_fem(pb, rec)
+    sol, seen = fem_run_steps(load_scene(ROOT / "scenes" / "fig7b_checkerboard.toml"))
+    check_solution(sol)
     assert seen and seen[-1][0] == pytest.approx(15.0, abs=1e-9)
-    x = lattice_positions(pb)
-    assert float(np.ptp(x[:, 2])) > 0.0
+    assert float(np.ptp(sol.x[:, 2])) > 0.0
 
 
 # --- 5. a thin strip; extreme K and gamma0 --------------------------------------------------
 @pytest.mark.parametrize("loops", EXTREMES, ids=EXTREME_IDS)
 def test_glsm_thin_strip_extreme_parameters(loops):
-    lat, x, pU, rec, seen = glsm_run_steps(strip(**loops))
-    check_glsm(lat, x, pU, rec)
+    sol, seen = glsm_run_steps(strip(**loops))
+    check_solution(sol)
     assert seen[-1][0] == 15.0
+    lat, pU = sol.lattice, sol.pU
     sel = lat.cell_mat == 1
     assert np.all((pU[sel] >= 0) & (pU[sel] <= 1)) and np.all(pU[~sel] == 0)
     if loops.get("K") == 1e12 or loops.get("gamma0") == 0.0:
@@ -417,15 +376,15 @@ def test_glsm_thin_strip_extreme_parameters(loops):
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 @pytest.mark.parametrize("loops", EXTREMES, ids=EXTREME_IDS)
 def test_fem_thin_strip_extreme_parameters(loops):
-    lat, pb, rec, seen = fem_continuation(strip(**loops))
-    check_fem(pb, rec)
+    sol, seen = fem_run_steps(strip(**loops))
+    check_solution(sol)
     assert seen[-1][0] == pytest.approx(15.0, abs=1e-9)
 
 
 # --- faults: a failed solve exits 3; SIGTERM keeps completed steps; --resume ---------------
 def _run_cli(scene: Path, out: Path, *extra, timeout=120):
     return subprocess.run(
-        [PY, "-m", "loopgel", "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet", *extra],
+        [LOOPGEL, "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet", *extra],
         capture_output=True, text=True, cwd=ROOT, timeout=timeout,
     )
 
@@ -435,7 +394,7 @@ def test_cli_failed_static_solve_exits_3(tmp_path):
     stderr; result.json reports the step, the attempts' residual histories and the last good
     state (written as last_good_state.npz / last_good.vtu)."""
     raw = homogeneous(5.0, 30.0, [{"T": 29.9999, "increments": 1}, {"T": 25.0, "increments": 1}])
-    raw["solver"] = {"glsm": {"max_iter": 1, "max_cuts": 2}}
+    raw["solver"] = {"glsm": {"max_iter": 1}, "stepping": {"max_cuts": 2, "relax": False}}
     out = tmp_path / "out"
     r = _run_cli(write_scene(tmp_path / "fail.toml", raw), out)
     assert r.returncode == 3, r.stderr
@@ -446,11 +405,11 @@ def test_cli_failed_static_solve_exits_3(tmp_path):
     assert len(res["failed_attempts"]) == 3  # the increment, then two halvings
     assert all(a["residual_history"] and np.all(np.isfinite(a["residual_history"])) for a in res["failed_attempts"])
     assert res["last_good"]["T"] == pytest.approx(29.9999)
-    assert res["finite"] is True and [s["step"] for s in res["steps"]] == [0]
+    assert res["finite"] is True and sorted({s["step"] for s in res["steps"]}) == [-1, 0]
     assert (out / "state_000.npz").exists() and (out / "step_000.vtu").exists() and (out / "last_good.vtu").exists()
     with np.load(out / "last_good_state.npz") as d:
         with np.load(out / "state_000.npz") as d0:
-            np.testing.assert_array_equal(d["x"], d0["x"])
+            np.testing.assert_array_equal(d["x"], d0["ck_x"])
     assert not list(out.glob(".*tmp*"))  # no half-written files left
 
 
@@ -458,7 +417,7 @@ def test_cli_failed_dynamics_exits_3(tmp_path):
     """Dynamics with a tiny max_steps: the step cannot finish.  Exit 3, one line."""
     raw = homogeneous(0.0, 30.0, [{"T": 25.0, "time": 50.0}])
     raw["effects"] = {"dynamics": True}
-    raw["solver"] = {"glsm": {"max_steps": 3}}
+    raw["solver"] = {"stepping": {"max_steps": 3}}
     out = tmp_path / "out"
     r = _run_cli(write_scene(tmp_path / "dyn.toml", raw), out)
     assert r.returncode == 3, r.stderr
@@ -475,20 +434,26 @@ def _multistep_scene(tmp_path: Path) -> Path:
     return write_scene(tmp_path / "multi.toml", raw)
 
 
+def _vtu_x(path) -> np.ndarray:
+    import meshio
+
+    m = meshio.read(path)
+    return m.points + m.point_data["displacement"]
+
+
 @pytest.mark.parametrize(
     "sig, code, msg", [(signal.SIGTERM, 143, "terminated (SIGTERM)"), (signal.SIGINT, 130, "interrupted")],
     ids=["SIGTERM", "SIGINT"],
 )
 def test_signal_keeps_completed_steps_and_resume_matches(tmp_path, sig, code, msg):
-    import meshio
-
-    scene = _multistep_scene(tmp_path)
+    scene = write_scene(tmp_path / "multi.toml", json.loads(json.dumps(strip())) | {
+        "protocol": {"T_init": 30.0, "step": [{"T": 30.0 - 2.0 * (i + 1), "increments": 3} for i in range(8)]}})
     n_steps = len(load_scene(scene).steps)
     ref = tmp_path / "ref"
     r = _run_cli(scene, ref)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "out"
-    cmd = [PY, "-m", "loopgel", "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet"]
+    cmd = [LOOPGEL, "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while not (out / "state_000.npz").exists():
@@ -502,33 +467,40 @@ def test_signal_keeps_completed_steps_and_resume_matches(tmp_path, sig, code, ms
     done = sorted(int(f.stem[6:]) for f in out.glob("state_*.npz"))
     assert done and done == list(range(len(done))) and len(done) < n_steps
     steps = json.loads((out / "steps.json").read_text())["steps"]
-    assert [s["step"] for s in steps] == done
+    assert sorted({s["step"] for s in steps} - {-1}) == done
     for k in done:  # every completed step's output is intact
         with np.load(out / f"state_{k:03d}.npz") as d:
-            assert np.all(np.isfinite(d["x"])) and int(d["step"]) == k
-        assert np.all(np.isfinite(meshio.read(out / f"step_{k:03d}.vtu").points))
+            assert np.all(np.isfinite(d["ck_x"])) and json.loads(str(d["meta"]))["step"] == k
+        assert np.all(np.isfinite(_vtu_x(out / f"step_{k:03d}.vtu")))
     assert not (out / "result.json").exists()
     r = _run_cli(scene, out, "--resume")
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "result.json").read_text())
     assert res["resumed_from_step"] == done[-1] + 1
-    assert [s["step"] for s in res["steps"]] == list(range(n_steps))
+    assert sorted({s["step"] for s in res["steps"]}) == list(range(-1, n_steps))
     last = f"state_{n_steps - 1:03d}.npz"
     with np.load(ref / last) as a, np.load(out / last) as b:
-        assert np.max(np.abs(a["x"] - b["x"])) < 1e-8
-        assert np.max(np.abs(a["pU"] - b["pU"])) < 1e-8
+        assert np.max(np.abs(a["ck_x"] - b["ck_x"])) < 1e-8
+        assert np.max(np.abs(a["ck_pU"] - b["ck_pU"])) < 1e-8
     ref_res = json.loads((ref / "result.json").read_text())
     assert res["delta_z"] == pytest.approx(ref_res["delta_z"], abs=1e-8)
 
 
 def test_fresh_run_discards_stale_states(tmp_path):
-    """A run without --resume into a folder with an earlier run's states starts afresh, so a
-    later --resume cannot continue from a different run."""
+    """A run without --resume into a folder of an earlier loopgel run starts afresh (its own
+    files cleared), so a later --resume cannot continue from a different run; a folder loopgel
+    did not write is refused."""
     out = tmp_path / "out"
-    out.mkdir()
-    np.savez(out / "state_007.npz", x=np.zeros((1, 3)), pU=np.zeros(1), step=7, T=0.0, force=0.0)
     raw = homogeneous(5.0, 30.0, [{"T": 29.0}])
-    r = _run_cli(write_scene(tmp_path / "s.toml", raw), out)
+    scene = write_scene(tmp_path / "s.toml", raw)
+    assert _run_cli(scene, out).returncode == 0
+    (out / "state_007.npz").write_bytes((out / "state_000.npz").read_bytes())
+    r = _run_cli(scene, out)
     assert r.returncode == 0, r.stderr
     assert sorted(f.name for f in out.glob("state_*.npz")) == ["state_000.npz"]
-
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    r = _run_cli(scene, foreign)
+    assert r.returncode == 2 and "not written by loopgel" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert (foreign / "notes.txt").read_text() == "mine"

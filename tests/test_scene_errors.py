@@ -1,11 +1,11 @@
 """Malformed scenes and impossible parameters: exit code 2 and one line naming file, key, problem."""
 
 import subprocess
-import sys
 
 import pytest
+from conftest import LOOPGEL
 
-from loopgel.cli import main
+from loopgel_cli.main import main
 
 BASE = """
 [grid]
@@ -39,7 +39,7 @@ CASES = [
     ("phi0_above_one", BASE.replace("l = 5", "l = 5\nphi0 = 1.2"), "materials.loops.phi0", "(0, 1)"),
     ("phi0_eff_above_one", BASE.replace("l = 5", "l = 40\nphi0 = 0.2"), "materials.loops.phi0", "< 1"),
     ("K_zero", BASE.replace("l = 5", "l = 5\nK = 0"), "materials.loops.K", "> 0"),
-    ("n_below_one", BASE.replace("l = 5", "l = 5\nn = 0.5"), "materials.loops.n", ">= 1"),
+    ("n_below_one", BASE.replace("l = 5", "l = 5\nn = 0.5"), "materials.loops.n", "> 1"),
     ("unknown_material_in_layout", BASE.replace('material = "loops"', 'material = "gold"'), "layout.region[0].material", "unknown material"),
     ("layer_outside_grid", BASE.replace("k = 0\n", "k = 5\n"), "layout.region[0].k", "outside the grid"),
     ("everything_removed", BASE.replace('k = 0\nmaterial = "loops"', 'material = "void"'), "layout", "every element is removed"),
@@ -55,8 +55,8 @@ CASES = [
     ("effects_type", BASE + "\n[effects]\nloops = 1\n", "effects.loops", "true or false"),
     ("kinetics_without_dynamics", BASE + "\n[effects]\nkinetics = true\n", "effects.kinetics", "need dynamics"),
     ("solver_enum", BASE + '\n[solver.fem]\nlinear = "cholesky"\n', "solver.fem.linear", "must be one of"),
-    ("fem_degree", BASE + "\n[solver.fem]\ndegree = 3\n", "solver.fem.degree", "1 or 2"),
-    ("fem_ptc_bool", BASE + "\n[solver.fem]\npseudo_transient = 1\n", "solver.fem.pseudo_transient", "true or false"),
+    ("fem_degree", BASE + "\n[solver.fem]\ndegree = 3\n", "solver.fem.degree", "one of 1, 2"),
+    ("relax_bool", BASE + "\n[solver.stepping]\nrelax = 1\n", "solver.stepping.relax", "true or false"),
     ("force_missing_sets", BASE + "\n[effects]\nforce = true\n", "boundary.force", "no force set"),
     ("rupture_needs_rate", BASE.replace("T = 15.0", 'T = 15.0\nuntil = "rupture"'), "protocol.step[0].force_rate", "force_rate > 0"),
 ]
@@ -79,7 +79,7 @@ def test_base_scene_is_valid(tmp_path, capsys):
 
 
 def test_missing_file_and_subprocess_exit_code(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "loopgel", "check", str(tmp_path / "nope.toml")],
+    r = subprocess.run([LOOPGEL, "check", str(tmp_path / "nope.toml")],
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "nope.toml: file: cannot be read" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -2,24 +2,24 @@
 
 import csv
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import LOOPGEL
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("scene", sorted((ROOT / "scenes").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_scene_checks(scene):
-    r = subprocess.run([sys.executable, "-m", "loopgel", "check", str(scene)], capture_output=True, text=True)
+    r = subprocess.run([LOOPGEL, "check", str(scene)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "elements" in r.stdout
 
 
 def test_curves_fig3_written(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "loopgel", "curves", "fig3", "--out", str(tmp_path)], capture_output=True, text=True
+        [LOOPGEL, "curves", "fig3", "--out", str(tmp_path)], capture_output=True, text=True
     )
     assert r.returncode == 0, r.stderr
     rows = list(csv.reader(open(tmp_path / "fig3.csv")))

@@ -1,0 +1,218 @@
+"""The FEM as a :class:`loopgel.contract.Backend`: what the protocol stepper drives.
+
+* ``reach(T, F, None)``: Newton (SNES) to the equilibrium at (T, F) under the step guard;
+* ``reach(T, F, dt)``: one backward-Euler step of eq. (15), R(u) + m (u - u_n) / dt = 0 with the
+  gLSM's nodal friction m (``GelProblem.friction``);
+* positions at the lattice nodes and the FEM's own fields per lattice element (averages of its
+  quadrature-point values of J, I1 and p_U over the element's cells), gathered on rank 0;
+  the full dof vector as the checkpoint (partition-independent keys: a run may resume on
+  another number of ranks).
+
+Every method is called on every rank; what the stepper compares (positions, chain extension,
+residuals) is made identical on all ranks (broadcast / allreduce).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from fem import compat
+from fem.energy import kinematics
+from fem.problem import GelProblem
+from loopgel.contract import Attempt, Snapshot
+from loopgel.errors import SolverError
+from loopgel.results import element_fields
+
+SNES_REASONS = {-1: "function domain", -2: "function count", -3: "linear solve", -4: "residual NaN",
+                -5: "maximum iterations", -6: "line search", -8: "trust region", -100: "PETSc error"}
+
+
+class FemBackend:
+    """A :class:`GelProblem` with the stepper's interface."""
+
+    name = "fem"
+
+    def __init__(self, pb: GelProblem) -> None:
+        self.pb = pb
+        self.comm = pb.comm
+        self.lat = pb.fm.lattice
+        self._pU_exprs: dict | None = None
+        nown = compat.owned_blocks(pb.V)
+        self._lat_sel = np.flatnonzero(pb.dof_node[:nown] >= 0)
+
+    # --- state ---------------------------------------------------------------------------
+    def state(self) -> Any:
+        return self.pb.state()
+
+    def restore(self, state: Any) -> None:
+        self.pb.set_state(state)
+
+    def tolerance(self) -> float:
+        return self.pb.opts.tol
+
+    def positions(self) -> np.ndarray:
+        """Node positions x = X + u at the lattice nodes, on every rank."""
+        x = self.lattice_positions()
+        return self.comm.bcast(x, root=0)
+
+    def lattice_positions(self) -> np.ndarray | None:
+        """x = X + u at the lattice nodes, gathered on rank 0 (None elsewhere)."""
+        lat = self.lat
+        u = self.pb.u.x.array.reshape(-1, 3)[self._lat_sel]
+        parts = self.comm.gather((self.pb.dof_node[self._lat_sel], u), root=0)
+        if self.comm.rank != 0:
+            return None
+        x = lat.X.copy()
+        seen = np.zeros(lat.n_nodes, dtype=bool)
+        for nodes, uu in parts:
+            x[nodes] += uu
+            seen[nodes] = True
+        if not np.all(seen):
+            raise RuntimeError("fem: some lattice nodes have no dof (mesh/lattice mismatch)")
+        return x
+
+    def chain_extension(self) -> float:
+        """max over quadrature points of lam_bar / sqrt(N) (N = n + l with loops, n without)."""
+        _, I1q = self.pb.kinematics_at_qp()
+        el = self.pb.fm.cell_element[: self.pb.fm.n_owned_cells]
+        lam2 = self.pb.cell_pre[:, None] ** 2 * I1q / 3.0
+        N = self.lat.n_max_cell()[el]
+        loc = float(np.max(np.sqrt(lam2 / N[:, None]))) if lam2.size else 0.0
+        return float(self.comm.allreduce(loc, op=compat.MPI.MAX))
+
+    # --- solves --------------------------------------------------------------------------
+    def begin(self, T: float) -> Attempt:
+        return self.reach(T, 0.0, None)
+
+    def reach(self, T: float, force: float, dt: float | None) -> Attempt:
+        pb = self.pb
+        pb.set_dynamics(dt)
+        try:
+            ok, its, reason, r = pb.solve_at(float(T), float(force))
+        finally:
+            pb.set_dynamics(None)
+        hist = list(pb.history)
+        if ok:
+            return Attempt(True, its, r, method="newton" if dt is None else "implicit", history=hist,
+                           extra={"snes_reason": int(reason)})
+        why = SNES_REASONS.get(int(reason), f"SNES reason {reason}")
+        return Attempt(False, its, r, f"Newton diverged ({why}, SNES reason {reason}, {its} iterations)", hist,
+                       extra={"snes_reason": int(reason)})
+
+    def residual(self, T: float, force: float) -> float:
+        return self.pb.residual_scaled(float(T), float(force))
+
+    def dt_scale(self) -> float:
+        """1 / median over free dofs of diag(dR/du) / m (m the friction)."""
+        pb = self.pb
+        m = pb.friction()
+        xv = compat.petsc_vec(pb.u).copy()
+        pb._J(None, xv, pb.A, pb.A)
+        d = pb.A.getDiagonal()
+        dm, mm = d.getArray(), m.getArray()
+        sel = mm > 0
+        loc = list(np.abs(dm[sel]) / mm[sel])
+        vals = [v for part in self.comm.allgather(loc) for v in part]
+        d.destroy()
+        xv.destroy()
+        return 1.0 / float(np.median(vals)) if vals else 1.0
+
+    def max_dt(self) -> float:
+        return math.inf
+
+    # --- output ----------------------------------------------------------------------------
+    def _qp_pU(self, I1q: np.ndarray) -> np.ndarray:
+        """p_U at the quadrature points of the owned cells: the FEM's own values (the UFL p_U
+        expression of eq. 6 evaluated there, per material)."""
+        pb = self.pb
+        fm = pb.fm
+        el = fm.cell_element[: fm.n_owned_cells]
+        cm = self.lat.cell_mat[el]
+        out = np.zeros_like(I1q)
+        if self._pU_exprs is None:
+            import basix
+
+            qp, _ = basix.make_quadrature(basix.CellType.hexahedron, pb.quadrature)
+            _, I1, _ = kinematics(pb.u)
+            M = len(self.lat.laws)
+            self._pU_exprs = {}
+            for m, ul in enumerate(pb.laws):
+                if ul.loops:
+                    e = ul.lattice_pU(I1, pb.params[1 + m], pb.params[1 + M + m], pb.params[1 + 2 * M + m])
+                    self._pU_exprs[m] = compat.expression(e, qp)
+        for m, ex in self._pU_exprs.items():
+            cells = np.flatnonzero(cm == m).astype(np.int32)
+            if cells.size:
+                out[cells] = compat.eval_expression(ex, fm.mesh, cells).reshape(cells.size, -1)
+        return out
+
+    def fields(self) -> dict[str, np.ndarray] | None:
+        """phi, lam_bar, p_U per lattice element from the FEM's quadrature-point values of J, I1
+        and p_U, averaged over the element's cells (gathered on rank 0)."""
+        pb = self.pb
+        fm = pb.fm
+        lat = self.lat
+        Jq, I1q = pb.kinematics_at_qp()
+        pUq = self._qp_pU(I1q) if any(ul.loops for ul in pb.laws) else np.zeros_like(I1q)
+        w = np.asarray(pb.qw) / np.sum(pb.qw)
+        el = fm.cell_element[: fm.n_owned_cells]
+        loc = np.stack([Jq @ w, I1q @ w, pUq @ w], axis=1)
+        parts = self.comm.gather((el, loc), root=0)
+        if self.comm.rank != 0:
+            return None
+        acc = np.zeros((lat.n_cells, 3))
+        cnt = np.zeros(lat.n_cells)
+        for e, v in parts:
+            np.add.at(acc, e, v)
+            np.add.at(cnt, e, 1.0)
+        acc /= cnt[:, None]
+        return element_fields(lat, acc[:, 0], acc[:, 1], acc[:, 2])
+
+    def _dof_keys(self) -> np.ndarray:
+        """A partition-independent key of every owned dof block: its point on the grid of spacing
+        size / (refine * degree) in the lattice configuration."""
+        pb, lat = self.pb, self.lat
+        m = pb.fm.refine * pb.opts.degree
+        nown = compat.owned_blocks(pb.V)
+        X = pb.V.tabulate_dof_coordinates()[:nown, :3]
+        g = np.rint(X * (m / lat.size)).astype(np.int64)
+        NX, NY, NZ = (np.asarray(lat.scene.node_shape, dtype=np.int64) - 1) * m + 1
+        return (g[:, 0] * NY + g[:, 1]) * NZ + g[:, 2]
+
+    def checkpoint(self) -> dict[str, np.ndarray] | None:
+        """The full displacement dof vector with partition-independent keys (rank 0)."""
+        pb = self.pb
+        keys = self._dof_keys()
+        nown = compat.owned_blocks(pb.V)
+        u = pb.u.x.array.reshape(-1, 3)[:nown]
+        parts = self.comm.gather((keys, u), root=0)
+        if self.comm.rank != 0:
+            return None
+        K = np.concatenate([k for k, _ in parts])
+        U = np.concatenate([v for _, v in parts])
+        order = np.argsort(K, kind="stable")
+        return {"keys": K[order], "u": U[order]}
+
+    def snapshot(self, step: int, T: float, force: float, time: float, checkpoint: bool) -> Snapshot:
+        x = self.lattice_positions()
+        f = self.fields()
+        ck = self.checkpoint() if checkpoint else None
+        return Snapshot(step, T, force, time, x, f, ck)
+
+    def load(self, checkpoint: dict[str, np.ndarray] | None) -> None:
+        data = self.comm.bcast(checkpoint if self.comm.rank == 0 else None, root=0)
+        keys, U = np.asarray(data["keys"]), np.asarray(data["u"])
+        mine = self._dof_keys()
+        pos = np.searchsorted(keys, mine)
+        ok = (pos < keys.size) & (keys[np.minimum(pos, keys.size - 1)] == mine)
+        if not self.comm.allreduce(bool(np.all(ok)), op=compat.MPI.LAND):
+            raise SolverError("fem: dofs of this mesh are missing from the checkpoint (another refinement "
+                              "or degree?)")
+        self.pb.set_state(np.ascontiguousarray(U[pos].ravel()))
+        compat.scatter_function(self.pb.u)
+
+
+__all__ = ["FemBackend"]

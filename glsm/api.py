@@ -1,0 +1,58 @@
+"""``solve(scene, settings)``: the gLSM through the solver contract (loopgel.contract).
+
+    from glsm.api import solve
+    sol = solve(scene)                       # scene.glsm settings
+    sol = solve(scene, scene.glsm.replace(mode="gauss", tol=1e-9))
+    sol.x, sol.fields["phi"], sol.records, sol.rupture
+"""
+
+from __future__ import annotations
+
+import time
+
+from glsm.backend import GlsmBackend
+from loopgel.contract import Observer, Resume, Solution, SolveFailure
+from loopgel.lattice import build_lattice
+from loopgel.scene import Scene
+from loopgel.settings import GlsmSettings, Stepping
+from loopgel.stepper import walk
+
+NAME = "glsm"
+Settings = GlsmSettings
+
+
+def discretisation(scene: Scene, settings: GlsmSettings) -> dict:
+    """What a checkpoint must agree on besides the scene's physics (Scene.fingerprint)."""
+    return {"solver": NAME, "mode": settings.mode}
+
+
+def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepping | None = None,
+          resume: Resume | None = None, observer: Observer | None = None, comm=None) -> Solution:
+    """Run ``scene``'s protocol with the gLSM; raises SolveFailure (with ``.solution``, the run
+    up to the last good state) when a step fails after all cutting."""
+    t0 = time.perf_counter()
+    settings = settings or scene.glsm
+    stepping = stepping or scene.stepping
+    if comm is not None and comm.size > 1:
+        from loopgel.errors import SettingError
+
+        raise SettingError("solver", f"the gLSM runs on one process (launched on {comm.size} MPI ranks): "
+                           "run it without mpirun")
+    lat = build_lattice(scene)
+    be = GlsmBackend(lat, settings)
+    try:
+        w = walk(NAME, scene, be, stepping, resume=resume, observer=observer)
+    except SolveFailure as e:
+        e.solution = _solution(scene, lat, settings, stepping, be, e.records, e.snapshots, None, e.attempts,
+                               t0, resume)
+        raise
+    return _solution(scene, lat, settings, stepping, be, w.records, w.snapshots, w.rupture, w.failed_attempts,
+                     t0, resume)
+
+
+def _solution(scene, lat, settings, stepping, be, records, snapshots, rupture, failed, t0, resume) -> Solution:
+    info = {"mode": settings.mode, "method": settings.method, "integrator": settings.integrator,
+            "force_evals": be.pb.n_evals, "elements": lat.n_cells, "nodes": lat.n_nodes}
+    return Solution(NAME, scene, lat, {"stepping": stepping.to_dict(), NAME: settings.to_dict()}, records,
+                    snapshots, rupture, failed, info, time.perf_counter() - t0,
+                    None if resume is None else resume.step + 1)

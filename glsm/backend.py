@@ -1,0 +1,138 @@
+"""The gLSM as a :class:`loopgel.contract.Backend`: what the protocol stepper drives.
+
+* ``reach(T, F, None)``: equilibrium at (T, F) by the scene's method (Newton by default, with
+  its Levenberg-Marquardt damping and FIRE bursts; docs/glsm.md);
+* ``reach(T, F, dt)``: one time step of eq. (15) ending at (T, F): backward Euler (Newton per
+  step, ``solver.glsm.integrator = "implicit"``, the default) or forward Euler (``"explicit"``,
+  the paper's scheme, limited to 0.8 of its stability limit 2 / lam_max(M K), re-estimated
+  every 10 steps); with kinetics p_U follows eq. (1) in the same step;
+* positions, loop state and chain extension at the lattice's evaluation points.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from glsm.solver import GLSMProblem
+from loopgel.contract import Attempt, Snapshot
+from loopgel.errors import ChainRupture, SolverError
+from loopgel.lattice import Lattice
+from loopgel.results import element_fields
+from loopgel.settings import GlsmSettings
+
+EXPLICIT_SAFETY = 0.8  # explicit dynamics: dt <= 0.8 * 2 / lam_max(M K)
+EXPLICIT_EVERY = 10  # ... re-estimated every 10 time steps
+
+
+def _failed(e: Exception, what: str) -> Attempt:
+    return Attempt(False, reason=f"{what} ({e})", history=[float(v) for v in getattr(e, "history", [])])
+
+
+class GlsmBackend:
+    """A :class:`GLSMProblem` with its current state (node positions x, loop state p_U)."""
+
+    name = "glsm"
+
+    def __init__(self, lat: Lattice, settings: GlsmSettings) -> None:
+        self.lat, self.set = lat, settings
+        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0)
+        self.x = lat.X.copy()
+        self.max_iter = settings.max_iter or None
+        self._dt_stable: float | None = None
+        self._dt_age = 0
+
+    # --- state -----------------------------------------------------------------------------
+    def state(self) -> Any:
+        return self.x.copy(), self.pb.pU.copy(), self.pb.T, self.pb.force
+
+    def restore(self, state: Any) -> None:
+        x, pU, T, F = state
+        self.x, self.pb.pU, self.pb.T, self.pb.force = x.copy(), pU.copy(), T, F
+
+    def positions(self) -> np.ndarray:
+        return self.x
+
+    def tolerance(self) -> float:
+        return self.set.tol
+
+    def chain_extension(self) -> float:
+        return self.pb.model.chain_extension(self.pb.model.geometry(self.x, check=False))
+
+    # --- solves ----------------------------------------------------------------------------
+    def begin(self, T: float) -> Attempt:
+        """The initial state: an equilibrium at T_init (0-1 Newton steps from a stress-free start)."""
+        return self.reach(T, 0.0, None)
+
+    def reach(self, T: float, force: float, dt: float | None) -> Attempt:
+        pb = self.pb
+        pb.T, pb.force = float(T), float(force)
+        try:
+            if dt is None:
+                x, rec = pb.equilibrate(self.x, self.set.method, self.set.tol, max_iter=self.max_iter)
+            elif self.set.integrator == "implicit":
+                x, rec = pb.implicit_step(self.x, float(dt), self.set.tol, max_iter=self.max_iter)
+            else:
+                x, dt_used = pb.dyn_step(self.x, float(dt), cut=False)
+                self.x = x
+                self._dt_age += 1
+                return Attempt(True, 1, float("nan"), method="explicit")
+        except ChainRupture as e:
+            return _failed(e, "a chain reached full extension")
+        except SolverError as e:
+            return _failed(e, "no convergence")
+        self.x = x
+        return Attempt(True, rec.iterations, rec.residual, method=rec.method if dt is None else "implicit",
+                       history=list(rec.history), extra={"cuts": rec.cuts, "fallbacks": rec.fallbacks,
+                                                         "force_evals": rec.force_evals})
+
+    def residual(self, T: float, force: float) -> float:
+        pb = self.pb
+        T0, F0 = pb.T, pb.force
+        pb.T, pb.force = float(T), float(force)
+        try:
+            _, _, F = pb._eval(self.x)
+            return pb.residual(F.ravel()[pb.fdofs])
+        except Exception:  # noqa: BLE001 - an inadmissible state has no residual
+            return math.inf
+        finally:
+            pb.T, pb.force = T0, F0
+
+    def dt_scale(self) -> float:
+        """1 / median over free dofs of diag(K) M: the relaxation time of a typical mode."""
+        pb = self.pb
+        _, pU, _ = pb._eval(self.x)
+        K = pb.model.tangent(pb.model.geometry(self.x, check=False), pb.T, pU, None, pb.fdofs)
+        M = np.repeat(pb.mobility(self.x), 3)[pb.fdofs]
+        d = np.abs(K.diagonal()) * M
+        d = d[d > 0]
+        return 1.0 / float(np.median(d)) if d.size else 1.0
+
+    def max_dt(self) -> float:
+        if self.set.integrator == "implicit":
+            return math.inf
+        if self._dt_stable is None or self._dt_age >= EXPLICIT_EVERY:
+            self._dt_stable = self.pb.stable_dt(self.x, EXPLICIT_SAFETY)
+            self._dt_age = 0
+        return self._dt_stable
+
+    # --- output ----------------------------------------------------------------------------
+    def fields(self) -> dict[str, np.ndarray]:
+        """phi, lam_bar (element averages), p_U (mean over the evaluation points), material."""
+        geo = self.pb.model.geometry(self.x, check=False)
+        pU = self.pb.pU
+        pU_el = pU.mean(axis=1) if pU.ndim == 2 else pU
+        return element_fields(self.lat, geo.J, geo.I1, pU_el)
+
+    def snapshot(self, step: int, T: float, force: float, time: float, checkpoint: bool) -> Snapshot:
+        ck = {"x": self.x.copy(), "pU": self.pb.pU.copy()} if checkpoint else None
+        return Snapshot(step, T, force, time, self.x.copy(), self.fields(), ck)
+
+    def load(self, checkpoint: dict[str, np.ndarray]) -> None:
+        x, pU = np.asarray(checkpoint["x"], dtype=float), np.asarray(checkpoint["pU"], dtype=float)
+        if x.shape != self.x.shape or pU.shape != self.pb.pU.shape:
+            raise SolverError(f"glsm: the checkpoint holds {x.shape[0]} nodes and p_U of shape {pU.shape}, "
+                              f"this run {self.x.shape[0]} and {self.pb.pU.shape}")
+        self.x, self.pb.pU = x.copy(), pU.copy()

@@ -1,5 +1,0 @@
-import sys
-
-from loopgel.cli import main
-
-sys.exit(main())

@@ -1,0 +1,243 @@
+"""The ``loopgel`` command line (``loopgel --help``; every subcommand has its own ``--help``).
+
+Exit codes: 0 success; 2 bad input (a scene, a setting, the output folder: one line
+``file: key: problem``); 3 a solve that failed after all step cutting (the step, its residual
+history and the last good state are written to ``--out``); 130 SIGINT, 143 SIGTERM (every
+completed protocol step is kept; ``run --resume`` continues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from dataclasses import fields
+
+from loopgel.errors import LoopgelError, SettingError
+from loopgel.settings import FemSettings, GlsmSettings, Stepping
+
+EXAMPLES = {
+    "curves": "loopgel curves fig4 --out out/curves",
+    "check": "loopgel check scenes/*.toml",
+    "run": "loopgel run scenes/fig5a_bilayer.toml --solver fem --refine 2 --out out/fig5a_fem\n"
+           "  mpirun -n 2 loopgel run scenes/fig7a_bilayer.toml --solver fem --linear gamg --out out/fig7a",
+    "compare": "loopgel compare scenes/fig5a_bilayer.toml --out out/compare",
+    "study": "loopgel study accuracy scenes/fig5a_bilayer.toml --out out/study",
+    "gallery": "loopgel gallery --quick --out out/gallery",
+}
+
+# command-line flag -> (solver or None for both, setting name); help and defaults from loopgel.settings
+FLAGS = {
+    "--mode": ("glsm", "mode"), "--method": ("glsm", "method"), "--integrator": ("glsm", "integrator"),
+    "--refine": ("fem", "refine"), "--degree": ("fem", "degree"), "--quadrature": ("fem", "quadrature"),
+    "--linear": ("fem", "linear"),
+}
+STEP_FLAGS = {"--dt": "dt", "--dt-tol": "dt_tol", "--max-cuts": "max_cuts"}
+
+
+def _doc(cls, name: str) -> tuple[str, object, tuple | None]:
+    f = {f.name: f for f in fields(cls)}[name]
+    return f.metadata.get("doc", ""), f.default, f.metadata.get("choices")
+
+
+def _add_setting(p: argparse.ArgumentParser, flag: str, cls, name: str, solver: str | None) -> None:
+    doc, default, choices = _doc(cls, name)
+    typ = type(default)
+    who = f"{solver} only; " if solver else ""
+    p.add_argument(flag, dest=name, default=None, type=typ, choices=choices,
+                   help=f"{who}{doc} (scene key {cls.table}.{name}; default: the scene's, else {default!r})")
+
+
+def _parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    ap = argparse.ArgumentParser(prog="loopgel", formatter_class=fmt,
+                                 description="Polymer gels patterned with loops: a gel lattice spring model (glsm) "
+                                 "and a finite-element model (fem), cross-checked.", epilog=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    def cmd(name: str, help_: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help_, description=help_, formatter_class=fmt,
+                              epilog=f"example:\n  {EXAMPLES[name]}")
+
+    c = cmd("curves", "the paper's homogeneous curves (Figs. 2, 3, 4, 9) as CSV and PNG")
+    c.add_argument("which", choices=["fig2", "fig3", "fig4", "fig9", "all"], help="which figure")
+    c.add_argument("--out", default="out/curves", help="output folder (default: %(default)s)")
+    k = cmd("check", "validate scene files (and their initial state) and print a summary of each")
+    k.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files (TOML)")
+    r = cmd("run", "run one scene with one solver into an output folder")
+    r.add_argument("scene", help="scene file (TOML)")
+    r.add_argument("--solver", choices=["glsm", "fem"], default="glsm", help="solver (default: %(default)s)")
+    r.add_argument("--out", required=True, help="output folder (result.json, VTU series, checkpoints)")
+    r.add_argument("--resume", action="store_true", help="continue after the last completed protocol step in --out")
+    r.add_argument("--stop-after", type=int, default=None, metavar="N",
+                   help="solve only the first N protocol steps (resume later with --resume)")
+    r.add_argument("--tol", type=float, default=None,
+                   help="equilibrium tolerance of the chosen solver (solver.glsm.tol / solver.fem.tol)")
+    for flag, (solver, name) in FLAGS.items():
+        _add_setting(r, flag, GlsmSettings if solver == "glsm" else FemSettings, name, solver)
+    for flag, name in STEP_FLAGS.items():
+        _add_setting(r, flag, Stepping, name, None)
+    r.add_argument("--petsc", default=None, metavar="OPTIONS",
+                   help='fem only; PETSc options for the FEM solver, e.g. "-snes_monitor -ksp_view" '
+                        "(the solver's option prefix gel_ is added)")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    m = cmd("compare", "cross-check FEM against gLSM on one scene: the ladder, report.html, metrics.json")
+    m.add_argument("scene", nargs="?", default=None, help="scene file (default: scenes/fig5a_bilayer.toml)")
+    m.add_argument("--out", default="out/compare", help="output folder (default: %(default)s)")
+    m.add_argument("--full", action="store_true", help="every rung of the ladder (Q1 k = 1, 2, 3 and Q2)")
+    s = cmd("study", "accuracy against wall time for every solver knob")
+    s.add_argument("what", choices=["accuracy"], help="which study")
+    s.add_argument("scene", help="scene file")
+    s.add_argument("--out", default="out/study", help="output folder (default: %(default)s)")
+    g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
+    g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
+    g.add_argument("--quick", action="store_true", help="the quick set (minutes)")
+    return ap
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like SIGINT (completed steps are kept); exit code 128 + 15."""
+
+
+def _on_sigterm(signum, frame):  # noqa: ARG001
+    raise _Terminated()
+
+
+def _mpi_size_rank() -> tuple[int, int]:
+    """(size, rank) of an MPI launch, read from the launcher's environment (no MPI import)."""
+    for size_key, rank_key in (("OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK"), ("PMI_SIZE", "PMI_RANK"),
+                               ("PMIX_SIZE", "PMIX_RANK"), ("MPI_LOCALNRANKS", "MPI_LOCALRANKID")):
+        if size_key in os.environ:
+            return int(os.environ[size_key]), int(os.environ.get(rank_key, "0"))
+    return 1, 0
+
+
+def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
+    over, wrong = {}, []
+    for flag, (solver, name) in FLAGS.items():
+        v = getattr(args, name)
+        if v is None:
+            continue
+        if solver != args.solver:
+            wrong.append((flag, solver))
+        over[name] = v
+    if args.petsc is not None and args.solver != "fem":
+        wrong.append(("--petsc", "fem"))
+    if wrong:
+        flag, solver = wrong[0]
+        raise SettingError(flag, f"is a {solver} setting; it does nothing with --solver {args.solver}")
+    if args.tol is not None:
+        over["tol"] = args.tol
+    stepping = {name: getattr(args, name) for name in STEP_FLAGS.values() if getattr(args, name) is not None}
+    return over, stepping
+
+
+def _petsc_options(text: str) -> None:
+    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix."""
+    import shlex
+
+    from petsc4py import PETSc
+
+    opts = PETSc.Options()
+    toks = shlex.split(text)
+    i = 0
+    while i < len(toks):
+        t = toks[i]
+        if not t.startswith("-") or len(t) < 2:
+            raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
+        name = t.lstrip("-")
+        val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
+        opts[f"gel_{name}"] = val
+        i += 2 if val != "" else 1
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from loopgel.scene import load_scene
+    from loopgel_cli.run import run
+
+    size, rank = _mpi_size_rank()
+    over, stepping = _overrides(args)
+    if size > 1 and args.solver == "glsm":
+        raise SettingError("--solver glsm", f"the gLSM runs on one process, not under mpirun ({size} ranks)")
+    scene = load_scene(args.scene)
+    comm = None
+    if args.solver == "fem":
+        from fem import compat
+
+        comm = compat.MPI.COMM_WORLD
+        if args.petsc:
+            _petsc_options(args.petsc)
+    res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
+              progress=not args.quiet, comm=comm, stop_after=args.stop_after)
+    if res is not None and rank == 0:
+        rup = res.get("rupture")
+        extra = f"; rupture at F = {rup['force']:.5g}" if rup else ""
+        print(f"{args.solver}: wrote {args.out}/result.json (wall {res.get('wall_time_s', 0.0):.2f} s{extra})")
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from loopgel.lattice import build_lattice
+    from loopgel.scene import load_scene
+
+    for path in args.scenes:
+        sc = load_scene(path)
+        build_lattice(sc)  # the initial (stress-free) state of every material exists
+        print(sc.summary(), flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    _, rank = _mpi_size_rank()
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        if args.cmd == "curves":
+            from loopgel.curves import make
+
+            for p in make(args.which, args.out):
+                print(p)
+            return 0
+        if args.cmd == "check":
+            return _cmd_check(args)
+        if args.cmd == "run":
+            return _cmd_run(args)
+        if args.cmd == "compare":
+            from compare.report import compare_scene
+
+            compare_scene(args.scene, args.out, full=args.full)
+            return 0
+        if args.cmd == "study":
+            from compare.study import accuracy_study
+
+            accuracy_study(args.scene, args.out)
+            return 0
+        if args.cmd == "gallery":
+            from compare.gallery import gallery
+
+            gallery(args.out, quick=args.quick)
+            return 0
+    except LoopgelError as e:
+        if rank == 0:
+            print(f"loopgel: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except BrokenPipeError:  # e.g. loopgel check ... | head -1
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the flush at exit
+        except OSError:
+            pass
+        return 0
+    except KeyboardInterrupt as e:
+        what = "terminated (SIGTERM)" if isinstance(e, _Terminated) else "interrupted"
+        if rank == 0:
+            print(f"loopgel: {what}; completed steps are kept (continue with --resume)", file=sys.stderr)
+        return 143 if isinstance(e, _Terminated) else 130
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

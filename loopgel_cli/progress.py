@@ -1,0 +1,71 @@
+"""Progress of long runs: a bar with rate and ETA on a terminal, plain lines in a log.
+
+On a terminal (stderr is a TTY) one line is redrawn with ``\\r`` at most 4 times a second; in a
+log file a plain line is written every 10 % of progress or every 30 s.  Only rank 0 of an MPI
+run reports (the caller passes ``enabled``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def _hms(s: float) -> str:
+    if s != s or s == float("inf"):
+        return "--:--"
+    s = int(round(s))
+    h, rem = divmod(s, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h:d}:{m:02d}:{sec:02d}" if h else f"{m:02d}:{sec:02d}"
+
+
+class Progress:
+    """``update(fraction, info)`` with fraction in [0, 1]; ``close()`` ends the line."""
+
+    def __init__(self, label: str, enabled: bool = True, stream=None) -> None:
+        self.label, self.enabled = label, enabled
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.perf_counter()
+        self._last_draw = 0.0
+        self._last_frac = -1.0
+        self._drawn = False
+
+    def update(self, frac: float, info: str = "") -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        el = now - self.t0
+        frac = min(max(frac, 0.0), 1.0)
+        eta = el * (1.0 - frac) / frac if frac > 1e-6 else float("nan")
+        if self.tty:
+            if now - self._last_draw < 0.25 and frac < 1.0:
+                return
+            bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+            line = f"\r{self.label} [{bar}] {100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)} {info}"
+            self.stream.write(line[:200].ljust(80))
+            self._drawn = True
+        else:
+            if frac - self._last_frac < 0.1 and now - self._last_draw < 30.0 and frac < 1.0:
+                return
+            self.stream.write(f"{self.label}: {100 * frac:5.1f}% after {_hms(el)}, ETA {_hms(eta)}; {info}\n")
+            self._last_frac = frac
+        self._last_draw = now
+        self.stream.flush()
+
+    def note(self, text: str) -> None:
+        """A message on its own line (e.g. 'compiling forms (first run only)')."""
+        if not self.enabled:
+            return
+        if self.tty and self._drawn:
+            self.stream.write("\n")
+            self._drawn = False
+        self.stream.write(f"{self.label}: {text}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty and self._drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._drawn = False
