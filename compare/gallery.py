@@ -201,8 +201,7 @@ class Gallery:
                 lat, x, pU, _ = solve(sc)
                 self.pictures(s, lat, x, pU, solver)
                 nodes, H = mean_curvature(lat, x)
-                NX, NY, NZ = sc.node_shape
-                i, j, _ = np.unravel_index(lat.lattice_node[nodes], (NX, NY, NZ))
+                i, j, _ = sc.node_ijk(lat.lattice_node[nodes]).T
                 centre = (i >= 9) & (i <= 15) & (j >= 9) & (j <= 15)
                 pads = ((i <= 5) | (i >= 19)) & ((j <= 5) | (j >= 19))
                 hc, hp = float(np.nanmean(H[centre])), float(np.nanmean(H[pads]))

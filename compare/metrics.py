@@ -32,8 +32,7 @@ def element_fields_from_positions(lat: Lattice, x: np.ndarray, pU: np.ndarray) -
 def top_surface(lat: Lattice) -> tuple[np.ndarray, dict[tuple[int, int], int]]:
     """Node indices of the top surface and a map (i, j) -> node index."""
     sc = lat.scene
-    NX, NY, NZ = sc.node_shape
-    ijk = np.stack(np.unravel_index(lat.lattice_node, (NX, NY, NZ)), axis=1)
+    ijk = sc.node_ijk(lat.lattice_node)
     best: dict[tuple[int, int], tuple[int, int]] = {}
     for q, (i, j, k) in enumerate(ijk):
         key = (int(i), int(j))
@@ -71,8 +70,7 @@ def mean_curvature(lat: Lattice, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def _ij_of(lat: Lattice, n: int) -> tuple[int, int]:
-    NX, NY, NZ = lat.scene.node_shape
-    i, j, _ = np.unravel_index(lat.lattice_node[n], (NX, NY, NZ))
+    i, j, _ = lat.scene.node_ijk(lat.lattice_node[n])
     return int(i), int(j)
 
 

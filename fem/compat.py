@@ -48,7 +48,6 @@ __all__ = [
     "eval_expression",
     "meshtags_cells",
     "original_cell_index",
-    "num_owned_cells",
     "mpiexec_command",
     "owned_blocks",
     "assemble_vector",
@@ -58,7 +57,6 @@ __all__ = [
     "apply_lifting",
     "set_bc",
     "dirichletbc",
-    "constant",
     "constant_vector",
     "petsc_vec",
     "ghost_update_forward",
@@ -116,10 +114,6 @@ def original_cell_index(msh: Any) -> np.ndarray:
     return np.asarray(oci, dtype=np.int64)
 
 
-def num_owned_cells(msh: Any) -> int:
-    return msh.topology.index_map(msh.topology.dim).size_local
-
-
 def meshtags_cells(msh: Any, values: np.ndarray) -> Any:
     """Cell tags for the owned + ghost local cells (values indexed by local cell)."""
     tdim = msh.topology.dim
@@ -148,10 +142,6 @@ def scalar_dg0_space(msh: Any) -> Any:
 def owned_blocks(V: Any) -> int:
     """Number of owned dof blocks (nodes) of V on this rank."""
     return V.dofmap.index_map.size_local
-
-
-def constant(msh: Any, value: float) -> Any:
-    return _fem.Constant(msh, ScalarType(value))
 
 
 def constant_vector(msh: Any, values: np.ndarray) -> Any:

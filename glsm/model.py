@@ -69,8 +69,7 @@ class GelEnergy:
                 self.groups.append((m, slice(None)))
             elif idx.size:
                 self.groups.append((m, idx))
-        self.phi0 = np.array([law.mat.phi0_eff for law in lat.laws])[lat.cell_mat]
-        self.J_min = self.phi0 / lat.pre**3  # J_lat must stay above (phi < 1)
+        self.J_min = lat.phi0_cell / lat.pre**3  # J_lat must stay above (phi < 1)
         self.c0v0 = float(lat.laws[0].mat.c0v0)
         # scatter (E*8 element-node slots -> N nodes) as a sparse 0/1 matrix
         flat = self.cells.ravel()

@@ -45,6 +45,17 @@ __all__ = ["GLSMProblem", "SolveRecord", "METHODS"]
 METHODS = ("newton", "fire", "explicit")
 BAD = (InvalidState, ChainRupture, FloatingPointError)
 
+# Newton (``GLSMProblem._newton``)
+STEP_CAP = 0.25  # a Newton step moves no node further than this many lattice spacings
+HALVINGS = 30  # line-search / admissibility halvings of one step at most
+ARMIJO = 1e-4  # sufficient decrease of |F| in the line search
+LM_SHRINK, LM_GROW, LM_FLOOR = 0.1, 4.0, 1e-6  # Levenberg-Marquardt shift after full / cut steps
+LM_STRONG, LM_BOOST, LM_MIN_STRONG = 1e-2, 100.0, 1e-4  # first remedy of a stall: stronger damping
+STALL_WINDOW, STALL_DROP = 6, 0.5  # stalled: less than a 50 % drop over 6 iterations
+FIRE_BURSTS, FIRE_BURST_STEPS = 8, 20000  # second remedy: FIRE bursts (at most 8 per solve)
+# FIRE (Bitzek et al. 2006; ``GLSMProblem._fire``)
+FIRE_N_MIN, FIRE_F_INC, FIRE_F_ALPHA, FIRE_ALPHA0, FIRE_DT0 = 5, 1.1, 0.99, 0.1, 0.25
+
 
 @dataclass
 class SolveRecord:
@@ -174,7 +185,7 @@ class GLSMProblem:
         V_ref/8 of the node's lumped reference volume V_n (docs/stepping.md)."""
         geo = self.model.state(x) if geo is None else geo
         Jref = self.lat.pre**3 * geo.J
-        phi = self.model.phi0 / Jref
+        phi = self.lat.phi0_cell / Jref
         f = self.Lambda0_el * Jref**1.5 * (1.0 - phi)  # Lambda0 (phi/phi0)^(-3/2) (1 - phi)
         num = np.asarray(self.model.S @ np.repeat(f * self.Vref8, 8))
         return num / self.V_node**2
@@ -253,7 +264,7 @@ class GLSMProblem:
         geo, pU, F = self._start(x)
         r = self.residual(F)
         rec.history.append(r)
-        cap = 0.25 * self.lat.size
+        cap = STEP_CAP * self.lat.size
         mu = 0.0
         since = 0  # Newton iterations since the start or the last change of strategy
         while r >= tol:
@@ -277,7 +288,7 @@ class GLSMProblem:
                 dx *= cap / m
             n0 = float(np.linalg.norm(rhs))
             alpha, ok = 1.0, False
-            for _ in range(30):
+            for _ in range(HALVINGS):
                 xt = x.copy()
                 xt.ravel()[self.fdofs] += alpha * dx
                 try:
@@ -286,7 +297,7 @@ class GLSMProblem:
                     alpha *= 0.5
                     rec.cuts += 1
                     continue
-                if np.linalg.norm(Ft.ravel()[self.fdofs]) <= (1.0 - 1e-4 * alpha) * n0:
+                if np.linalg.norm(Ft.ravel()[self.fdofs]) <= (1.0 - ARMIJO * alpha) * n0:
                     ok = True
                     break
                 alpha *= 0.5
@@ -294,25 +305,28 @@ class GLSMProblem:
             since += 1
             # stalled: less than a 50 % drop over 6 iterations (Newton at a singular root still
             # halves the residual every step)
-            stalled = since > 6 and r > 0.5 * rec.history[-6]
+            stalled = since > STALL_WINDOW and r > STALL_DROP * rec.history[-STALL_WINDOW]
             if ok:
                 x, pU, F = xt, pt, Ft
                 r = self.residual(F)
                 rec.history.append(r)
-                mu = 0.1 * mu if (alpha == 1.0 and mu > 1e-10) else (0.0 if alpha == 1.0 else max(1e-6, 4.0 * mu))
+                if alpha == 1.0:
+                    mu = LM_SHRINK * mu if mu > 1e-10 else 0.0
+                else:
+                    mu = max(LM_FLOOR, LM_GROW * mu)
             if ok and not stalled:
                 continue
-            if mu < 1e-2:  # first remedy: stronger damping
-                mu = max(1e-4, 100.0 * mu)
+            if mu < LM_STRONG:  # first remedy: stronger damping
+                mu = max(LM_MIN_STRONG, LM_BOOST * mu)
                 since = 0
                 continue
             # no (or slow) decrease even when damped: relax with FIRE, then resume
             rec.fallbacks += 1
-            if rec.fallbacks > 8:
+            if rec.fallbacks > FIRE_BURSTS:
                 raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
             # (at a fold the state must snap to another branch: the residual first grows, so
             # the FIRE end state is taken whatever its residual, and Newton restarts there)
-            x, sub = self._fire(x, tol, 20000, raise_on_fail=False)
+            x, sub = self._fire(x, tol, FIRE_BURST_STEPS, raise_on_fail=False)
             self._rec = rec
             rec.cuts += sub.cuts
             geo, pU, F = self._eval(x)
@@ -331,8 +345,8 @@ class GLSMProblem:
         r = self.residual(F)
         lm = self.lam_max(x)
         dt_max = 1.0 / np.sqrt(lm)
-        dt = 0.25 * dt_max
-        alpha0, alpha, n_pos = 0.1, 0.1, 0
+        dt = FIRE_DT0 * dt_max
+        alpha0, alpha, n_pos = FIRE_ALPHA0, FIRE_ALPHA0, 0
         v = np.zeros_like(x)
         rec.dt = dt_max
         best = (r, x)
@@ -348,15 +362,15 @@ class GLSMProblem:
                 vn = np.linalg.norm(v)
                 v = (1.0 - alpha) * v + alpha * vn * F / max(fn, 1e-300)
                 n_pos += 1
-                if n_pos > 5:
-                    dt = min(1.1 * dt, dt_max)
-                    alpha *= 0.99
+                if n_pos > FIRE_N_MIN:
+                    dt = min(FIRE_F_INC * dt, dt_max)
+                    alpha *= FIRE_F_ALPHA
             else:
                 v[:] = 0.0
                 dt *= 0.5
                 alpha, n_pos = alpha0, 0
             # semi-implicit Euler
-            for _ in range(30):
+            for _ in range(HALVINGS):
                 vt = v + dt * F
                 xt = x + dt * vt
                 try:
@@ -367,7 +381,7 @@ class GLSMProblem:
                     v[:] = 0.0
                     rec.cuts += 1
             else:
-                raise SolverError("FIRE: no admissible step after 30 cuts")
+                raise SolverError(f"FIRE: no admissible step after {HALVINGS} cuts")
             x, v, F = xt, vt, Ft
             r = self.residual(F)
             if r < best[0]:
@@ -397,7 +411,7 @@ class GLSMProblem:
             rec.iterations += 1
             if rec.iterations % 50 == 0:
                 M = self.mobility(x, geo)[:, None]
-            for _ in range(30):
+            for _ in range(HALVINGS):
                 xt = x + dt * M * F
                 try:
                     gt, pt, Ft = self._eval(xt)
@@ -406,7 +420,7 @@ class GLSMProblem:
                     dt *= 0.5
                     rec.cuts += 1
             else:
-                raise SolverError("explicit relaxation: no admissible step after 30 cuts")
+                raise SolverError(f"explicit relaxation: no admissible step after {HALVINGS} cuts")
             x, geo, F = xt, gt, Ft
             r_new = self.residual(F)
             if r_new > 1e3 * max(r, tol):  # unstable: back off
@@ -428,7 +442,7 @@ class GLSMProblem:
         pU = self.pU_of(geo)
         F = self.forces(x, pU, geo)
         M = self.mobility(x, geo)[:, None]
-        for _ in range(30):
+        for _ in range(HALVINGS):
             xt = x + dt * M * F
             try:
                 gt = self.model.state(xt)
@@ -440,7 +454,7 @@ class GLSMProblem:
                     raise SolverError(f"dynamics: step leaves the admissible states ({e})") from None
                 dt *= 0.5
         else:
-            raise SolverError("dynamics: no admissible step after 30 cuts")
+            raise SolverError(f"dynamics: no admissible step after {HALVINGS} cuts")
         self.update_pU(xt, dt, gt)
         return xt, dt
 

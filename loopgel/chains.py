@@ -23,7 +23,6 @@ from loopgel.params import Material
 __all__ = [
     "fjc_energy",
     "fjc_dI1",
-    "fjc_dJ",
     "gaussian_energy",
     "log_Pn",
     "log_Pc",
@@ -54,11 +53,6 @@ def fjc_energy(I1, J, N: float, c0v0: float, on_pole: str = "raise"):
 def fjc_dI1(I1, N: float, c0v0: float, on_pole: str = "raise"):
     """dW_chain/dI1 = (c0v0/2) zeta(x), x = lam_bar/sqrt(N): the B-coefficient of eq. (10)."""
     return 0.5 * c0v0 * zeta(_x(I1, N), on_pole=on_pole)
-
-
-def fjc_dJ(J, N: float, c0v0: float):
-    """dW_chain/dJ = -(c0v0/2) zeta0(N)/J: the isotropic part of eq. (10)."""
-    return -0.5 * c0v0 * float(zeta0(N)) / np.asarray(J, dtype=float)
 
 
 def gaussian_energy(I1, J, c0v0: float):
