@@ -3,11 +3,11 @@
 Mirrors :class:`loopgel.energy.GelLaw` term by term (per unit reference volume):
 
     W(I1, J; p_U) = (1 - p_U) W_chain(n) + p_U W_chain(n + l) + W_FH(J)        eq. (23)
-    W_chain(N)    = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J]  (MODEL-NOTES,
-                    the exact potential of the FJC stress, eqs. 10, 16), x = sqrt(I1/(3N)),
+    W_chain(N)    = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J]  (docs/model.md
+                    section 3: the exact potential of the FJC stress, eqs. 10, 16), x = sqrt(I1/(3N)),
                     beta = Linv(x) (eq. 4);  Gaussian limit (c0v0/2)(I1 - 3 - ln J), eq. (19)
     W_FH(J)       = J [(1-phi) ln(1-phi) + chi_FH phi (1-phi)], phi = phi0_eff/J, eq. (20),
-                    chi_FH = chi0(T) + chi1/2 + (chi1/2) phi (MODEL-NOTES), chi0 = (h - Tk s)/(kB Tk)
+                    chi_FH = chi0(T) + chi1/2 + (chi1/2) phi (docs/model.md section 2), chi0 = (h - Tk s)/(kB Tk)
     p_U           = 1/(1 + K Pc(R) exp(-gamma0/b Linv(x_n))), eq. (6), Pc from eq. (5)
 
 and the lattice form: energy per lattice volume pre^-3 W(pre^2 I1_lat, pre^3 J_lat).
@@ -57,7 +57,7 @@ def log_beta_over_sinh(beta: Expr) -> Expr:
 
 
 def chi0(T: Expr, h: float, s: float, kB: float, T0: float) -> Expr:
-    """chi0(T) = (h - Tk s)/(kB Tk), Tk = T + T0 (section II.C, s < 0 per MODEL-NOTES)."""
+    """chi0(T) = (h - Tk s)/(kB Tk), Tk = T + T0 (section II.C, s < 0: docs/model.md section 2)."""
     Tk = T + T0
     return (h - Tk * s) / (kB * Tk)
 
@@ -68,7 +68,7 @@ def chain_x(I1: Expr, N: float) -> Expr:
 
 
 def fjc_energy(I1: Expr, J: Expr, N: float, c0v0: float, x_max: float | None = None) -> Expr:
-    """W_chain(N) = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J] (MODEL-NOTES).
+    """W_chain(N) = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J] (docs/model.md section 3).
 
     ``x_max`` clamps x (used for the folded strand, whose term is multiplied by 1 - p_U = 0
     once the loop is open, so the value there only has to be finite).  The clamped x and its
@@ -87,7 +87,7 @@ def gaussian_energy(I1: Expr, J: Expr, c0v0: float) -> Expr:
 
 
 def fh_energy(J: Expr, T: Expr, phi0: float, chi1: float, h: float, s: float, kB: float, T0: float) -> Expr:
-    """W_FH(J) of eq. (20), phi = phi0/J, chi_FH = chi0 + chi1/2 + (chi1/2) phi (MODEL-NOTES)."""
+    """W_FH(J) of eq. (20), phi = phi0/J, chi_FH = chi0 + chi1/2 + (chi1/2) phi (docs/model.md section 2)."""
     phi = phi0 / J
     chi_fh = chi0(T, h, s, kB, T0) + 0.5 * chi1 * (1.0 + phi)
     return J * ((1.0 - phi) * ufl.ln(1.0 - phi) + chi_fh * phi * (1.0 - phi))

@@ -6,7 +6,7 @@ reference being the lattice shrunk by ``lattice.pre``).  The law is evaluated on
 per material on all of its elements (a loop over materials, never over elements).
 
 Forces are exact gradients with p_U held fixed (the stress of eq. 11 is the p_U-fixed
-derivative, MODEL-NOTES "Loops").  The tangent (for Newton) is the exact Hessian with
+derivative, docs/model.md section 4).  The tangent (for Newton) is the exact Hessian with
 p_U fixed plus, at steady state, the non-symmetric term from p_U = p_U(I1_avg) of
 eq. (6) inside the residual.
 """

@@ -4,7 +4,7 @@
       s(lam) = c0v0 lam^-3 [P(lam) lam^2 - P0(lam)/2] - pi_FH(phi0 lam^-3) = 0,
   p_U at steady state, eq. (6).  Every root on the admissible range is returned,
   with its stability: a root is stable when ds/dlam > 0 (a stretched gel pulls back).
-* Uniaxial tensile force, eqs. (25)-(26) with the sign of MODEL-NOTES:
+* Uniaxial tensile force, eqs. (25)-(26) with the sign of docs/model.md section 5:
       sigma_el_11 - F c0v0 / lam_perp^2 = pi_FH,   sigma_el_22 = pi_FH.
 """
 

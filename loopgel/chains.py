@@ -1,6 +1,6 @@
 """Chain statistics and loop kinetics, eqs. (1)-(6), vectorised numpy.
 
-* FJC chain energy (exact 8-chain potential of MODEL-NOTES) and its invariant
+* FJC chain energy (exact 8-chain potential, docs/model.md section 3) and its invariant
   derivatives; the Gaussian (neo-Hookean) limit of eq. (19);
 * log P_n(R) of eq. (5) in log space; the contact probability Pc(R);
 * the steady-state unfolding probability p_U of eq. (6);
@@ -40,7 +40,7 @@ def _x(I1, N):
 def fjc_energy(I1, J, N: float, c0v0: float, on_pole: str = "raise"):
     """W_chain(N) = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J], x = sqrt(I1/(3N)).
 
-    The exact potential of the FJC stress of eq. (10) (MODEL-NOTES: eq. (22) drops
+    The exact potential of the FJC stress of eq. (10) (docs/model.md section 3: eq. (22) drops
     the I1-dependence of zeta).  Per unit reference volume, stress unit kBT/v0.
     """
     x = _x(I1, N)

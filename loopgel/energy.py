@@ -4,14 +4,14 @@ Per unit reference (as-prepared) volume, with I1 = tr C and J = det F:
 
     W(I1, J; p_U) = (1 - p_U) W_chain(n) + p_U W_chain(n + l) + W_FH(J)      (23)
 
-W_chain is the FJC potential (MODEL-NOTES) or, without finite extensibility, the
+W_chain is the FJC potential (docs/model.md section 3) or, without finite extensibility, the
 Gaussian limit of eq. (19).  Derivatives are taken with p_U held fixed (eq. 11 is
 the p_U-fixed stress).  The Cauchy stress follows from eq. (16):
 sigma = (2/J) W_I1 B + W_J I.
 
 Lattice form: a solver may lay out its mesh in a *lattice* configuration that is
 the element's reference scaled by ``pre`` (the isotropic free-swelling stretch of
-the material at the initial temperature, the stress-free start of MODEL-NOTES).
+the material at the initial temperature, the stress-free start of docs/model.md section 6).
 Then I1_ref = pre^2 I1_lat, J_ref = pre^3 J_lat and the energy per lattice volume is
 pre^-3 W(I1_ref, J_ref).
 """

@@ -1,7 +1,7 @@
 """The sample as both solvers see it: nodes, 8-node hexahedra, materials, the initial
 (stress-free) state, boundary conditions and nodal loads.  No solver code here.
 
-Initial state (MODEL-NOTES, "Ambiguities"): with ``protocol.initial = "stress_free"``
+Initial state (docs/model.md, section 6): with ``protocol.initial = "stress_free"``
 (the default) the lattice of spacing ``grid.size`` *is* the equilibrium state at
 T_init, and each element's as-prepared reference is that lattice shrunk by
 ``pre[e] = lam_m(T_init)``, the isotropic free-swelling stretch of its material.  With

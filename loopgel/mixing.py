@@ -1,10 +1,10 @@
-"""Flory-Huggins mixing energy, eqs. (8) and (20), with the chi relation of MODEL-NOTES.
+"""Flory-Huggins mixing energy, eqs. (8) and (20), with the chi relation of docs/model.md.
 
 The osmotic pressure of eq. (8) is pi_FH = -(phi + ln(1-phi) + chi phi^2) with
 chi = chi0(T) + chi1 phi.  The energy of eq. (20) per reference volume,
 W_FH(J) = J [(1-phi) ln(1-phi) + chi_FH phi (1-phi)], phi = phi0/J, reproduces it
 exactly (dW_FH/dJ = -pi_FH) when chi = chi_FH - (1-phi) dchi_FH/dphi, i.e.
-chi_FH = chi0 + chi1/2 + (chi1/2) phi (MODEL-NOTES; the paper prints "+").
+chi_FH = chi0 + chi1/2 + (chi1/2) phi (docs/model.md section 2; the paper prints "+").
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def fh_energy(J, T: float, mat: Material):
 
 
 def fh_dJ(J, T: float, mat: Material):
-    """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of MODEL-NOTES)."""
+    """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of docs/model.md section 2)."""
     return -pi_fh(mat.phi0_eff / np.asarray(J, dtype=float), T, mat)
 
 

@@ -1,10 +1,10 @@
-"""Model parameters (section II.C of the paper, corrected by MODEL-NOTES).
+"""Model parameters (section II.C of the paper, corrected as in docs/model.md).
 
 Frozen dataclasses with range checks: an impossible value raises
 :class:`~loopgel.errors.ParameterError` naming the parameter.
 
 Defaults: phi0 = 0.129, c0 v0 = 5.4e-4, n = 4, chi1 = 0.518, h = -1246.0,
-s = -4.717 (the paper prints +4.717; see MODEL-NOTES), kB = 1.3807, T0 = 273.15,
+s = -4.717 (the paper prints +4.717; docs/model.md section 2), kB = 1.3807, T0 = 273.15,
 gamma0/b = 2.15, Lambda0 = 100.  K = k_f0/k_r0 is not in the paper; the default
 DEFAULT_K is chosen in ``docs/choice-of-K.md`` (script ``docs/choose_K.py``).
 """

@@ -49,7 +49,7 @@ def test_chi_relation_of_model_notes():
 
 
 def test_chi0_sign_correction():
-    # MODEL-NOTES: chi0(20 C) = 0.338, chi0(30 C) = 0.4395 with s = -4.717
+    # docs/model.md section 2: chi0(20 C) = 0.338, chi0(30 C) = 0.4395 with s = -4.717
     assert MAT.chi0(20.0) == pytest.approx(0.338, abs=1e-3)
     assert MAT.chi0(30.0) == pytest.approx(0.4395, abs=1e-4)
 
