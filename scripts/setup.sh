@@ -1,20 +1,39 @@
 #!/usr/bin/env bash
 # Idempotent set-up on Debian 12: Debian's FEniCSx stack, a venv on the system
 # Python that sees it, and loopgel installed editable with numpy held below 2.
+# Needs apt only when a Debian package below is missing: then as root, or as a user
+# through sudo (which may ask for the password). Without Debian packages at all, use
+# the pip route instead (scripts/setup_dolfinx011.sh, README).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SUDO=""
-[ "$(id -u)" -eq 0 ] || SUDO="sudo"
+APT_PACKAGES="python3-dolfinx python3-venv python3-pip openmpi-bin libgl1 libxrender1"
 need_apt=0
 /usr/bin/python3 -c "import dolfinx, petsc4py, ufl" >/dev/null 2>&1 || need_apt=1
 /usr/bin/python3 -c "import ensurepip" >/dev/null 2>&1 || need_apt=1
 command -v mpirun >/dev/null 2>&1 || need_apt=1
 if [ "$need_apt" = 1 ]; then
+  if ! command -v apt-get >/dev/null 2>&1; then
+    echo "setup: this route needs Debian 12 (apt-get) for: $APT_PACKAGES;" \
+         "without Debian packages use the pip route (bash scripts/setup_dolfinx011.sh, README)" >&2
+    exit 1
+  fi
+  SUDO=()
+  if [ "$(id -u)" -ne 0 ]; then
+    if ! command -v sudo >/dev/null 2>&1; then
+      echo "setup: not root and no sudo: install as root first: apt-get install $APT_PACKAGES" >&2
+      exit 1
+    fi
+    SUDO=(sudo)
+    echo "setup: not root: using sudo for apt-get"
+  fi
   echo "setup: installing Debian's python3-dolfinx (FEniCSx 0.5, PETSc, OpenMPI) ..."
-  $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-    python3-dolfinx python3-venv python3-pip openmpi-bin libgl1 libxrender1 > /tmp/loopgel-apt.log 2>&1 \
-    || { tail -20 /tmp/loopgel-apt.log; exit 1; }
+  apt_log=$(mktemp "${TMPDIR:-/tmp}/loopgel-apt.XXXXXX.log")
+  # shellcheck disable=SC2086  # the package list splits on purpose
+  { "${SUDO[@]}" apt-get update -qq \
+    && "${SUDO[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+       $APT_PACKAGES; } >"$apt_log" 2>&1 \
+    || { tail -20 "$apt_log"; echo "setup: apt-get failed (log: $apt_log)" >&2; exit 1; }
+  rm -f "$apt_log"
 fi
 if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv (system site packages, so dolfinx is visible) ..."

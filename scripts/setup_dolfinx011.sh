@@ -1,27 +1,35 @@
 #!/usr/bin/env bash
-# Idempotent: a second environment with the current FEniCSx (dolfinx 0.11, PyPI wheel
-# dolfinx-solver-real, its own MPICH) on the pyenv Python 3.12, for testing fem/ on both stacks.
+# The install route without Debian packages (any Linux with Python >= 3.12), idempotent:
+#
+#   python3.12 -m venv .venv312 && .venv312/bin/pip install -e ".[fem,render,dev]"
+#
+# The `fem` extra is PyPI's dolfinx-solver-real (dolfinx 0.11 with a real-scalar PETSc and
+# its own MPICH in the venv), `render` pyvista + vtk, `dev` pytest + ruff. Nothing else is
+# installed: what this script adds to the two commands above is finding a Python 3.12 and
+# skipping the install when pyproject.toml has not changed since the last one.
+# Exit 10 when there is no Python 3.12 (make test prints a note and skips this stack).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+VENV=.venv312
 PY312=""
-if PYENV_VERSION=3.12.1 python3.12 --version >/dev/null 2>&1; then
-  PY312="env PYENV_VERSION=3.12.1 python3.12"
-elif command -v python3.12 >/dev/null 2>&1; then
-  PY312="python3.12"
-else
-  echo "setup-0.11: no Python 3.12 on this machine; skipping the dolfinx 0.11 stack" >&2
+for cand in "env PYENV_VERSION=3.12.1 python3.12" "python3.12"; do
+  if $cand -c "import sys; assert sys.version_info[:2] == (3, 12)" >/dev/null 2>&1; then
+    PY312="$cand"
+    break
+  fi
+done
+if [ -z "$PY312" ]; then
+  echo "setup-pip: no Python 3.12 on this machine; skipping the pip (dolfinx 0.11) route" >&2
   exit 10
 fi
-if [ ! -x .venv312/bin/python ]; then
-  echo "setup-0.11: creating .venv312 (Python 3.12) ..."
-  $PY312 -m venv .venv312
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "setup-pip: creating $VENV ($($PY312 --version)) ..."
+  $PY312 -m venv "$VENV"
 fi
-stamp=.venv312/.loopgel-installed
+stamp="$VENV/.loopgel-installed"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  echo "setup-0.11: installing dolfinx-solver-real and loopgel (editable) ..."
-  .venv312/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-  .venv312/bin/python -m pip install -q dolfinx-solver-real scipy matplotlib meshio pytest
-  .venv312/bin/python -m pip install -q --no-deps -e .
+  echo "setup-pip: $VENV/bin/pip install -e \".[fem,render,dev]\" ..."
+  "$VENV/bin/pip" install -q -e ".[fem,render,dev]"
   touch "$stamp"
 fi
-.venv312/bin/python -c "import dolfinx_solver, dolfinx; print('setup-0.11: ok (dolfinx', dolfinx.__version__ + ')')"
+"$VENV/bin/python" -c "import dolfinx_solver, dolfinx, pyvista, loopgel; print('setup-pip: ok (dolfinx', dolfinx.__version__ + ', pyvista', pyvista.__version__ + ')')"
