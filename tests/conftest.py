@@ -1,6 +1,15 @@
-"""Shared helpers: solving scenes (dicts or files) through the solver registry."""
+"""Shared helpers: solving scenes (dicts or files) through the solver registry.
+
+The PyPI dolfinx wheels (dolfinx-solver-*, the pip route) must have ``dolfinx_solver``
+imported before ``dolfinx`` (it loads their MPI); tests that only ``importorskip("dolfinx")``
+then work on both stacks.  Debian's dolfinx has no such module."""
 
 from __future__ import annotations
+
+try:
+    import dolfinx_solver  # noqa: F401
+except ImportError:
+    pass
 
 import importlib.util
 import sys
