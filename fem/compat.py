@@ -66,6 +66,13 @@ __all__ = [
 ]
 
 dolfinx_version: str = getattr(dolfinx, "__version__", "unknown")
+
+# FFCx's JIT reports every compiler call at INFO through the root logger (its build_ext): keep
+# the terminal to the progress lines (the run reports "compiling forms" itself).
+import logging  # noqa: E402
+
+if logging.getLogger().getEffectiveLevel() < logging.WARNING:
+    logging.getLogger().setLevel(logging.WARNING)
 ScalarType = PETSc.ScalarType
 
 

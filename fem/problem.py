@@ -179,16 +179,61 @@ class GelProblem:
             self.bcs.append(compat.dirichletbc(0.0, (bs * blocks + d).astype(np.int32), V.sub(d)))
         self.n_fixed = int(self.comm.allreduce(int(fixed[: compat.owned_blocks(V)].sum())))
         nown = compat.owned_blocks(V)
+        lat = self.fm.lattice
         self.load = compat.create_vector(self.R_form)
         with self.load.localForm() as loc:
             loc.set(0.0)
+        # point loads (force sets without whole element faces) at the lattice-node dofs
+        P = lat.point_loads if lat.point_loads is not None else lat.load_dirs
         arr = self.load.getArray()  # owned part
         own = np.flatnonzero(node[:nown] >= 0)
-        L = self.fm.lattice.load_dirs[node[own]]
+        L = P[node[own]]
         for d in range(3):
             arr[bs * own + d] = L[:, d]
         self.load.setArray(arr)
-        self.has_load = bool(self.comm.allreduce(float(np.abs(L).sum()) if L.size else 0.0) > 0.0)
+        if lat.load_faces:  # the other sets as dead tractions on the loaded faces (refinement-consistent)
+            Lt = self._traction_form(lat.load_faces)
+            tv = compat.create_vector(Lt)
+            compat.assemble_vector(tv, Lt)
+            compat.ghost_update_reverse_add(tv)
+            self.load.axpy(1.0, tv)
+            tv.destroy()
+        self.has_load = bool(self.comm.allreduce(float(np.abs(lat.load_dirs).sum())) > 0.0)
+
+    def _traction_form(self, load_faces: list) -> Any:
+        """sum over force sets of int t_s . v ds over the mesh facets lying on the set's lattice
+        faces: at refine 1 exactly the lattice's consistent nodal loads, under refinement the same
+        uniform traction (no point-load singularity)."""
+        import dolfinx.mesh as dmesh
+
+        msh, lat = self.fm.mesh, self.fm.lattice
+        tdim = msh.topology.dim
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        tol = 1e-9 * lat.size
+        ents, vals = [], []
+        for q, (faces, _t) in enumerate(load_faces):
+            P = lat.X[faces]  # (nf, 4, 3) corners in the lattice configuration
+            lo, hi = P.min(axis=1), P.max(axis=1)
+
+            def on_faces(x, lo=lo, hi=hi):
+                pts = x.T[None, :, :]  # (1, npts, 3)
+                inside = np.all((pts >= lo[:, None, :] - tol) & (pts <= hi[:, None, :] + tol), axis=2)
+                return np.any(inside, axis=0)
+
+            f = dmesh.locate_entities_boundary(msh, tdim - 1, on_faces)
+            ents.append(f)
+            vals.append(np.full(f.size, q + 1, dtype=np.int32))
+        ent = np.concatenate(ents).astype(np.int32)
+        val = np.concatenate(vals)
+        order = np.argsort(ent, kind="stable")
+        ent, val = ent[order], val[order]
+        keep = np.r_[True, ent[1:] != ent[:-1]]
+        tags = dmesh.meshtags(msh, tdim - 1, ent[keep], val[keep])
+        ds = ufl.Measure("ds", domain=msh, subdomain_data=tags, metadata={"quadrature_degree": 2})
+        v = ufl.TestFunction(self.V)
+        L = sum(ufl.inner(compat.constant_vector(msh, np.asarray(t, dtype=float)), v) * ds(q + 1)
+                for q, (_f, t) in enumerate(load_faces))
+        return compat.form(L)
 
     # --- PETSc -------------------------------------------------------------------------------
     def _setup_solver(self, prefix: str) -> None:

@@ -14,7 +14,7 @@ Element node order (VTK_HEXAHEDRON): the bottom face (k) counter-clockwise
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,6 +47,11 @@ class Lattice:
     pre_mat: np.ndarray  # (M,) the same per material
     fixed: np.ndarray  # (N, 3) bool: constrained displacement components
     load_dirs: np.ndarray  # (N, 3) nodal force per unit protocol force factor (units kBT/v0 * length^2)
+    # the same loads as tractions where a force set covers whole element faces: per set, the
+    # faces (nf, 4) (node indices) and the dead traction per unit lattice area (3,) whose
+    # consistent Q1 nodal loads they are; ``point_loads`` (N, 3) the sets without whole faces
+    load_faces: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    point_loads: np.ndarray | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -133,49 +138,43 @@ def build_lattice(scene: Scene) -> Lattice:
             fixed[idx, d] = True
 
     loads = np.zeros((used.size, 3))
+    point = np.zeros((used.size, 3))
+    faces_out: list[tuple[np.ndarray, np.ndarray]] = []
     c0v0 = laws[0].mat.c0v0
     for fs in scene.forces:
-        idx = renum[fs.nodes]
+        faces, face_pre = _loaded_faces(flat, fs, pre)
         if fs.unit == "element":
             F0 = c0v0 * scene.size**2
+        elif faces.size:
+            F0 = c0v0 * float(np.sum((scene.size / face_pre) ** 2))
+        else:  # no whole face in the set: the lattice area its nodes stand for
+            F0 = c0v0 * float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
+        total = fs.total * F0
+        if faces.size:
+            # a uniform traction over the faces (lattice area size^2 each); its consistent Q1
+            # load gives each face's 4 nodes a quarter of the face's share
+            t = total / (len(faces) * scene.size**2)
+            cf = renum[faces]
+            np.add.at(loads, cf.ravel(), np.tile(t * scene.size**2 / 4.0, (cf.size, 1)))
+            faces_out.append((cf, t))
         else:
-            F0 = c0v0 * _face_ref_area(scene, keep, flat, pre, fs)
-        w = _node_weights(scene, keep, flat, fs, renum)
-        loads[idx] += np.outer(w, fs.total * F0)
-    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
+            idx = renum[fs.nodes]
+            np.add.at(point, idx, np.tile(total / len(idx), (len(idx), 1)))
+            np.add.at(loads, idx, np.tile(total / len(idx), (len(idx), 1)))
+    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, faces_out, point)
 
 
-def _loaded_faces(flat, fs):
-    """(local face nodes, element mask) for the element faces, normal to the force's main
-    axis, whose four nodes all lie in the force set."""
+def _loaded_faces(flat, fs, pre) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct element faces normal to the force's main axis whose four nodes all lie in
+    the force set: (flat node ids (nf, 4), pre of an element owning each face (nf,))."""
     inset = np.isin(flat, fs.nodes)
+    seen: dict[tuple, tuple[np.ndarray, float]] = {}
     for f in HEX_FACES[int(np.argmax(np.abs(fs.total)))]:
-        yield f, np.all(inset[:, f], axis=1)
-
-
-def _face_ref_area(scene: Scene, keep, flat, pre, fs) -> float:
-    """Reference area of the element faces whose 4 nodes all lie in the force set."""
-    area = 0.0
-    for _, on in _loaded_faces(flat, fs):
-        area += float(np.sum((scene.size / pre[on]) ** 2))
-    if area == 0.0:
-        # no full face in the set (e.g. a few nodes): the lattice area they stand for
-        area = float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
-    return area
-
-
-def _node_weights(scene: Scene, keep, flat, fs, renum) -> np.ndarray:
-    """Share of the total force at each node of the set (sums to 1).
-
-    Area weighting: each element face lying in the set gives 1/4 of its lattice area
-    to its four nodes (the consistent load of a uniform traction on Q1 faces);
-    sets without full faces share the force equally."""
-    pos = {int(n): q for q, n in enumerate(fs.nodes)}
-    w = np.zeros(len(fs.nodes))
-    for f, on in _loaded_faces(flat, fs):
-        for row in flat[on][:, f]:
-            for n in row:
-                w[pos[int(n)]] += 0.25
-    if w.sum() == 0.0:
-        w[:] = 1.0
-    return w / w.sum()
+        on = np.flatnonzero(np.all(inset[:, f], axis=1))
+        for e in on:
+            row = flat[e, f]
+            seen.setdefault(tuple(sorted(row.tolist())), (row, float(pre[e])))
+    if not seen:
+        return np.zeros((0, 4), dtype=np.int64), np.zeros(0)
+    rows, pres = zip(*seen.values())
+    return np.array(rows, dtype=np.int64), np.array(pres)

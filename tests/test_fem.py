@@ -127,8 +127,10 @@ def test_homogeneous_refined_is_still_exact():
     np.testing.assert_allclose(lam_of(lat, sol.x), ref, rtol=1e-6)
 
 
-@pytest.mark.parametrize("l", [0.0, 5.0])
-def test_uniaxial_force_matches_analytic(l):  # noqa: E741
+@pytest.mark.parametrize("l,refine", [(0.0, 1), (5.0, 1), (5.0, 2)])
+def test_uniaxial_force_matches_analytic(l, refine):  # noqa: E741
+    """Uniaxial tension (eqs. 25-26): exact at refine 2 too, because the force is a uniform
+    traction on the loaded faces (the lattice's nodal loads are its refine-1 limit)."""
     T = 25.0
     raw = {
         "grid": {"elements": [2, 2, 2]},
@@ -141,7 +143,7 @@ def test_uniaxial_force_matches_analytic(l):  # noqa: E741
             "force": [{"nodes": "x_max", "unit": "face", "total": [0.7, 0.0, 0.0]}],
         },
     }
-    sol = solve("fem", raw)
+    sol = solve("fem", raw, refine=refine)
     assert sol.records[-1].force == 1.0
     lat = sol.lattice
     la, lp, _ = uniaxial(T, 0.7, lat.laws[0].mat)
