@@ -113,12 +113,17 @@ class HexKernel:
         # (left, right, target, weight): d[a, b, c]/da = b x c etc. for the four triple products
         trip = [(("1", "2", "3"), 8.0), (("12", "2", "23"), 8.0 / 3.0), (("13", "23", "3"), 8.0 / 3.0),
                 (("1", "12", "13"), 8.0 / 3.0)]
-        left, right, Wc = [], [], np.zeros((12, 8))
+        left, right, target, weight, Wc = [], [], [], [], np.zeros((12, 8))
         for t, ((p, q, r), w) in enumerate(trip):
             for k, (u, v, tgt) in enumerate(((q, r, p), (r, p, q), (p, q, r))):
                 left.append(col[u])
                 right.append(col[v])
+                target.append(col[tgt])
+                weight.append(w)
                 Wc[3 * t + k, col[tgt]] = w
+        # the same tables for the compiled kernel (glsm.fastkernel): dV/de_target += weight e_left x e_right
+        self.M = M
+        self.cross = (np.array(left), np.array(right), np.array(target), np.array(weight))
         # one product x @ Mall gives e (8 columns) and the 12 left and 12 right factors
         self.MallT = np.ascontiguousarray(np.hstack([M, M[:, left], M[:, right]]).T)  # (32, 8)
         self.WcT = np.ascontiguousarray(Wc.T)  # (8, 12): cross products -> dV/de

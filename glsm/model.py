@@ -18,13 +18,22 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from glsm import fastkernel
 from glsm.element import Geometry, HexKernel
+from loopgel.errors import LoopgelError
 from loopgel.langevin import zeta, zeta0
 from loopgel.lattice import Lattice
 
-__all__ = ["GelEnergy", "InvalidState", "MODES"]
+__all__ = ["GelEnergy", "InvalidState", "MODES", "KERNELS", "KernelUnavailable"]
 
 MODES = ("average", "gauss")
+KERNELS = ("auto", "numpy", "numba")  # solver.glsm.kernel: compiled element kernels (glsm.fastkernel) or numpy
+
+
+class KernelUnavailable(LoopgelError):
+    """``kernel = "numba"`` asked for, numba not importable."""
+
+    exit_code = 2
 
 
 class InvalidState(ArithmeticError):
@@ -52,11 +61,18 @@ def _scatter_matrix(rows: np.ndarray, n_rows: int) -> sp.csr_matrix:
 
 
 class GelEnergy:
-    """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``."""
+    """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``.
 
-    def __init__(self, lat: Lattice, mode: str = "average") -> None:
+    ``kernel``: ``"numba"`` evaluates forces, energy, average-mode kinematics and steady p_U
+    with the compiled kernels of :mod:`glsm.fastkernel` (the same law, compiled), ``"numpy"``
+    with the vectorised numpy below, ``"auto"`` numba when it can be imported (``backend``
+    says which one is used).  The tangent is numpy in every case."""
+
+    def __init__(self, lat: Lattice, mode: str = "average", kernel: str = "auto") -> None:
         if mode not in MODES:
             raise ValueError(f"unknown gLSM mode {mode!r} (one of {', '.join(MODES)})")
+        if kernel not in KERNELS:
+            raise ValueError(f"unknown gLSM kernel {kernel!r} (one of {', '.join(KERNELS)})")
         self.lat, self.mode = lat, mode
         self.kernel = HexKernel(lat.size)
         self.N, self.E = lat.n_nodes, lat.n_cells
@@ -88,6 +104,12 @@ class GelEnergy:
         self._gen = 0
         self._fe: np.ndarray | None = None
         self._dof = (self.cells[:, :, None] * 3 + np.arange(3)[None, None, :]).reshape(self.E, 24)
+        if kernel == "numba" and not fastkernel.available():
+            raise KernelUnavailable(
+                "solver.glsm.kernel = 'numba': numba is not installed (pip install -c constraints.txt "
+                "'.[fast]'); use 'auto' or 'numpy'")
+        self.backend = "numba" if kernel != "numpy" and fastkernel.available() else "numpy"
+        self._fast = fastkernel.FastKernel(self) if self.backend == "numba" else None
 
     # ----------------------------------------------------------------------------
     def geometry(self, x: np.ndarray, check: bool = True) -> Geometry:
@@ -111,6 +133,9 @@ class GelEnergy:
         path in average mode (checks phi < 1 only), the full Gauss geometry otherwise."""
         if self.mode != "average":
             return self.geometry(x)
+        if self._fast is not None:
+            self._gen += 1
+            return AvgState(*self._fast.state(x), [], self._gen)
         xT = np.ascontiguousarray(x.T)
         E = self.E
         I1 = np.empty(E)
@@ -158,6 +183,8 @@ class GelEnergy:
         return self.kernel.size**3 * u
 
     def energy(self, x: np.ndarray, T: float, pU: np.ndarray) -> float:
+        if self._fast is not None:
+            return float(np.sum(self._fast.element_energy(x, T, pU, self.mode)))
         return float(np.sum(self.element_energy(self.geometry(x), T, pU)))
 
     def derivs(self, geo: Geometry, T: float, pU: np.ndarray, second: bool = False):
@@ -204,6 +231,8 @@ class GelEnergy:
 
     def forces(self, x: np.ndarray, T: float, pU: np.ndarray, geo=None) -> np.ndarray:
         """Internal nodal forces F = -dU/dx (eq. 14), p_U fixed, (N, 3)."""
+        if self._fast is not None:  # compiled: kinematics from x again (cheaper than storing them)
+            return self._fast.forces(x, T, pU, self.mode)
         geo = self.state(x) if geo is None else geo
         if not isinstance(geo, AvgState):
             return -self.scatter(self.element_grad(geo, T, pU))
@@ -225,6 +254,8 @@ class GelEnergy:
     # ----------------------------------------------------------------------------
     def pU_steady(self, geo: Geometry | AvgState) -> np.ndarray:
         """Steady-state p_U per element, eq. (6), at lam_bar^2 = pre^2 I1_avg / 3."""
+        if self._fast is not None:
+            return self._fast.pU_steady(geo.I1)
         pU = np.zeros(self.E)
         for m, sel in self.loop_groups:
             pU[sel] = self.lat.laws[m].pU_steady(self.lat.pre_mat[m] ** 2 * geo.I1[sel])

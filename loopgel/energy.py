@@ -24,12 +24,95 @@ from functools import cached_property
 import numpy as np
 
 from loopgel import chains, mixing
+from loopgel.chains import fjc_energy_k
 from loopgel.effects import Effects
 from loopgel.errors import ChainRupture
-from loopgel.langevin import linv_core, zeta0, zeta_of
+from loopgel.kernel import kernel, where
+from loopgel.langevin import linv_k, zeta0, zeta_of_k
+from loopgel.mixing import fh_dJ_k, fh_energy_k
 from loopgel.params import Material
 
-__all__ = ["GelLaw"]
+__all__ = ["GelLaw", "N_PRM"]
+
+
+# The law's parameters as one float vector (GelLaw.params), the argument of the kernels below.
+PRM_N, PRM_L, PRM_C0V0, PRM_PHI0, PRM_CHI0, PRM_CHI1, PRM_Z0, PRM_Z0L = range(8)
+PRM_FINITE, PRM_LOOPS, PRM_B, PRM_K, PRM_GAMMA0, PRM_KR0 = range(8, 14)
+N_PRM = 14
+
+
+@kernel
+def P_k(I1, pU, prm):
+    """P of :meth:`GelLaw.P` (no rupture check: inf past a pole)."""
+    if prm[PRM_FINITE] == 0.0:
+        return 1.0 + 0.0 * I1
+    xn = np.sqrt(I1 / (3.0 * prm[PRM_N]))
+    z = zeta_of_k(xn, linv_k(xn))  # inf past the folded strand's pole
+    if prm[PRM_LOOPS] == 0.0:
+        return z
+    xl = np.sqrt(I1 / (3.0 * (prm[PRM_N] + prm[PRM_L])))
+    zl = zeta_of_k(xl, linv_k(xl))
+    return where(pU >= 1.0, zl, (1.0 - pU) * z + pU * zl)
+
+
+@kernel
+def P0_k(pU, prm):
+    """P0 of :meth:`GelLaw.P0`."""
+    if prm[PRM_FINITE] == 0.0:
+        return 1.0 + 0.0 * pU
+    if prm[PRM_LOOPS] == 0.0:
+        return prm[PRM_Z0] + 0.0 * pU
+    return (1.0 - pU) * prm[PRM_Z0] + pU * prm[PRM_Z0L]
+
+
+@kernel
+def dJ_k(J, pU, prm):
+    """W_J of :meth:`GelLaw.dJ`."""
+    return -0.5 * prm[PRM_C0V0] * P0_k(pU, prm) / J + fh_dJ_k(J, prm[PRM_PHI0], prm[PRM_CHI0], prm[PRM_CHI1])
+
+
+@kernel
+def lattice_derivs_k(I1_lat, J_lat, pU, pre, prm):
+    """(d/dI1_lat, d/dJ_lat) of the lattice energy: (W_I1/pre, W_J), W_I1 = (c0v0/2) P."""
+    I1 = pre**2 * I1_lat
+    J = pre**3 * J_lat
+    return 0.5 * prm[PRM_C0V0] * P_k(I1, pU, prm) / pre, dJ_k(J, pU, prm)
+
+
+@kernel
+def chain_energy_k(I1, J, pU, prm):
+    """The chain part of eq. (23) (inf past a pole of a chain that carries load)."""
+    c0v0 = prm[PRM_C0V0]
+    if prm[PRM_FINITE] == 0.0:
+        return chains.gaussian_energy_k(I1, J, c0v0) + 0.0 * pU
+    w = fjc_energy_k(I1, J, prm[PRM_N], c0v0, prm[PRM_Z0])
+    if prm[PRM_LOOPS] == 0.0:
+        return w + 0.0 * pU
+    wl = fjc_energy_k(I1, J, prm[PRM_N] + prm[PRM_L], c0v0, prm[PRM_Z0L])
+    # the folded strand's term vanishes with (1 - p_U); p_U = 1 at and past its pole
+    return where(pU >= 1.0, 0.0, (1.0 - pU) * w) + pU * wl
+
+
+@kernel
+def energy_k(I1, J, pU, prm):
+    """W of eq. (23)."""
+    return chain_energy_k(I1, J, pU, prm) + fh_energy_k(J, prm[PRM_PHI0], prm[PRM_CHI0], prm[PRM_CHI1])
+
+
+@kernel
+def lattice_energy_k(I1_lat, J_lat, pU, pre, prm):
+    """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat)."""
+    return energy_k(pre**2 * I1_lat, pre**3 * J_lat, pU, prm) / pre**3
+
+
+@kernel
+def pU_steady_k(I1, prm):
+    """p_U of eq. (6) at lam_bar = sqrt(I1/3); 0 without loops."""
+    if prm[PRM_LOOPS] == 0.0:
+        return 0.0 * I1
+    return chains.pU_steady_k(
+        np.sqrt(I1 / 3.0), prm[PRM_N], prm[PRM_L], prm[PRM_B], prm[PRM_K], prm[PRM_GAMMA0]
+    )
 
 
 @dataclass(frozen=True)
@@ -45,27 +128,56 @@ class GelLaw:
         m = mat if effects.loops else mat.without_loops()
         return cls(m, finite=effects.finite_extensibility, loops=effects.loops and m.has_loops)
 
+    # --- parameters of the kernels ----------------------------------------------------
+    @cached_property
+    def _prm0(self) -> np.ndarray:
+        m = self.mat
+        z0, z0l = self._z0
+        p = np.zeros(N_PRM)
+        p[[PRM_N, PRM_L, PRM_C0V0, PRM_PHI0, PRM_CHI1]] = (m.n, m.l, m.c0v0, m.phi0_eff, m.chi1)
+        p[[PRM_Z0, PRM_Z0L, PRM_FINITE, PRM_LOOPS]] = (z0, z0l, float(self.finite), float(self.loops and m.has_loops))
+        p[[PRM_B, PRM_K, PRM_GAMMA0, PRM_KR0]] = (m.b, m.K, m.gamma0, m.kr0)
+        p[PRM_CHI0] = np.nan  # set by params(T)
+        p.flags.writeable = False
+        return p
+
+    def params(self, T: float | None = None) -> np.ndarray:
+        """The law as the parameter vector of the kernels (layout ``PRM_*``), chi0 at T (C)."""
+        if T is None:
+            return self._prm0
+        p = self._prm0.copy()
+        p[PRM_CHI0] = self.mat.chi0(T)
+        return p
+
+    def _rupture_check(self, I1) -> None:
+        """ChainRupture when the chain that carries the load (n + l with loops, n without)
+        reaches full extension, x = sqrt(I1/(3N)) >= 1 (finite extensibility only)."""
+        if not self.finite or np.size(I1) == 0:
+            return
+        m = self.mat
+        N = m.n + m.l if self.loops else m.n
+        x = np.sqrt(np.max(I1) / (3.0 * N))
+        if x >= 1.0:
+            raise ChainRupture(float(x))
+
     # --- loops -------------------------------------------------------------------
     def pU_steady(self, I1):
         """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3); 0 for plain gels."""
         I1 = np.asarray(I1, dtype=float)
-        if not self.loops:
+        if not (self.loops and self.mat.has_loops):
             return np.zeros_like(I1)
-        return chains.pU_steady(np.sqrt(I1 / 3.0), self.mat)
+        if np.any(np.isnan(I1)):
+            raise ValueError("pU_steady: non-finite stretch")
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return pU_steady_k(I1, self._prm0)
 
     # --- energy and its invariant derivatives (p_U fixed) ---------------------------
     def chain_energy(self, I1, J, pU, on_pole: str = "raise"):
-        m = self.mat
-        if not self.finite:
-            return chains.gaussian_energy(I1, J, m.c0v0)
-        if not self.loops:
-            return chains.fjc_energy(I1, J, m.n, m.c0v0, on_pole=on_pole)
-        # the folded strand's term vanishes with (1 - p_U); p_U = 1 at and past its pole
-        w = chains.fjc_energy(I1, J, m.n, m.c0v0, on_pole="inf")
-        wl = chains.fjc_energy(I1, J, m.n + m.l, m.c0v0, on_pole=on_pole)
-        pU = np.asarray(pU, dtype=float)
-        with np.errstate(invalid="ignore"):
-            return np.where(pU >= 1.0, 0.0, (1.0 - pU) * w) + pU * wl
+        I1 = np.asarray(I1, dtype=float)
+        if on_pole == "raise":
+            self._rupture_check(I1)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return chain_energy_k(I1, np.asarray(J, dtype=float), np.asarray(pU, dtype=float), self._prm0)
 
     def energy(self, I1, J, T: float, pU=0.0, on_pole: str = "raise"):
         """W of eq. (23) (eq. 18 in the Gaussian limit, eq. 21 without loops)."""
@@ -79,22 +191,9 @@ class GelLaw:
         without) reaches full extension.  Past the folded strand's pole p_U = 1 (eq. 6)
         and P = zeta(x_{n+l})."""
         I1 = np.asarray(I1, dtype=float)
-        if not self.finite:
-            return np.ones_like(I1)
-        m = self.mat
-        xn = np.sqrt(I1 / (3.0 * m.n))
-        if not self.loops:
-            if np.any(xn >= 1.0):
-                raise ChainRupture(float(np.max(xn)))
-            return zeta_of(xn, linv_core(xn))
-        xl = np.sqrt(I1 / (3.0 * (m.n + m.l)))
-        if np.any(xl >= 1.0):
-            raise ChainRupture(float(np.max(xl)))
-        z = zeta_of(xn, linv_core(xn))  # inf past the folded strand's pole
-        zl = zeta_of(xl, linv_core(xl))
-        pU = np.asarray(pU, dtype=float)
-        with np.errstate(invalid="ignore"):
-            return np.where(pU >= 1.0, zl, (1.0 - pU) * z + pU * zl)
+        self._rupture_check(I1)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return P_k(I1, np.asarray(pU, dtype=float), self._prm0)
 
     @cached_property
     def _z0(self) -> tuple[float, float]:
@@ -104,13 +203,7 @@ class GelLaw:
 
     def P0(self, pU=0.0):
         """P0 = (1-p_U) zeta0(n) + p_U zeta0(n+l); 1 for Gaussian chains."""
-        pU = np.asarray(pU, dtype=float)
-        if not self.finite:
-            return np.ones_like(pU)
-        z0, z0l = self._z0
-        if self.loops:
-            return (1.0 - pU) * z0 + pU * z0l
-        return z0 + 0.0 * pU
+        return P0_k(np.asarray(pU, dtype=float), self._prm0)
 
     def dI1(self, I1, pU=0.0):
         """W_I1 = dW/dI1 = (c0v0/2) P."""
@@ -118,8 +211,8 @@ class GelLaw:
 
     def dJ(self, J, T: float, pU=0.0):
         """W_J = dW/dJ = -(c0v0/2) P0 / J - pi_FH(phi0/J)."""
-        J = np.asarray(J, dtype=float)
-        return -0.5 * self.mat.c0v0 * self.P0(pU) / J + mixing.fh_dJ(J, T, self.mat)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return dJ_k(np.asarray(J, dtype=float), np.asarray(pU, dtype=float), self.params(T))
 
     # --- stresses ---------------------------------------------------------------------
     def principal_stress(self, lams, T: float, pU=None):
@@ -142,10 +235,17 @@ class GelLaw:
     # --- lattice form -------------------------------------------------------------------
     def lattice_energy(self, I1_lat, J_lat, T: float, pU, pre: float = 1.0, on_pole="raise"):
         """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat)."""
-        return self.energy(pre**2 * np.asarray(I1_lat), pre**3 * np.asarray(J_lat), T, pU, on_pole) / pre**3
+        I1 = np.asarray(I1_lat, dtype=float)
+        if on_pole == "raise":
+            self._rupture_check(pre**2 * I1)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return lattice_energy_k(I1, np.asarray(J_lat, dtype=float), np.asarray(pU, dtype=float), pre,
+                                    self.params(T))
 
     def lattice_derivs(self, I1_lat, J_lat, T: float, pU, pre: float = 1.0):
         """(d/dI1_lat, d/dJ_lat) of :meth:`lattice_energy`: (W_I1/pre, W_J)."""
-        I1 = pre**2 * np.asarray(I1_lat, dtype=float)
-        J = pre**3 * np.asarray(J_lat, dtype=float)
-        return self.dI1(I1, pU) / pre, self.dJ(J, T, pU)
+        I1 = np.asarray(I1_lat, dtype=float)
+        self._rupture_check(pre**2 * I1)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return lattice_derivs_k(I1, np.asarray(J_lat, dtype=float), np.asarray(pU, dtype=float), pre,
+                                    self.params(T))

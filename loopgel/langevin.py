@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from loopgel.errors import ChainRupture
+from loopgel.kernel import kernel, where
 
 __all__ = [
     "langevin",
@@ -28,8 +29,11 @@ __all__ = [
     "one_minus_langevin",
     "inverse_langevin",
     "linv_core",
+    "linv_k",
     "zeta_of",
+    "zeta_of_k",
     "log_beta_over_sinh",
+    "log_beta_over_sinh_k",
     "zeta",
     "zeta0",
 ]
@@ -41,12 +45,14 @@ def _asarray(x) -> np.ndarray:
     return np.asarray(x, dtype=float)
 
 
+@kernel
 def _langevin_series(b: np.ndarray) -> np.ndarray:
     """L(b) for |b| < _SMALL: b/3 - b^3/45 + 2 b^5/945 - b^7/4725 + 2 b^9/93555."""
     b2 = b * b
     return b * (1 / 3 + b2 * (-1 / 45 + b2 * (2 / 945 + b2 * (-1 / 4725 + b2 * 2 / 93555))))
 
 
+@kernel
 def _langevin_prime_series(b: np.ndarray) -> np.ndarray:
     """L'(b) for |b| < _SMALL: 1/3 - b^2/15 + 2 b^4/189 - b^6/675 + 2 b^8/10395."""
     b2 = b * b
@@ -94,33 +100,42 @@ def langevin_prime(beta) -> np.ndarray:
     return out
 
 
-def linv_core(x: np.ndarray) -> np.ndarray:
-    """Linv(x) for x in [0, 1) (inf for x >= 1), no checks: the hot path of both solvers.
+@kernel
+def linv_k(x):
+    """Linv(x) for x in [0, 1) (inf for x >= 1): the shared-source kernel (loopgel.kernel).
 
-    All branches are evaluated with ``np.where`` on the whole array (no masked fancy
-    indexing), so the cost is a fixed ~40 elementwise operations per argument."""
+    Every branch is evaluated and selected with ``where`` (no masked indexing), so the cost
+    is a fixed ~50 elementwise operations per argument."""
     pole = x >= 1.0
-    xs = np.where(pole, 0.5, np.maximum(x, 0.0))
+    xs = where(pole, 0.5, np.maximum(x, 0.0))
     x2 = xs * xs
     # Jedynak (2018): x (3 - 773/768 x^2 - 1300/1351 x^4 + 501/340 x^6 - 678/1385 x^8)
     #                 / ((1 - x)(1 + 866/853 x))
     num = 3.0 + x2 * (-773 / 768 + x2 * (-1300 / 1351 + x2 * (501 / 340 - x2 * (678 / 1385))))
     b = xs * num / ((1.0 - xs) * (1.0 + (866 / 853) * xs))
     iy = 1.0 / (1.0 - xs)  # 1 - x is exact for x >= 1/2 (Sterbenz)
+    for _ in range(2):
+        bb = np.maximum(b, 1e-300)
+        e = np.exp(-2.0 * bb)
+        ome = 1.0 - e
+        om = 1.0 / bb - 2.0 * e / ome  # 1 - L(b)
+        lp = 1.0 / (bb * bb) - 4.0 * e / (ome * ome)  # L'(b)
+        # below _SMALL: Newton on L(b) - x with the series (no cancellation)
+        step = where(
+            bb < _SMALL,
+            (_langevin_series(bb) - xs) / _langevin_prime_series(bb),
+            (1.0 / om - iy) * (om * om) / lp,
+        )
+        b = np.maximum(b - step, 0.0)
+    b = where(xs > 0.0, b, 0.0)
+    return where(pole, np.inf, b)
+
+
+def linv_core(x: np.ndarray) -> np.ndarray:
+    """Linv(x) for x in [0, 1) (inf for x >= 1), no checks: the hot path of both solvers
+    (:func:`linv_k` on arrays)."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for _ in range(2):
-            bb = np.maximum(b, 1e-300)
-            e = np.exp(-2.0 * bb)
-            ome = 1.0 - e
-            om = 1.0 / bb - 2.0 * e / ome  # 1 - L(b)
-            lp = 1.0 / (bb * bb) - 4.0 * e / (ome * ome)  # L'(b)
-            step = (1.0 / om - iy) * (om * om) / lp
-            small = bb < _SMALL
-            if np.any(small):  # Newton on L(b) - x with the series (no cancellation)
-                step = np.where(small, (_langevin_series(bb) - xs) / _langevin_prime_series(bb), step)
-            b = np.maximum(b - step, 0.0)
-    b = np.where(xs > 0.0, b, 0.0)
-    return np.where(pole, np.inf, b)
+        return linv_k(_asarray(x))
 
 
 def inverse_langevin(x, on_pole: str = "raise") -> np.ndarray:
@@ -145,21 +160,32 @@ def inverse_langevin(x, on_pole: str = "raise") -> np.ndarray:
     return np.where(xa < 0, -beta, beta) if np.any(xa < 0) else beta
 
 
+@kernel
+def zeta_of_k(x, beta):
+    """zeta = beta/(3x) given beta = Linv(x) (eq. 10); 1 at x = 0, inf at the pole."""
+    return where(x != 0.0, beta / (3.0 * where(x != 0.0, x, 1.0)), 1.0)
+
+
 def zeta_of(x: np.ndarray, beta: np.ndarray) -> np.ndarray:
     """zeta = beta/(3x) given beta = Linv(x) (eq. 10); 1 at x = 0, inf at the pole."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(x != 0.0, beta / (3.0 * np.where(x != 0.0, x, 1.0)), 1.0)
+        return zeta_of_k(_asarray(x), _asarray(beta))
 
 
-def log_beta_over_sinh(beta) -> np.ndarray:
-    """ln(beta / sinh beta), finite for every beta >= 0 (series near 0, log form for large)."""
-    b = _asarray(beta)
+@kernel
+def log_beta_over_sinh_k(b):
+    """ln(beta / sinh beta), finite for every finite beta >= 0 (series near 0, log form for large)."""
     b2 = b * b
     bl = np.maximum(np.abs(b), _SMALL)
     # sinh b = e^b (1 - e^{-2b}) / 2;  series -(b^2/6 - b^4/180 + b^6/2835 - b^8/37800)
     big = np.log(2.0 * bl) - bl - np.log1p(-np.exp(-2.0 * bl))
     ser = -b2 * (1 / 6 + b2 * (-1 / 180 + b2 * (1 / 2835 - b2 / 37800)))
-    return np.where(np.abs(b) < _SMALL, ser, big)
+    return where(np.abs(b) < _SMALL, ser, big)
+
+
+def log_beta_over_sinh(beta) -> np.ndarray:
+    """ln(beta / sinh beta), finite for every beta >= 0 (:func:`log_beta_over_sinh_k`)."""
+    return log_beta_over_sinh_k(_asarray(beta))
 
 
 def zeta(x, on_pole: str = "raise") -> np.ndarray:

@@ -11,25 +11,59 @@ from __future__ import annotations
 
 import numpy as np
 
+from loopgel.kernel import kernel, where
 from loopgel.params import Material
 
 __all__ = ["chi", "chi_fh", "pi_fh", "dpi_dphi", "fh_energy", "fh_dJ", "fh_d2J"]
 
 
+@kernel
+def chi_k(phi, chi0, chi1):
+    """chi = chi0 + chi1 phi (eq. 8)."""
+    return chi0 + chi1 * phi
+
+
+@kernel
+def chi_fh_k(phi, chi0, chi1):
+    """chi_FH = chi0 + chi1/2 + (chi1/2) phi (eq. 20, MODEL-NOTES)."""
+    return chi0 + 0.5 * chi1 * (1.0 + phi)
+
+
+@kernel
+def pi_fh_k(phi, chi0, chi1):
+    """pi_FH of eq. (8)."""
+    return -(phi + np.log1p(-phi) + chi_k(phi, chi0, chi1) * phi * phi)
+
+
+@kernel
+def fh_energy_k(J, phi0, chi0, chi1):
+    """W_FH(J) of eq. (20), phi = phi0/J; inf for J <= phi0."""
+    ok = J > phi0
+    Js = where(ok, J, 1.0)
+    p = phi0 / Js
+    w = Js * ((1.0 - p) * np.log1p(-p) + chi_fh_k(p, chi0, chi1) * p * (1.0 - p))
+    return where(ok, w, np.inf)
+
+
+@kernel
+def fh_dJ_k(J, phi0, chi0, chi1):
+    """dW_FH/dJ = -pi_FH(phi0/J)."""
+    return -pi_fh_k(phi0 / J, chi0, chi1)
+
+
 def chi(phi, T: float, mat: Material):
     """chi(phi, T) = chi0(T) + chi1 phi, the interaction parameter of eq. (8)."""
-    return mat.chi0(T) + mat.chi1 * np.asarray(phi, dtype=float)
+    return chi_k(np.asarray(phi, dtype=float), mat.chi0(T), mat.chi1)
 
 
 def chi_fh(phi, T: float, mat: Material):
     """chi_FH(phi, T) = chi0 + chi1/2 + (chi1/2) phi, the parameter of eq. (20)."""
-    return mat.chi0(T) + 0.5 * mat.chi1 * (1.0 + np.asarray(phi, dtype=float))
+    return chi_fh_k(np.asarray(phi, dtype=float), mat.chi0(T), mat.chi1)
 
 
 def pi_fh(phi, T: float, mat: Material):
     """Osmotic pressure, eq. (8): -(phi + ln(1 - phi) + chi phi^2)."""
-    p = np.asarray(phi, dtype=float)
-    return -(p + np.log1p(-p) + chi(p, T, mat) * p * p)
+    return pi_fh_k(np.asarray(phi, dtype=float), mat.chi0(T), mat.chi1)
 
 
 def dpi_dphi(phi, T: float, mat: Material):
@@ -40,18 +74,13 @@ def dpi_dphi(phi, T: float, mat: Material):
 
 def fh_energy(J, T: float, mat: Material):
     """W_FH(J) of eq. (20) per reference volume; phi = phi0_eff/J; +inf for J <= phi0."""
-    Ja = np.asarray(J, dtype=float)
-    phi0 = mat.phi0_eff
-    ok = Ja > phi0
-    Js = np.where(ok, Ja, 1.0)
-    p = phi0 / Js
-    w = Js * ((1.0 - p) * np.log1p(-p) + chi_fh(p, T, mat) * p * (1.0 - p))
-    return np.where(ok, w, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return fh_energy_k(np.asarray(J, dtype=float), mat.phi0_eff, mat.chi0(T), mat.chi1)
 
 
 def fh_dJ(J, T: float, mat: Material):
     """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of MODEL-NOTES)."""
-    return -pi_fh(mat.phi0_eff / np.asarray(J, dtype=float), T, mat)
+    return fh_dJ_k(np.asarray(J, dtype=float), mat.phi0_eff, mat.chi0(T), mat.chi1)
 
 
 def fh_d2J(J, T: float, mat: Material):

@@ -1,0 +1,469 @@
+"""Compiled (numba) element kernels of the gLSM: kinematics, law, nodal forces, energy, p_U.
+
+The same element energy as :class:`glsm.model.GelEnergy` (eqs. 13-14), one loop over the
+elements per call (gather, kinematics, law, element forces and the scatter into the
+nodes, fused):
+
+* ``average`` mode: the coefficient-basis kinematics of :meth:`glsm.element.HexKernel._init_average`
+  (its tables ``M`` and ``cross``): e = X M, V = (1/3) e . dV/de and <tr C> = sum wI |e|^2,
+  forces M (2 wI (-size^3 u_I1) e + (-u_J) dV/de);
+* ``gauss`` mode: the 2x2x2 Gauss-point kinematics of :meth:`glsm.element.HexKernel.geometry`
+  (``dN``, ``w``) with the law at every point.
+
+The law is not written here: :func:`loopgel.energy.lattice_derivs_k`,
+:func:`loopgel.energy.lattice_energy_k` and :func:`loopgel.energy.pU_steady_k` are the shared
+-source kernels that numpy runs on arrays (``loopgel.kernel``); this module compiles them on
+scalars (``register_jitable`` on ``loopgel.kernel.KERNELS``, a scalar ``where``).  The law
+parameters enter as one row per material of :meth:`loopgel.energy.GelLaw.params`.
+
+p_U: per element (E,) now; ``pU`` may be given per Gauss point as (E, 8) in gauss mode
+(the kernels index ``pU2[e, q % pU2.shape[1]]``).
+
+Compiled once per machine (``cache=True``, in ``glsm/__pycache__``), keyed on the source of
+the loopgel kernels as well as this file.  numba is optional: :func:`available` says whether
+it can be imported, and nothing here imports it before :func:`compiled` is called.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+
+import numpy as np
+
+from loopgel import energy as _energy
+from loopgel import kernel as _lk
+
+__all__ = ["available", "compiled", "FastKernel", "compile_seconds"]
+
+_FUNCS: dict | None = None
+compile_seconds: float | None = None  # wall time of the first compiled() (JIT or cache load)
+
+
+def available() -> bool:
+    """numba can be imported."""
+    try:
+        importlib.import_module("numba")
+    except ImportError:
+        return False
+    return True
+
+
+# --- element kinematics (compiled into the kernels below) -------------------------------
+def _avg_kin(x, cells, e, M, left, right, tgt, wt, wI, xe, ec, dve):
+    """Average-mode kinematics of element e: fills xe (8, 3) node positions, ec (8, 3) the
+    coefficient vectors e_alpha, dve (8, 3) = dV/de; returns (<tr C> size^2, V)."""
+    for a in range(8):
+        n = cells[e, a]
+        for i in range(3):
+            xe[a, i] = x[n, i]
+    for al in range(8):
+        for i in range(3):
+            s = 0.0
+            for a in range(8):
+                s += M[a, al] * xe[a, i]
+            ec[al, i] = s
+            dve[al, i] = 0.0
+    for k in range(12):
+        lft = left[k]
+        r = right[k]
+        t = tgt[k]
+        w = wt[k]
+        dve[t, 0] += w * (ec[lft, 1] * ec[r, 2] - ec[lft, 2] * ec[r, 1])
+        dve[t, 1] += w * (ec[lft, 2] * ec[r, 0] - ec[lft, 0] * ec[r, 2])
+        dve[t, 2] += w * (ec[lft, 0] * ec[r, 1] - ec[lft, 1] * ec[r, 0])
+    V = 0.0
+    I1 = 0.0
+    for al in range(8):
+        V += ec[al, 0] * dve[al, 0] + ec[al, 1] * dve[al, 1] + ec[al, 2] * dve[al, 2]
+        I1 += wI[al] * (ec[al, 0] * ec[al, 0] + ec[al, 1] * ec[al, 1] + ec[al, 2] * ec[al, 2])
+    return I1, V / 3.0
+
+
+def _gauss_kin(xe, dN, q, g, c):
+    """Gauss point q of an element with node positions xe (8, 3): g[i, d] = dx_i/dxi_d,
+    c[i, d] the cofactor columns c_d = g_{d+1} x g_{d+2}; returns (tr(g^T g), det g)."""
+    for i in range(3):
+        for d in range(3):
+            s = 0.0
+            for a in range(8):
+                s += xe[a, i] * dN[q, a, d]
+            g[i, d] = s
+    for d in range(3):
+        d1 = (d + 1) % 3
+        d2 = (d + 2) % 3
+        c[0, d] = g[1, d1] * g[2, d2] - g[2, d1] * g[1, d2]
+        c[1, d] = g[2, d1] * g[0, d2] - g[0, d1] * g[2, d2]
+        c[2, d] = g[0, d1] * g[1, d2] - g[1, d1] * g[0, d2]
+    det = g[0, 0] * c[0, 0] + g[1, 0] * c[1, 0] + g[2, 0] * c[2, 0]
+    tr = 0.0
+    for i in range(3):
+        for d in range(3):
+            tr += g[i, d] * g[i, d]
+    return tr, det
+
+
+def _build(key: str) -> dict:
+    """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
+    import numba
+    from numba.core import types
+    from numba.extending import overload, register_jitable
+
+    @overload(_lk.where)
+    def _where(c, a, b):
+        if isinstance(c, types.Boolean):
+            return lambda c, a, b: a if c else b
+        return lambda c, a, b: np.where(c, a, b)
+
+    for fn in _lk.KERNELS:
+        register_jitable(fn)
+    register_jitable(_avg_kin)
+    register_jitable(_gauss_kin)
+    lattice_derivs_k = _energy.lattice_derivs_k
+    lattice_energy_k = _energy.lattice_energy_k
+    pU_steady_k = _energy.pU_steady_k
+    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+    def avg_state(x, cells, Jmin, M, left, right, tgt, wt, wI, size, I1o, Jo):
+        """I1, J per element; returns the number of elements with J <= J_min (phi >= 1)."""
+        key  # noqa: B018  (the cache key)
+        E = cells.shape[0]
+        xe = np.empty((8, 3))
+        ec = np.empty((8, 3))
+        dve = np.empty((8, 3))
+        s3 = size**3
+        bad = 0
+        for e in range(E):
+            I1, V = _avg_kin(x, cells, e, M, left, right, tgt, wt, wI, xe, ec, dve)
+            I1o[e] = I1
+            Jo[e] = V / s3
+            if not Jo[e] > Jmin[e]:
+                bad += 1
+        return bad
+
+    def avg_forces(x, cells, mat, prm, pre, pU, Jmin, M, left, right, tgt, wt, wI, size, F, I1max):
+        """Nodal forces -dU/dx (eq. 14, p_U fixed) into F (N, 3) (zeroed here); I1max[m] = the
+        largest pre^2 I1 of material m.  Returns (elements with phi >= 1, non-finite forces)."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        xe = np.empty((8, 3))
+        ec = np.empty((8, 3))
+        dve = np.empty((8, 3))
+        gg = np.empty((8, 3))
+        s3 = size**3
+        F[:] = 0.0
+        bad = 0
+        nonfinite = 0
+        for e in range(E):
+            m = mat[e]
+            p = pre[m]
+            I1, V = _avg_kin(x, cells, e, M, left, right, tgt, wt, wI, xe, ec, dve)
+            J = V / s3
+            if not J > Jmin[e]:
+                bad += 1
+            I1r = p * p * I1
+            if I1r > I1max[m]:
+                I1max[m] = I1r
+            ua, ub = lattice_derivs_k(I1, J, pU[e], p, prm[m])
+            if not (np.isfinite(ua) and np.isfinite(ub)):
+                nonfinite += 1
+            cI = -s3 * ua
+            cV = -ub
+            for al in range(8):
+                f2 = 2.0 * wI[al] * cI
+                for i in range(3):
+                    gg[al, i] = f2 * ec[al, i] + cV * dve[al, i]
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    s = 0.0
+                    for al in range(8):
+                        s += M[a, al] * gg[al, i]
+                    F[n, i] += s
+        return bad, nonfinite
+
+    def gauss_forces(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, F, I1max):
+        """Gauss mode: F = -sum_q w_q dU(I1_q, J_q)/dx into F (N, 3).  Returns (non-finite
+        positions, inverted Gauss points, phi >= 1 points, non-finite forces)."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        P = pU2.shape[1]
+        xe = np.empty((8, 3))
+        g = np.empty((3, 3))
+        c = np.empty((3, 3))
+        fe = np.empty((8, 3))
+        s2 = size**2
+        s3 = size**3
+        F[:] = 0.0
+        nan_x = 0
+        inverted = 0
+        bad = 0
+        nonfinite = 0
+        for e in range(E):
+            m = mat[e]
+            p = pre[m]
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    xe[a, i] = x[n, i]
+                    fe[a, i] = 0.0
+            for q in range(8):
+                tr, det = _gauss_kin(xe, dN, q, g, c)
+                I1 = tr / s2
+                J = det / s3
+                if not np.isfinite(J):
+                    nan_x += 1
+                elif not J > 0.0:
+                    inverted += 1
+                elif not J > Jmin[e]:
+                    bad += 1
+                I1r = p * p * I1
+                if I1r > I1max[m]:
+                    I1max[m] = I1r
+                ua, ub = lattice_derivs_k(I1, J, pU2[e, q % P], p, prm[m])
+                if not (np.isfinite(ua) and np.isfinite(ub)):
+                    nonfinite += 1
+                cI = (2.0 / s2) * (-s3 * ua * w[q])
+                cJ = (-s3 * ub * w[q]) / s3
+                for a in range(8):
+                    for i in range(3):
+                        s = 0.0
+                        for d in range(3):
+                            s += (cI * g[i, d] + cJ * c[i, d]) * dN[q, a, d]
+                        fe[a, i] += s
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    F[n, i] += fe[a, i]
+        return nan_x, inverted, bad, nonfinite
+
+    def element_energy(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, gauss, out, I1max):
+        """size^3 u per element into out (E,), from the Gauss-point kinematics (average mode: the
+        law at the averaged invariants).  Returns (non-finite, inverted, phi >= 1) counts."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        P = pU2.shape[1]
+        xe = np.empty((8, 3))
+        g = np.empty((3, 3))
+        c = np.empty((3, 3))
+        s2 = size**2
+        s3 = size**3
+        nan_x = 0
+        inverted = 0
+        bad = 0
+        for e in range(E):
+            m = mat[e]
+            p = pre[m]
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    xe[a, i] = x[n, i]
+            u = 0.0
+            I1a = 0.0
+            Ja = 0.0
+            for q in range(8):
+                tr, det = _gauss_kin(xe, dN, q, g, c)
+                I1 = tr / s2
+                J = det / s3
+                if not np.isfinite(J):
+                    nan_x += 1
+                elif not J > 0.0:
+                    inverted += 1
+                elif gauss and not J > Jmin[e]:
+                    bad += 1
+                if gauss:
+                    if p * p * I1 > I1max[m]:
+                        I1max[m] = p * p * I1
+                    u += w[q] * lattice_energy_k(I1, J, pU2[e, q % P], p, prm[m])
+                else:
+                    I1a += w[q] * I1
+                    Ja += w[q] * J
+            if not gauss:
+                if np.isfinite(Ja) and not Ja > Jmin[e]:
+                    bad += 1
+                if p * p * I1a > I1max[m]:
+                    I1max[m] = p * p * I1a
+                u = lattice_energy_k(I1a, Ja, pU2[e, 0], p, prm[m])
+            out[e] = s3 * u
+        return nan_x, inverted, bad
+
+    def pU_steady(I1, mat, prm, pre, loops, out):
+        """Steady-state p_U of eq. (6) per element at pre^2 I1 (0 where the material has no loops)."""
+        key  # noqa: B018
+        for e in range(I1.shape[0]):
+            m = mat[e]
+            if loops[m]:
+                out[e] = pU_steady_k(pre[m] * pre[m] * I1[e], prm[m])
+            else:
+                out[e] = 0.0
+
+    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady)}
+    return funcs
+
+
+def compiled() -> dict:
+    """The compiled kernels (built, or loaded from numba's cache, on the first call)."""
+    global _FUNCS, compile_seconds
+    if _FUNCS is None:
+        t0 = time.perf_counter()
+        import inspect
+        import sys
+
+        key = _lk.source_hash() + inspect.getsource(sys.modules[__name__])
+        import hashlib
+
+        funcs = _build(hashlib.sha256(key.encode()).hexdigest())
+        _warm(funcs)
+        _FUNCS = funcs
+        compile_seconds = time.perf_counter() - t0
+    return _FUNCS
+
+
+def _warm(funcs: dict) -> None:
+    """Compile (or load) every kernel for the argument types the model passes."""
+    from glsm.element import HexKernel
+
+    k = HexKernel(1.0)
+    left, right, tgt, wt = k.cross
+    X = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
+    cells = np.zeros((1, 8), dtype=np.int64)
+    from loopgel.lattice import HEX_OFFSETS
+
+    for a, o in enumerate(HEX_OFFSETS):
+        cells[0, a] = int(o[0] * 4 + o[1] * 2 + o[2])
+    mat = np.zeros(1, dtype=np.int64)
+    law = _energy.GelLaw(_energy.Material(l=5.0))
+    prm = np.ascontiguousarray(law.params(25.0)[None, :])
+    pre = np.ones(1)
+    Jmin = np.full(1, 0.01)
+    pU = np.zeros(1)
+    F = np.zeros((8, 3))
+    I1max = np.zeros(1)
+    out = np.zeros(1)
+    funcs["avg_state"](X, cells, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, out, out.copy())
+    funcs["avg_forces"](X, cells, mat, prm, pre, pU, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, F, I1max)
+    funcs["gauss_forces"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, F, I1max)
+    funcs["element_energy"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, True, out, I1max)
+    funcs["pU_steady"](out, mat, prm, pre, np.ones(1, dtype=np.bool_), out.copy())
+
+
+class FastKernel:
+    """The compiled kernels bound to one :class:`glsm.model.GelEnergy` (its lattice, mode,
+    element tables); the same checks and exceptions as the numpy path."""
+
+    def __init__(self, model) -> None:
+        self.f = compiled()
+        lat = model.lat
+        k = model.kernel
+        self.model = model
+        self.size = float(lat.size)
+        self.cells = np.ascontiguousarray(model.cells, dtype=np.int64)
+        self.mat = np.ascontiguousarray(lat.cell_mat, dtype=np.int64)
+        self.pre = np.ascontiguousarray(lat.pre_mat, dtype=float)
+        self.Jmin = np.ascontiguousarray(model.J_min, dtype=float)
+        self.M = np.ascontiguousarray(k.M)
+        self.cross = tuple(np.ascontiguousarray(a) for a in k.cross)
+        self.cross = (self.cross[0].astype(np.int64), self.cross[1].astype(np.int64),
+                      self.cross[2].astype(np.int64), self.cross[3].astype(float))
+        self.wI = np.ascontiguousarray(k.wI)
+        self.dN = np.ascontiguousarray(k.dN)
+        self.w = np.ascontiguousarray(k.w)
+        self.laws = lat.laws
+        self.loops = np.array([law.loops and law.mat.has_loops for law in lat.laws], dtype=np.bool_)
+        self.N_load = np.array([law.mat.n + law.mat.l if law.loops else law.mat.n for law in lat.laws])
+        self.finite = np.array([law.finite for law in lat.laws], dtype=bool)
+        self._T: float | None = None
+        self._prm = np.ascontiguousarray(np.stack([law.params(0.0) for law in lat.laws]))
+        self._I1max = np.zeros(len(lat.laws))
+        self._F = np.empty((model.N, 3))
+
+    def prm(self, T: float) -> np.ndarray:
+        """Law parameter rows (n_mat, N_PRM) at T (cached for the last T)."""
+        if T != self._T:
+            self._prm = np.ascontiguousarray(np.stack([law.params(T) for law in self.laws]))
+            self._T = T
+        return self._prm
+
+    def _rupture(self) -> None:
+        """ChainRupture for the first material whose load-bearing chain reached full extension
+        (as :meth:`loopgel.energy.GelLaw.lattice_derivs`, material after material)."""
+        from loopgel.errors import ChainRupture
+
+        for m in range(len(self.laws)):
+            if self.finite[m] and self._I1max[m] > 0.0:
+                xm = np.sqrt(self._I1max[m] / (3.0 * self.N_load[m]))
+                if xm >= 1.0:
+                    raise ChainRupture(float(xm))
+
+    def state(self, x: np.ndarray):
+        """(I1, J) per element, average mode; InvalidState when phi >= 1 somewhere."""
+        from glsm.model import InvalidState
+
+        x = np.ascontiguousarray(x, dtype=float)
+        I1 = np.empty(self.cells.shape[0])
+        J = np.empty(self.cells.shape[0])
+        left, right, tgt, wt = self.cross
+        bad = self.f["avg_state"](x, self.cells, self.Jmin, self.M, left, right, tgt, wt, self.wI, self.size, I1, J)
+        if bad:
+            raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
+        return I1, J
+
+    def forces(self, x: np.ndarray, T: float, pU: np.ndarray, mode: str) -> np.ndarray:
+        """-dU/dx (N, 3), p_U fixed; p_U per element (E,) (gauss mode: also (E, 8))."""
+        from glsm.model import InvalidState
+
+        x = np.ascontiguousarray(x, dtype=float)
+        pU = np.ascontiguousarray(pU, dtype=float)
+        prm = self.prm(T)
+        F = np.empty_like(self._F)
+        self._I1max[:] = 0.0
+        if mode == "average":
+            left, right, tgt, wt = self.cross
+            bad, nonfinite = self.f["avg_forces"](x, self.cells, self.mat, prm, self.pre, pU, self.Jmin, self.M,
+                                                  left, right, tgt, wt, self.wI, self.size, F, self._I1max)
+            if bad:
+                raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
+        else:
+            pU2 = pU.reshape(pU.shape[0], -1)
+            nan_x, inv, bad, nonfinite = self.f["gauss_forces"](x, self.cells, self.mat, prm, self.pre, pU2,
+                                                                self.Jmin, self.dN, self.w, self.size, F,
+                                                                self._I1max)
+            _geometry_errors(nan_x, inv, bad)
+        self._rupture()
+        if nonfinite:
+            raise InvalidState("a folded strand is past full extension (infinite chain force)")
+        return F
+
+    def element_energy(self, x: np.ndarray, T: float, pU: np.ndarray, mode: str) -> np.ndarray:
+        """size^3 u per element (E,) (:meth:`glsm.model.GelEnergy.element_energy`)."""
+        x = np.ascontiguousarray(x, dtype=float)
+        pU = np.ascontiguousarray(pU, dtype=float)
+        pU2 = pU.reshape(pU.shape[0], -1)
+        out = np.empty(self.cells.shape[0])
+        self._I1max[:] = 0.0
+        nan_x, inv, bad = self.f["element_energy"](x, self.cells, self.mat, self.prm(T), self.pre, pU2, self.Jmin,
+                                                   self.dN, self.w, self.size, mode == "gauss", out, self._I1max)
+        _geometry_errors(nan_x, inv, bad)
+        self._rupture()
+        return out
+
+    def pU_steady(self, I1: np.ndarray) -> np.ndarray:
+        """Steady-state p_U per element (eq. 6) at pre^2 I1 (I1 the element average)."""
+        I1 = np.ascontiguousarray(I1, dtype=float)
+        if np.any(np.isnan(I1)) and np.any(self.loops[self.mat[np.isnan(I1)]]):
+            raise ValueError("pU_steady: non-finite stretch")
+        out = np.empty(I1.shape[0])
+        self.f["pU_steady"](I1, self.mat, self._prm, self.pre, self.loops, out)
+        return out
+
+
+def _geometry_errors(nan_x: int, inverted: int, bad: int) -> None:
+    """The InvalidState of :meth:`glsm.model.GelEnergy.geometry`, in its order."""
+    from glsm.model import InvalidState
+
+    if nan_x:
+        raise InvalidState("non-finite node positions")
+    if inverted:
+        raise InvalidState("an element is inverted (det F <= 0 at a Gauss point)")
+    if bad:
+        raise InvalidState("polymer volume fraction phi >= 1 in an element")
