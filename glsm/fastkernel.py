@@ -34,10 +34,9 @@ import numpy as np
 from loopgel import energy as _energy
 from loopgel import kernel as _lk
 
-__all__ = ["available", "compiled", "FastKernel", "compile_seconds"]
+__all__ = ["available", "compiled", "warm", "FastKernel"]
 
 _FUNCS: dict | None = None
-compile_seconds: float | None = None  # wall time of the first compiled() (JIT or cache load)
 
 
 def available() -> bool:
@@ -49,35 +48,55 @@ def available() -> bool:
     return True
 
 
+BLK = 64  # elements per block of the average-mode kernels (arrays (3, 8, BLK): SIMD over elements)
+
+
 # --- element kinematics (compiled into the kernels below) -------------------------------
-def _avg_kin(x, cells, e, M, left, right, tgt, wt, wI, xe, ec, dve):
-    """Average-mode kinematics of element e: fills xe (8, 3) node positions, ec (8, 3) the
-    coefficient vectors e_alpha, dve (8, 3) = dV/de; returns (<tr C> size^2, V)."""
+def _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb):
+    """Average-mode kinematics of elements b0 .. b0+nb-1, element index last (SIMD lanes):
+    xc[i, a, e] node positions, ec[i, alpha, e] the coefficient vectors e_alpha = (X M)_alpha,
+    dve[i, alpha, e] = dV/de_alpha (the 12 cross products of ``HexKernel.cross``), I1b[e] the
+    average of tr C times size^2, Vb[e] the volume V = (1/3) e . dV/de."""
     for a in range(8):
-        n = cells[e, a]
-        for i in range(3):
-            xe[a, i] = x[n, i]
-    for al in range(8):
-        for i in range(3):
-            s = 0.0
+        for e in range(nb):
+            n = cells[b0 + e, a]
+            xc[0, a, e] = x[n, 0]
+            xc[1, a, e] = x[n, 1]
+            xc[2, a, e] = x[n, 2]
+    for i in range(3):
+        for al in range(8):
+            for e in range(nb):
+                ec[i, al, e] = 0.0
+                dve[i, al, e] = 0.0
             for a in range(8):
-                s += M[a, al] * xe[a, i]
-            ec[al, i] = s
-            dve[al, i] = 0.0
+                m = M[a, al]
+                for e in range(nb):
+                    ec[i, al, e] += m * xc[i, a, e]
     for k in range(12):
-        lft = left[k]
+        lf = left[k]
         r = right[k]
         t = tgt[k]
         w = wt[k]
-        dve[t, 0] += w * (ec[lft, 1] * ec[r, 2] - ec[lft, 2] * ec[r, 1])
-        dve[t, 1] += w * (ec[lft, 2] * ec[r, 0] - ec[lft, 0] * ec[r, 2])
-        dve[t, 2] += w * (ec[lft, 0] * ec[r, 1] - ec[lft, 1] * ec[r, 0])
-    V = 0.0
-    I1 = 0.0
+        for e in range(nb):
+            dve[0, t, e] += w * (ec[1, lf, e] * ec[2, r, e] - ec[2, lf, e] * ec[1, r, e])
+            dve[1, t, e] += w * (ec[2, lf, e] * ec[0, r, e] - ec[0, lf, e] * ec[2, r, e])
+            dve[2, t, e] += w * (ec[0, lf, e] * ec[1, r, e] - ec[1, lf, e] * ec[0, r, e])
+    for e in range(nb):
+        I1b[e] = 0.0
+        Vb[e] = 0.0
     for al in range(8):
-        V += ec[al, 0] * dve[al, 0] + ec[al, 1] * dve[al, 1] + ec[al, 2] * dve[al, 2]
-        I1 += wI[al] * (ec[al, 0] * ec[al, 0] + ec[al, 1] * ec[al, 1] + ec[al, 2] * ec[al, 2])
-    return I1, V / 3.0
+        wa = wI[al]
+        for e in range(nb):
+            Vb[e] += ec[0, al, e] * dve[0, al, e] + ec[1, al, e] * dve[1, al, e] + ec[2, al, e] * dve[2, al, e]
+            I1b[e] += wa * (ec[0, al, e] * ec[0, al, e] + ec[1, al, e] * ec[1, al, e] + ec[2, al, e] * ec[2, al, e])
+    for e in range(nb):
+        Vb[e] = Vb[e] / 3.0
+
+
+def _prm_row(prm, m):
+    """Row m of the law parameters as a tuple (passed by value: no reference counting)."""
+    return (prm[m, 0], prm[m, 1], prm[m, 2], prm[m, 3], prm[m, 4], prm[m, 5], prm[m, 6], prm[m, 7],
+            prm[m, 8], prm[m, 9], prm[m, 10], prm[m, 11], prm[m, 12], prm[m, 13])
 
 
 def _gauss_kin(xe, dN, q, g, c):
@@ -107,6 +126,9 @@ def _build(key: str) -> dict:
     """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
     import numba
     from numba.core import types
+
+    if _energy.N_PRM != 14:
+        raise RuntimeError("glsm.fastkernel._prm_row spells out the 14 law parameters of loopgel.energy: update it")
     from numba.extending import overload, register_jitable
 
     @overload(_lk.where)
@@ -117,7 +139,8 @@ def _build(key: str) -> dict:
 
     for fn in _lk.KERNELS:
         register_jitable(fn)
-    register_jitable(_avg_kin)
+    register_jitable(_avg_block)
+    register_jitable(_prm_row)
     register_jitable(_gauss_kin)
     lattice_derivs_k = _energy.lattice_derivs_k
     lattice_energy_k = _energy.lattice_energy_k
@@ -128,17 +151,22 @@ def _build(key: str) -> dict:
         """I1, J per element; returns the number of elements with J <= J_min (phi >= 1)."""
         key  # noqa: B018  (the cache key)
         E = cells.shape[0]
-        xe = np.empty((8, 3))
-        ec = np.empty((8, 3))
-        dve = np.empty((8, 3))
+        xc = np.empty((3, 8, BLK))
+        ec = np.empty((3, 8, BLK))
+        dve = np.empty((3, 8, BLK))
+        I1b = np.empty(BLK)
+        Vb = np.empty(BLK)
         s3 = size**3
         bad = 0
-        for e in range(E):
-            I1, V = _avg_kin(x, cells, e, M, left, right, tgt, wt, wI, xe, ec, dve)
-            I1o[e] = I1
-            Jo[e] = V / s3
-            if not Jo[e] > Jmin[e]:
-                bad += 1
+        for b0 in range(0, E, BLK):
+            nb = min(BLK, E - b0)
+            _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
+            for e in range(nb):
+                I1o[b0 + e] = I1b[e]
+                J = Vb[e] / s3
+                Jo[b0 + e] = J
+                if not J > Jmin[b0 + e]:
+                    bad += 1
         return bad
 
     def avg_forces(x, cells, mat, prm, pre, pU, Jmin, M, left, right, tgt, wt, wI, size, F, I1max):
@@ -146,40 +174,53 @@ def _build(key: str) -> dict:
         largest pre^2 I1 of material m.  Returns (elements with phi >= 1, non-finite forces)."""
         key  # noqa: B018
         E = cells.shape[0]
-        xe = np.empty((8, 3))
-        ec = np.empty((8, 3))
-        dve = np.empty((8, 3))
-        gg = np.empty((8, 3))
+        xc = np.empty((3, 8, BLK))
+        ec = np.empty((3, 8, BLK))
+        dve = np.empty((3, 8, BLK))
+        I1b = np.empty(BLK)
+        Vb = np.empty(BLK)
+        cI = np.empty(BLK)
+        cV = np.empty(BLK)
         s3 = size**3
         F[:] = 0.0
         bad = 0
         nonfinite = 0
-        for e in range(E):
-            m = mat[e]
-            p = pre[m]
-            I1, V = _avg_kin(x, cells, e, M, left, right, tgt, wt, wI, xe, ec, dve)
-            J = V / s3
-            if not J > Jmin[e]:
-                bad += 1
-            I1r = p * p * I1
-            if I1r > I1max[m]:
-                I1max[m] = I1r
-            ua, ub = lattice_derivs_k(I1, J, pU[e], p, prm[m])
-            if not (np.isfinite(ua) and np.isfinite(ub)):
-                nonfinite += 1
-            cI = -s3 * ua
-            cV = -ub
-            for al in range(8):
-                f2 = 2.0 * wI[al] * cI
-                for i in range(3):
-                    gg[al, i] = f2 * ec[al, i] + cV * dve[al, i]
-            for a in range(8):
-                n = cells[e, a]
-                for i in range(3):
-                    s = 0.0
+        for b0 in range(0, E, BLK):
+            nb = min(BLK, E - b0)
+            _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
+            for e in range(nb):  # the law, element by element
+                m = mat[b0 + e]
+                p = pre[m]
+                I1 = I1b[e]
+                J = Vb[e] / s3
+                if not J > Jmin[b0 + e]:
+                    bad += 1
+                if p * p * I1 > I1max[m]:
+                    I1max[m] = p * p * I1
+                ua, ub = lattice_derivs_k(I1, J, pU[b0 + e], p, _prm_row(prm, m))
+                if not (np.isfinite(ua) and np.isfinite(ub)):
+                    nonfinite += 1
+                cI[e] = -s3 * ua
+                cV[e] = -ub
+            # element forces M (2 wI cI e + cV dV/de), into xc (no longer needed)
+            for i in range(3):
+                for al in range(8):
+                    f2 = 2.0 * wI[al]
+                    for e in range(nb):
+                        ec[i, al, e] = f2 * cI[e] * ec[i, al, e] + cV[e] * dve[i, al, e]
+                for a in range(8):
+                    for e in range(nb):
+                        xc[i, a, e] = 0.0
                     for al in range(8):
-                        s += M[a, al] * gg[al, i]
-                    F[n, i] += s
+                        mm = M[a, al]
+                        for e in range(nb):
+                            xc[i, a, e] += mm * ec[i, al, e]
+            for e in range(nb):
+                for a in range(8):
+                    n = cells[b0 + e, a]
+                    F[n, 0] += xc[0, a, e]
+                    F[n, 1] += xc[1, a, e]
+                    F[n, 2] += xc[2, a, e]
         return bad, nonfinite
 
     def gauss_forces(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, F, I1max):
@@ -220,7 +261,7 @@ def _build(key: str) -> dict:
                 I1r = p * p * I1
                 if I1r > I1max[m]:
                     I1max[m] = I1r
-                ua, ub = lattice_derivs_k(I1, J, pU2[e, q % P], p, prm[m])
+                ua, ub = lattice_derivs_k(I1, J, pU2[e, q % P], p, _prm_row(prm, m))
                 if not (np.isfinite(ua) and np.isfinite(ub)):
                     nonfinite += 1
                 cI = (2.0 / s2) * (-s3 * ua * w[q])
@@ -274,7 +315,7 @@ def _build(key: str) -> dict:
                 if gauss:
                     if p * p * I1 > I1max[m]:
                         I1max[m] = p * p * I1
-                    u += w[q] * lattice_energy_k(I1, J, pU2[e, q % P], p, prm[m])
+                    u += w[q] * lattice_energy_k(I1, J, pU2[e, q % P], p, _prm_row(prm, m))
                 else:
                     I1a += w[q] * I1
                     Ja += w[q] * J
@@ -283,7 +324,7 @@ def _build(key: str) -> dict:
                     bad += 1
                 if p * p * I1a > I1max[m]:
                     I1max[m] = p * p * I1a
-                u = lattice_energy_k(I1a, Ja, pU2[e, 0], p, prm[m])
+                u = lattice_energy_k(I1a, Ja, pU2[e, 0], p, _prm_row(prm, m))
             out[e] = s3 * u
         return nan_x, inverted, bad
 
@@ -293,7 +334,7 @@ def _build(key: str) -> dict:
         for e in range(I1.shape[0]):
             m = mat[e]
             if loops[m]:
-                out[e] = pU_steady_k(pre[m] * pre[m] * I1[e], prm[m])
+                out[e] = pU_steady_k(pre[m] * pre[m] * I1[e], _prm_row(prm, m))
             else:
                 out[e] = 0.0
 
@@ -302,49 +343,42 @@ def _build(key: str) -> dict:
 
 
 def compiled() -> dict:
-    """The compiled kernels (built, or loaded from numba's cache, on the first call)."""
-    global _FUNCS, compile_seconds
+    """The kernels (numba dispatchers; each is compiled, or loaded from numba's cache, on its
+    first call)."""
+    global _FUNCS
     if _FUNCS is None:
-        t0 = time.perf_counter()
+        import hashlib
         import inspect
         import sys
 
         key = _lk.source_hash() + inspect.getsource(sys.modules[__name__])
-        import hashlib
-
-        funcs = _build(hashlib.sha256(key.encode()).hexdigest())
-        _warm(funcs)
-        _FUNCS = funcs
-        compile_seconds = time.perf_counter() - t0
+        _FUNCS = _build(hashlib.sha256(key.encode()).hexdigest())
     return _FUNCS
 
 
-def _warm(funcs: dict) -> None:
-    """Compile (or load) every kernel for the argument types the model passes."""
+def warm() -> float:
+    """Compile (or load from the cache) every kernel for the argument types the model passes,
+    on a one-element lattice; returns the wall seconds (reported by bench/glsm_bench.py)."""
+    t0 = time.perf_counter()
+    funcs = compiled()
     from glsm.element import HexKernel
-
-    k = HexKernel(1.0)
-    left, right, tgt, wt = k.cross
-    X = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
-    cells = np.zeros((1, 8), dtype=np.int64)
     from loopgel.lattice import HEX_OFFSETS
 
-    for a, o in enumerate(HEX_OFFSETS):
-        cells[0, a] = int(o[0] * 4 + o[1] * 2 + o[2])
+    k = HexKernel(1.0)
+    left, right, tgt = (np.asarray(a, dtype=np.int64) for a in k.cross[:3])
+    wt = np.asarray(k.cross[3], dtype=float)
+    X = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
+    cells = np.array([[int(o[0] * 4 + o[1] * 2 + o[2]) for o in HEX_OFFSETS]], dtype=np.int64)
     mat = np.zeros(1, dtype=np.int64)
-    law = _energy.GelLaw(_energy.Material(l=5.0))
-    prm = np.ascontiguousarray(law.params(25.0)[None, :])
-    pre = np.ones(1)
-    Jmin = np.full(1, 0.01)
-    pU = np.zeros(1)
+    prm = np.ascontiguousarray(_energy.GelLaw(_energy.Material(l=5.0)).params(25.0)[None, :])
+    pre, Jmin, pU, I1max, out = np.ones(1), np.full(1, 0.01), np.zeros(1), np.zeros(1), np.zeros(1)
     F = np.zeros((8, 3))
-    I1max = np.zeros(1)
-    out = np.zeros(1)
     funcs["avg_state"](X, cells, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, out, out.copy())
     funcs["avg_forces"](X, cells, mat, prm, pre, pU, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, F, I1max)
     funcs["gauss_forces"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, F, I1max)
     funcs["element_energy"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, True, out, I1max)
     funcs["pU_steady"](out, mat, prm, pre, np.ones(1, dtype=np.bool_), out.copy())
+    return time.perf_counter() - t0
 
 
 class FastKernel:
@@ -362,9 +396,8 @@ class FastKernel:
         self.pre = np.ascontiguousarray(lat.pre_mat, dtype=float)
         self.Jmin = np.ascontiguousarray(model.J_min, dtype=float)
         self.M = np.ascontiguousarray(k.M)
-        self.cross = tuple(np.ascontiguousarray(a) for a in k.cross)
-        self.cross = (self.cross[0].astype(np.int64), self.cross[1].astype(np.int64),
-                      self.cross[2].astype(np.int64), self.cross[3].astype(float))
+        self.cross = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in k.cross[:3]) + (
+            np.ascontiguousarray(k.cross[3], dtype=float),)
         self.wI = np.ascontiguousarray(k.wI)
         self.dN = np.ascontiguousarray(k.dN)
         self.w = np.ascontiguousarray(k.w)
@@ -399,7 +432,7 @@ class FastKernel:
         """(I1, J) per element, average mode; InvalidState when phi >= 1 somewhere."""
         from glsm.model import InvalidState
 
-        x = np.ascontiguousarray(x, dtype=float)
+        x = _arr(x)
         I1 = np.empty(self.cells.shape[0])
         J = np.empty(self.cells.shape[0])
         left, right, tgt, wt = self.cross
@@ -412,8 +445,8 @@ class FastKernel:
         """-dU/dx (N, 3), p_U fixed; p_U per element (E,) (gauss mode: also (E, 8))."""
         from glsm.model import InvalidState
 
-        x = np.ascontiguousarray(x, dtype=float)
-        pU = np.ascontiguousarray(pU, dtype=float)
+        x = _arr(x)
+        pU = _arr(pU)
         prm = self.prm(T)
         F = np.empty_like(self._F)
         self._I1max[:] = 0.0
@@ -436,8 +469,8 @@ class FastKernel:
 
     def element_energy(self, x: np.ndarray, T: float, pU: np.ndarray, mode: str) -> np.ndarray:
         """size^3 u per element (E,) (:meth:`glsm.model.GelEnergy.element_energy`)."""
-        x = np.ascontiguousarray(x, dtype=float)
-        pU = np.ascontiguousarray(pU, dtype=float)
+        x = _arr(x)
+        pU = _arr(pU)
         pU2 = pU.reshape(pU.shape[0], -1)
         out = np.empty(self.cells.shape[0])
         self._I1max[:] = 0.0
@@ -449,12 +482,18 @@ class FastKernel:
 
     def pU_steady(self, I1: np.ndarray) -> np.ndarray:
         """Steady-state p_U per element (eq. 6) at pre^2 I1 (I1 the element average)."""
-        I1 = np.ascontiguousarray(I1, dtype=float)
+        I1 = _arr(I1)
         if np.any(np.isnan(I1)) and np.any(self.loops[self.mat[np.isnan(I1)]]):
             raise ValueError("pU_steady: non-finite stretch")
         out = np.empty(I1.shape[0])
         self.f["pU_steady"](I1, self.mat, self._prm, self.pre, self.loops, out)
         return out
+
+
+def _arr(a) -> np.ndarray:
+    """float64, C-contiguous, writeable (the one array type the kernels are compiled for)."""
+    a = np.ascontiguousarray(a, dtype=float)
+    return a if a.flags.writeable else a.copy()
 
 
 def _geometry_errors(nan_x: int, inverted: int, bad: int) -> None:

@@ -86,7 +86,7 @@ def solve_scene(
     lat = build_lattice(scene) if lattice is None else lattice
     pb = GLSMProblem(lat, mode, T=scene.T_init, force=0.0, pU=pU0)
     x = lat.X.copy() if x0 is None else np.array(x0, dtype=float)
-    record: dict = {"mode": mode, "method": method, "tol": tol, "steps": []}
+    record: dict = {"mode": mode, "method": method, "tol": tol, "kernel": pb.model.backend, "steps": []}
     dyn = scene.effects.dynamics
     max_cuts = int(scene.glsm.get("max_cuts", MAX_CUTS))
     max_iter = int(scene.glsm.get("max_iter", 0)) or None

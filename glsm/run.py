@@ -34,7 +34,7 @@ STEPS_FILE = "steps.json"  # the completed steps' records, rewritten (atomically
 
 def fields_of(lat: Lattice, x: np.ndarray, pU: np.ndarray, mode: str = "average") -> dict[str, np.ndarray]:
     """Per-element phi, lam_bar, p_U, material at node positions x."""
-    geo = GelEnergy(lat, mode).geometry(x, check=False)
+    geo = GelEnergy(lat, mode, "numpy").geometry(x, check=False)
     return element_fields(lat, geo.J, geo.I1, pU)
 
 
@@ -149,6 +149,7 @@ def run(scene: Scene, out, mode: str | None = None, resume: bool = False, progre
         "mode": rec["mode"],
         "method": rec["method"],
         "tol": rec.get("tol"),
+        "kernel": rec.get("kernel"),
         "steps": steps,
         "convergence": [
             {

@@ -71,10 +71,12 @@ class GLSMProblem:
     """A lattice under a temperature ``T`` and a protocol force factor ``force``."""
 
     def __init__(
-        self, lat: Lattice, mode: str = "average", T: float | None = None, force: float = 0.0, pU=None
+        self, lat: Lattice, mode: str = "average", T: float | None = None, force: float = 0.0, pU=None,
+        kernel: str | None = None,
     ) -> None:
         self.lat = lat
-        self.model = GelEnergy(lat, mode)
+        # element kernels: numba or numpy (solver.glsm.kernel, default "auto"; glsm.model.GelEnergy)
+        self.model = GelEnergy(lat, mode, kernel or lat.scene.glsm.get("kernel", "auto"))
         self.mode = mode
         self.T = float(lat.scene.T_init if T is None else T)
         self.force = float(force)

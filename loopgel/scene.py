@@ -28,6 +28,7 @@ FACES = {"x_min": (0, 0), "x_max": (0, 1), "y_min": (1, 0), "y_max": (1, 1), "z_
 GLSM_KEYS = {
     "mode": (str, "average"),
     "method": (str, "newton"),
+    "kernel": (str, "auto"),  # element kernels: numba if importable (auto), numba, or numpy
     "tol": (float, 1e-7),
     "dt": (float, 0.0),
     "max_steps": (int, 200000),
@@ -51,6 +52,7 @@ FEM_KEYS = {
 ENUMS = {
     "solver.glsm.mode": ("average", "gauss"),
     "solver.glsm.method": ("fire", "newton", "explicit"),
+    "solver.glsm.kernel": ("auto", "numpy", "numba"),
     "solver.fem.linear": ("mumps", "gamg", "lu"),
     "protocol.initial": ("stress_free", "as_prepared"),
 }
