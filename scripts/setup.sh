@@ -24,7 +24,7 @@ stamp=.venv/.loopgel-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt "$stamp" ]; then
   echo "setup: installing loopgel (editable) ..."
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-  .venv/bin/python -m pip install -q -c constraints.txt -e ".[dev,render]"
+  .venv/bin/python -m pip install -q -c constraints.txt -e ".[dev,render,fast]"
   touch "$stamp"
 fi
 .venv/bin/python -c "import numpy, dolfinx; assert int(numpy.__version__.split('.')[0]) < 2, numpy.__version__" \
