@@ -1,17 +1,24 @@
-"""gLSM benchmark (issue 3): element force evaluations per second, and the time to
-equilibrium of the 18x6x2 bilayer (30 C -> 15 C) by Newton against plain explicit
+"""gLSM benchmark (issues 3, 14): element force evaluations per second (the compiled kernels
+of glsm/fastkernel.py against the numpy path, side by side), the JIT compile time, whole-run
+wall times of explicit dynamics / explicit relaxation / FIRE / Newton with either kernel, and
+the time to equilibrium of the 18x6x2 bilayer (30 C -> 15 C) by Newton against plain explicit
 relaxation (eq. 15, Lambda0 = 100, the largest stable forward-Euler step).
 
-    .venv/bin/python bench/glsm_bench.py [--quick] [--explicit-budget SECONDS]
+    .venv/bin/python bench/glsm_bench.py [--quick] [--only forces,compile,runs,methods]
+                                         [--explicit-budget SECONDS] [--repeat N]
 
-Run on one core (the script sets OPENBLAS_NUM_THREADS=1 before numpy loads).
+Run on one core (the script sets OPENBLAS_NUM_THREADS=1 before numpy loads).  Every figure
+is the best (and the median) of several timing windows; numpy and numba windows alternate so
+that the machine's other load hits both alike (the load average is printed).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
+import tempfile
 import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -24,7 +31,9 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from glsm import fastkernel  # noqa: E402
 from glsm.model import GelEnergy  # noqa: E402
+from glsm.protocol import solve_scene  # noqa: E402
 from glsm.solver import GLSMProblem  # noqa: E402
 from loopgel.lattice import build_lattice  # noqa: E402
 from loopgel.scene import load_scene, parse_scene  # noqa: E402
@@ -40,14 +49,35 @@ def _sample(shape):
     return build_lattice(parse_scene(raw))
 
 
-def force_rate(shape, mode: str, seconds: float = 2.0, reference: bool = False) -> tuple[float, float]:
+def _load() -> str:
+    return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+def _windows(fns: dict, seconds: float, windows: int = 7) -> dict:
+    """Seconds per call of each function: (best, median) over ``windows`` timing windows,
+    the functions taking turns window by window."""
+    for f in fns.values():
+        f()
+    per: dict = {k: [] for k in fns}
+    for _ in range(windows):
+        for k, f in fns.items():
+            n, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < seconds / windows or n < 3:
+                f()
+                n += 1
+            per[k].append((time.perf_counter() - t0) / n)
+    return {k: (min(v), float(np.median(v))) for k, v in per.items()}
+
+
+def force_rate(shape, mode: str, seconds: float = 2.0, reference: bool = False,
+               kernel: str = "numpy") -> tuple[float, float]:
     """(element force evaluations per second, ms per force evaluation), p_U fixed: the best of
-    5 timing windows (the machine's other load only ever slows a window down).
+    7 timing windows (the machine's other load only ever slows a window down).
 
     ``reference``: the average-mode forces through the general Gauss-point kinematics (8
     cofactors per element, the unblocked path of the gauss mode): the baseline of the fast path."""
     lat = _sample(shape)
-    ge = GelEnergy(lat, mode)
+    ge = GelEnergy(lat, mode, kernel)
     rng = np.random.default_rng(0)
     x = lat.X * 1.01 + 0.01 * rng.standard_normal(lat.X.shape)
     pU = ge.pU_steady(ge.geometry(x))
@@ -57,15 +87,94 @@ def force_rate(shape, mode: str, seconds: float = 2.0, reference: bool = False) 
             return -ge.scatter(ge.element_grad(ge.geometry(x), 25.0, pU))
         return ge.forces(x, 25.0, pU)
 
-    f()
-    best = np.inf
-    for _ in range(5):
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < seconds / 5 or n < 3:
-            f()
-            n += 1
-        best = min(best, (time.perf_counter() - t0) / n)
+    best, _ = _windows({"f": f}, seconds)["f"]
     return lat.n_cells / best, best * 1e3
+
+
+def kernel_rates(shape, mode: str, seconds: float) -> dict:
+    """numpy against numba forces (and, average mode, state and steady p_U) on the same state,
+    windows alternating: {name: (best s, median s)}."""
+    lat = _sample(shape)
+    rng = np.random.default_rng(0)
+    x = lat.X * 1.01 + 0.01 * rng.standard_normal(lat.X.shape)
+    fns = {}
+    for k in ("numpy", "numba"):
+        ge = GelEnergy(lat, mode, k)
+        pU = ge.pU_steady(ge.geometry(x))
+        geo = ge.state(x)
+        fns[f"forces {k}"] = lambda ge=ge, pU=pU: ge.forces(x, 25.0, pU)
+        if mode == "average":
+            fns[f"state {k}"] = lambda ge=ge: ge.state(x)
+            fns[f"pU {k}"] = lambda ge=ge, geo=geo: ge.pU_steady(geo)
+    return lat.n_cells, _windows(fns, seconds * len(fns) / 2)
+
+
+def compile_times() -> tuple[float, float]:
+    """(cold, warm) wall seconds of glsm.fastkernel.warm() in a fresh process: cold with an
+    empty numba cache (NUMBA_CACHE_DIR in a temporary folder), warm loading that cache."""
+    code = "from glsm import fastkernel; print(fastkernel.warm())"
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        env["NUMBA_CACHE_DIR"] = tmp
+        for _ in range(2):
+            r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+            out.append(float(r.stdout.split()[-1]))
+    return out[0], out[1]
+
+
+def _scene_run(name: str, kernel: str, method: str | None = None, tol: float | None = None):
+    """One whole solve_scene run (lattice, protocol, every step) with the given kernel; the
+    numba kernels are loaded before the clock starts (compile_times reports that)."""
+    sc = load_scene(ROOT / "scenes" / name)
+    sc.glsm["kernel"] = kernel
+    if kernel == "numba":
+        fastkernel.warm()
+    t0 = time.perf_counter()
+    lat, x, pU, rec = solve_scene(sc, method=method, tol=tol)
+    return time.perf_counter() - t0, rec, x
+
+
+def whole_runs(repeat: int, explicit_budget: float) -> None:
+    """Whole-run wall time, numpy against numba, of the runs where forces dominate (explicit
+    dynamics, explicit relaxation, FIRE) and of Newton (where the tangent and LU dominate)."""
+    cases = [
+        ("dynamics: fig11a force ramp to rupture (7x7x2, eq. 15 forward Euler)",
+         lambda k: _scene_run("fig11a_force_ramp.toml", k)),
+        ("explicit relaxation (eq. 15) of the 18x6x2 bilayer, 30 -> 15 C in one jump, tol 1e-4",
+         lambda k: bilayer_explicit(1e-4, explicit_budget, k)),
+        ("method = explicit: fig5a bilayer, 15 increments, tol 1e-3",
+         lambda k: _scene_run("fig5a_bilayer.toml", k, "explicit", 1e-3)),
+        ("method = fire: fig5a bilayer, 15 increments, tol 1e-4",
+         lambda k: _scene_run("fig5a_bilayer.toml", k, "fire", 1e-4)),
+        ("method = newton: fig5a bilayer, 15 increments, tol 1e-7",
+         lambda k: _scene_run("fig5a_bilayer.toml", k, "newton", 1e-7)),
+    ]
+    for title, run in cases:
+        times: dict = {"numpy": [], "numba": []}
+        info = {}
+        for _ in range(repeat):
+            for k in ("numpy", "numba"):
+                res = run(k)
+                times[k].append(res[0] if res[0] is not None else float("inf"))
+                info[k] = res
+        tn, tb = min(times["numpy"]), min(times["numba"])
+        mn, mb = float(np.median(times["numpy"])), float(np.median(times["numba"]))
+        print(f"   {title}")
+        for k in ("numpy", "numba"):
+            print(f"      {k:5s}: min {min(times[k]):8.2f} s, median {float(np.median(times[k])):8.2f} s"
+                  f"  ({_run_summary(info[k])})")
+        print(f"      numpy / numba = {tn / tb:.2f}x (min), {mn / mb:.2f}x (median)   [{_load()}]")
+
+
+def _run_summary(res) -> str:
+    t, rec = res[0], res[1]
+    if isinstance(rec, dict):  # solve_scene record
+        steps = rec["steps"]
+        its = sum(int(s.get("iterations") or 0) for s in steps)
+        extra = f", force at rupture {steps[0]['force_at_rupture']:.4g}" if steps and steps[0].get("rupture") else ""
+        return f"{its} iterations / time steps, {rec['force_evals']} force evaluations{extra}"
+    return f"{rec} steps" + ("" if t is not None else ", over budget")
 
 
 def bilayer_newton(tol: float, method: str = "newton"):
@@ -93,13 +202,13 @@ def bilayer_newton_jump(tol: float):
     return time.perf_counter() - t0, rec.iterations, x
 
 
-def bilayer_explicit(tol: float, budget: float):
+def bilayer_explicit(tol: float, budget: float, kernel: str = "auto"):
     """Plain relaxation of eq. (15) from the 30 C state after a jump to 15 C, at the largest
     stable forward-Euler step 2/lam_max(M K) of the start (cut by the solver if it proves
     unstable later).  Returns (seconds or None if over budget, steps, (dt0, dt_end), x, lat)."""
     sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
     lat = build_lattice(sc)
-    pb = GLSMProblem(lat, T=15.0)
+    pb = GLSMProblem(lat, T=15.0, kernel=kernel)
     x = lat.X.copy()
     dt0 = dt = pb.stable_dt(x, safety=1.0)
     t0 = time.perf_counter()
@@ -114,27 +223,55 @@ def bilayer_explicit(tol: float, budget: float):
             return None, total, (dt0, dt), x, lat
 
 
+def _forces_section(sec: float, numba: bool) -> None:
+    print("1. element force evaluations per second (forces = -dU/dx, p_U fixed)")
+    print("   (average: the paper's gLSM, numpy fast path; reference: the same forces through 8 Gauss-point")
+    print("    cofactors per element, the baseline of that path; gauss: the Q1 energy at 2x2x2 Gauss points;")
+    print("    numba: glsm/fastkernel.py, the same law compiled, against numpy in alternating windows)")
+    for shape in [(18, 6, 2), (8, 8, 14), (40, 40, 4)]:
+        tag = f"{shape[0]}x{shape[1]}x{shape[2]}"
+        rate_ref, ms_ref = force_rate(shape, "average", sec, reference=True)
+        print(f"   {tag:9s} reference {rate_ref:10.3g} elements/s  ({ms_ref:.2f} ms per force evaluation)")
+        if not numba:
+            for mode in ("average", "gauss"):
+                rate, ms = force_rate(shape, mode, sec)
+                print(f"   {tag:9s} {mode:9s} {rate:10.3g} elements/s  ({ms:.2f} ms per force evaluation)")
+            continue
+        for mode in ("average", "gauss"):
+            E, t = kernel_rates(shape, mode, sec)
+            for what in ("forces", "state", "pU") if mode == "average" else ("forces",):
+                (bn, mn), (bb, mb) = t[f"{what} numpy"], t[f"{what} numba"]
+                label = f"{mode} {what}" if what != "forces" else mode
+                print(f"   {tag:9s} {label:15s} numpy {E / bn:9.3g} el/s ({bn * 1e3:.3f} ms, median {mn * 1e3:.3f})"
+                      f"   numba {E / bb:9.3g} el/s ({bb * 1e3:.3f} ms, median {mb * 1e3:.3f})"
+                      f"   numba / numpy = {bn / bb:.1f}x")
+        print(f"   {'':9s} [{_load()}]")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="shorter timings")
+    ap.add_argument("--quick", action="store_true", help="shorter timings, one repeat")
     ap.add_argument("--explicit-budget", type=float, default=600.0, help="wall seconds allowed for explicit")
+    ap.add_argument("--repeat", type=int, default=3, help="repeats of every whole run (min and median)")
+    ap.add_argument("--only", default="forces,compile,runs,methods",
+                    help="comma list of sections: forces, compile, runs, methods")
     args = ap.parse_args()
+    only = set(args.only.split(","))
     sec = 0.5 if args.quick else 2.0
-    print("gLSM benchmark (one core; bottom-layer loop bilayer layouts, T = 25 C)")
-    print("1. element force evaluations per second (forces = -dU/dx, p_U fixed)")
-    print("   (average: the paper's gLSM, fast path; reference: the same forces through 8 Gauss-point")
-    print("    cofactors per element, the baseline; gauss: the Q1 energy at 2x2x2 Gauss points)")
-    for shape in [(18, 6, 2), (8, 8, 14), (40, 40, 4)]:
-        rates = {}
-        for mode, ref in (("average", False), ("reference", True), ("gauss", False)):
-            rate, ms = force_rate(shape, "average" if ref else mode, sec, reference=ref)
-            rates[mode] = rate
-            print(
-                f"   {shape[0]}x{shape[1]}x{shape[2]:<3d} {mode:9s} {rate:10.3g} elements/s"
-                f"  ({ms:.2f} ms per force evaluation)"
-            )
-        print(f"   {'':9s} fast path / reference = {rates['average'] / rates['reference']:.1f}x")
-    print("2. bilayer 18x6x2, 30 C -> 15 C, time to equilibrium")
+    numba = fastkernel.available()
+    print(f"gLSM benchmark (one core; bottom-layer loop bilayer layouts, T = 25 C) [{_load()}]")
+    if "forces" in only:
+        _forces_section(sec, numba)
+    if "compile" in only and numba:
+        cold, warm = compile_times()
+        print(f"1b. numba kernels (glsm/fastkernel.py): compile {cold:.1f} s on an empty cache, "
+              f"{warm:.2f} s to load them from the cache (a fresh process, after `import numba`) [{_load()}]")
+    if "runs" in only and numba:
+        print("1c. whole runs, numpy against numba element kernels (the same scene, T and force path)")
+        whole_runs(1 if args.quick else args.repeat, args.explicit_budget)
+    if "methods" not in only:
+        return
+    print(f"2. bilayer 18x6x2, 30 C -> 15 C, time to equilibrium (kernel: {'numba' if numba else 'numpy'})")
     for tol in (1e-4, 1e-7):
         tn, its, xn, lat = bilayer_newton(tol)
         try:

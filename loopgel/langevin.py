@@ -105,26 +105,29 @@ def linv_k(x):
     """Linv(x) for x in [0, 1) (inf for x >= 1): the shared-source kernel (loopgel.kernel).
 
     Every branch is evaluated and selected with ``where`` (no masked indexing), so the cost
-    is a fixed ~50 elementwise operations per argument."""
+    is a fixed ~50 elementwise operations (two exponentials, nine divisions) per argument."""
     pole = x >= 1.0
     xs = where(pole, 0.5, np.maximum(x, 0.0))
     x2 = xs * xs
+    omx = 1.0 - xs  # exact for x >= 1/2 (Sterbenz)
     # Jedynak (2018): x (3 - 773/768 x^2 - 1300/1351 x^4 + 501/340 x^6 - 678/1385 x^8)
     #                 / ((1 - x)(1 + 866/853 x))
     num = 3.0 + x2 * (-773 / 768 + x2 * (-1300 / 1351 + x2 * (501 / 340 - x2 * (678 / 1385))))
-    b = xs * num / ((1.0 - xs) * (1.0 + (866 / 853) * xs))
-    iy = 1.0 / (1.0 - xs)  # 1 - x is exact for x >= 1/2 (Sterbenz)
+    b = xs * num / (omx * (1.0 + (866 / 853) * xs))
     for _ in range(2):
         bb = np.maximum(b, 1e-300)
         e = np.exp(-2.0 * bb)
-        ome = 1.0 - e
-        om = 1.0 / bb - 2.0 * e / ome  # 1 - L(b)
-        lp = 1.0 / (bb * bb) - 4.0 * e / (ome * ome)  # L'(b)
-        # below _SMALL: Newton on L(b) - x with the series (no cancellation)
+        ib = 1.0 / bb
+        r = 1.0 / (1.0 - e)
+        er = e * r
+        om = ib - 2.0 * er  # 1 - L(b) = 1/b - 2 e^-2b / (1 - e^-2b)
+        lp = ib * ib - 4.0 * er * r  # L'(b) = 1/b^2 - 4 e^-2b / (1 - e^-2b)^2
+        # Newton on g(b) = 1/(1 - L(b)) - 1/(1 - x): step (1/om - 1/omx) om^2 / lp; below _SMALL
+        # Newton on L(b) - x with the series (no cancellation)
         step = where(
             bb < _SMALL,
             (_langevin_series(bb) - xs) / _langevin_prime_series(bb),
-            (1.0 / om - iy) * (om * om) / lp,
+            om * (omx - om) / (omx * lp),
         )
         b = np.maximum(b - step, 0.0)
     b = where(xs > 0.0, b, 0.0)
