@@ -63,15 +63,13 @@ def _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, 
             xc[0, a, e] = x[n, 0]
             xc[1, a, e] = x[n, 1]
             xc[2, a, e] = x[n, 2]
-    for i in range(3):
-        for al in range(8):
+    for al in range(8):
+        m0, m1, m2, m3, m4, m5, m6, m7 = M[0, al], M[1, al], M[2, al], M[3, al], M[4, al], M[5, al], M[6, al], M[7, al]
+        for i in range(3):
             for e in range(nb):
-                ec[i, al, e] = 0.0
+                ec[i, al, e] = (m0 * xc[i, 0, e] + m1 * xc[i, 1, e] + m2 * xc[i, 2, e] + m3 * xc[i, 3, e]
+                                + m4 * xc[i, 4, e] + m5 * xc[i, 5, e] + m6 * xc[i, 6, e] + m7 * xc[i, 7, e])
                 dve[i, al, e] = 0.0
-            for a in range(8):
-                m = M[a, al]
-                for e in range(nb):
-                    ec[i, al, e] += m * xc[i, a, e]
     for k in range(12):
         lf = left[k]
         r = right[k]
@@ -209,12 +207,11 @@ def _build(key: str) -> dict:
                     for e in range(nb):
                         ec[i, al, e] = f2 * cI[e] * ec[i, al, e] + cV[e] * dve[i, al, e]
                 for a in range(8):
+                    m0, m1, m2, m3 = M[a, 0], M[a, 1], M[a, 2], M[a, 3]
+                    m4, m5, m6, m7 = M[a, 4], M[a, 5], M[a, 6], M[a, 7]
                     for e in range(nb):
-                        xc[i, a, e] = 0.0
-                    for al in range(8):
-                        mm = M[a, al]
-                        for e in range(nb):
-                            xc[i, a, e] += mm * ec[i, al, e]
+                        xc[i, a, e] = (m0 * ec[i, 0, e] + m1 * ec[i, 1, e] + m2 * ec[i, 2, e] + m3 * ec[i, 3, e]
+                                       + m4 * ec[i, 4, e] + m5 * ec[i, 5, e] + m6 * ec[i, 6, e] + m7 * ec[i, 7, e])
             for e in range(nb):
                 for a in range(8):
                     n = cells[b0 + e, a]
