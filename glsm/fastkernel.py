@@ -229,6 +229,7 @@ def _build(key: str) -> dict:
         xe = np.empty((8, 3))
         g = np.empty((3, 3))
         c = np.empty((3, 3))
+        t = np.empty((3, 3))
         fe = np.empty((8, 3))
         s2 = size**2
         s3 = size**3
@@ -263,12 +264,12 @@ def _build(key: str) -> dict:
                     nonfinite += 1
                 cI = (2.0 / s2) * (-s3 * ua * w[q])
                 cJ = (-s3 * ub * w[q]) / s3
+                for i in range(3):
+                    for d in range(3):
+                        t[i, d] = cI * g[i, d] + cJ * c[i, d]
                 for a in range(8):
                     for i in range(3):
-                        s = 0.0
-                        for d in range(3):
-                            s += (cI * g[i, d] + cJ * c[i, d]) * dN[q, a, d]
-                        fe[a, i] += s
+                        fe[a, i] += t[i, 0] * dN[q, a, 0] + t[i, 1] * dN[q, a, 1] + t[i, 2] * dN[q, a, 2]
             for a in range(8):
                 n = cells[e, a]
                 for i in range(3):
