@@ -135,22 +135,25 @@ def _scene_run(name: str, kernel: str, method: str | None = None, tol: float | N
     return time.perf_counter() - t0, rec, x
 
 
-def whole_runs(repeat: int, explicit_budget: float) -> None:
+def whole_runs(repeat: int, explicit_budget: float, only: set | None = None) -> None:
     """Whole-run wall time, numpy against numba, of the runs where forces dominate (explicit
-    dynamics, explicit relaxation, FIRE) and of Newton (where the tangent and LU dominate)."""
+    dynamics, explicit relaxation, FIRE) and of Newton (where the tangent and LU dominate).
+    ``only``: the case keys to run (dynamics, relax, explicit, fire, newton)."""
     cases = [
-        ("dynamics: fig11a force ramp to rupture (7x7x2, eq. 15 forward Euler)",
+        ("dynamics", "dynamics: fig11a force ramp to rupture (7x7x2, eq. 15 forward Euler)",
          lambda k: _scene_run("fig11a_force_ramp.toml", k)),
-        ("explicit relaxation (eq. 15) of the 18x6x2 bilayer, 30 -> 15 C in one jump, tol 1e-4",
+        ("relax", "explicit relaxation (eq. 15) of the 18x6x2 bilayer, 30 -> 15 C in one jump, tol 1e-4",
          lambda k: bilayer_explicit(1e-4, explicit_budget, k)),
-        ("method = explicit: fig5a bilayer, 15 increments, tol 1e-3",
+        ("explicit", "method = explicit: fig5a bilayer, 15 increments, tol 1e-3",
          lambda k: _scene_run("fig5a_bilayer.toml", k, "explicit", 1e-3)),
-        ("method = fire: fig5a bilayer, 15 increments, tol 1e-4",
+        ("fire", "method = fire: fig5a bilayer, 15 increments, tol 1e-4",
          lambda k: _scene_run("fig5a_bilayer.toml", k, "fire", 1e-4)),
-        ("method = newton: fig5a bilayer, 15 increments, tol 1e-7",
+        ("newton", "method = newton: fig5a bilayer, 15 increments, tol 1e-7",
          lambda k: _scene_run("fig5a_bilayer.toml", k, "newton", 1e-7)),
     ]
-    for title, run in cases:
+    for key, title, run in cases:
+        if only and key not in only:
+            continue
         times: dict = {"numpy": [], "numba": []}
         info = {}
         for _ in range(repeat):
@@ -255,6 +258,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="repeats of every whole run (min and median)")
     ap.add_argument("--only", default="forces,compile,runs,methods",
                     help="comma list of sections: forces, compile, runs, methods")
+    ap.add_argument("--cases", default="dynamics,relax,explicit,fire,newton",
+                    help="whole runs (section runs): dynamics, relax, explicit, fire, newton")
     args = ap.parse_args()
     only = set(args.only.split(","))
     sec = 0.5 if args.quick else 2.0
@@ -268,7 +273,7 @@ def main() -> None:
               f"{warm:.2f} s to load them from the cache (a fresh process, after `import numba`) [{_load()}]")
     if "runs" in only and numba:
         print("1c. whole runs, numpy against numba element kernels (the same scene, T and force path)")
-        whole_runs(1 if args.quick else args.repeat, args.explicit_budget)
+        whole_runs(1 if args.quick else args.repeat, args.explicit_budget, set(args.cases.split(",")))
     if "methods" not in only:
         return
     print(f"2. bilayer 18x6x2, 30 C -> 15 C, time to equilibrium (kernel: {'numba' if numba else 'numpy'})")
