@@ -36,7 +36,7 @@ from loopgel.errors import ChainRupture, SolverError
 from loopgel.lattice import Lattice, build_lattice
 from loopgel.scene import Scene
 
-__all__ = ["solve_scene", "DEFAULT_METHOD"]
+__all__ = ["solve_scene", "scene_kernel", "DEFAULT_METHOD"]
 
 DEFAULT_METHOD = "newton"
 DT_SAFETY = 0.8  # dynamics: dt = 0.8 * 2 / lam_max(M K), re-estimated every DT_EVERY steps
@@ -58,6 +58,17 @@ def _options(scene: Scene, mode, method, tol):
     if method not in METHODS:
         raise ValueError(f"unknown gLSM method {method!r}")
     return mode, method, tol
+
+
+def scene_kernel(scene: Scene, method: str) -> str:
+    """The element kernels for a run (``solver.glsm.kernel``): ``"auto"`` means the compiled ones
+    where the forces are the work (dynamics, ``fire``, ``explicit``: 4-10x faster whole runs,
+    docs/glsm.md) and numpy for Newton without dynamics (the tangent and the LU are the work
+    there, and numpy spares the numba import and the JIT)."""
+    kernel = scene.glsm.get("kernel", "auto")
+    if kernel == "auto" and method == "newton" and not scene.effects.dynamics:
+        return "numpy"
+    return kernel
 
 
 def solve_scene(
@@ -84,7 +95,7 @@ def solve_scene(
     t_wall = time.perf_counter()
     mode, method, tol = _options(scene, mode, method, tol)
     lat = build_lattice(scene) if lattice is None else lattice
-    pb = GLSMProblem(lat, mode, T=scene.T_init, force=0.0, pU=pU0)
+    pb = GLSMProblem(lat, mode, T=scene.T_init, force=0.0, pU=pU0, kernel=scene_kernel(scene, method))
     x = lat.X.copy() if x0 is None else np.array(x0, dtype=float)
     record: dict = {"mode": mode, "method": method, "tol": tol, "kernel": pb.model.backend, "steps": []}
     dyn = scene.effects.dynamics

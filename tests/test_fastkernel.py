@@ -11,6 +11,7 @@ import pytest
 
 from glsm import fastkernel
 from glsm.model import GelEnergy, InvalidState, KernelUnavailable
+from glsm.protocol import scene_kernel
 from glsm.solver import GLSMProblem
 from loopgel.errors import ChainRupture, SceneError
 from loopgel.lattice import build_lattice
@@ -119,6 +120,10 @@ def test_kernel_selection_and_numpy_fallback(monkeypatch):
     error; the scene key reaches the solver and is validated."""
     lat = _lattice(kernel="numpy")
     assert GLSMProblem(lat).model.backend == "numpy"  # solver.glsm.kernel from the scene
+    sc = lat.scene
+    assert scene_kernel(sc, "newton") == "numpy"  # auto: numpy for static Newton runs
+    sc.glsm["kernel"] = "auto"
+    assert (scene_kernel(sc, "newton"), scene_kernel(sc, "fire"), scene_kernel(sc, "explicit")) == ("numpy", "auto", "auto")
     assert GelEnergy(lat, "average", "auto").backend == ("numba" if fastkernel.available() else "numpy")
     monkeypatch.setitem(sys.modules, "numba", None)  # numba missing
     assert not fastkernel.available()
