@@ -90,9 +90,9 @@ def gaussian_energy(I1, J, c0v0: float):
 def log_Pn_k(x, beta, n, b):
     """ln P_n(R) of eq. (5) at x = R/(n b), beta = Linv(x)."""
     lbs = log_beta_over_sinh_k(beta)  # ln(beta/sinh beta)
-    # ln(beta^2/x) - 1/2 ln(1 - (beta/sinh beta)^2) with the x -> 0 limit ln(3 sqrt 3)/..
+    # ln(beta^2/x) - 1/2 ln(1 - (beta/sinh beta)^2) (one logarithm), with the x -> 0 limit ln(3 sqrt 3)
     one_minus_q2 = -np.expm1(2.0 * lbs)
-    pre = np.log(beta) + np.log(3.0 * zeta_of_k(x, beta)) - 0.5 * np.log(one_minus_q2)
+    pre = np.log(3.0 * beta * zeta_of_k(x, beta) / np.sqrt(one_minus_q2))
     pre = where(x > 0.0, pre, 1.5 * np.log(3.0))
     return pre - 1.5 * np.log(2.0 * np.pi * n * b * b) - n * lbs - n * x * beta
 

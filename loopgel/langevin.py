@@ -181,7 +181,7 @@ def log_beta_over_sinh_k(b):
     b2 = b * b
     bl = np.maximum(np.abs(b), _SMALL)
     # sinh b = e^b (1 - e^{-2b}) / 2;  series -(b^2/6 - b^4/180 + b^6/2835 - b^8/37800)
-    big = np.log(2.0 * bl) - bl - np.log1p(-np.exp(-2.0 * bl))
+    big = np.log(2.0 * bl / (1.0 - np.exp(-2.0 * bl))) - bl
     ser = -b2 * (1 / 6 + b2 * (-1 / 180 + b2 * (1 / 2835 - b2 / 37800)))
     return where(np.abs(b) < _SMALL, ser, big)
 
