@@ -21,7 +21,7 @@ p_U: per element (E,) now; ``pU`` may be given per Gauss point as (E, 8) in gaus
 
 Compiled once per machine (``cache=True``, in ``glsm/__pycache__``), keyed on the source of
 the loopgel kernels as well as this file.  numba is optional: :func:`available` says whether
-it can be imported, and nothing here imports it before :func:`compiled` is called.
+it can be imported; the module itself does not import numba (:func:`compiled` does).
 """
 
 from __future__ import annotations
@@ -221,16 +221,18 @@ def _build(key: str) -> dict:
         return bad, nonfinite
 
     def gauss_forces(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, F, I1max):
-        """Gauss mode: F = -sum_q w_q dU(I1_q, J_q)/dx into F (N, 3).  Returns (non-finite
+        """Gauss mode: F = -sum_q w_q dU(I1_q, J_q)/dx into F (N, 3), in blocks of BLK elements
+        (element index innermost), Gauss point after Gauss point.  Returns (non-finite
         positions, inverted Gauss points, phi >= 1 points, non-finite forces)."""
         key  # noqa: B018
         E = cells.shape[0]
         P = pU2.shape[1]
-        xe = np.empty((8, 3))
-        g = np.empty((3, 3))
-        c = np.empty((3, 3))
-        t = np.empty((3, 3))
-        fe = np.empty((8, 3))
+        xc = np.empty((3, 8, BLK))
+        fe = np.empty((3, 8, BLK))
+        g = np.empty((3, 3, BLK))
+        c = np.empty((3, 3, BLK))
+        I1q = np.empty(BLK)
+        Jq = np.empty(BLK)
         s2 = size**2
         s3 = size**3
         F[:] = 0.0
@@ -238,42 +240,74 @@ def _build(key: str) -> dict:
         inverted = 0
         bad = 0
         nonfinite = 0
-        for e in range(E):
-            m = mat[e]
-            p = pre[m]
+        for b0 in range(0, E, BLK):
+            nb = min(BLK, E - b0)
             for a in range(8):
-                n = cells[e, a]
-                for i in range(3):
-                    xe[a, i] = x[n, i]
-                    fe[a, i] = 0.0
+                for e in range(nb):
+                    n = cells[b0 + e, a]
+                    xc[0, a, e] = x[n, 0]
+                    xc[1, a, e] = x[n, 1]
+                    xc[2, a, e] = x[n, 2]
+                    fe[0, a, e] = 0.0
+                    fe[1, a, e] = 0.0
+                    fe[2, a, e] = 0.0
             for q in range(8):
-                tr, det = _gauss_kin(xe, dN, q, g, c)
-                I1 = tr / s2
-                J = det / s3
-                if not np.isfinite(J):
-                    nan_x += 1
-                elif not J > 0.0:
-                    inverted += 1
-                elif not J > Jmin[e]:
-                    bad += 1
-                I1r = p * p * I1
-                if I1r > I1max[m]:
-                    I1max[m] = I1r
-                ua, ub = lattice_derivs_k(I1, J, pU2[e, q % P], p, _prm_row(prm, m))
-                if not (np.isfinite(ua) and np.isfinite(ub)):
-                    nonfinite += 1
-                cI = (2.0 / s2) * (-s3 * ua * w[q])
-                cJ = (-s3 * ub * w[q]) / s3
+                # g[i, d] = sum_a x_a,i dN_a/dxi_d; cofactor columns c_d = g_{d+1} x g_{d+2}
+                for d in range(3):
+                    n0, n1, n2, n3 = dN[q, 0, d], dN[q, 1, d], dN[q, 2, d], dN[q, 3, d]
+                    n4, n5, n6, n7 = dN[q, 4, d], dN[q, 5, d], dN[q, 6, d], dN[q, 7, d]
+                    for i in range(3):
+                        for e in range(nb):
+                            g[i, d, e] = (n0 * xc[i, 0, e] + n1 * xc[i, 1, e] + n2 * xc[i, 2, e] + n3 * xc[i, 3, e]
+                                          + n4 * xc[i, 4, e] + n5 * xc[i, 5, e] + n6 * xc[i, 6, e] + n7 * xc[i, 7, e])
+                for d in range(3):
+                    d1 = (d + 1) % 3
+                    d2 = (d + 2) % 3
+                    for e in range(nb):
+                        c[0, d, e] = g[1, d1, e] * g[2, d2, e] - g[2, d1, e] * g[1, d2, e]
+                        c[1, d, e] = g[2, d1, e] * g[0, d2, e] - g[0, d1, e] * g[2, d2, e]
+                        c[2, d, e] = g[0, d1, e] * g[1, d2, e] - g[1, d1, e] * g[0, d2, e]
+                for e in range(nb):
+                    tr = 0.0
+                    for i in range(3):
+                        tr += g[i, 0, e] * g[i, 0, e] + g[i, 1, e] * g[i, 1, e] + g[i, 2, e] * g[i, 2, e]
+                    I1q[e] = tr / s2
+                    Jq[e] = (g[0, 0, e] * c[0, 0, e] + g[1, 0, e] * c[1, 0, e] + g[2, 0, e] * c[2, 0, e]) / s3
+                wq = w[q]
+                for e in range(nb):  # the law, point by point
+                    m = mat[b0 + e]
+                    p = pre[m]
+                    I1 = I1q[e]
+                    J = Jq[e]
+                    if not np.isfinite(J):
+                        nan_x += 1
+                    elif not J > 0.0:
+                        inverted += 1
+                    elif not J > Jmin[b0 + e]:
+                        bad += 1
+                    if p * p * I1 > I1max[m]:
+                        I1max[m] = p * p * I1
+                    ua, ub = lattice_derivs_k(I1, J, pU2[b0 + e, q % P], p, _prm_row(prm, m))
+                    if not (np.isfinite(ua) and np.isfinite(ub)):
+                        nonfinite += 1
+                    I1q[e] = (2.0 / s2) * (-s3 * ua * wq)  # coefficient of g
+                    Jq[e] = (-s3 * ub * wq) / s3  # coefficient of c
+                # fe_a += sum_d (cI g_d + cJ c_d) dN_a/dxi_d; g <- cI g + cJ c first
                 for i in range(3):
                     for d in range(3):
-                        t[i, d] = cI * g[i, d] + cJ * c[i, d]
+                        for e in range(nb):
+                            g[i, d, e] = I1q[e] * g[i, d, e] + Jq[e] * c[i, d, e]
                 for a in range(8):
+                    m0, m1, m2 = dN[q, a, 0], dN[q, a, 1], dN[q, a, 2]
                     for i in range(3):
-                        fe[a, i] += t[i, 0] * dN[q, a, 0] + t[i, 1] * dN[q, a, 1] + t[i, 2] * dN[q, a, 2]
-            for a in range(8):
-                n = cells[e, a]
-                for i in range(3):
-                    F[n, i] += fe[a, i]
+                        for e in range(nb):
+                            fe[i, a, e] += m0 * g[i, 0, e] + m1 * g[i, 1, e] + m2 * g[i, 2, e]
+            for e in range(nb):
+                for a in range(8):
+                    n = cells[b0 + e, a]
+                    F[n, 0] += fe[0, a, e]
+                    F[n, 1] += fe[1, a, e]
+                    F[n, 2] += fe[2, a, e]
         return nan_x, inverted, bad, nonfinite
 
     def element_energy(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, gauss, out, I1max):
