@@ -20,7 +20,7 @@ import scipy.sparse as sp
 
 from glsm import fastkernel
 from glsm.element import Geometry, HexKernel
-from loopgel.errors import LoopgelError
+from loopgel.errors import EXIT_BAD_INPUT, LoopgelError
 from loopgel.langevin import zeta, zeta0
 from loopgel.lattice import Lattice
 
@@ -33,7 +33,7 @@ KERNELS = ("auto", "numpy", "numba")  # solver.glsm.kernel: compiled element ker
 class KernelUnavailable(LoopgelError):
     """``kernel = "numba"`` asked for, numba not importable."""
 
-    exit_code = 2
+    exit_code = EXIT_BAD_INPUT
 
 
 class InvalidState(ArithmeticError):

@@ -156,7 +156,7 @@ class GelLaw:
             return
         m = self.mat
         N = m.n + m.l if self.loops else m.n
-        x = np.sqrt(np.max(I1) / (3.0 * N))
+        x = np.sqrt(np.fmax.reduce(np.ravel(I1)) / (3.0 * N))  # NaN ignored, as np.any(x >= 1) does
         if x >= 1.0:
             raise ChainRupture(float(x))
 
