@@ -52,6 +52,7 @@ def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepp
 
 def _solution(scene, lat, settings, stepping, be, records, snapshots, rupture, failed, t0, resume) -> Solution:
     info = {"mode": settings.mode, "method": settings.method, "integrator": settings.integrator,
+            "kernel": be.pb.model.backend,
             "force_evals": be.pb.n_evals, "elements": lat.n_cells, "nodes": lat.n_nodes}
     return Solution(NAME, scene, lat, {"stepping": stepping.to_dict(), NAME: settings.to_dict()}, records,
                     snapshots, rupture, failed, info, time.perf_counter() - t0,

@@ -27,6 +27,17 @@ EXPLICIT_SAFETY = 0.8  # explicit dynamics: dt <= 0.8 * 2 / lam_max(M K)
 EXPLICIT_EVERY = 10  # ... re-estimated every 10 time steps
 
 
+def kernel_for(scene, settings: GlsmSettings) -> str:
+    """The element kernels of a run: ``"auto"`` means the compiled ones where force evaluations
+    are the work (explicit dynamics, ``fire``, ``explicit``: 4-10x faster whole runs,
+    docs/glsm.md) and numpy where Newton's tangent and linear solves are (its import and JIT
+    would cost more than they save)."""
+    if settings.kernel != "auto":
+        return settings.kernel
+    explicit_dyn = scene.effects.dynamics and settings.integrator == "explicit"
+    return "auto" if explicit_dyn or settings.method in ("fire", "explicit") else "numpy"
+
+
 def _failed(e: Exception, what: str) -> Attempt:
     return Attempt(False, reason=f"{what} ({e})", history=[float(v) for v in getattr(e, "history", [])])
 
@@ -38,7 +49,7 @@ class GlsmBackend:
 
     def __init__(self, lat: Lattice, settings: GlsmSettings) -> None:
         self.lat, self.set = lat, settings
-        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0)
+        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0, kernel=kernel_for(lat.scene, settings))
         self.x = lat.X.copy()
         self.max_iter = settings.max_iter or None
         self._dt_stable: float | None = None

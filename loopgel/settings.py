@@ -142,6 +142,9 @@ class GlsmSettings(Settings):
                               "at the stability limit", choices=("implicit", "explicit"))
     tol: float = setting(1e-7, "equilibrium: max nodal force / (c0v0 size^2)", lo=0.0, hi=1.0, lo_open=True)
     max_iter: int = setting(0, "iterations per equilibrium solve (0: the method's default)", lo=0, hi=10**8)
+    kernel: str = setting("auto", "element kernels: compiled (numba, glsm/fastkernel.py) or numpy; auto: numba "
+                          "where forces are the work (explicit dynamics, fire, explicit), numpy for Newton",
+                          choices=("auto", "numpy", "numba"))
 
 
 @dataclass(frozen=True)

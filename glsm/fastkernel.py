@@ -1,0 +1,540 @@
+"""Compiled (numba) element kernels of the gLSM: kinematics, law, nodal forces, energy, p_U.
+
+The same element energy as :class:`glsm.model.GelEnergy` (eqs. 13-14), one loop over the
+elements per call (gather, kinematics, law, element forces and the scatter into the
+nodes, fused):
+
+* ``average`` mode: the coefficient-basis kinematics of :meth:`glsm.element.HexKernel._init_average`
+  (its tables ``M`` and ``cross``): e = X M, V = (1/3) e . dV/de and <tr C> = sum wI |e|^2,
+  forces M (2 wI (-size^3 u_I1) e + (-u_J) dV/de);
+* ``gauss`` mode: the 2x2x2 Gauss-point kinematics of :meth:`glsm.element.HexKernel.geometry`
+  (``dN``, ``w``) with the law at every point.
+
+The law is not written here: :func:`loopgel.energy.lattice_derivs_k`,
+:func:`loopgel.energy.lattice_energy_k` and :func:`loopgel.energy.pU_steady_k` are the shared
+-source kernels that numpy runs on arrays (``loopgel.kernel``); this module compiles them on
+scalars (``register_jitable`` on ``loopgel.kernel.KERNELS``, a scalar ``where``).  The law
+parameters enter as one row per material of :meth:`loopgel.energy.GelLaw.params`.
+
+p_U: per element (E,) now; ``pU`` may be given per Gauss point as (E, 8) in gauss mode
+(the kernels index ``pU2[e, q % pU2.shape[1]]``).
+
+Compiled once per machine (``cache=True``, in ``glsm/__pycache__``), keyed on the source of
+the loopgel kernels as well as this file.  numba is optional: :func:`available` says whether
+it can be imported; the module itself does not import numba (:func:`compiled` does).
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+
+import numpy as np
+
+from loopgel import energy as _energy
+from loopgel import kernel as _lk
+
+__all__ = ["available", "compiled", "warm", "FastKernel"]
+
+_FUNCS: dict | None = None
+
+
+def available() -> bool:
+    """numba can be imported."""
+    try:
+        importlib.import_module("numba")
+    except ImportError:
+        return False
+    return True
+
+
+BLK = 64  # elements per block of the average-mode kernels (arrays (3, 8, BLK): SIMD over elements)
+
+
+# --- element kinematics (compiled into the kernels below) -------------------------------
+def _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb):
+    """Average-mode kinematics of elements b0 .. b0+nb-1, element index last (SIMD lanes):
+    xc[i, a, e] node positions, ec[i, alpha, e] the coefficient vectors e_alpha = (X M)_alpha,
+    dve[i, alpha, e] = dV/de_alpha (the 12 cross products of ``HexKernel.cross``), I1b[e] the
+    average of tr C times size^2, Vb[e] the volume V = (1/3) e . dV/de."""
+    for a in range(8):
+        for e in range(nb):
+            n = cells[b0 + e, a]
+            xc[0, a, e] = x[n, 0]
+            xc[1, a, e] = x[n, 1]
+            xc[2, a, e] = x[n, 2]
+    for al in range(8):
+        m0, m1, m2, m3, m4, m5, m6, m7 = M[0, al], M[1, al], M[2, al], M[3, al], M[4, al], M[5, al], M[6, al], M[7, al]
+        for i in range(3):
+            for e in range(nb):
+                ec[i, al, e] = (m0 * xc[i, 0, e] + m1 * xc[i, 1, e] + m2 * xc[i, 2, e] + m3 * xc[i, 3, e]
+                                + m4 * xc[i, 4, e] + m5 * xc[i, 5, e] + m6 * xc[i, 6, e] + m7 * xc[i, 7, e])
+                dve[i, al, e] = 0.0
+    for k in range(12):
+        lf = left[k]
+        r = right[k]
+        t = tgt[k]
+        w = wt[k]
+        for e in range(nb):
+            dve[0, t, e] += w * (ec[1, lf, e] * ec[2, r, e] - ec[2, lf, e] * ec[1, r, e])
+            dve[1, t, e] += w * (ec[2, lf, e] * ec[0, r, e] - ec[0, lf, e] * ec[2, r, e])
+            dve[2, t, e] += w * (ec[0, lf, e] * ec[1, r, e] - ec[1, lf, e] * ec[0, r, e])
+    for e in range(nb):
+        I1b[e] = 0.0
+        Vb[e] = 0.0
+    for al in range(8):
+        wa = wI[al]
+        for e in range(nb):
+            Vb[e] += ec[0, al, e] * dve[0, al, e] + ec[1, al, e] * dve[1, al, e] + ec[2, al, e] * dve[2, al, e]
+            I1b[e] += wa * (ec[0, al, e] * ec[0, al, e] + ec[1, al, e] * ec[1, al, e] + ec[2, al, e] * ec[2, al, e])
+    for e in range(nb):
+        Vb[e] = Vb[e] / 3.0
+
+
+def _prm_row(prm, m):
+    """Row m of the law parameters as a tuple (passed by value: no reference counting)."""
+    return (prm[m, 0], prm[m, 1], prm[m, 2], prm[m, 3], prm[m, 4], prm[m, 5], prm[m, 6], prm[m, 7],
+            prm[m, 8], prm[m, 9], prm[m, 10], prm[m, 11], prm[m, 12], prm[m, 13])
+
+
+def _gauss_kin(xe, dN, q, g, c):
+    """Gauss point q of an element with node positions xe (8, 3): g[i, d] = dx_i/dxi_d,
+    c[i, d] the cofactor columns c_d = g_{d+1} x g_{d+2}; returns (tr(g^T g), det g)."""
+    for i in range(3):
+        for d in range(3):
+            s = 0.0
+            for a in range(8):
+                s += xe[a, i] * dN[q, a, d]
+            g[i, d] = s
+    for d in range(3):
+        d1 = (d + 1) % 3
+        d2 = (d + 2) % 3
+        c[0, d] = g[1, d1] * g[2, d2] - g[2, d1] * g[1, d2]
+        c[1, d] = g[2, d1] * g[0, d2] - g[0, d1] * g[2, d2]
+        c[2, d] = g[0, d1] * g[1, d2] - g[1, d1] * g[0, d2]
+    det = g[0, 0] * c[0, 0] + g[1, 0] * c[1, 0] + g[2, 0] * c[2, 0]
+    tr = 0.0
+    for i in range(3):
+        for d in range(3):
+            tr += g[i, d] * g[i, d]
+    return tr, det
+
+
+def _build(key: str) -> dict:
+    """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
+    import numba
+    from numba.core import types
+
+    if _energy.N_PRM != 14:
+        raise RuntimeError("glsm.fastkernel._prm_row spells out the 14 law parameters of loopgel.energy: update it")
+    from numba.extending import overload, register_jitable
+
+    @overload(_lk.where)
+    def _where(c, a, b):
+        if isinstance(c, types.Boolean):
+            return lambda c, a, b: a if c else b
+        return lambda c, a, b: np.where(c, a, b)
+
+    for fn in _lk.KERNELS:
+        register_jitable(fn)
+    register_jitable(_avg_block)
+    register_jitable(_prm_row)
+    register_jitable(_gauss_kin)
+    lattice_derivs_k = _energy.lattice_derivs_k
+    lattice_energy_k = _energy.lattice_energy_k
+    pU_steady_k = _energy.pU_steady_k
+    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+    def avg_state(x, cells, Jmin, M, left, right, tgt, wt, wI, size, I1o, Jo):
+        """I1, J per element; returns the number of elements with J <= J_min (phi >= 1)."""
+        key  # noqa: B018  (the cache key)
+        E = cells.shape[0]
+        xc = np.empty((3, 8, BLK))
+        ec = np.empty((3, 8, BLK))
+        dve = np.empty((3, 8, BLK))
+        I1b = np.empty(BLK)
+        Vb = np.empty(BLK)
+        s3 = size**3
+        bad = 0
+        for b0 in range(0, E, BLK):
+            nb = min(BLK, E - b0)
+            _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
+            for e in range(nb):
+                I1o[b0 + e] = I1b[e]
+                J = Vb[e] / s3
+                Jo[b0 + e] = J
+                if not J > Jmin[b0 + e]:
+                    bad += 1
+        return bad
+
+    def avg_forces(x, cells, mat, prm, pre, pU, Jmin, M, left, right, tgt, wt, wI, size, F, I1max):
+        """Nodal forces -dU/dx (eq. 14, p_U fixed) into F (N, 3) (zeroed here); I1max[m] = the
+        largest pre^2 I1 of material m.  Returns (elements with phi >= 1, non-finite forces)."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        xc = np.empty((3, 8, BLK))
+        ec = np.empty((3, 8, BLK))
+        dve = np.empty((3, 8, BLK))
+        I1b = np.empty(BLK)
+        Vb = np.empty(BLK)
+        cI = np.empty(BLK)
+        cV = np.empty(BLK)
+        s3 = size**3
+        F[:] = 0.0
+        bad = 0
+        nonfinite = 0
+        for b0 in range(0, E, BLK):
+            nb = min(BLK, E - b0)
+            _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
+            for e in range(nb):  # the law, element by element
+                m = mat[b0 + e]
+                p = pre[m]
+                I1 = I1b[e]
+                J = Vb[e] / s3
+                if not J > Jmin[b0 + e]:
+                    bad += 1
+                if p * p * I1 > I1max[m]:
+                    I1max[m] = p * p * I1
+                ua, ub = lattice_derivs_k(I1, J, pU[b0 + e], p, _prm_row(prm, m))
+                if not (np.isfinite(ua) and np.isfinite(ub)):
+                    nonfinite += 1
+                cI[e] = -s3 * ua
+                cV[e] = -ub
+            # element forces M (2 wI cI e + cV dV/de), into xc (no longer needed)
+            for i in range(3):
+                for al in range(8):
+                    f2 = 2.0 * wI[al]
+                    for e in range(nb):
+                        ec[i, al, e] = f2 * cI[e] * ec[i, al, e] + cV[e] * dve[i, al, e]
+                for a in range(8):
+                    m0, m1, m2, m3 = M[a, 0], M[a, 1], M[a, 2], M[a, 3]
+                    m4, m5, m6, m7 = M[a, 4], M[a, 5], M[a, 6], M[a, 7]
+                    for e in range(nb):
+                        xc[i, a, e] = (m0 * ec[i, 0, e] + m1 * ec[i, 1, e] + m2 * ec[i, 2, e] + m3 * ec[i, 3, e]
+                                       + m4 * ec[i, 4, e] + m5 * ec[i, 5, e] + m6 * ec[i, 6, e] + m7 * ec[i, 7, e])
+            for e in range(nb):
+                for a in range(8):
+                    n = cells[b0 + e, a]
+                    F[n, 0] += xc[0, a, e]
+                    F[n, 1] += xc[1, a, e]
+                    F[n, 2] += xc[2, a, e]
+        return bad, nonfinite
+
+    def gauss_forces(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, F, I1max):
+        """Gauss mode: F = -sum_q w_q dU(I1_q, J_q)/dx into F (N, 3), in blocks of BLK elements
+        (element index innermost), Gauss point after Gauss point.  Returns (non-finite
+        positions, inverted Gauss points, phi >= 1 points, non-finite forces)."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        P = pU2.shape[1]
+        xc = np.empty((3, 8, BLK))
+        fe = np.empty((3, 8, BLK))
+        g = np.empty((3, 3, BLK))
+        c = np.empty((3, 3, BLK))
+        I1q = np.empty(BLK)
+        Jq = np.empty(BLK)
+        s2 = size**2
+        s3 = size**3
+        F[:] = 0.0
+        nan_x = 0
+        inverted = 0
+        bad = 0
+        nonfinite = 0
+        for b0 in range(0, E, BLK):
+            nb = min(BLK, E - b0)
+            for a in range(8):
+                for e in range(nb):
+                    n = cells[b0 + e, a]
+                    xc[0, a, e] = x[n, 0]
+                    xc[1, a, e] = x[n, 1]
+                    xc[2, a, e] = x[n, 2]
+                    fe[0, a, e] = 0.0
+                    fe[1, a, e] = 0.0
+                    fe[2, a, e] = 0.0
+            for q in range(8):
+                # g[i, d] = sum_a x_a,i dN_a/dxi_d; cofactor columns c_d = g_{d+1} x g_{d+2}
+                for d in range(3):
+                    n0, n1, n2, n3 = dN[q, 0, d], dN[q, 1, d], dN[q, 2, d], dN[q, 3, d]
+                    n4, n5, n6, n7 = dN[q, 4, d], dN[q, 5, d], dN[q, 6, d], dN[q, 7, d]
+                    for i in range(3):
+                        for e in range(nb):
+                            g[i, d, e] = (n0 * xc[i, 0, e] + n1 * xc[i, 1, e] + n2 * xc[i, 2, e] + n3 * xc[i, 3, e]
+                                          + n4 * xc[i, 4, e] + n5 * xc[i, 5, e] + n6 * xc[i, 6, e] + n7 * xc[i, 7, e])
+                for d in range(3):
+                    d1 = (d + 1) % 3
+                    d2 = (d + 2) % 3
+                    for e in range(nb):
+                        c[0, d, e] = g[1, d1, e] * g[2, d2, e] - g[2, d1, e] * g[1, d2, e]
+                        c[1, d, e] = g[2, d1, e] * g[0, d2, e] - g[0, d1, e] * g[2, d2, e]
+                        c[2, d, e] = g[0, d1, e] * g[1, d2, e] - g[1, d1, e] * g[0, d2, e]
+                for e in range(nb):
+                    tr = 0.0
+                    for i in range(3):
+                        tr += g[i, 0, e] * g[i, 0, e] + g[i, 1, e] * g[i, 1, e] + g[i, 2, e] * g[i, 2, e]
+                    I1q[e] = tr / s2
+                    Jq[e] = (g[0, 0, e] * c[0, 0, e] + g[1, 0, e] * c[1, 0, e] + g[2, 0, e] * c[2, 0, e]) / s3
+                wq = w[q]
+                for e in range(nb):  # the law, point by point
+                    m = mat[b0 + e]
+                    p = pre[m]
+                    I1 = I1q[e]
+                    J = Jq[e]
+                    if not np.isfinite(J):
+                        nan_x += 1
+                    elif not J > 0.0:
+                        inverted += 1
+                    elif not J > Jmin[b0 + e]:
+                        bad += 1
+                    if p * p * I1 > I1max[m]:
+                        I1max[m] = p * p * I1
+                    ua, ub = lattice_derivs_k(I1, J, pU2[b0 + e, q % P], p, _prm_row(prm, m))
+                    if not (np.isfinite(ua) and np.isfinite(ub)):
+                        nonfinite += 1
+                    I1q[e] = (2.0 / s2) * (-s3 * ua * wq)  # coefficient of g
+                    Jq[e] = (-s3 * ub * wq) / s3  # coefficient of c
+                # fe_a += sum_d (cI g_d + cJ c_d) dN_a/dxi_d; g <- cI g + cJ c first
+                for i in range(3):
+                    for d in range(3):
+                        for e in range(nb):
+                            g[i, d, e] = I1q[e] * g[i, d, e] + Jq[e] * c[i, d, e]
+                for a in range(8):
+                    m0, m1, m2 = dN[q, a, 0], dN[q, a, 1], dN[q, a, 2]
+                    for i in range(3):
+                        for e in range(nb):
+                            fe[i, a, e] += m0 * g[i, 0, e] + m1 * g[i, 1, e] + m2 * g[i, 2, e]
+            for e in range(nb):
+                for a in range(8):
+                    n = cells[b0 + e, a]
+                    F[n, 0] += fe[0, a, e]
+                    F[n, 1] += fe[1, a, e]
+                    F[n, 2] += fe[2, a, e]
+        return nan_x, inverted, bad, nonfinite
+
+    def element_energy(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, gauss, out, I1max):
+        """size^3 u per element into out (E,), from the Gauss-point kinematics (average mode: the
+        law at the averaged invariants).  Returns (non-finite, inverted, phi >= 1) counts."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        P = pU2.shape[1]
+        xe = np.empty((8, 3))
+        g = np.empty((3, 3))
+        c = np.empty((3, 3))
+        s2 = size**2
+        s3 = size**3
+        nan_x = 0
+        inverted = 0
+        bad = 0
+        for e in range(E):
+            m = mat[e]
+            p = pre[m]
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    xe[a, i] = x[n, i]
+            u = 0.0
+            I1a = 0.0
+            Ja = 0.0
+            for q in range(8):
+                tr, det = _gauss_kin(xe, dN, q, g, c)
+                I1 = tr / s2
+                J = det / s3
+                if not np.isfinite(J):
+                    nan_x += 1
+                elif not J > 0.0:
+                    inverted += 1
+                elif gauss and not J > Jmin[e]:
+                    bad += 1
+                if gauss:
+                    if p * p * I1 > I1max[m]:
+                        I1max[m] = p * p * I1
+                    u += w[q] * lattice_energy_k(I1, J, pU2[e, q % P], p, _prm_row(prm, m))
+                else:
+                    I1a += w[q] * I1
+                    Ja += w[q] * J
+            if not gauss:
+                if np.isfinite(Ja) and not Ja > Jmin[e]:
+                    bad += 1
+                if p * p * I1a > I1max[m]:
+                    I1max[m] = p * p * I1a
+                u = lattice_energy_k(I1a, Ja, pU2[e, 0], p, _prm_row(prm, m))
+            out[e] = s3 * u
+        return nan_x, inverted, bad
+
+    def pU_steady(I1, mat, prm, pre, loops, out):
+        """Steady-state p_U of eq. (6) per element at pre^2 I1 (0 where the material has no loops)."""
+        key  # noqa: B018
+        for e in range(I1.shape[0]):
+            m = mat[e]
+            if loops[m]:
+                out[e] = pU_steady_k(pre[m] * pre[m] * I1[e], _prm_row(prm, m))
+            else:
+                out[e] = 0.0
+
+    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady)}
+    return funcs
+
+
+def compiled() -> dict:
+    """The kernels (numba dispatchers; each is compiled, or loaded from numba's cache, on its
+    first call)."""
+    global _FUNCS
+    if _FUNCS is None:
+        import hashlib
+        import inspect
+        import sys
+
+        key = _lk.source_hash() + inspect.getsource(sys.modules[__name__])
+        _FUNCS = _build(hashlib.sha256(key.encode()).hexdigest())
+    return _FUNCS
+
+
+def warm() -> float:
+    """Compile (or load from the cache) every kernel for the argument types the model passes,
+    on a one-element lattice; returns the wall seconds (reported by bench/glsm_bench.py)."""
+    t0 = time.perf_counter()
+    funcs = compiled()
+    from glsm.element import HexKernel
+    from loopgel.lattice import HEX_OFFSETS
+
+    k = HexKernel(1.0)
+    left, right, tgt = (np.asarray(a, dtype=np.int64) for a in k.cross[:3])
+    wt = np.asarray(k.cross[3], dtype=float)
+    X = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
+    cells = np.array([[int(o[0] * 4 + o[1] * 2 + o[2]) for o in HEX_OFFSETS]], dtype=np.int64)
+    mat = np.zeros(1, dtype=np.int64)
+    prm = np.ascontiguousarray(_energy.GelLaw(_energy.Material(l=5.0)).params(25.0)[None, :])
+    pre, Jmin, pU, I1max, out = np.ones(1), np.full(1, 0.01), np.zeros(1), np.zeros(1), np.zeros(1)
+    F = np.zeros((8, 3))
+    funcs["avg_state"](X, cells, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, out, out.copy())
+    funcs["avg_forces"](X, cells, mat, prm, pre, pU, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, F, I1max)
+    funcs["gauss_forces"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, F, I1max)
+    funcs["element_energy"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, True, out, I1max)
+    funcs["pU_steady"](out, mat, prm, pre, np.ones(1, dtype=np.bool_), out.copy())
+    return time.perf_counter() - t0
+
+
+class FastKernel:
+    """The compiled kernels bound to one :class:`glsm.model.GelEnergy` (its lattice, mode,
+    element tables); the same checks and exceptions as the numpy path."""
+
+    def __init__(self, model) -> None:
+        self.f = compiled()
+        lat = model.lat
+        k = model.kernel
+        self.model = model
+        self.size = float(lat.size)
+        self.cells = np.ascontiguousarray(model.cells, dtype=np.int64)
+        self.mat = np.ascontiguousarray(lat.cell_mat, dtype=np.int64)
+        self.pre = np.ascontiguousarray(lat.pre_mat, dtype=float)
+        self.Jmin = np.ascontiguousarray(model.J_min, dtype=float)
+        self.M = np.ascontiguousarray(k.M)
+        self.cross = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in k.cross[:3]) + (
+            np.ascontiguousarray(k.cross[3], dtype=float),)
+        self.wI = np.ascontiguousarray(k.wI)
+        self.dN = np.ascontiguousarray(k.dN)
+        self.w = np.ascontiguousarray(k.w)
+        self.laws = lat.laws
+        self.loops = np.array([law.loops and law.mat.has_loops for law in lat.laws], dtype=np.bool_)
+        self.N_load = np.array([law.mat.n + law.mat.l if law.loops else law.mat.n for law in lat.laws])
+        self.finite = np.array([law.finite for law in lat.laws], dtype=bool)
+        self._T: float | None = None
+        self._prm = np.ascontiguousarray(np.stack([law.params(0.0) for law in lat.laws]))
+        self._I1max = np.zeros(len(lat.laws))
+        self._F = np.empty((model.N, 3))
+
+    def prm(self, T: float) -> np.ndarray:
+        """Law parameter rows (n_mat, N_PRM) at T (cached for the last T)."""
+        if T != self._T:
+            self._prm = np.ascontiguousarray(np.stack([law.params(T) for law in self.laws]))
+            self._T = T
+        return self._prm
+
+    def _rupture(self) -> None:
+        """ChainRupture for the first material whose load-bearing chain reached full extension
+        (as :meth:`loopgel.energy.GelLaw.lattice_derivs`, material after material)."""
+        from loopgel.errors import ChainRupture
+
+        for m in range(len(self.laws)):
+            if self.finite[m] and self._I1max[m] > 0.0:
+                xm = np.sqrt(self._I1max[m] / (3.0 * self.N_load[m]))
+                if xm >= 1.0:
+                    raise ChainRupture(float(xm))
+
+    def state(self, x: np.ndarray):
+        """(I1, J) per element, average mode; InvalidState when phi >= 1 somewhere."""
+        from glsm.model import InvalidState
+
+        x = _arr(x)
+        I1 = np.empty(self.cells.shape[0])
+        J = np.empty(self.cells.shape[0])
+        left, right, tgt, wt = self.cross
+        bad = self.f["avg_state"](x, self.cells, self.Jmin, self.M, left, right, tgt, wt, self.wI, self.size, I1, J)
+        if bad:
+            raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
+        return I1, J
+
+    def forces(self, x: np.ndarray, T: float, pU: np.ndarray, mode: str) -> np.ndarray:
+        """-dU/dx (N, 3), p_U fixed; p_U per element (E,) (gauss mode: also (E, 8))."""
+        from glsm.model import InvalidState
+
+        x = _arr(x)
+        pU = _arr(pU)
+        prm = self.prm(T)
+        F = np.empty_like(self._F)
+        self._I1max[:] = 0.0
+        if mode == "average":
+            left, right, tgt, wt = self.cross
+            bad, nonfinite = self.f["avg_forces"](x, self.cells, self.mat, prm, self.pre, pU, self.Jmin, self.M,
+                                                  left, right, tgt, wt, self.wI, self.size, F, self._I1max)
+            if bad:
+                raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
+        else:
+            pU2 = pU.reshape(pU.shape[0], -1)
+            nan_x, inv, bad, nonfinite = self.f["gauss_forces"](x, self.cells, self.mat, prm, self.pre, pU2,
+                                                                self.Jmin, self.dN, self.w, self.size, F,
+                                                                self._I1max)
+            _geometry_errors(nan_x, inv, bad)
+        self._rupture()
+        if nonfinite:
+            raise InvalidState("a folded strand is past full extension (infinite chain force)")
+        return F
+
+    def element_energy(self, x: np.ndarray, T: float, pU: np.ndarray, mode: str) -> np.ndarray:
+        """size^3 u per element (E,) (:meth:`glsm.model.GelEnergy.element_energy`)."""
+        x = _arr(x)
+        pU = _arr(pU)
+        pU2 = pU.reshape(pU.shape[0], -1)
+        out = np.empty(self.cells.shape[0])
+        self._I1max[:] = 0.0
+        nan_x, inv, bad = self.f["element_energy"](x, self.cells, self.mat, self.prm(T), self.pre, pU2, self.Jmin,
+                                                   self.dN, self.w, self.size, mode == "gauss", out, self._I1max)
+        _geometry_errors(nan_x, inv, bad)
+        self._rupture()
+        return out
+
+    def pU_steady(self, I1: np.ndarray) -> np.ndarray:
+        """Steady-state p_U per element (eq. 6) at pre^2 I1 (I1 the element average)."""
+        I1 = _arr(I1)
+        if np.any(np.isnan(I1)) and np.any(self.loops[self.mat[np.isnan(I1)]]):
+            raise ValueError("pU_steady: non-finite stretch")
+        out = np.empty(I1.shape[0])
+        self.f["pU_steady"](I1, self.mat, self._prm, self.pre, self.loops, out)
+        return out
+
+
+def _arr(a) -> np.ndarray:
+    """float64, C-contiguous, writeable (the one array type the kernels are compiled for)."""
+    a = np.ascontiguousarray(a, dtype=float)
+    return a if a.flags.writeable else a.copy()
+
+
+def _geometry_errors(nan_x: int, inverted: int, bad: int) -> None:
+    """The InvalidState of :meth:`glsm.model.GelEnergy.geometry`, in its order."""
+    from glsm.model import InvalidState
+
+    if nan_x:
+        raise InvalidState("non-finite node positions")
+    if inverted:
+        raise InvalidState("an element is inverted (det F <= 0 at a Gauss point)")
+    if bad:
+        raise InvalidState("polymer volume fraction phi >= 1 in an element")
