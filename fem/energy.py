@@ -42,11 +42,15 @@ def inverse_langevin(x: Expr, steps: int = LINV_NEWTON_STEPS) -> Expr:
     The start has a relative error <= 1.5 %; the relative error squares with each
     Newton step (also near the pole, where L ~ 1 - 1/b), so 3 steps reach round-off
     for 0.02 <= x <= 1 - 1e-6 (tested against loopgel.langevin.inverse_langevin).
+    coth and 1/sinh^2 are written with e = exp(-2b): no overflow for large b, in the
+    expression nor in its derivatives (sinh(b) overflows past b = 710, and UFL's derivative
+    cosh/sinh^3 would be inf/inf there: NaN in the Jacobian near the folded strand's pole).
     """
     b = x * (3.0 - 2.6 * x + 0.7 * x * x) / ((1.0 - x) * (1.0 + 0.1 * x))
     for _ in range(steps):
-        L = 1.0 / ufl.tanh(b) - 1.0 / b
-        Lp = 1.0 / (b * b) - 1.0 / ufl.sinh(b) ** 2
+        e = ufl.exp(-2.0 * b)
+        L = (1.0 + e) / (1.0 - e) - 1.0 / b  # coth(b) - 1/b
+        Lp = 1.0 / (b * b) - 4.0 * e / (1.0 - e) ** 2  # 1/b^2 - 1/sinh(b)^2
         b = b - (L - x) / Lp
     return b
 

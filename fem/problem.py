@@ -163,6 +163,7 @@ class GelProblem:
         self.timers = Timers()
         self._ptc: tuple | None = None  # implicit time step: (1/dt, x_n, friction, work)
         self._fric: tuple | None = None
+        self._tol_floor = 0.0  # the residual a time step can resolve (set_dynamics)
         h = lat.size / (fm.refine * opts.degree)
         self.force_scale = float(lat.laws[0].mat.c0v0) * h * h  # residual unit (c0v0 h^2)
 
@@ -280,7 +281,7 @@ class GelProblem:
             return -4  # SNES_DIVERGED_FNORM_NAN
         r = float(snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)) / self.force_scale
         self.history.append(r)
-        if r < self.opts.tol:
+        if r < max(self.opts.tol, self._tol_floor):
             return 3  # SNES_CONVERGED_FNORM_ABS
         if it >= self.opts.max_it:
             return -5  # SNES_DIVERGED_MAX_IT
@@ -445,10 +446,15 @@ class GelProblem:
         """Switch the backward-Euler friction term on (from the current state, step dt) or off."""
         if dt is None:
             self._ptc = None
+            self._tol_floor = 0.0
             return
         m = self.friction()
         xprev = compat.petsc_vec(self.u).copy()
         self._ptc = (1.0 / dt, xprev, m, xprev.duplicate())
+        # the residual floor of the friction term's round-off (the gLSM's friction_floor)
+        cmax = self.comm.allreduce(float(m.max()[1]) if m.getSize() else 0.0, op=compat.MPI.MAX) / dt
+        xmax = self.comm.allreduce(float(np.max(np.abs(self.fm.lattice.X))), op=compat.MPI.MAX)
+        self._tol_floor = 100.0 * np.finfo(float).eps * cmax * xmax / self.force_scale
 
     def residual_scaled(self, T: float, force: float) -> float:
         """max |R| over the free dofs / (c0v0 h^2) of the equilibrium problem at (T, force)."""

@@ -53,6 +53,7 @@ LM_SHRINK, LM_GROW, LM_FLOOR = 0.1, 4.0, 1e-6  # Levenberg-Marquardt shift after
 LM_STRONG, LM_BOOST, LM_MIN_STRONG = 1e-2, 100.0, 1e-4  # first remedy of a stall: stronger damping
 STALL_WINDOW, STALL_DROP = 6, 0.5  # stalled: less than a 50 % drop over 6 iterations
 FIRE_BURSTS, FIRE_BURST_STEPS = 8, 20000  # second remedy: FIRE bursts (at most 8 per solve)
+FRICTION_ROUNDOFF = 100.0  # a time step's residual floor: 100 eps max(friction / dt) max|x| (friction_floor)
 # FIRE (Bitzek et al. 2006; ``GLSMProblem._fire``)
 FIRE_N_MIN, FIRE_F_INC, FIRE_F_ALPHA, FIRE_ALPHA0, FIRE_DT0 = 5, 1.1, 0.99, 0.1, 0.25
 
@@ -320,9 +321,10 @@ class GLSMProblem:
                 mu = max(LM_MIN_STRONG, LM_BOOST * mu)
                 since = 0
                 continue
-            # no (or slow) decrease even when damped: relax with FIRE, then resume
+            # no (or slow) decrease even when damped: relax with FIRE, then resume (not in a time
+            # step: there the remedy is a shorter step, the stepper's business)
             rec.fallbacks += 1
-            if rec.fallbacks > FIRE_BURSTS:
+            if rec.fallbacks > FIRE_BURSTS or self.dyn is not None:
                 raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
             # (at a fold the state must snap to another branch: the residual first grows, so
             # the FIRE end state is taken whatever its residual, and Newton restarts there)
@@ -458,6 +460,12 @@ class GLSMProblem:
         self.update_pU(xt, dt, gt)
         return xt, dt
 
+    def friction_floor(self, x: np.ndarray, c: np.ndarray) -> float:
+        """The smallest residual a backward-Euler step can resolve, relative to the force scale:
+        the round-off of the friction term (x - x_n) / (dt M), FRICTION_ROUNDOFF eps max(c) max|x|
+        (a short step makes c large).  Both solvers use this floor (fem.problem)."""
+        return FRICTION_ROUNDOFF * np.finfo(float).eps * float(np.max(c)) * float(np.max(np.abs(x))) / self.scale
+
     def implicit_step(self, x: np.ndarray, dt: float, tol: float, max_iter: int | None = None):
         """One backward-Euler step of eq. (15) (and of eq. 1 with kinetics) from x: Newton on
         F(x') - (x' - x) / (dt M(x)) = 0 (module docstring).  Returns (x', SolveRecord)."""
@@ -467,7 +475,7 @@ class GLSMProblem:
         if not self.steady:
             self.kin = (self.pU.copy(), dt)
         try:
-            x_new, rec = self.equilibrate(x, "newton", tol, max_iter=max_iter)
+            x_new, rec = self.equilibrate(x, "newton", max(tol, self.friction_floor(x, c)), max_iter=max_iter)
         finally:
             self.dyn = None
             self.kin = None
