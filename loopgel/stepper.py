@@ -356,7 +356,8 @@ class _Walker:
         attempts: list[dict[str, Any]] = []
         t_end = t0 + duration
         xc = self.b.chain_extension()
-        while not math.isfinite(t_end) or self.t < t_end - _S_EPS * max(1.0, abs(t_end)):
+        # (relative to the step's end time: time scales as size^2, a small sample's steps are short)
+        while not math.isfinite(t_end) or self.t < t_end - _S_EPS * abs(t_end):
             if n_steps + n_rejected >= st.max_steps:
                 raise self._give_up(f"needs more than max_steps = {st.max_steps} time steps "
                                     f"(solver.stepping.max_steps; t = {self.t:g} of {t_end:g})", attempts)
