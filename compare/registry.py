@@ -1,7 +1,8 @@
 """The solvers by name: the one way ``compare/`` and the command line reach them.
 
 Each entry is a module with ``NAME``, ``Settings`` (its typed settings class),
-``discretisation(scene, settings)`` and ``solve(scene, settings, *, stepping, resume, observer,
+``discretisation(scene, settings)``, ``check(scene, settings, comm)`` (refuses what it cannot
+run, before anything is solved) and ``solve(scene, settings, *, stepping, resume, observer,
 comm) -> loopgel.contract.Solution`` (``glsm.api``, ``fem.api``).  Modules are imported on
 first use: the FEM needs dolfinx, the gLSM does not.
 """
@@ -19,11 +20,30 @@ from loopgel.scene import Scene
 SOLVERS = {"glsm": "glsm.api", "fem": "fem.api"}
 
 
+# the FEM's third-party stack: a missing one is a clear message, not a traceback
+FEM_STACK = ("dolfinx", "basix", "ufl", "ffcx", "petsc4py", "mpi4py", "dolfinx_solver")
+
+
 def solver(name: str) -> ModuleType:
     """The solver module ``name`` (one of :data:`SOLVERS`)."""
     if name not in SOLVERS:
         raise SettingError("solver", f"unknown solver {name!r} (one of {', '.join(SOLVERS)})")
-    return importlib.import_module(SOLVERS[name])
+    try:
+        return importlib.import_module(SOLVERS[name])
+    except ImportError as e:
+        missing = (getattr(e, "name", None) or "").split(".")[0]
+        if missing in FEM_STACK:
+            raise SettingError(f"--solver {name}", f"needs {missing}, which cannot be imported here ({e}); "
+                               "install the FEM stack (README) or use --solver glsm") from None
+        raise
+
+
+def check(name: str, scene: Scene, settings: Any, comm: Any = None) -> None:
+    """Refuse a scene / settings combination solver ``name`` cannot run (SettingError), before
+    anything is solved or written: the solver module's ``check`` if it has one."""
+    mod = solver(name)
+    if hasattr(mod, "check"):
+        mod.check(scene, settings, comm)
 
 
 def settings_of(name: str, scene: Scene, **overrides: Any):
@@ -37,4 +57,6 @@ def solve(name: str, scene: Scene, *, stepping: dict | None = None, observer=Non
     ``[solver.<name>]`` settings, ``stepping`` its ``[solver.stepping]`` ones."""
     mod = solver(name)
     st = scene.stepping.replace(**(stepping or {}))
-    return mod.solve(scene, settings_of(name, scene, **overrides), stepping=st, observer=observer, comm=comm)
+    settings = settings_of(name, scene, **overrides)
+    check(name, scene, settings, comm)
+    return mod.solve(scene, settings, stepping=st, observer=observer, comm=comm)

@@ -37,13 +37,18 @@ def discretisation(scene: Scene, settings: FemSettings) -> dict:
     return {"solver": NAME, "refine": settings.refine, "degree": settings.degree}
 
 
+def check(scene: Scene, settings: FemSettings, comm: Any = None) -> None:
+    """Refuse what the FEM cannot run (SettingError): loop kinetics."""
+    if scene.effects.kinetics:
+        raise SettingError("effects.kinetics", "loop kinetics in the FEM need the quadrature-point kernel "
+                           "(not in this build): run the gLSM")
+
+
 def make_problem(scene: Scene, settings: FemSettings | None = None, comm: Any = None,
                  lat: Lattice | None = None) -> GelProblem:
     """The dolfinx problem of a scene (mesh, forms, boundary conditions, SNES)."""
     settings = settings or scene.fem
-    if scene.effects.kinetics:
-        raise SettingError("effects.kinetics", "loop kinetics in the FEM need the quadrature-point kernel "
-                           "(not in this build): run the gLSM")
+    check(scene, settings, comm)
     lat = lat if lat is not None else build_lattice(scene)
     fm = build_mesh(lat, settings.refine, comm)
     return GelProblem(fm, settings, scene.T_init)

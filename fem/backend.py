@@ -23,7 +23,7 @@ from fem import compat
 from fem.energy import kinematics
 from fem.problem import GelProblem
 from loopgel.contract import Attempt, Snapshot
-from loopgel.errors import SolverError
+from loopgel.errors import CheckpointError
 from loopgel.results import element_fields
 
 SNES_REASONS = {-1: "function domain", -2: "function count", -3: "linear solve", -4: "residual NaN",
@@ -204,15 +204,23 @@ class FemBackend:
 
     def load(self, checkpoint: dict[str, np.ndarray] | None) -> None:
         data = self.comm.bcast(checkpoint if self.comm.rank == 0 else None, root=0)
+        missing = [k for k in ("keys", "u") if k not in (data or {})]
+        if missing:
+            raise CheckpointError(f"fem: the checkpoint has no {', '.join(missing)} (not an FEM state)")
         keys, U = np.asarray(data["keys"]), np.asarray(data["u"])
+        if keys.ndim != 1 or U.shape != (keys.size, 3) or not np.all(np.diff(keys) > 0):
+            raise CheckpointError(f"fem: the checkpoint's dof keys {keys.shape} and displacements {U.shape} do not fit")
         mine = self._dof_keys()
         pos = np.searchsorted(keys, mine)
         ok = (pos < keys.size) & (keys[np.minimum(pos, keys.size - 1)] == mine)
         if not self.comm.allreduce(bool(np.all(ok)), op=compat.MPI.LAND):
-            raise SolverError("fem: dofs of this mesh are missing from the checkpoint (another refinement "
-                              "or degree?)")
+            raise CheckpointError("fem: dofs of this mesh are missing from the checkpoint (another refinement "
+                                  "or degree?)")
         self.pb.set_state(np.ascontiguousarray(U[pos].ravel()))
         compat.scatter_function(self.pb.u)
+        if not self.pb.admissible(compat.petsc_vec(self.pb.u)):
+            raise CheckpointError("fem: the checkpoint's state is not admissible (phi >= 1, an inverted element or "
+                                  "a chain at full extension)")
 
 
 __all__ = ["FemBackend"]

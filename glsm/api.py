@@ -12,6 +12,7 @@ import time
 
 from glsm.backend import GlsmBackend
 from loopgel.contract import Observer, Resume, Solution, SolveFailure
+from loopgel.errors import SettingError
 from loopgel.lattice import build_lattice
 from loopgel.scene import Scene
 from loopgel.settings import GlsmSettings, Stepping
@@ -26,6 +27,13 @@ def discretisation(scene: Scene, settings: GlsmSettings) -> dict:
     return {"solver": NAME, "mode": settings.mode}
 
 
+def check(scene: Scene, settings: GlsmSettings, comm=None) -> None:
+    """Refuse what the gLSM cannot run (SettingError): several MPI ranks."""
+    if comm is not None and comm.size > 1:
+        raise SettingError("solver", f"the gLSM runs on one process (launched on {comm.size} MPI ranks): "
+                           "run it without mpirun")
+
+
 def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepping | None = None,
           resume: Resume | None = None, observer: Observer | None = None, comm=None) -> Solution:
     """Run ``scene``'s protocol with the gLSM; raises SolveFailure (with ``.solution``, the run
@@ -33,11 +41,7 @@ def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepp
     t0 = time.perf_counter()
     settings = settings or scene.glsm
     stepping = stepping or scene.stepping
-    if comm is not None and comm.size > 1:
-        from loopgel.errors import SettingError
-
-        raise SettingError("solver", f"the gLSM runs on one process (launched on {comm.size} MPI ranks): "
-                           "run it without mpirun")
+    check(scene, settings, comm)
     lat = build_lattice(scene)
     be = GlsmBackend(lat, settings)
     try:

@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from glsm.model import InvalidState
 from glsm.solver import GLSMProblem
 from loopgel.contract import Attempt, Snapshot
-from loopgel.errors import ChainRupture, SolverError
+from loopgel.errors import ChainRupture, CheckpointError, SolverError
 from loopgel.lattice import Lattice
 from loopgel.results import element_fields
 from loopgel.settings import GlsmSettings
@@ -131,8 +132,19 @@ class GlsmBackend:
         return Snapshot(step, T, force, time, self.x.copy(), self.fields(), ck)
 
     def load(self, checkpoint: dict[str, np.ndarray]) -> None:
+        """Restart from a checkpoint; one that does not fit this lattice or holds an inadmissible
+        state raises CheckpointError."""
+        missing = [k for k in ("x", "pU") if k not in checkpoint]
+        if missing:
+            raise CheckpointError(f"glsm: the checkpoint has no {', '.join(missing)} (not a gLSM state)")
         x, pU = np.asarray(checkpoint["x"], dtype=float), np.asarray(checkpoint["pU"], dtype=float)
         if x.shape != self.x.shape or pU.shape != self.pb.pU.shape:
-            raise SolverError(f"glsm: the checkpoint holds {x.shape[0]} nodes and p_U of shape {pU.shape}, "
-                              f"this run {self.x.shape[0]} and {self.pb.pU.shape}")
+            raise CheckpointError(f"glsm: the checkpoint holds {x.shape[0] if x.ndim else 0} nodes and p_U of shape "
+                                  f"{pU.shape}, this run {self.x.shape[0]} and {self.pb.pU.shape}")
+        try:
+            self.pb.model.state(x)
+        except InvalidState as e:
+            raise CheckpointError(f"glsm: the checkpoint's state is not admissible ({e})") from None
+        if np.any(pU < 0.0) or np.any(pU > 1.0):
+            raise CheckpointError("glsm: the checkpoint's p_U lies outside [0, 1]")
         self.x, self.pb.pU = x.copy(), pU.copy()

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+__all__ = ["LoopgelError", "ParameterError", "SceneError", "SettingError", "ChainRupture", "OutputError",
+           "CheckpointError", "SolverError", "printable", "EXIT_BAD_INPUT", "EXIT_SOLVER_FAILED"]
+
 EXIT_BAD_INPUT = 2
 EXIT_SOLVER_FAILED = 3
 
@@ -49,7 +52,25 @@ class ChainRupture(LoopgelError, ArithmeticError):
         super().__init__(msg + (f" ({where})" if where else ""))
 
 
+class OutputError(LoopgelError):
+    """A problem with an output folder or file: busy, foreign, not writable, full, or a
+    checkpoint that cannot be resumed (exit code 2)."""
+
+    exit_code = EXIT_BAD_INPUT
+
+
+class CheckpointError(OutputError):
+    """A state file that is unreadable, incomplete or does not fit the run resuming it."""
+
+
 class SolverError(LoopgelError):
     """A solve that failed after all step cutting."""
 
     exit_code = EXIT_SOLVER_FAILED
+
+
+def printable(text: object) -> str:
+    """``text`` as it may be printed on a terminal: control characters (escape sequences,
+    newlines, ...) escaped, so that a name from a file can neither break a message onto
+    several lines nor drive the terminal."""
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in str(text))

@@ -4,8 +4,10 @@
   into the ``result.json`` schema: the same top-level keys for every solver, the solver's own
   details under its name (``"glsm"`` or ``"fem"``).
 * :func:`element_fields`: phi (polymer conservation), lam_bar, p_U, material per element.
-* :func:`atomic_write_text` / :func:`atomic_write_json`: temporary file in the same folder, then
-  a rename (a reader never sees half a file), with the usual permissions (0666 minus umask).
+* :class:`FileSet`, :func:`atomic_write_text` / :func:`atomic_write_json` / ...: every file is
+  written to a temporary name in the same folder, then renamed (a reader never sees half a
+  file; a full disk leaves the previous files), with the usual permissions (0666 minus umask).
+  A FileSet renames several files together, only once all of them were written.
 * VTU convention: points are the *initial lattice* (the reference configuration of the
   mesh) and the point field ``displacement`` = x - X, so ParaView's "Warp By Vector" shows the
   deformed state (once).  PVD time steps are the protocol's temperature (quasi-static) or time
@@ -33,19 +35,106 @@ def _umask() -> int:
     return m
 
 
+def _tmp_name(path: Path, suffix: str = ".tmp") -> Path:
+    """A fresh temporary name next to ``path`` (``.NAME.XXXXXXXX.tmp``), created empty."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
+    return Path(tmp)
+
+
+class FileSet:
+    """Files written all or none: each goes to a temporary name in its folder (usual
+    permissions, 0666 minus the umask); :meth:`commit` renames them all over their targets,
+    :meth:`abort` (or an error while staging) removes the temporaries.  A reader never sees a
+    half-written file, and a full disk leaves the previous complete files in place.
+
+        with FileSet() as fs:
+            fs.add_bytes(out / "a.json", data)
+            fs.add_vtu(out / "b.vtu", lat, x, fields)
+        # committed here; on an exception nothing was renamed
+    """
+
+    def __init__(self) -> None:
+        self._staged: list[tuple[Path, Path]] = []
+        self._remove: list[Path] = []
+
+    def remove(self, path: str | Path) -> None:
+        """Remove ``path`` (if it exists) when the set is committed (after the renames)."""
+        self._remove.append(Path(path))
+
+    def _stage(self, path: str | Path, write, suffix: str = ".tmp") -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = _tmp_name(path, suffix)
+        self._staged.append((tmp, path))
+        write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
+
+    def add_bytes(self, path: str | Path, data: bytes) -> None:
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as f:
+                f.write(data)
+        self._stage(path, write)
+
+    def add_text(self, path: str | Path, text: str) -> None:
+        self.add_bytes(path, text.encode("utf-8"))
+
+    def add_json(self, path: str | Path, data: dict) -> None:
+        self.add_text(path, json.dumps(clean(data), indent=2, allow_nan=False))
+
+    def add_npz(self, path: str | Path, **arrays: Any) -> None:
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        self.add_bytes(path, buf.getvalue())
+
+    def add_vtu(self, path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
+        mesh = _vtu_mesh(lat, x, cell_data)
+        self._stage(path, lambda tmp: mesh.write(str(tmp), file_format="vtu"), suffix=".tmp.vtu")
+
+    def add_figure(self, path: str | Path, fig: Any, **savefig: Any) -> None:
+        """A matplotlib figure (format from the target's suffix)."""
+        import io
+
+        buf = io.BytesIO()
+        fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **savefig)
+        self.add_bytes(path, buf.getvalue())
+
+    def commit(self) -> None:
+        staged, self._staged = self._staged, []
+        done = 0
+        try:
+            for tmp, path in staged:
+                os.replace(tmp, path)
+                done += 1
+        except BaseException:
+            for tmp, _ in staged[done:]:
+                tmp.unlink(missing_ok=True)
+            raise
+        remove, self._remove = self._remove, []
+        for p in remove:
+            p.unlink(missing_ok=True)
+
+    def abort(self) -> None:
+        staged, self._staged, self._remove = self._staged, [], []
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> FileSet:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write to a temporary file in the same folder, then rename over the target."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with FileSet() as fs:
+        fs.add_bytes(path, data)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -76,11 +165,14 @@ def atomic_write_json(path: str | Path, data: dict) -> None:
 
 def atomic_save_npz(path: str | Path, **arrays: Any) -> None:
     """np.savez through a temporary file and a rename."""
-    import io
+    with FileSet() as fs:
+        fs.add_npz(path, **arrays)
 
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+
+def atomic_save_figure(path: str | Path, fig: Any, **savefig: Any) -> None:
+    """fig.savefig through a temporary file and a rename."""
+    with FileSet() as fs:
+        fs.add_figure(path, fig, **savefig)
 
 
 # --- fields ----------------------------------------------------------------------------
@@ -227,34 +319,33 @@ def result_dict(solver: str, scene: Any, lat: Lattice, *, records: list, snapsho
 MATERIAL_FIELD_DOC = "material id: index into result.json 'parameters' (order of the scene's [materials])"
 
 
-def write_vtu(path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
-    """Hexahedral VTU of the lattice: initial points, ``displacement`` x - X, per-element fields
-    (``material`` as integers; its names in the field data ``material_names``)."""
+def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
     import meshio
 
-    mesh = meshio.Mesh(
+    return meshio.Mesh(
         points=np.asarray(lat.X, dtype=float),
         cells=[("hexahedron", lat.cells)],
         point_data={"displacement": np.asarray(x - lat.X, dtype=float)},
         cell_data={k: [np.asarray(v, dtype=np.int32 if k == "material" else float)] for k, v in cell_data.items()},
     )
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.vtu")
-    os.close(fd)
-    try:
-        mesh.write(tmp, file_format="vtu")
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
-def write_pvd(path: str | Path, entries: list[tuple[float, str]], variable: str) -> None:
+def write_vtu(path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
+    """Hexahedral VTU of the lattice: initial points, ``displacement`` x - X, per-element fields
+    (``material`` as integers; its names in the field data ``material_names``), written atomically."""
+    with FileSet() as fs:
+        fs.add_vtu(path, lat, x, cell_data)
+
+
+def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
     """A ParaView collection of VTU files; ``timestep`` is ``variable`` (temperature or time)."""
     lines = ['<?xml version="1.0"?>', f"<!-- timestep = {variable} -->",
              '<VTKFile type="Collection" version="0.1">', "<Collection>"]
     lines += [f'<DataSet timestep="{t:.10g}" file="{f}"/>' for t, f in entries]
     lines += ["</Collection>", "</VTKFile>", ""]
-    atomic_write_text(path, "\n".join(lines))
+    return "\n".join(lines)
+
+
+def write_pvd(path: str | Path, entries: list[tuple[float, str]], variable: str) -> None:
+    """A ParaView collection of VTU files (:func:`pvd_text`), written atomically."""
+    atomic_write_text(path, pvd_text(entries, variable))

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from loopgel.effects import Effects
-from loopgel.errors import ParameterError, SceneError, SettingError
+from loopgel.errors import ParameterError, SceneError, SettingError, printable
 from loopgel.params import Material
 from loopgel.settings import FemSettings, GlsmSettings, Settings, Stepping
 
@@ -134,12 +134,12 @@ class Scene:
         counts = self.material_counts()
         kept = sum(v for k, v in counts.items() if k != VOID)
         lines = [
-            f"scene {_printable(self.name)}: {_printable(self.path)}",
+            f"scene {printable(self.name)}: {printable(self.path)}",
             f"  grid {self.shape[0]}x{self.shape[1]}x{self.shape[2]} elements of size {self.size:g}; "
             f"{kept} kept, {counts[VOID]} removed; {int(used.sum())} nodes",
             "  materials: "
             + ", ".join(
-                f"{_printable(n)} (n={self.materials[n].n:g}, l={self.materials[n].l:g}): {counts[n]}"
+                f"{printable(n)} (n={self.materials[n].n:g}, l={self.materials[n].l:g}): {counts[n]}"
                 for n in self.material_names
             ),
             f"  effects: {', '.join(self.effects.names()) or 'none'}",
@@ -178,11 +178,6 @@ def split_increments(scene: Scene) -> Scene:
     sc = copy.copy(scene)
     sc.steps = out
     return sc
-
-
-def _printable(s: str) -> str:
-    """A name as it may be printed on a terminal: control characters escaped."""
-    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in str(s))
 
 
 # ------------------------------------------------------------------------------------

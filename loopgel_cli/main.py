@@ -1,9 +1,10 @@
 """The ``loopgel`` command line (``loopgel --help``; every subcommand has its own ``--help``).
 
-Exit codes: 0 success; 2 bad input (a scene, a setting, the output folder: one line
-``file: key: problem``); 3 a solve that failed after all step cutting (the step, its residual
-history and the last good state are written to ``--out``); 130 SIGINT, 143 SIGTERM (every
-completed protocol step is kept; ``run --resume`` continues).
+Exit codes: 0 success; 2 bad input (a scene, a setting, a command-line value, the output
+folder or a file that cannot be written: one line ``file: key: problem``); 3 a solve that failed
+after all step cutting (the step, its residual history and the last good state are written to
+``--out``); 130 SIGINT, 143 SIGTERM (every completed protocol step is kept; ``run --resume``
+continues).  Every message is one line on stderr, with control characters of names escaped.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import signal
 import sys
 from dataclasses import fields
 
-from loopgel.errors import LoopgelError, SettingError
+from loopgel.errors import EXIT_BAD_INPUT, LoopgelError, OutputError, SettingError, printable
 from loopgel.settings import FemSettings, GlsmSettings, Stepping
 
 EXAMPLES = {
@@ -49,9 +50,16 @@ def _add_setting(p: argparse.ArgumentParser, flag: str, cls, name: str, solver: 
                    help=f"{who}{doc} (scene key {cls.table}.{name}; default: the scene's, else {default!r})")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (usage on --help, not with every mistake)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {printable(message)} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     fmt = argparse.RawDescriptionHelpFormatter
-    ap = argparse.ArgumentParser(prog="loopgel", formatter_class=fmt,
+    ap = _Parser(prog="loopgel", formatter_class=fmt,
                                  description="Polymer gels patterned with loops: a gel lattice spring model (glsm) "
                                  "and a finite-element model (fem), cross-checked.", epilog=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
@@ -79,8 +87,8 @@ def _parser() -> argparse.ArgumentParser:
     for flag, name in STEP_FLAGS.items():
         _add_setting(r, flag, Stepping, name, None)
     r.add_argument("--petsc", default=None, metavar="OPTIONS",
-                   help='fem only; PETSc options for the FEM solver, e.g. "-snes_monitor -ksp_view" '
-                        "(the solver's option prefix gel_ is added)")
+                   help="fem only; PETSc options for the FEM solver, e.g. --petsc='-snes_monitor -ksp_view' "
+                        "(with '=': the value starts with '-'; the solver's option prefix gel_ is added)")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     m = cmd("compare", "cross-check FEM against gLSM on one scene: the ladder, report.html, metrics.json")
     m.add_argument("scene", nargs="?", default=None, help="scene file (default: scenes/fig5a_bilayer.toml)")
@@ -152,6 +160,24 @@ def _petsc_options(text: str) -> None:
         i += 2 if val != "" else 1
 
 
+def _flag_errors(args: argparse.Namespace, scene) -> None:
+    """Validate the command-line settings against the scene's; an error names the flag."""
+    given = {f"{(GlsmSettings if solver == 'glsm' else FemSettings).table}.{name}": flag
+             for flag, (solver, name) in FLAGS.items() if getattr(args, name) is not None}
+    given.update({f"{Stepping.table}.{name}": flag for flag, name in STEP_FLAGS.items()
+                  if getattr(args, name) is not None})
+    if args.tol is not None:
+        given[f"solver.{args.solver}.tol"] = "--tol"
+    over, stepping = _overrides(args)
+    try:
+        getattr(scene, args.solver).replace(**over)
+        scene.stepping.replace(**stepping)
+    except SettingError as e:
+        if e.key in given:
+            raise SettingError(given[e.key], f"{e.problem} (scene key {e.key})") from None
+        raise
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from loopgel.scene import load_scene
     from loopgel_cli.run import run
@@ -160,7 +186,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     over, stepping = _overrides(args)
     if size > 1 and args.solver == "glsm":
         raise SettingError("--solver glsm", f"the gLSM runs on one process, not under mpirun ({size} ranks)")
+    if not args.out.strip():
+        raise OutputError("--out: is empty (give an output folder)")
     scene = load_scene(args.scene)
+    _flag_errors(args, scene)
     comm = None
     if args.solver == "fem":
         from fem import compat
@@ -173,7 +202,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if res is not None and rank == 0:
         rup = res.get("rupture")
         extra = f"; rupture at F = {rup['force']:.5g}" if rup else ""
-        print(f"{args.solver}: wrote {args.out}/result.json (wall {res.get('wall_time_s', 0.0):.2f} s{extra})")
+        _say(f"{args.solver}: wrote {printable(args.out)}/result.json (wall {res.get('wall_time_s', 0.0):.2f} s"
+             f"{extra})")
     return 0
 
 
@@ -184,7 +214,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     for path in args.scenes:
         sc = load_scene(path)
         build_lattice(sc)  # the initial (stress-free) state of every material exists
-        print(sc.summary(), flush=True)
+        _say(sc.summary())
     return 0
 
 
@@ -200,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             from loopgel.curves import make
 
             for p in make(args.which, args.out):
-                print(p)
+                _say(str(p))
             return 0
         if args.cmd == "check":
             return _cmd_check(args)
@@ -223,20 +253,51 @@ def main(argv: list[str] | None = None) -> int:
             return 0
     except LoopgelError as e:
         if rank == 0:
-            print(f"loopgel: error: {e}", file=sys.stderr)
+            _error(str(e))
         return e.exit_code
-    except BrokenPipeError:  # e.g. loopgel check ... | head -1
-        try:
-            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the flush at exit
-        except OSError:
-            pass
+    except BrokenPipeError:  # e.g. loopgel check ... | head -1: the reader has all it wanted
+        _silence_stdout()
         return 0
+    except OSError as e:  # a file that cannot be written (a full disk, /dev/full, no permission)
+        if rank == 0:
+            why = e.strerror or str(e)
+            _error(f"{e.filename}: {why}" if e.filename is not None else f"writing output: {why}")
+        _silence_stdout()
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt as e:
         what = "terminated (SIGTERM)" if isinstance(e, _Terminated) else "interrupted"
+        kept = "; completed steps are kept (continue with --resume)" if args.cmd == "run" else ""
         if rank == 0:
-            print(f"loopgel: {what}; completed steps are kept (continue with --resume)", file=sys.stderr)
+            print(f"loopgel: {what}{kept}", file=sys.stderr)
         return 143 if isinstance(e, _Terminated) else 130
     return 1
+
+
+def _error(message: str) -> None:
+    """One line on stderr: the message with control characters escaped."""
+    try:
+        print(f"loopgel: error: {printable(message)}", file=sys.stderr, flush=True)
+    except OSError:
+        pass
+
+
+def _say(text: str) -> None:
+    """A line on stdout; a stdout that cannot be written (not a closed pipe) is one OutputError."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        raise
+    except OSError as e:
+        _silence_stdout()
+        raise OutputError(f"standard output: cannot be written ({e.strerror or e})") from None
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's flush at exit prints nothing more."""
+    try:
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - kept open until exit
+    except OSError:
+        pass
 
 
 if __name__ == "__main__":

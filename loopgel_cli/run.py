@@ -11,6 +11,12 @@ Files in ``--out`` (all written atomically: a temporary name, then a rename):
 * on a failed solve ``last_good.vtu`` and ``last_good_state.npz`` (exit code 3);
 * ``.loopgel-run.json``: which scene, solver and fingerprint the folder belongs to.
 
+A protocol step's files (VTU, series.pvd, state, steps.json) are written together or not at
+all (:class:`loopgel.results.FileSet`): SIGINT / SIGTERM wait until they are, and a write that
+fails (a full disk) leaves the previous step's files as they were and stops the run with one
+line (exit code 2).  Everything that can be checked before the run (scene, lattice, settings,
+solver, folder) is checked before anything in the folder is touched.
+
 A folder is used by one run at a time (an advisory lock, released when the process ends, even
 by kill -9).  A fresh run clears the files an earlier loopgel run wrote there and refuses a
 non-empty folder that loopgel did not write.  Under mpirun rank 0 writes; the gLSM refuses to
@@ -22,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import math
 import os
 import signal
 import time
@@ -32,27 +39,17 @@ from typing import Any
 import numpy as np
 
 from loopgel.contract import Resume, Snapshot, Solution, SolveFailure, StepRecord
-from loopgel.errors import LoopgelError
-from loopgel.results import (
-    atomic_save_npz,
-    atomic_write_json,
-    result_dict,
-    write_pvd,
-    write_vtu,
-)
+from loopgel.errors import CheckpointError, LoopgelError, OutputError
+from loopgel.results import FileSet, pvd_text, result_dict
 from loopgel.scene import Scene
 from loopgel_cli.progress import Progress
+
+__all__ = ["run", "RunFolder", "OutputError", "CheckpointError"]
 
 MANIFEST = ".loopgel-run.json"
 LOCK = ".loopgel.lock"
 OWNED = ("result.json", "steps.json", "series.pvd", "initial.vtu", "step_*.vtu", "state_*.npz", "last_good.vtu",
          "last_good_state.npz", "fem_series.xdmf", "fem_series.h5", ".*.tmp", ".*.tmp.vtu", MANIFEST)
-
-
-class OutputError(LoopgelError):
-    """A problem with the output folder (busy, foreign, unwritable, a bad checkpoint)."""
-
-    exit_code = 2
 
 
 @contextlib.contextmanager
@@ -72,6 +69,16 @@ def _signals_deferred():
 
 def _is_root(comm) -> bool:
     return comm is None or comm.rank == 0
+
+
+def _write(fs: FileSet, what: str, folder: Path) -> None:
+    """Commit ``fs``; a failure (full disk, no permission) becomes one OutputError."""
+    try:
+        fs.commit()
+    except OSError as e:
+        fs.abort()
+        raise OutputError(f"{folder}: {what} could not be written ({e.strerror or e}); the files of the "
+                          "steps before it are kept") from None
 
 
 class RunFolder:
@@ -104,6 +111,9 @@ class RunFolder:
                               f"{other.get('scene', '?')}) is writing into this folder; wait for it or use "
                               "another --out") from None
         self._lock_fd = fd
+        if not os.access(out, os.W_OK | os.X_OK):
+            self.close()
+            raise OutputError(f"{out}: cannot write there (Permission denied)")
 
     def close(self) -> None:
         if self._lock_fd is not None:
@@ -115,9 +125,10 @@ class RunFolder:
 
     def _manifest(self) -> dict | None:
         try:
-            return json.loads((self.out / MANIFEST).read_text())
+            m = json.loads((self.out / MANIFEST).read_text())
         except (OSError, ValueError):
             return None
+        return m if isinstance(m, dict) else None
 
     def owned_files(self) -> list[Path]:
         return sorted({p for pat in OWNED for p in self.out.glob(pat)})
@@ -128,53 +139,85 @@ class RunFolder:
         if not others:
             return
         if self._manifest() is None:
-            raise OutputError(f"{self.out}: the folder is not empty and was not written by loopgel run "
-                              f"({others[0].name}, ...); use an empty or new --out")
+            why = "its .loopgel-run.json is unreadable" if (self.out / MANIFEST).exists() else \
+                "was not written by loopgel run"
+            raise OutputError(f"{self.out}: the folder is not empty and {why} ({others[0].name}, ...); use an empty "
+                              "or new --out")
         for p in self.owned_files():
-            p.unlink(missing_ok=True)
+            try:
+                p.unlink(missing_ok=True)
+            except OSError as e:
+                raise OutputError(f"{p}: cannot remove this file of the earlier run ({e.strerror})") from None
 
     def write_manifest(self, scene: Scene, solver: str, fingerprint: str) -> None:
-        atomic_write_json(self.out / MANIFEST, {"scene": scene.name, "scene_file": scene.path, "solver": solver,
-                                                "fingerprint": fingerprint, "pid": os.getpid(),
-                                                "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        fs = FileSet()
+        fs.add_json(self.out / MANIFEST, {"scene": scene.name, "scene_file": scene.path, "solver": solver,
+                                          "fingerprint": fingerprint, "pid": os.getpid(),
+                                          "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        _write(fs, MANIFEST, self.out)
 
     # --- checkpoints -------------------------------------------------------------------------
-    def save_checkpoint(self, snap: Snapshot, records: list[StepRecord], fingerprint: str) -> None:
+    def stage_checkpoint(self, fs: FileSet, snap: Snapshot, records: list[StepRecord], fingerprint: str) -> None:
         meta = {"fingerprint": fingerprint, "step": snap.step, "T": snap.T, "force": snap.force, "time": snap.time,
                 "records": [r.to_dict() for r in records]}
         arrays = {f"ck_{k}": v for k, v in (snap.checkpoint or {}).items()}
-        atomic_save_npz(self.out / f"state_{snap.step:03d}.npz", meta=np.array(json.dumps(meta)), **arrays)
+        fs.add_npz(self.out / f"state_{snap.step:03d}.npz", meta=np.array(json.dumps(meta)), **arrays)
 
-    def last_checkpoint(self, fingerprint: str) -> Resume | None:
+    def last_checkpoint(self, fingerprint: str, n_steps: int) -> Resume | None:
         files = sorted(self.out.glob("state_*.npz"))
         if not files:
             return None
         f = files[-1]
+
+        def bad(why: str) -> CheckpointError:
+            return CheckpointError(f"{f}: not a readable loopgel checkpoint ({why}); run without --resume to start "
+                                   "afresh")
+
         try:
             with np.load(f) as d:
                 meta = json.loads(str(d["meta"]))
                 ck = {k[3:]: d[k] for k in d.files if k.startswith("ck_")}
         except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
-            raise OutputError(f"{f}: not a readable loopgel checkpoint ({type(e).__name__}: {e}); run without "
-                              "--resume to start afresh") from None
+            raise bad(f"{type(e).__name__}: {e}") from None
+        if not isinstance(meta, dict):
+            raise bad("its metadata is not a table")
         if meta.get("fingerprint") != fingerprint:
-            raise OutputError(f"{f}: this checkpoint belongs to another scene or discretisation (fingerprint "
-                              f"{meta.get('fingerprint')}, this run {fingerprint}); run without --resume to "
-                              "start afresh")
-        recs = [StepRecord(**r) for r in meta["records"]]
-        return Resume(int(meta["step"]), float(meta["T"]), float(meta["force"]), float(meta["time"]), ck, recs)
+            raise CheckpointError(f"{f}: this checkpoint belongs to another scene or discretisation (fingerprint "
+                                  f"{meta.get('fingerprint')}, this run {fingerprint}); run without --resume to "
+                                  "start afresh")
+        try:
+            step = meta["step"]
+            T, F, t = (float(meta[k]) for k in ("T", "force", "time"))
+            recs = [StepRecord(**r) for r in meta["records"]]
+        except (KeyError, TypeError, ValueError) as e:
+            raise bad(f"incomplete metadata: {type(e).__name__} {e}") from None
+        if not (isinstance(step, int) and f.name == f"state_{step:03d}.npz"):
+            raise bad(f"it says it holds protocol step {step!r}")
+        if not all(map(math.isfinite, (T, F, t))):
+            raise bad("non-finite T, force or time")
+        if step >= n_steps:
+            raise CheckpointError(f"{f}: the folder already holds protocol step {step}, beyond the {n_steps} step(s) "
+                                  "of this run (--stop-after?)")
+        for k, v in ck.items():
+            if not (np.issubdtype(v.dtype, np.number) and np.all(np.isfinite(v))):
+                raise bad(f"array {k!r} is not finite numbers")
+        return Resume(step, T, F, t, ck, recs)
 
 
 class _Writer:
-    """The observer of a run: progress, snapshots to VTU / PVD / checkpoints, steps.json."""
+    """The observer of a run: progress, snapshots to VTU / PVD / checkpoints, steps.json.
+
+    Under MPI rank 0 writes and tells the other ranks whether it could (so that a full disk
+    stops every rank, not only rank 0)."""
 
     def __init__(self, folder: RunFolder, scene: Scene, solver: str, fingerprint: str, progress: Progress,
-                 root: bool, series: list | None = None) -> None:
+                 root: bool, comm: Any = None) -> None:
         self.f, self.sc, self.solver, self.fp = folder, scene, solver, fingerprint
-        self.bar, self.root = progress, root
-        self.series: list[tuple[Snapshot, str]] = series or []
+        self.bar, self.root, self.comm = progress, root, comm
+        self.series: list[tuple[Snapshot, str]] = []
         self.files: dict[int, str] = {}
         self.lat = None
+        self.stale: list[Path] = []  # removed with the first protocol step written (a resumed run's old result)
 
     def on_record(self, rec: StepRecord, progress: float) -> None:
         info = f"T={rec.T:.4g} C F={rec.force:.4g}"
@@ -183,26 +226,46 @@ class _Writer:
         self.bar.update(progress, f"{info} its={rec.iterations}")
 
     def on_snapshot(self, snap: Snapshot, records: list[StepRecord]) -> None:
-        if not self.root:
-            return
-        with _signals_deferred():  # a protocol step's files are written all or none
-            self._write_snapshot(snap, records)
+        err: OutputError | None = None
+        if self.root:
+            with _signals_deferred():  # a protocol step's files are written all or none
+                try:
+                    self._write_snapshot(snap, records)
+                except OutputError as e:
+                    err = e
+        if self.comm is not None and self.comm.size > 1:
+            err = self.comm.bcast(err, root=0)
+        if err is not None:
+            raise err
 
     def _write_snapshot(self, snap: Snapshot, records: list[StepRecord]) -> None:
         name = "initial.vtu" if snap.step < 0 else f"step_{snap.step:03d}.vtu"
         every = int(self.sc.outputs.get("every", 1))
         last = snap.step == len(self.sc.steps) - 1
-        if self.sc.outputs.get("vtu", True) and (snap.step < 0 or last or (snap.step + 1) % every == 0):
-            write_vtu(self.f.out / name, self.lat, snap.x, snap.fields)
+        series = list(self.series)
+        fs = FileSet()
+        try:
+            if self.sc.outputs.get("vtu", True) and (snap.step < 0 or last or (snap.step + 1) % every == 0):
+                fs.add_vtu(self.f.out / name, self.lat, snap.x, snap.fields)
+                series.append((snap, name))
+                fs.add_text(self.f.out / "series.pvd", self._pvd(series))
+            if snap.checkpoint is not None:
+                self.f.stage_checkpoint(fs, snap, records, self.fp)
+            fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})
+            for p in self.stale:
+                fs.remove(p)
+        except OSError as e:
+            fs.abort()
+            raise OutputError(f"{self.f.out}: the files of protocol step {snap.step} could not be written "
+                              f"({e.strerror or e}); the files of the steps before it are kept") from None
+        _write(fs, f"the files of protocol step {snap.step}", self.f.out)
+        self.stale = []
+        if len(series) > len(self.series):
             self.files[snap.step] = name
-            self.series.append((snap, name))
-            self._pvd()
-        if snap.checkpoint is not None:
-            self.f.save_checkpoint(snap, records, self.fp)
-        atomic_write_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})
+        self.series = series
 
-    def _pvd(self) -> None:
-        snaps = [s for s, _ in self.series]
+    def _pvd(self, series: list[tuple[Snapshot, str]]) -> str:
+        snaps = [s for s, _ in series]
         if self.sc.effects.dynamics:
             var, vals = "time", [s.time for s in snaps]
         else:
@@ -212,7 +275,7 @@ class _Writer:
                 var, vals = "temperature [C]", T
             else:
                 var, vals = "protocol step (T not monotonic)", [float(s.step) for s in snaps]
-        write_pvd(self.f.out / "series.pvd", sorted(zip(vals, [n for _, n in self.series])), var)
+        return pvd_text(sorted(zip(vals, [n for _, n in series])), var)
 
 
 def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | None = None,
@@ -220,9 +283,12 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         stop_after: int | None = None) -> dict | None:
     """Run ``scene`` with a solver into ``out`` (module docstring); returns the result dict on
     rank 0.  Raises LoopgelError subclasses (exit 2 bad input / folder, 3 a failed solve)."""
+    from compare.registry import check as check_solver
     from compare.registry import solver as get_solver
+    from loopgel.lattice import build_lattice
 
     t0 = time.perf_counter()
+    # --- everything that can be refused is refused before the folder is touched ---
     mod = get_solver(solver_name)
     settings = getattr(scene, solver_name).replace(**(overrides or {}))
     st = scene.stepping.replace(**(stepping or {}))
@@ -231,50 +297,55 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         if not 1 <= stop_after <= len(scene.steps):
             raise OutputError(f"--stop-after {stop_after}: the scene has {len(scene.steps)} protocol step(s)")
         scene = _truncated(scene, stop_after)
+    lat = build_lattice(scene)  # a material without a stable initial state, rigid-body motion, ...
+    check_solver(solver_name, scene, settings, comm)
     fp = scene.fingerprint(mod.discretisation(scene, settings))
     root = _is_root(comm)
     folder = RunFolder(out)
-    decision: Any = None
-    if root:
-        try:
-            folder.open()
-            decision = _prepare(folder, scene, solver_name, fp, resume)
-        except LoopgelError as e:
-            decision = e
-    if comm is not None:
-        decision = comm.bcast(decision, root=0)
-    if isinstance(decision, LoopgelError):
-        folder.close()
-        raise decision
-    kind, res = decision
-    if kind == "done":
-        folder.close()
-        if root and progress:
-            print(f"{solver_name}: {out}: the run is already complete; result.json left as it is")
-        return res
-    bar = Progress(f"{solver_name} {scene.name}", enabled=progress and root)
-    writer = _Writer(folder, scene, solver_name, fp, bar, root)
-    from loopgel.lattice import build_lattice
-
-    writer.lat = build_lattice(scene)
-    if kind == "resume" and root:
-        bar.note(f"resuming after protocol step {res.step}")
-        writer.series = _earlier_series(folder, res)
     try:
+        decision: Any = None
+        if root:
+            try:
+                folder.open()
+                decision = _prepare(folder, scene, solver_name, fp, resume)
+            except LoopgelError as e:
+                decision = e
+        if comm is not None:
+            decision = comm.bcast(decision, root=0)
+        if isinstance(decision, LoopgelError):
+            raise decision
+        kind, res = decision
+        if kind == "done":
+            if root and progress:
+                print(f"{solver_name}: {out}: the run is already complete; result.json left as it is")
+            return res
+        bar = Progress(f"{solver_name} {scene.name}", enabled=progress and root)
+        writer = _Writer(folder, scene, solver_name, fp, bar, root, comm)
+        writer.lat = lat
+        if kind == "resume" and root:
+            bar.note(f"resuming after protocol step {res.step}")
+            writer.series = _earlier_series(folder, res)
+            writer.stale = [folder.out / "result.json"]  # it describes an earlier point of this run
         try:
             sol = mod.solve(scene, settings, stepping=st, resume=res if kind == "resume" else None,
                             observer=writer, comm=comm)
         except SolveFailure as e:
             bar.close()
             if root:
-                _write_failure(folder, writer, e, fp, t0)
+                try:
+                    _write_failure(folder, writer, e, fp, t0)
+                except OutputError as oe:
+                    e.args = (f"{e}; and {oe}",)
             raise
-        bar.close()
+        finally:
+            bar.close()
         result = None
         if root:
             result = _result(sol, writer, fp, time.perf_counter() - t0)
             result["partial"] = stop_after is not None and stop_after < n_steps
-            atomic_write_json(folder.out / "result.json", result)
+            fs = FileSet()
+            fs.add_json(folder.out / "result.json", result)
+            _write(fs, "result.json", folder.out)
         return result
     finally:
         folder.close()
@@ -312,13 +383,13 @@ def _prepare(folder: RunFolder, scene: Scene, solver: str, fp: str, resume: bool
         if rj.exists():
             try:
                 old = json.loads(rj.read_text())
-            except ValueError:
+            except (OSError, ValueError):
                 old = {}
-            if old.get("converged") and not old.get("partial") and old.get("fingerprint") == fp:
+            if isinstance(old, dict) and old.get("converged") and not old.get("partial") \
+                    and old.get("fingerprint") == fp:
                 return "done", old
-        ck = folder.last_checkpoint(fp)
+        ck = folder.last_checkpoint(fp, len(scene.steps))
         if ck is not None:
-            (folder.out / "result.json").unlink(missing_ok=True)
             return "resume", ck
     folder.clear()
     folder.write_manifest(scene, solver, fp)
@@ -337,18 +408,26 @@ def _result(sol: Solution, writer: _Writer, fp: str, wall: float) -> dict:
 
 
 def _write_failure(folder: RunFolder, writer: _Writer, e: SolveFailure, fp: str, t0: float) -> None:
+    """last_good.vtu, last_good_state.npz and result.json of a failed solve (all or none)."""
     sol = e.solution
     lg = e.last_good
-    if lg is not None and lg.x is not None:
-        write_vtu(folder.out / "last_good.vtu", writer.lat, lg.x, lg.fields)
-        atomic_save_npz(folder.out / "last_good_state.npz", x=lg.x, pU=lg.fields["pU"], step=lg.step, T=lg.T,
-                        force=lg.force, time=lg.time)
-    if sol is None:
-        return
-    res = result_dict(sol.solver, sol.scene, sol.lattice, records=sol.records, snapshots=sol.snapshots,
-                      rupture=None, failed_attempts=e.attempts, settings=sol.settings, info=sol.info,
-                      wall_s=time.perf_counter() - t0, fingerprint=fp, resumed_from_step=sol.resumed_from_step,
-                      error=str(e), failed_step=e.step, last_good=lg, snapshot_files=writer.files)
-    if res.get("last_good") is not None:
-        res["last_good"]["file"] = "last_good_state.npz"
-    atomic_write_json(folder.out / "result.json", res)
+    fs = FileSet()
+    try:
+        if lg is not None and lg.x is not None:
+            fs.add_vtu(folder.out / "last_good.vtu", writer.lat, lg.x, lg.fields)
+            fs.add_npz(folder.out / "last_good_state.npz", x=lg.x, pU=lg.fields["pU"], step=lg.step, T=lg.T,
+                       force=lg.force, time=lg.time)
+        if sol is not None:
+            res = result_dict(sol.solver, sol.scene, sol.lattice, records=sol.records, snapshots=sol.snapshots,
+                              rupture=None, failed_attempts=e.attempts, settings=sol.settings, info=sol.info,
+                              wall_s=time.perf_counter() - t0, fingerprint=fp,
+                              resumed_from_step=sol.resumed_from_step, error=str(e), failed_step=e.step,
+                              last_good=lg, snapshot_files=writer.files)
+            if res.get("last_good") is not None:
+                res["last_good"]["file"] = "last_good_state.npz"
+            fs.add_json(folder.out / "result.json", res)
+    except OSError as oe:
+        fs.abort()
+        raise OutputError(f"the record of the failure could not be written to {folder.out} ({oe.strerror or oe})") \
+            from None
+    _write(fs, "the record of the failure", folder.out)
