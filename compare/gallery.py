@@ -20,7 +20,7 @@ from compare import registry
 from compare.metrics import element_fields_from_positions, mean_curvature
 from compare.report import _img, _table
 from loopgel.errors import LoopgelError
-from loopgel.results import atomic_write_json, atomic_write_text
+from loopgel.results import FileSet, ensure_folder
 from loopgel.scene import Scene, parse_scene
 
 SCENES = Path(__file__).resolve().parents[1] / "scenes"
@@ -361,8 +361,7 @@ class Gallery:
 
 
 def gallery(out: str | Path, quick: bool = False, only: list[str] | None = None) -> list[Sample]:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_folder(out)
     g = Gallery(quick)
     samples = []
     makers = g.all()
@@ -397,7 +396,8 @@ def gallery(out: str | Path, quick: bool = False, only: list[str] | None = None)
         page.append(f"<p>wall time {s.wall_s:.1f} s</p>")
         summary.append({"name": s.name, "statements": s.statements, "notes": s.notes, "wall_s": s.wall_s})
     page.append("</body></html>")
-    atomic_write_text(out / "index.html", "\n".join(page))
-    atomic_write_json(out / "gallery.json", {"quick": quick, "samples": summary})
+    with FileSet() as fs:
+        fs.add_text(out / "index.html", "\n".join(page))
+        fs.add_json(out / "gallery.json", {"quick": quick, "samples": summary})
     print(f"gallery: wrote {out / 'index.html'}")
     return samples

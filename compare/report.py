@@ -19,7 +19,8 @@ import numpy as np
 
 from compare.metrics import compare_solutions, element_fields_from_positions, mean_curvature
 from compare.registry import solve
-from loopgel.results import atomic_write_json, atomic_write_text
+from compare.study import refuse
+from loopgel.results import FileSet, ensure_folder
 from loopgel.scene import Scene, load_scene, split_increments
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "fig5a_bilayer.toml"
@@ -106,7 +107,9 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
         "wall_total_s": time.perf_counter() - t,
         "_solutions": {"lat": lat, "gauss": (g.x, g.pU), "average": (a.x, a.pU), "fem1": (f.x, f.pU), "fem": sols},
     }
-    homog = len(scene.material_names) == 1 and np.all(scene.element_material >= 0)
+    # ladder step 1: only free swelling has the isotropic analytic state (no loads, equilibrium)
+    homog = len(scene.material_names) == 1 and np.all(scene.element_material >= 0) and not scene.forces \
+        and not scene.effects.dynamics
     if homog:
         from loopgel.analytic import isotropic_roots
 
@@ -123,12 +126,13 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
 
 def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,), full: bool = False) -> dict:
     scene = load_scene(path or DEFAULT_SCENE)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    refuse(scene)  # what the cross-check cannot compare, before minutes of solves
+    out = ensure_folder(out)
     res = run_ladder(scene, ks, q2_ks)
     sols = res.pop("_solutions")
-    atomic_write_json(out / "metrics.json", res)
-    atomic_write_text(out / "report.html", build_html(scene, res, sols))
+    with FileSet() as fs:
+        fs.add_json(out / "metrics.json", res)
+        fs.add_text(out / "report.html", build_html(scene, res, sols))
     print(f"compare: wrote {out / 'report.html'} and {out / 'metrics.json'}")
     s2 = res["step2_gauss_vs_fem_q1"]
     print(f"  gLSM (Gauss) vs FEM Q1 k=1: node RMS {s2['rms_rel']:.3g}, max {s2['max_rel']:.3g} (relative)")

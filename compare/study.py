@@ -11,6 +11,7 @@ each accuracy target.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 from pathlib import Path
@@ -18,10 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from compare.metrics import compare_positions
-from compare.registry import solve
-from loopgel.errors import LoopgelError
-from loopgel.results import atomic_write_json
-from loopgel.scene import load_scene
+from compare.registry import check, solve
+from loopgel.errors import LoopgelError, SceneError
+from loopgel.lattice import build_lattice
+from loopgel.results import FileSet, ensure_folder
+from loopgel.scene import Scene, load_scene
 
 TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4)
 
@@ -48,6 +50,19 @@ def _finite(o):
     if isinstance(o, float) and not np.isfinite(o):
         return None
     return o
+
+
+def refuse(scene: Scene) -> None:
+    """What a study cannot measure, refused before its first solve: a scene the FEM (the
+    reference) cannot run (SettingError, e.g. loop kinetics, or no dolfinx), or one whose lattice
+    is not valid; a study compares end states at the same (T, F, t), so no ramp to rupture (its
+    end point, the rupture force, differs from setting to setting)."""
+    build_lattice(scene)
+    check("fem", scene, scene.fem)
+    check("glsm", scene, scene.glsm)
+    if any(s.until == "rupture" for s in scene.steps):
+        raise SceneError(scene.path, "protocol.step", "a study compares end states at the same (T, F): a ramp "
+                         "to rupture ends at a different force in every setting")
 
 
 def solve_glsm(scene, mode: str = "average", **kw):
@@ -80,11 +95,12 @@ def accuracy_study(
     progress: bool = True,
 ) -> dict:
     scene = load_scene(path)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    refuse(scene)
+    out = ensure_folder(out)
     ref = dict(reference)
     lat, xr, _, recr = solve_fem(scene, **ref)
     dz_ref = float(np.ptp(xr[:, 2]))
+    flat = dz_ref <= 1e-9 * float(np.max(lat.extent(xr)))  # no bending: a relative Delta z error means nothing
     rows = []
     runs = [("fem", s) for s in fem_settings] + [("glsm", s) for s in glsm_settings]
     for q, (solver, s) in enumerate(runs):
@@ -121,7 +137,7 @@ def accuracy_study(
                 "wall_s": rec["wall_time_s"],
                 "err_rms": m["rms_rel"],
                 "err_max": m["max_rel"],
-                "err_dz": abs(float(np.ptp(x[:, 2])) - dz_ref) / dz_ref,
+                "err_dz": float("nan") if flat else abs(float(np.ptp(x[:, 2])) - dz_ref) / dz_ref,
                 "dofs": rec.get("dofs", ""),
             }
         )
@@ -132,10 +148,10 @@ def accuracy_study(
     front = pareto(times, errs)
     for i, r in enumerate(rows):
         r["pareto"] = bool(i in set(front.tolist()))
-    with open(out / "study.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
     cheapest = {}
     for t in TARGETS:
         ok = [r for r in rows if r["err_rms"] <= t]
@@ -147,15 +163,17 @@ def accuracy_study(
         "rows": rows,
         "cheapest_for_rms_error": cheapest,
     }
-    atomic_write_json(out / "study.json", _finite(summary))
-    _plot(rows, front, out / "study.png", scene.name)
+    with FileSet() as fs:  # study.csv, study.json and study.png together
+        fs.add_text(out / "study.csv", buf.getvalue())
+        fs.add_json(out / "study.json", _finite(summary))
+        _plot(rows, front, fs, out / "study.png", scene.name)
     print(f"study: wrote {out / 'study.csv'}, {out / 'study.png'}")
     for t, r in cheapest.items():
         print(f"  rms error <= {t}: " + (f"{r['solver']} {r['setting']} ({r['wall_s']:.2f} s)" if r else "none"))
     return summary
 
 
-def _plot(rows, front, path: Path, name: str) -> None:
+def _plot(rows, front, fs: FileSet, path: Path, name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -176,5 +194,7 @@ def _plot(rows, front, path: Path, name: str) -> None:
     ax.grid(alpha=0.3, which="both")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        fs.add_figure(path, fig)
+    finally:
+        plt.close(fig)

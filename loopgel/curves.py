@@ -9,7 +9,7 @@ fig9: lam along a tensile force F = 0.7 against T for l = 0..5 (eqs. 25-26).
 from __future__ import annotations
 
 import csv
-import os
+import io
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ from loopgel.analytic import isotropic_branch, isotropic_roots, uniaxial
 from loopgel.chains import pU_steady
 from loopgel.effects import Effects
 from loopgel.params import Material
+from loopgel.results import atomic_save_figure, atomic_write_text, ensure_folder
 
 FIGURES = ("fig2", "fig3", "fig4", "fig9")
 T_GRID = np.round(np.arange(15.0, 33.01, 0.25), 2)
@@ -25,13 +26,12 @@ T9 = np.round(np.arange(15.0, 33.01, 0.5), 2)  # eqs. (25)-(26): a 2-unknown sol
 
 
 def _write_csv(path: Path, header: list[str], rows) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        for row in rows:
-            w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in row])
-    os.replace(tmp, path)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(header)
+    for row in rows:
+        w.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in row])
+    atomic_write_text(path, buf.getvalue())
 
 
 def _plot(path: Path, xlabel: str, ylabel: str, series, title: str) -> None:
@@ -49,10 +49,10 @@ def _plot(path: Path, xlabel: str, ylabel: str, series, title: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        atomic_save_figure(path, fig)
+    finally:
+        plt.close(fig)
 
 
 def fig2(out: Path) -> None:
@@ -152,8 +152,7 @@ MAKERS = {"fig2": fig2, "fig3": fig3, "fig4": fig4, "fig9": fig9}
 
 
 def make(which: str, out: str | Path) -> list[Path]:
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_folder(out)
     names = FIGURES if which == "all" else (which,)
     written = []
     for nm in names:

@@ -92,12 +92,13 @@ def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
 
     The swollen (largest) stable root where eq. (11) has several.  A material without a stable
     free-swelling state at T_init raises SceneError naming it."""
-    if scene.initial == "as_prepared":
-        return 1.0
     roots = [r for r in isotropic_roots(scene.T_init, law.mat, _effects_of(law)) if r.stable]
     if not roots:
         raise SceneError(scene.path, f"materials.{name}" if name else "materials",
-                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (no stress-free start)")
+                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (eq. 11 has no stable "
+                         "root: the gel would collapse to phi = 1)")
+    if scene.initial == "as_prepared":
+        return 1.0
     return roots[-1].lam
 
 
@@ -134,15 +135,74 @@ def build_lattice(scene: Scene) -> Lattice:
 
     loads = np.zeros((used.size, 3))
     c0v0 = laws[0].mat.c0v0
-    for fs in scene.forces:
+    for q, fs in enumerate(scene.forces):
         idx = renum[fs.nodes]
         if fs.unit == "element":
             F0 = c0v0 * scene.size**2
         else:
-            F0 = c0v0 * _face_ref_area(scene, keep, flat, pre, fs)
+            area = _face_ref_area(scene, keep, flat, pre, fs)
+            if area == 0.0:
+                ax = "xyz"[int(np.argmax(np.abs(fs.total)))]
+                raise SceneError(scene.path, f"boundary.force[{q}].unit",
+                                 f"'face' needs element faces normal to the force ({ax}) with all four nodes in the "
+                                 "set, and this node set holds none (use unit = 'element', or select a face)")
+            F0 = c0v0 * area
         w = _node_weights(scene, keep, flat, fs, renum)
         loads[idx] += np.outer(w, fs.total * F0)
-    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
+    _check_translation(scene, fixed, loads)
+    lat = Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
+    _check_rupture_start(scene, lat)
+    return lat
+
+
+def _check_translation(scene: Scene, fixed: np.ndarray, loads: np.ndarray) -> None:
+    """A net force along an axis in which no node is fixed has no equilibrium (the sample
+    would translate for ever): SceneError.  (A free rotation under dead loads is fine: the
+    sample turns until the loads' moment vanishes.)"""
+    if not np.any(loads):
+        return
+    net = loads.sum(axis=0)
+    scale = np.abs(loads).sum(axis=0).max()
+    for d in range(3):
+        if not fixed[:, d].any() and abs(net[d]) > 1e-9 * scale:
+            ax = "xyz"[d]
+            raise SceneError(scene.path, "boundary.fix",
+                             f"no node is fixed in {ax}, but the force sets pull the sample along {ax} (net force "
+                             f"{net[d] / (scene.size**2 * scene.law_materials()[0].c0v0):.4g} F0): there is no "
+                             f"equilibrium; fix some node in {ax} or balance the forces")
+
+
+def _check_rupture_start(scene: Scene, lat: Lattice) -> None:
+    """A ramp to rupture must start below rupture_x: the chain extension x = pre / sqrt(N) of
+    every material's initial (free-swelling) state (SceneError otherwise)."""
+    if not any(s.until == "rupture" for s in scene.steps):
+        return
+    N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf for law in lat.laws])
+    x0 = lat.pre_mat / np.sqrt(N)
+    m = int(np.argmax(x0))
+    if x0[m] >= scene.rupture_x:
+        raise SceneError(scene.path, "protocol.rupture_x",
+                         f"the chains of material {scene.material_names[m]!r} start at x = {x0[m]:.4g} >= rupture_x "
+                         f"= {scene.rupture_x:g} (n = {lat.laws[m].mat.n:g}): the ramp would rupture before any load")
+
+
+def check_protocol_states(scene: Scene) -> None:
+    """Every material has a stable free-swelling state (eq. 11) at T_init and at the end
+    temperature of every protocol step (SceneError naming the step otherwise): without one the
+    gel collapses to phi -> 1 and no solver can follow.  About 30 ms per (T, material):
+    ``loopgel check`` and ``loopgel run`` call it, the solvers do not."""
+    laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
+    seen: set[float] = set()
+    for q, st in [(-1, None)] + list(enumerate(scene.steps)):
+        T = scene.T_init if st is None else float(st.T)
+        if T in seen:
+            continue
+        seen.add(T)
+        for law, name in zip(laws, scene.material_names):
+            if not [r for r in isotropic_roots(T, law.mat, _effects_of(law)) if r.stable]:
+                where = "protocol.T_init" if st is None else f"protocol.step[{q}].T"
+                raise SceneError(scene.path, where, f"material {name!r} has no stable free-swelling state at "
+                                 f"T = {T:g} C (eq. 11 has no stable root: the gel would collapse to phi = 1)")
 
 
 def _loaded_faces(flat, fs):
@@ -154,13 +214,10 @@ def _loaded_faces(flat, fs):
 
 
 def _face_ref_area(scene: Scene, keep, flat, pre, fs) -> float:
-    """Reference area of the element faces whose 4 nodes all lie in the force set."""
+    """Reference area of the element faces whose 4 nodes all lie in the force set (0: none)."""
     area = 0.0
     for _, on in _loaded_faces(flat, fs):
         area += float(np.sum((scene.size / pre[on]) ** 2))
-    if area == 0.0:
-        # no full face in the set (e.g. a few nodes): the lattice area they stand for
-        area = float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
     return area
 
 

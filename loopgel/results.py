@@ -131,6 +131,30 @@ class FileSet:
             self.abort()
 
 
+def ensure_folder(out: str | Path, flag: str = "--out") -> Path:
+    """``out`` as a folder one can write into (created if need be), checked before any work is
+    done: a file, a path under a file, or a folder without write permission is one
+    :class:`~loopgel.errors.OutputError`."""
+    from loopgel.errors import OutputError
+
+    out = Path(out)
+    if not str(out).strip():
+        raise OutputError(f"{flag}: is empty (give an output folder)")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: {flag} is a file, not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"{out}: {flag} lies under {parent}, which is a file")
+            break
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _tmp_name(out / "probe").unlink()
+    except OSError as e:
+        raise OutputError(f"{out}: cannot write there ({e.strerror or e})") from None
+    return out
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write to a temporary file in the same folder, then rename over the target."""
     with FileSet() as fs:

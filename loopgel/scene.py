@@ -306,14 +306,20 @@ def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
     shape, size = _grid(raw, r)
     effects = _effects(raw, r)
     materials = _materials(raw, r)
+    if effects.kinetics and not any(m.has_loops for m in materials.values()):
+        raise r.fail("effects.kinetics", "no material has loops (l > 0): there is nothing to open or close")
     names = list(materials)
     emat = _layout(raw, r, shape, materials, names)
     sc = Scene(p, name, description, shape, size, materials, names, emat, 30.0, "stress_free", [], [], [], effects)
     sc.T_init, sc.initial, sc.rupture_x, sc.steps = _protocol(raw, r, effects, materials)
     sc.fixes, sc.forces = _boundary(raw, r, sc, effects)
     sc.glsm, sc.fem, sc.stepping = _solvers(raw, r)
-    sc.outputs = _outputs(raw, r)
     sc.raw = raw
+    try:
+        check_settings(sc, sc.stepping, given_settings(sc))
+    except SettingError as e:
+        raise r.fail(e.key, e.problem) from None
+    sc.outputs = _outputs(raw, r)
     return sc
 
 
@@ -395,6 +401,8 @@ def _layout(raw: dict, r: _Reader, shape, materials: dict, names: list[str]) -> 
         if "checker" in reg:
             par = r.num(reg, "checker", f"{key}.checker", kind=int, lo=0, hi=1)
             sel &= (ii + jj) % 2 == par
+        if not sel.any():
+            raise r.fail(key, "selects no element (its i, j, k ranges and checker leave none)")
         if "pattern" in reg:
             _pattern(reg, key, r, shape, materials, names, sel, emat)
             continue
@@ -406,6 +414,10 @@ def _layout(raw: dict, r: _Reader, shape, materials: dict, names: list[str]) -> 
         emat[sel] = -1 if mn == VOID else names.index(mn)
     if not np.any(emat >= 0):
         raise r.fail("layout", "every element is removed")
+    for m, name in enumerate(names):
+        if not np.any(emat == m):
+            raise r.fail(f"materials.{name}", "is used by no element of the layout (a misspelt name in [layout]? "
+                         "remove it or place it)")
     return emat
 
 
@@ -448,7 +460,7 @@ def _protocol(raw: dict, r: _Reader, effects: Effects, materials: dict) -> tuple
     if not steps_raw:
         raise r.fail("protocol.step", "at least one [[protocol.step]] is needed (e.g. T = 15.0)")
     steps: list[Step] = []
-    Tprev, Fprev = T_init, 0.0
+    Tprev, Fprev, t_prev = T_init, 0.0, 0.0
     for q, st in enumerate(steps_raw):
         key = f"protocol.step[{q}]"
         st = r.table(st, key)
@@ -482,8 +494,17 @@ def _protocol(raw: dict, r: _Reader, effects: Effects, materials: dict) -> tuple
                 raise r.fail(f"{key}.time", "with dynamics every step needs a duration time > 0")
         elif "time" in st:
             raise r.fail(f"{key}.time", "a duration needs effects.dynamics = true (quasi-static steps have none)")
+        if effects.dynamics and 0.0 < time <= 1e-9 * (t_prev + time):
+            raise r.fail(f"{key}.time", f"time = {time:g} is too short to resolve after t = {t_prev:g} (less than "
+                         "1e-9 of the time elapsed)")
         steps.append(Step(T, F, inc, time, rate, until))
         Tprev, Fprev = T, F
+        t_prev += time
+    for name, m in materials.items():
+        T_low = min([T_init] + [s.T for s in steps])
+        if T_low + m.T0 <= 0.0:
+            raise r.fail(f"materials.{name}.T0", f"T + T0 must be > 0 (an absolute temperature): T0 = {m.T0:g} at "
+                         f"T = {T_low:g} C")
     return T_init, initial, rupture_x, steps
 
 
@@ -493,6 +514,7 @@ def _boundary(raw: dict, r: _Reader, sc: Scene, effects: Effects) -> tuple[list[
     used = sc.used_nodes_mask()
     fixes: list[FixSet] = []
     forces: list[ForceSet] = []
+    fixed = np.zeros((used.size, 3), dtype=bool)
     for q, fx in enumerate(r.array(bd, "fix", "boundary.fix")):
         key = f"boundary.fix[{q}]"
         fx = r.table(fx, key)
@@ -501,7 +523,15 @@ def _boundary(raw: dict, r: _Reader, sc: Scene, effects: Effects) -> tuple[list[
         dofs = fx.get("dofs", ["x", "y", "z"])
         if not (isinstance(dofs, list) and dofs and all(isinstance(d, str) and d in AXES for d in dofs)):
             raise r.fail(f"{key}.dofs", f"must be a non-empty list of 'x', 'y', 'z', got {dofs!r}")
-        fixes.append(FixSet(nodes, tuple(sorted({AXES[d] for d in dofs}))))
+        fs = FixSet(nodes, tuple(sorted({AXES[d] for d in dofs})))
+        sub = fixed[np.ix_(nodes, fs.dofs)]
+        if sub.all():
+            raise r.fail(key, "fixes nothing new: every one of its dofs is already fixed by an earlier "
+                         "[[boundary.fix]]")
+        fixed[np.ix_(nodes, fs.dofs)] = True
+        fixes.append(fs)
+    if fixed[used.ravel()].all():
+        raise r.fail("boundary.fix", "fixes every dof of every node: nothing can move")
     for q, fc in enumerate(r.array(bd, "force", "boundary.force")):
         key = f"boundary.force[{q}]"
         fc = r.table(fc, key)
@@ -529,7 +559,65 @@ def _boundary(raw: dict, r: _Reader, sc: Scene, effects: Effects) -> tuple[list[
         forces.append(ForceSet(nodes, total, unit))
     if effects.force and not forces:
         raise r.fail("boundary.force", "effects.force is true but no force set is given")
+    if forces and not any(s.force != 0.0 or s.until == "rupture" for s in sc.steps):
+        raise r.fail("boundary.force", "force sets are given but no protocol step applies them (force = 0 in every "
+                     "step, no ramp to rupture)")
     return fixes, forces
+
+
+DYNAMICS_KEYS = ("dt", "dt_init", "dt_tol", "dt_max", "max_steps")
+
+
+def given_settings(scene: Scene, solver: str | None = None, overrides: dict | None = None,
+                   stepping: dict | None = None) -> set[str]:
+    """The setting keys set explicitly: in the scene's [solver.*] tables, or as overrides of
+    ``solver``'s settings and of the stepping (``solver.stepping.dt``, ...)."""
+    sv = scene.raw.get("solver", {}) if isinstance(scene.raw.get("solver", {}), dict) else {}
+    given = {f"solver.{t}.{k}" for t in ("glsm", "fem", "stepping") for k in sv.get(t, {})}
+    given |= {f"solver.{solver}.{k}" for k, v in (overrides or {}).items() if v is not None}
+    return given | {f"solver.stepping.{k}" for k, v in (stepping or {}).items() if v is not None}
+
+
+def check_settings(scene: Scene, stepping: Stepping, given: set[str] | frozenset = frozenset()) -> None:
+    """Settings that cannot work with ``scene`` or mean nothing in it: SettingError naming the
+    key.  ``given``: the keys set explicitly (``solver.stepping.dt``, ...), in the scene or on
+    the command line; a default that does nothing here is no error, a value set for nothing is."""
+    st = stepping
+
+    def key(k: str) -> str:
+        return f"{Stepping.table}.{k}"
+
+    rupture = any(s.until == "rupture" for s in scene.steps)
+    if not scene.effects.dynamics:
+        for k in DYNAMICS_KEYS:
+            if key(k) in given:
+                raise SettingError(key(k), "means nothing without effects.dynamics = true (quasi-static steps have "
+                                   "no time steps)")
+        if "solver.glsm.integrator" in given:
+            raise SettingError("solver.glsm.integrator", "means nothing without effects.dynamics = true")
+    else:
+        if key("max_increments") in given:
+            raise SettingError(key("max_increments"), "means nothing with dynamics (it bounds a quasi-static "
+                               "ramp; use max_steps)")
+        if st.dt > 0.0:
+            for k in ("dt_tol", "dt_init", "dt_max"):
+                if key(k) in given:
+                    raise SettingError(key(k), f"means nothing with a fixed time step (dt = {st.dt:g})")
+            for q, step in enumerate(scene.steps):
+                if step.time > 0.0 and step.time / st.dt > st.max_steps:
+                    raise SettingError(key("dt"), f"dt = {st.dt:g} needs {math.ceil(step.time / st.dt)} time steps "
+                                       f"for protocol.step[{q}] (time = {step.time:g}), more than max_steps = "
+                                       f"{st.max_steps}")
+        elif 0.0 < st.dt_max < st.dt_init:
+            raise SettingError(key("dt_init"), f"dt_init = {st.dt_init:g} is larger than dt_max = {st.dt_max:g}")
+    if not rupture:
+        for k in ("rupture_xtol", "max_increments"):
+            if key(k) in given:
+                raise SettingError(key(k), "means nothing without a protocol step until = 'rupture'")
+    elif st.rupture_xtol >= scene.rupture_x:
+        raise SettingError(key("rupture_xtol"), f"must be smaller than protocol.rupture_x = {scene.rupture_x:g} "
+                           f"(the rupture is located in [rupture_x - rupture_xtol, rupture_x]), got "
+                           f"{st.rupture_xtol:g}")
 
 
 def _solvers(raw: dict, r: _Reader) -> tuple[GlsmSettings, FemSettings, Stepping]:

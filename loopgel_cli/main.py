@@ -168,10 +168,12 @@ def _flag_errors(args: argparse.Namespace, scene) -> None:
                   if getattr(args, name) is not None})
     if args.tol is not None:
         given[f"solver.{args.solver}.tol"] = "--tol"
+    from loopgel.scene import check_settings, given_settings
+
     over, stepping = _overrides(args)
     try:
         getattr(scene, args.solver).replace(**over)
-        scene.stepping.replace(**stepping)
+        check_settings(scene, scene.stepping.replace(**stepping), given_settings(scene, args.solver, over, stepping))
     except SettingError as e:
         if e.key in given:
             raise SettingError(given[e.key], f"{e.problem} (scene key {e.key})") from None
@@ -208,12 +210,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from loopgel.lattice import build_lattice
+    from loopgel.lattice import build_lattice, check_protocol_states
     from loopgel.scene import load_scene
 
     for path in args.scenes:
         sc = load_scene(path)
-        build_lattice(sc)  # the initial (stress-free) state of every material exists
+        build_lattice(sc)  # the initial state of every material exists, loads balance, ...
+        check_protocol_states(sc)  # ... and a free-swelling state at every protocol temperature
         _say(sc.summary())
     return 0
 

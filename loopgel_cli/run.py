@@ -40,7 +40,7 @@ import numpy as np
 
 from loopgel.contract import Resume, Snapshot, Solution, SolveFailure, StepRecord
 from loopgel.errors import CheckpointError, LoopgelError, OutputError
-from loopgel.results import FileSet, pvd_text, result_dict
+from loopgel.results import FileSet, ensure_folder, pvd_text, result_dict
 from loopgel.scene import Scene
 from loopgel_cli.progress import Progress
 
@@ -89,16 +89,8 @@ class RunFolder:
         self._lock_fd: int | None = None
 
     def open(self) -> None:
-        out = self.out
-        if out.exists() and not out.is_dir():
-            raise OutputError(f"{out}: --out is a file, not a folder")
-        for parent in out.parents:
-            if parent.exists():
-                if not parent.is_dir():
-                    raise OutputError(f"{out}: --out lies under {parent}, which is a file")
-                break
+        out = ensure_folder(self.out)
         try:
-            out.mkdir(parents=True, exist_ok=True)
             fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as e:
             raise OutputError(f"{out}: cannot write there ({e.strerror})") from None
@@ -111,9 +103,6 @@ class RunFolder:
                               f"{other.get('scene', '?')}) is writing into this folder; wait for it or use "
                               "another --out") from None
         self._lock_fd = fd
-        if not os.access(out, os.W_OK | os.X_OK):
-            self.close()
-            raise OutputError(f"{out}: cannot write there (Permission denied)")
 
     def close(self) -> None:
         if self._lock_fd is not None:
@@ -285,19 +274,22 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
     rank 0.  Raises LoopgelError subclasses (exit 2 bad input / folder, 3 a failed solve)."""
     from compare.registry import check as check_solver
     from compare.registry import solver as get_solver
-    from loopgel.lattice import build_lattice
+    from loopgel.lattice import build_lattice, check_protocol_states
+    from loopgel.scene import check_settings, given_settings
 
     t0 = time.perf_counter()
     # --- everything that can be refused is refused before the folder is touched ---
     mod = get_solver(solver_name)
     settings = getattr(scene, solver_name).replace(**(overrides or {}))
     st = scene.stepping.replace(**(stepping or {}))
+    check_settings(scene, st, given_settings(scene, solver_name, overrides or {}, stepping or {}))
     n_steps = len(scene.steps)
     if stop_after is not None:
         if not 1 <= stop_after <= len(scene.steps):
             raise OutputError(f"--stop-after {stop_after}: the scene has {len(scene.steps)} protocol step(s)")
         scene = _truncated(scene, stop_after)
-    lat = build_lattice(scene)  # a material without a stable initial state, rigid-body motion, ...
+    lat = build_lattice(scene)  # a material without a stable initial state, unbalanced loads, ...
+    check_protocol_states(scene)
     check_solver(solver_name, scene, settings, comm)
     fp = scene.fingerprint(mod.discretisation(scene, settings))
     root = _is_root(comm)

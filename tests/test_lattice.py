@@ -49,7 +49,7 @@ def test_stress_free_start_is_each_materials_free_swelling_state():
 
 
 def test_supports_and_loads():
-    sc = _scene(effects={"force": True},
+    sc = _scene(effects={"force": True}, protocol={"T_init": 28.0, "step": [{"force": 1.0}]},
                 boundary={"fix": [{"nodes": "x_min", "dofs": ["x"]}],
                           "force": [{"nodes": "x_max", "total": [2.0, 0.0, 0.0], "unit": "element"}]})
     lat = build_lattice(sc)
