@@ -185,12 +185,13 @@ class GelEnergy:
             a[sel], b[sel] = law.lattice_derivs(i1, j, T, p, pre)
             if second:
                 h = 1e-6
-                ap, _ = law.lattice_derivs(i1 * (1 + h), j, T, p, pre)
-                am, _ = law.lattice_derivs(i1 * (1 - h), j, T, p, pre)
-                _, bp = law.lattice_derivs(i1, j * (1 + h), T, p, pre)
-                _, bm = law.lattice_derivs(i1, j * (1 - h), T, p, pre)
-                a2[sel] = (ap - am) / (2 * h * i1)
-                b2[sel] = (bp - bm) / (2 * h * j)
+                with np.errstate(invalid="ignore", divide="ignore"):  # a side past phi = 1 / full extension
+                    ap, _ = law.lattice_derivs(i1 * (1 + h), j, T, p, pre)
+                    am, _ = law.lattice_derivs(i1 * (1 - h), j, T, p, pre)
+                    _, bp = law.lattice_derivs(i1, j * (1 + h), T, p, pre)
+                    _, bm = law.lattice_derivs(i1, j * (1 - h), T, p, pre)
+                a2[sel] = _difference(ap, a[sel], am, h * i1)
+                b2[sel] = _difference(bp, b[sel], bm, h * j)
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             raise InvalidState("a folded strand is past full extension (infinite chain force)")
         return (a, b, a2, b2) if second else (a, b)
@@ -356,3 +357,10 @@ class GelEnergy:
         gJa = np.einsum("q,eqa->ea", w, gJ)
         dgrad = s3 * (da[:, None] * gIa + db[:, None] * gJa)
         return dgrad[:, :, None] * (dp[:, None] * gIa)[:, None, :]
+
+
+def _difference(fp: np.ndarray, f0: np.ndarray, fm: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """df/dx from f(x + dx), f(x), f(x - dx): central, or one-sided where one side lies outside
+    the admissible states (phi >= 1 or past full extension: not finite) within dx of x."""
+    central = (fp - fm) / (2.0 * dx)
+    return np.where(np.isfinite(fm), np.where(np.isfinite(fp), central, (f0 - fm) / dx), (fp - f0) / dx)

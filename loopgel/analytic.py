@@ -60,7 +60,7 @@ def isotropic_roots(T: float, mat: Material, effects: Effects | None = None, ngr
     roots: list[Root] = []
     for i in np.nonzero(np.sign(s[:-1]) * np.sign(s[1:]) < 0)[0]:
         r = brentq(lambda v: float(isotropic_stress(v, T, law)[()]), grid[i], grid[i + 1], xtol=1e-15, rtol=1e-15)
-        h = 1e-6 * r
+        h = min(1e-6 * r, 0.5 * (r - lo), 0.5 * (hi - r))  # inside the admissible range (phi < 1)
         ds = float(isotropic_stress(r + h, T, law)[()] - isotropic_stress(r - h, T, law)[()])
         pU = float(law.pU_steady(3.0 * r * r)[()])
         roots.append(Root(r, ds > 0.0, pU, law.mat.phi0_eff / r**3))

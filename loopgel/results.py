@@ -66,9 +66,13 @@ class FileSet:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = _tmp_name(path, suffix)
+        try:
+            write(tmp)
+            os.chmod(tmp, 0o666 & ~_umask())
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
         self._staged.append((tmp, path))
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
 
     def add_bytes(self, path: str | Path, data: bytes) -> None:
         def write(tmp: Path) -> None:

@@ -154,6 +154,14 @@ class _Walker:
             self.records = list(resume.records)
             self.k, self.T, self.F, self.t = resume.step, resume.T, resume.force, resume.time
             start = resume.step + 1
+            last = self.records[-1] if self.records else None
+            if last is not None and last.kind == "rupture":  # the run had ended: its rupture stays
+                self.rupture = Rupture(last.step, last.T, last.force, last.time, last.chain_extension)
+            if start >= self.n or self.rupture is not None:
+                # nothing left to do (e.g. killed between the last state file and result.json):
+                # the resumed state is the end state
+                self.snapshots.append(self.b.snapshot(self.k, self.T, self.F, self.t, checkpoint=False))
+                return Walk(self.records, self.snapshots, self.rupture, self.failed)
         for k in range(start, self.n):
             self.k = k
             step = self.sc.steps[k]

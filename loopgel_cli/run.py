@@ -71,9 +71,12 @@ def _is_root(comm) -> bool:
     return comm is None or comm.rank == 0
 
 
-def _write(fs: FileSet, what: str, folder: Path) -> None:
-    """Commit ``fs``; a failure (full disk, no permission) becomes one OutputError."""
+def _write(what: str, folder: Path, stage) -> None:
+    """``stage(fs)`` files into a FileSet and commit them together; a failure (a full disk, no
+    permission) leaves the files as they were and becomes one OutputError."""
+    fs = FileSet()
     try:
+        stage(fs)
         fs.commit()
     except OSError as e:
         fs.abort()
@@ -139,11 +142,9 @@ class RunFolder:
                 raise OutputError(f"{p}: cannot remove this file of the earlier run ({e.strerror})") from None
 
     def write_manifest(self, scene: Scene, solver: str, fingerprint: str) -> None:
-        fs = FileSet()
-        fs.add_json(self.out / MANIFEST, {"scene": scene.name, "scene_file": scene.path, "solver": solver,
-                                          "fingerprint": fingerprint, "pid": os.getpid(),
-                                          "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
-        _write(fs, MANIFEST, self.out)
+        man = {"scene": scene.name, "scene_file": scene.path, "solver": solver, "fingerprint": fingerprint,
+               "pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        _write(MANIFEST, self.out, lambda fs: fs.add_json(self.out / MANIFEST, man))
 
     # --- checkpoints -------------------------------------------------------------------------
     def stage_checkpoint(self, fs: FileSet, snap: Snapshot, records: list[StepRecord], fingerprint: str) -> None:
@@ -232,8 +233,8 @@ class _Writer:
         every = int(self.sc.outputs.get("every", 1))
         last = snap.step == len(self.sc.steps) - 1
         series = list(self.series)
-        fs = FileSet()
-        try:
+
+        def stage(fs: FileSet) -> None:
             if self.sc.outputs.get("vtu", True) and (snap.step < 0 or last or (snap.step + 1) % every == 0):
                 fs.add_vtu(self.f.out / name, self.lat, snap.x, snap.fields)
                 series.append((snap, name))
@@ -243,11 +244,8 @@ class _Writer:
             fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})
             for p in self.stale:
                 fs.remove(p)
-        except OSError as e:
-            fs.abort()
-            raise OutputError(f"{self.f.out}: the files of protocol step {snap.step} could not be written "
-                              f"({e.strerror or e}); the files of the steps before it are kept") from None
-        _write(fs, f"the files of protocol step {snap.step}", self.f.out)
+
+        _write(f"the files of protocol step {snap.step}", self.f.out, stage)
         self.stale = []
         if len(series) > len(self.series):
             self.files[snap.step] = name
@@ -335,9 +333,7 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         if root:
             result = _result(sol, writer, fp, time.perf_counter() - t0)
             result["partial"] = stop_after is not None and stop_after < n_steps
-            fs = FileSet()
-            fs.add_json(folder.out / "result.json", result)
-            _write(fs, "result.json", folder.out)
+            _write("result.json", folder.out, lambda fs: fs.add_json(folder.out / "result.json", result))
         return result
     finally:
         folder.close()
@@ -382,6 +378,8 @@ def _prepare(folder: RunFolder, scene: Scene, solver: str, fp: str, resume: bool
                 return "done", old
         ck = folder.last_checkpoint(fp, len(scene.steps))
         if ck is not None:
+            for tmp in [*folder.out.glob(".*.tmp"), *folder.out.glob(".*.tmp.vtu")]:
+                tmp.unlink(missing_ok=True)  # left by a run killed while writing (we hold the lock)
             return "resume", ck
     folder.clear()
     folder.write_manifest(scene, solver, fp)
@@ -403,8 +401,8 @@ def _write_failure(folder: RunFolder, writer: _Writer, e: SolveFailure, fp: str,
     """last_good.vtu, last_good_state.npz and result.json of a failed solve (all or none)."""
     sol = e.solution
     lg = e.last_good
-    fs = FileSet()
-    try:
+
+    def stage(fs: FileSet) -> None:
         if lg is not None and lg.x is not None:
             fs.add_vtu(folder.out / "last_good.vtu", writer.lat, lg.x, lg.fields)
             fs.add_npz(folder.out / "last_good_state.npz", x=lg.x, pU=lg.fields["pU"], step=lg.step, T=lg.T,
@@ -418,8 +416,5 @@ def _write_failure(folder: RunFolder, writer: _Writer, e: SolveFailure, fp: str,
             if res.get("last_good") is not None:
                 res["last_good"]["file"] = "last_good_state.npz"
             fs.add_json(folder.out / "result.json", res)
-    except OSError as oe:
-        fs.abort()
-        raise OutputError(f"the record of the failure could not be written to {folder.out} ({oe.strerror or oe})") \
-            from None
-    _write(fs, "the record of the failure", folder.out)
+
+    _write("the record of the failure", folder.out, stage)
