@@ -69,6 +69,9 @@ class FileSet:
         try:
             write(tmp)
             os.chmod(tmp, 0o666 & ~_umask())
+        except OSError as e:  # named by the file meant, not its temporary
+            tmp.unlink(missing_ok=True)
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from None
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise

@@ -201,7 +201,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             _petsc_options(args.petsc)
     res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
               progress=not args.quiet, comm=comm, stop_after=args.stop_after)
-    if res is not None and rank == 0:
+    if res is not None and rank == 0 and res.get("already_complete"):
+        _say(f"{args.solver}: {printable(args.out)}: the run is already complete; result.json left as it is")
+    elif res is not None and rank == 0:
         rup = res.get("rupture")
         extra = f"; rupture at F = {rup['force']:.5g}" if rup else ""
         _say(f"{args.solver}: wrote {printable(args.out)}/result.json (wall {res.get('wall_time_s', 0.0):.2f} s"

@@ -305,10 +305,8 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         if isinstance(decision, LoopgelError):
             raise decision
         kind, res = decision
-        if kind == "done":
-            if root and progress:
-                print(f"{solver_name}: {out}: the run is already complete; result.json left as it is")
-            return res
+        if kind == "done":  # (the key marks the returned copy only; result.json stays as it is)
+            return {**res, "already_complete": True}
         bar = Progress(f"{solver_name} {scene.name}", enabled=progress and root)
         writer = _Writer(folder, scene, solver_name, fp, bar, root, comm)
         writer.lat = lat

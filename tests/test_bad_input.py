@@ -509,7 +509,7 @@ def test_full_disk_for_curves_keeps_the_old_figure(tmp_path, capsys, monkeypatch
     before = digest(out)
     _full_disk_at(monkeypatch, ".png")
     rc, _, err = call(["curves", "fig3", "--out", str(out)], capsys)
-    assert_one_line(rc, err, 2, "No space left on device")
+    assert_one_line(rc, err, 2, f"{out / 'fig3.png'}: No space left on device")
     assert digest(out) == before  # the same CSV rewritten, the old PNG intact, no temporary left
 
 

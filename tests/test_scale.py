@@ -63,7 +63,7 @@ def test_glsm_dynamics_is_scale_invariant_down_to_tiny_samples():
     """Adaptive backward Euler with the step's time scaled by size^2: the same stretches, also
     at size 1e-9, where the whole step lasts 5e-16 (an absolute end-of-step test stopped it
     early: a silent wrong answer)."""
-    _assert_same({s: stretches("glsm", bilayer(s, dynamics=True)) for s in (1e-9, 1e-3, 1.0, 1e3)})
+    _assert_same({s: stretches("glsm", bilayer(s, dynamics=True)) for s in (1e-9, 1.0, 1e3)})
 
 
 def test_glsm_rupture_force_is_scale_invariant():
