@@ -99,8 +99,7 @@ def accuracy_study(
     out = ensure_folder(out)
     ref = dict(reference)
     lat, xr, _, recr = solve_fem(scene, **ref)
-    dz_ref = float(np.ptp(xr[:, 2]))
-    flat = dz_ref <= 1e-9 * float(np.max(lat.extent(xr)))  # no bending: a relative Delta z error means nothing
+    dz_ref = float(np.ptp(xr[:, 2]))  # > 0: at least the sample's thickness
     rows = []
     runs = [("fem", s) for s in fem_settings] + [("glsm", s) for s in glsm_settings]
     for q, (solver, s) in enumerate(runs):
@@ -137,7 +136,7 @@ def accuracy_study(
                 "wall_s": rec["wall_time_s"],
                 "err_rms": m["rms_rel"],
                 "err_max": m["max_rel"],
-                "err_dz": float("nan") if flat else abs(float(np.ptp(x[:, 2])) - dz_ref) / dz_ref,
+                "err_dz": abs(float(np.ptp(x[:, 2])) - dz_ref) / dz_ref,
                 "dofs": rec.get("dofs", ""),
             }
         )

@@ -96,7 +96,7 @@ def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
     if not roots:
         raise SceneError(scene.path, f"materials.{name}" if name else "materials",
                          f"has no stable free-swelling state at T_init = {scene.T_init:g} C (eq. 11 has no stable "
-                         "root: the gel would collapse to phi = 1)")
+                         "root between phi = 1 and full chain extension)")
     if scene.initial == "as_prepared":
         return 1.0
     return roots[-1].lam
@@ -189,7 +189,8 @@ def _check_rupture_start(scene: Scene, lat: Lattice) -> None:
 def check_protocol_states(scene: Scene) -> None:
     """Every material has a stable free-swelling state (eq. 11) at T_init and at the end
     temperature of every protocol step (SceneError naming the step otherwise): without one the
-    gel collapses to phi -> 1 and no solver can follow.  About 30 ms per (T, material):
+    gel has no equilibrium to go to (it collapses to phi -> 1 or swells to full chain extension)
+    and no solver can follow.  About 30 ms per (T, material):
     ``loopgel check`` and ``loopgel run`` call it, the solvers do not."""
     laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
     seen: set[float] = set()
@@ -202,7 +203,8 @@ def check_protocol_states(scene: Scene) -> None:
             if not [r for r in isotropic_roots(T, law.mat, _effects_of(law)) if r.stable]:
                 where = "protocol.T_init" if st is None else f"protocol.step[{q}].T"
                 raise SceneError(scene.path, where, f"material {name!r} has no stable free-swelling state at "
-                                 f"T = {T:g} C (eq. 11 has no stable root: the gel would collapse to phi = 1)")
+                                 f"T = {T:g} C (eq. 11 has no stable root between phi = 1 and full chain "
+                                 "extension)")
 
 
 def _loaded_faces(flat, fs):

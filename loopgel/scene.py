@@ -371,9 +371,9 @@ def _materials(raw: dict, r: _Reader) -> dict[str, Material]:
         kw = {k: r.num(mt, k, f"materials.{mname}.{k}") for k in mt}
         try:
             materials[mname] = Material(**kw)
-        except ParameterError as ex:
+        except ParameterError as ex:  # "parameter NAME[ ...] = VALUE: why"
             bad = str(ex).split()[1]
-            raise r.fail(f"materials.{mname}.{bad}", str(ex).split(": ", 1)[1]) from None
+            raise r.fail(f"materials.{mname}.{bad}", str(ex).split(" ", 1)[1]) from None
     c0 = {m.c0v0 for m in materials.values()}
     if len(c0) > 1:
         raise r.fail("materials", f"every material must have the same c0v0 (the force unit F0 = c0v0 size^2), "
