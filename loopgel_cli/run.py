@@ -26,6 +26,7 @@ run on several ranks.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import math
@@ -99,8 +100,11 @@ class RunFolder:
             raise OutputError(f"{out}: cannot write there ({e.strerror})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        except OSError as e:
             os.close(fd)
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise OutputError(f"{out}: cannot lock the folder ({e.strerror}); use a local folder for --out") \
+                    from None
             other = self._manifest() or {}
             raise OutputError(f"{out}: another loopgel run (pid {other.get('pid', '?')}, scene "
                               f"{other.get('scene', '?')}) is writing into this folder; wait for it or use "
@@ -135,11 +139,14 @@ class RunFolder:
                 "was not written by loopgel run"
             raise OutputError(f"{self.out}: the folder is not empty and {why} ({others[0].name}, ...); use an empty "
                               "or new --out")
-        for p in self.owned_files():
-            try:
-                p.unlink(missing_ok=True)
-            except OSError as e:
-                raise OutputError(f"{p}: cannot remove this file of the earlier run ({e.strerror})") from None
+        # the manifest last: a clear interrupted half-way still leaves a folder loopgel owns
+        owned = sorted(self.owned_files(), key=lambda p: p.name == MANIFEST)
+        with _signals_deferred():
+            for p in owned:
+                try:
+                    p.unlink(missing_ok=True)
+                except OSError as e:
+                    raise OutputError(f"{p}: cannot remove this file of the earlier run ({e.strerror})") from None
 
     def write_manifest(self, scene: Scene, solver: str, fingerprint: str) -> None:
         man = {"scene": scene.name, "scene_file": scene.path, "solver": solver, "fingerprint": fingerprint,
