@@ -2,8 +2,12 @@
 
 ``load_scene(path)`` validates a file and returns a :class:`Scene`; any problem raises
 :class:`~loopgel.errors.SceneError` whose message is one line ``file: key: problem``.  Every
-value that would make a run fail later, or mean nothing, is refused here.  The format is
-documented, with an example per feature, in ``docs/scenes.md``.
+value that would make a run fail later, or mean nothing, is refused here, or where the model is
+needed to see it by ``loopgel.lattice.build_lattice`` (initial states, loads against supports)
+and ``loopgel.lattice.check_protocol_states`` (a free-swelling state at every protocol
+temperature); :func:`check_settings` holds settings against the scene.  The format is
+documented, with an example per feature, in ``docs/scenes.md``; what is refused, in
+``docs/hard-cases.md`` (section 7).
 
 Index conventions: element (i, j, k) with 0 <= i < nx etc.; node (i, j, k) with
 0 <= i <= nx.  Ranges are inclusive ``[lo, hi]`` or a single integer.
