@@ -97,12 +97,13 @@ def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
 
     The swollen (largest) stable root where eq. (11) has several.  A material without a stable
     free-swelling state at T_init raises SceneError naming it."""
-    if scene.initial == "as_prepared":
-        return 1.0
     roots = [r for r in isotropic_roots(scene.T_init, law.mat, _effects_of(law)) if r.stable]
     if not roots:
         raise SceneError(scene.path, f"materials.{name}" if name else "materials",
-                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (no stress-free start)")
+                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (eq. 11 has no stable "
+                         "root between phi = 1 and full chain extension)")
+    if scene.initial == "as_prepared":
+        return 1.0
     return roots[-1].lam
 
 
@@ -141,14 +142,17 @@ def build_lattice(scene: Scene) -> Lattice:
     point = np.zeros((used.size, 3))
     faces_out: list[tuple[np.ndarray, np.ndarray]] = []
     c0v0 = laws[0].mat.c0v0
-    for fs in scene.forces:
+    for q, fs in enumerate(scene.forces):
         faces, face_pre = _loaded_faces(flat, fs, pre)
         if fs.unit == "element":
             F0 = c0v0 * scene.size**2
         elif faces.size:
             F0 = c0v0 * float(np.sum((scene.size / face_pre) ** 2))
-        else:  # no whole face in the set: the lattice area its nodes stand for
-            F0 = c0v0 * float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
+        else:
+            ax = "xyz"[int(np.argmax(np.abs(fs.total)))]
+            raise SceneError(scene.path, f"boundary.force[{q}].unit",
+                             f"'face' needs element faces normal to the force ({ax}) with all four nodes in the "
+                             "set, and this node set holds none (use unit = 'element', or select a face)")
         total = fs.total * F0
         if faces.size:
             # a uniform traction over the faces (lattice area size^2 each); its consistent Q1
@@ -161,7 +165,62 @@ def build_lattice(scene: Scene) -> Lattice:
             idx = renum[fs.nodes]
             np.add.at(point, idx, np.tile(total / len(idx), (len(idx), 1)))
             np.add.at(loads, idx, np.tile(total / len(idx), (len(idx), 1)))
-    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, faces_out, point)
+    _check_translation(scene, fixed, loads)
+    lat = Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, faces_out, point)
+    _check_rupture_start(scene, lat)
+    return lat
+
+
+def _check_translation(scene: Scene, fixed: np.ndarray, loads: np.ndarray) -> None:
+    """A net force along an axis in which no node is fixed has no equilibrium (the sample
+    would translate for ever): SceneError.  (A free rotation under dead loads is fine: the
+    sample turns until the loads' moment vanishes.)"""
+    if not np.any(loads):
+        return
+    net = loads.sum(axis=0)
+    scale = np.abs(loads).sum(axis=0).max()
+    for d in range(3):
+        if not fixed[:, d].any() and abs(net[d]) > 1e-9 * scale:
+            ax = "xyz"[d]
+            raise SceneError(scene.path, "boundary.fix",
+                             f"no node is fixed in {ax}, but the force sets pull the sample along {ax} (net force "
+                             f"{net[d] / (scene.size**2 * scene.law_materials()[0].c0v0):.4g} F0): there is no "
+                             f"equilibrium; fix some node in {ax} or balance the forces")
+
+
+def _check_rupture_start(scene: Scene, lat: Lattice) -> None:
+    """A ramp to rupture must start below rupture_x: the chain extension x = pre / sqrt(N) of
+    every material's initial (free-swelling) state (SceneError otherwise)."""
+    if not any(s.until == "rupture" for s in scene.steps):
+        return
+    N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf for law in lat.laws])
+    x0 = lat.pre_mat / np.sqrt(N)
+    m = int(np.argmax(x0))
+    if x0[m] >= scene.rupture_x:
+        raise SceneError(scene.path, "protocol.rupture_x",
+                         f"the chains of material {scene.material_names[m]!r} start at x = {x0[m]:.4g} >= rupture_x "
+                         f"= {scene.rupture_x:g} (n = {lat.laws[m].mat.n:g}): the ramp would rupture before any load")
+
+
+def check_protocol_states(scene: Scene) -> None:
+    """Every material has a stable free-swelling state (eq. 11) at T_init and at the end
+    temperature of every protocol step (SceneError naming the step otherwise): without one the
+    gel has no equilibrium to go to (it collapses to phi -> 1 or swells to full chain extension)
+    and no solver can follow.  About 30 ms per (T, material):
+    ``loopgel check`` and ``loopgel run`` call it, the solvers do not."""
+    laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
+    seen: set[float] = set()
+    for q, st in [(-1, None)] + list(enumerate(scene.steps)):
+        T = scene.T_init if st is None else float(st.T)
+        if T in seen:
+            continue
+        seen.add(T)
+        for law, name in zip(laws, scene.material_names):
+            if not [r for r in isotropic_roots(T, law.mat, _effects_of(law)) if r.stable]:
+                where = "protocol.T_init" if st is None else f"protocol.step[{q}].T"
+                raise SceneError(scene.path, where, f"material {name!r} has no stable free-swelling state at "
+                                 f"T = {T:g} C (eq. 11 has no stable root between phi = 1 and full chain "
+                                 "extension)")
 
 
 def _loaded_faces(flat, fs, pre) -> tuple[np.ndarray, np.ndarray]:
