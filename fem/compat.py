@@ -36,6 +36,8 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from fem.jitcache import compile_guard
+
 __all__ = [
     "MPI",
     "PETSc",
@@ -160,13 +162,17 @@ _JIT_KEY = "jit_options" if "jit_options" in _params(_fem.form) else "jit_params
 
 
 def form(f: Any, jit_options: dict | None = None) -> Any:
-    if jit_options:
-        return _fem.form(f, **{_JIT_KEY: jit_options})
-    return _fem.form(f)
+    """``dolfinx.fem.form``, compiled under the cache lock (fem/jitcache.py)."""
+    with compile_guard(f):
+        if jit_options:
+            return _fem.form(f, **{_JIT_KEY: jit_options})
+        return _fem.form(f)
 
 
 def expression(expr: Any, points: np.ndarray) -> Any:
-    return _fem.Expression(expr, points)
+    """``dolfinx.fem.Expression``, compiled under the cache lock (fem/jitcache.py)."""
+    with compile_guard(expr):
+        return _fem.Expression(expr, points)
 
 
 # Expression.eval(cells) (0.5) or Expression.eval(mesh, cells) (>= 0.7)

@@ -298,3 +298,39 @@ def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
     res = json.loads((tmp_path / "res" / "result.json").read_text())
     assert res["resumed_from_step"] == 1 and res["fem"]["ranks"] == 2 and res["converged"] is True
     assert res["delta_z"] == pytest.approx(full["delta_z"], rel=1e-8)
+
+
+_COMPILE_ONE_FORM = """
+import sys
+from fem import compat
+import ufl
+m = compat.create_hex_mesh(compat.MPI.COMM_SELF, __import__('numpy').arange(8)[None, :], CUBE)
+X = ufl.SpatialCoordinate(m)
+compat.form(ufl.sin(X[0]) * X[1] ** 3 * ufl.dx(metadata={"quadrature_degree": 2}))
+print("compiled")
+"""
+
+
+def test_a_killed_compile_does_not_block_later_runs(tmp_path):
+    """A compile killed between FFCx's ``.c`` (in progress) and ``.c.cached`` (done) used to
+    make every later run wait and fail with "JIT compilation timed out" (fem/jitcache.py)."""
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path), PYTHONHASHSEED="0")
+    code = f"CUBE = __import__('numpy').array({CUBE.tolist()})\n" + _COMPILE_ONE_FORM
+
+    def compile_once():
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                              cwd=ROOT, timeout=300)
+
+    r = compile_once()
+    assert r.returncode == 0 and "compiled" in r.stdout, r.stderr[-2000:]
+    cache = tmp_path / "fenics"
+    done = list(cache.glob("libffcx_forms_*.c.cached"))
+    assert len(done) == 1
+    # what a kill -9 mid-compile leaves: the module's .c, no .c.cached and no library
+    done[0].unlink()
+    for lib in cache.glob(done[0].name.removesuffix(".c.cached") + "*.so"):
+        lib.unlink()
+    r = compile_once()
+    assert r.returncode == 0 and "compiled" in r.stdout, r.stderr[-2000:]
+    assert len(list(cache.glob("libffcx_forms_*.c.stale"))) == 1
+    assert len(list(cache.glob("libffcx_forms_*.c.cached"))) == 1
