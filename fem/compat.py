@@ -36,7 +36,9 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from fem.jitcache import compile_guard
+from fem import jitcache
+
+jitcache.install()  # a killed compile's leftover no longer blocks later runs
 
 __all__ = [
     "MPI",
@@ -162,17 +164,13 @@ _JIT_KEY = "jit_options" if "jit_options" in _params(_fem.form) else "jit_params
 
 
 def form(f: Any, jit_options: dict | None = None) -> Any:
-    """``dolfinx.fem.form``, compiled under the cache lock (fem/jitcache.py)."""
-    with compile_guard(f):
-        if jit_options:
-            return _fem.form(f, **{_JIT_KEY: jit_options})
-        return _fem.form(f)
+    if jit_options:
+        return _fem.form(f, **{_JIT_KEY: jit_options})
+    return _fem.form(f)
 
 
 def expression(expr: Any, points: np.ndarray) -> Any:
-    """``dolfinx.fem.Expression``, compiled under the cache lock (fem/jitcache.py)."""
-    with compile_guard(expr):
-        return _fem.Expression(expr, points)
+    return _fem.Expression(expr, points)
 
 
 # Expression.eval(cells) (0.5) or Expression.eval(mesh, cells) (>= 0.7)

@@ -1,82 +1,92 @@
 """A JIT cache that survives killed compiles.
 
-FFCx marks a form as "being compiled" by creating ``<module>.c`` in the cache directory
-(``$XDG_CACHE_HOME/fenics``) and as "done" by writing ``<module>.c.cached``.  A process killed
-in between (Ctrl-C during the first, minute-long compile, a CI timeout, ``kill -9``) leaves the
-``.c`` behind, and every later run waits ``timeout`` seconds for it and then fails with
-"JIT compilation timed out".
+FFCx marks a module as "being compiled" by creating ``<module>.c`` in the cache directory
+(``$XDG_CACHE_HOME/fenics``) and as "done" by writing ``<module>.c.cached``; a process that
+finds the ``.c`` without the ``.c.cached`` waits ``timeout`` (10) seconds for another process
+to finish.  A process killed in between (Ctrl-C during a first, minute-long compile, a CI
+timeout, ``kill -9``) leaves the ``.c`` behind, and every later run fails with "JIT compilation
+timed out".
 
-loopgel compiles under an exclusive ``flock`` on ``loopgel-jit.lock`` in the same directory.
-The kernel drops a ``flock`` when its holder dies, so inside the lock no other loopgel process
-can be compiling, and a ``.c`` without its ``.c.cached`` is the remnant of a dead one: it is
-moved aside (``.c.stale``) and the form is compiled afresh.  Under MPI only the compiling rank
-(rank 0 of the form's communicator, see ``dolfinx.jit.mpi_jit``) takes the lock; the others
-load the finished module.
+:func:`install` wraps FFCx's cache lookup so that each module is looked up and compiled under
+an exclusive ``flock`` on ``<module>.lock`` beside it.  The kernel drops a ``flock`` when its
+holder dies, so whoever holds the lock knows that no other loopgel process is compiling that
+module: a ``.c`` without ``.c.cached`` is then a dead compile's remnant and is moved aside
+(``.c.stale``) before the module is compiled afresh.  A second process that wants a module
+being compiled waits for the lock (as long as the compile takes) instead of timing out.
+Different modules compile concurrently; loading a cached module takes the lock only briefly.
+Under MPI only rank 0 compiles (``dolfinx.jit.mpi_jit``); the other ranks load afterwards.
 """
 
 from __future__ import annotations
 
 import fcntl
+import functools
 import os
-from collections.abc import Iterator
-from contextlib import contextmanager
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-LOCK_NAME = "loopgel-jit.lock"
+_held = threading.local()  # per thread: the lock files taken inside the current compile_* call
 
 
-def cache_dir() -> Path:
-    """dolfinx's JIT cache directory (its options, else the documented default)."""
-    try:
-        import dolfinx.jit as jit
-
-        get = getattr(jit, "get_options", None) or jit.get_parameters
-        return Path(str(get()["cache_dir"])).expanduser()
-    except Exception:  # pragma: no cover - a dolfinx without either accessor
-        return Path(os.getenv("XDG_CACHE_HOME", str(Path.home() / ".cache"))) / "fenics"
+def _stack() -> list:
+    if not hasattr(_held, "fds"):
+        _held.fds = []
+    return _held.fds
 
 
-def sweep_stale(cache: Path) -> list[Path]:
-    """Move aside every FFCx ``.c`` that has no ``.c.cached``; return what was moved.
-
-    Only call this holding the lock (no live loopgel compile then exists)."""
-    moved = []
-    for c in cache.glob("libffcx_*.c"):
-        if not c.with_suffix(".c.cached").exists():
-            try:
-                os.replace(c, c.with_suffix(".c.stale"))
-                moved.append(c)
-            except FileNotFoundError:  # another process finished it in between
-                pass
-    return moved
+def move_aside_if_stale(cache: Path, module_name: str) -> bool:
+    """Holding ``module_name``'s lock: move a ``.c`` without ``.c.cached`` aside; True if moved."""
+    c = cache / f"{module_name}.c"
+    if c.exists() and not c.with_suffix(".c.cached").exists():
+        os.replace(c, c.with_suffix(".c.stale"))
+        return True
+    return False
 
 
-def _rank(obj: Any) -> int:
-    """Rank of this process in the communicator of the mesh ``obj`` (a form or expression) is on."""
-    try:
-        import ufl
-
-        dom = obj.ufl_domain() if hasattr(obj, "ufl_domain") else ufl.domain.extract_unique_domain(obj)
-        return int(dom.ufl_cargo().comm.rank)
-    except Exception:
-        from mpi4py import MPI
-
-        return MPI.COMM_WORLD.rank if MPI.COMM_WORLD.size > 1 else 0
-
-
-@contextmanager
-def compile_guard(obj: Any) -> Iterator[None]:
-    """Hold the cache lock (on the compiling rank) while ``obj`` is compiled or loaded."""
-    if _rank(obj) != 0:
-        yield
-        return
-    cache = cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
-    with open(cache / LOCK_NAME, "a") as fh:
+def _locked_lookup(orig: Callable) -> Callable:
+    @functools.wraps(orig)
+    def get_cached_module(module_name, object_names, cache_dir, timeout):
+        cache = Path(cache_dir)
+        cache.mkdir(parents=True, exist_ok=True)
+        fh = open(cache / f"{module_name}.lock", "a")
         fcntl.flock(fh, fcntl.LOCK_EX)
+        _stack().append(fh)  # released when the enclosing compile_* returns (the module is done)
+        move_aside_if_stale(cache, module_name)
+        return orig(module_name, object_names, cache_dir, timeout)
+
+    get_cached_module._loopgel = True  # type: ignore[attr-defined]
+    return get_cached_module
+
+
+def _releasing(orig: Callable) -> Callable:
+    @functools.wraps(orig)
+    def compile_objects(*args: Any, **kwargs: Any) -> Any:
+        depth = len(_stack())
         try:
-            sweep_stale(cache)
-            yield
+            return orig(*args, **kwargs)
         finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+            fds = _stack()
+            while len(fds) > depth:
+                fh = fds.pop()
+                fcntl.flock(fh, fcntl.LOCK_UN)
+                fh.close()
+
+    return compile_objects
+
+
+def install() -> bool:
+    """Wrap FFCx's JIT cache lookup (idempotent); False if this FFCx has no such function."""
+    import ffcx.codegeneration.jit as jit
+
+    look = getattr(jit, "get_cached_module", None)
+    if look is None:  # pragma: no cover - an FFCx without it: nothing to guard
+        return False
+    if getattr(look, "_loopgel", False):
+        return True
+    jit.get_cached_module = _locked_lookup(look)
+    for name in ("compile_forms", "compile_expressions", "compile_elements"):
+        if hasattr(jit, name):
+            setattr(jit, name, _releasing(getattr(jit, name)))
+    return True
