@@ -129,3 +129,148 @@ def pU_step(pU, lam_bar, mat: Material, dt: float):
     ktot = kr + kf
     p_ss = kr / ktot
     return p_ss + (np.asarray(pU, dtype=float) - p_ss) * np.exp(-ktot * dt)
+
+
+# --- exact second derivatives and the slope of the steady-state p_U -------------------------
+# (issue 14: the FEM's quadrature kernel, fem/qkernel.py, and the gLSM tangent use them.)
+# Writing x = L(beta), every derivative in x follows from dbeta/dx = 1/L'(beta) (eq. 4).  Two
+# combinations cancel to leading order for small beta and are summed as series for beta < 1:
+#   S(beta) = L - beta L'                            (the curvature of the chain energy)
+#   h(beta) = d/dx [ln(beta^2/x) - 1/2 ln(1 - (beta/sinh beta)^2)]   (the prefactor of eq. 5)
+__all__ += ["zeta_slope", "fjc_d2I1", "fjc_d2J", "dlog_Pn_dx", "dlog_Pc_dlam", "pU_steady_and_slope", "dpU_steady_dlam"]
+
+_SERIES_BETA = 1.0  # below: series (each term (beta/pi)^2 <= 0.1 of the last); above: closed forms
+
+
+def _langevin_series_coeffs(terms: int) -> np.ndarray:
+    """c_k of L(beta) = coth beta - 1/beta = sum_k c_k beta^(2k+1), c_k = 2^(2k+2) B_(2k+2)/(2k+2)!
+    (Bernoulli numbers, exact in fractions)."""
+    from fractions import Fraction
+    from math import comb, factorial
+
+    B = [Fraction(1)]
+    for m in range(1, 2 * terms + 3):
+        B.append(-sum(comb(m + 1, j) * B[j] for j in range(m)) / (m + 1))
+    return np.array([float(Fraction(2 ** (2 * k + 2)) * B[2 * k + 2] / factorial(2 * k + 2)) for k in range(terms)])
+
+
+_LC = _langevin_series_coeffs(18)
+# h(beta) = sum_k _HC[k] beta^(2k+1) (series of the closed form in _prefactor_slope, exact rationals)
+_HC = np.array([1.0, 2 / 25, -26 / 7875, -4 / 826875, 386 / 45478125, -26804 / 62077640625, 4 / 4469590125,
+                6593432 / 6094472368359375, -998332834 / 15632321624841796875,
+                22124209732 / 21338119017909052734375, 15959886044 / 188760283619964697265625,
+                -4214974773544 / 654054382743177676025390625,
+                16605497623244 / 127540604634919646824951171875,
+                18488930567958232 / 2200713132975538505964532470703125])
+
+
+def _even_series(c: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """sum_k c[k] b2^k (Horner)."""
+    out = np.full_like(b2, c[-1])
+    for ck in c[-2::-1]:
+        out = out * b2 + ck
+    return out
+
+
+def _lprime(beta: np.ndarray) -> np.ndarray:
+    """L'(beta) = 1/beta^2 - 1/sinh^2 beta: series below _SERIES_BETA, closed form above."""
+    b = np.minimum(beta, 1e150)
+    k = np.arange(_LC.size)
+    ser = _even_series((2 * k + 1) * _LC, np.minimum(b, _SERIES_BETA) ** 2)
+    bl = np.maximum(b, _SERIES_BETA)
+    e = np.exp(-2.0 * bl)
+    big = 1.0 / (bl * bl) - 4.0 * e / (1.0 - e) ** 2
+    return np.where(b < _SERIES_BETA, ser, big)
+
+
+def zeta_slope(x, beta) -> np.ndarray:
+    """d zeta / d(x^2) with zeta = beta/(3x), beta = Linv(x) (eq. 10): (x/L'(beta) - beta)/(6 x^3)
+    = S(beta) / (6 L'(beta) x^3), S = L - beta L'; 3/5 at x = 0 (zeta = 1 + 3/5 x^2 + ...), inf at the pole."""
+    xa, b = np.asarray(x, dtype=float), np.asarray(beta, dtype=float)
+    k = np.arange(1, _LC.size)
+    fin = np.isfinite(b)
+    bs = np.where(fin, b, 1.0)
+    # series: S/beta^3 = sum_k -2k c_k beta^(2k-2);  x/beta = L/beta = sum_k c_k beta^(2k)
+    b2 = np.minimum(bs, _SERIES_BETA) ** 2
+    r = _even_series(_LC, b2)
+    ser = _even_series(-2.0 * k * _LC[1:], b2) / (6.0 * _lprime(np.sqrt(b2)) * r**3)
+    bl = np.maximum(bs, _SERIES_BETA)
+    xl = np.maximum(xa, 0.25)  # x >= L(1) = 0.313 where the closed form is used
+    e = np.exp(-2.0 * bl)
+    S = (1.0 + e) / (1.0 - e) - 2.0 / bl + bl * 4.0 * e / (1.0 - e) ** 2  # coth - 2/b + b csch^2
+    big = S / (6.0 * _lprime(bl) * xl**3)
+    return np.where(fin, np.where(bs < _SERIES_BETA, ser, big), np.inf)
+
+
+def fjc_d2I1(I1, N: float, c0v0: float, on_pole: str = "raise"):
+    """d^2 W_chain/dI1^2 = (c0v0/2) d zeta/dI1 = (c0v0/2) zeta_slope(x) / (3N), x^2 = I1/(3N)."""
+    x = _x(I1, N)
+    return 0.5 * c0v0 * zeta_slope(x, inverse_langevin(x, on_pole=on_pole)) / (3.0 * N)
+
+
+def fjc_d2J(J, N: float, c0v0: float):
+    """d^2 W_chain/dJ^2 = (c0v0/2) zeta0(N)/J^2."""
+    J = np.asarray(J, dtype=float)
+    return 0.5 * c0v0 * float(zeta0(N)) / (J * J)
+
+
+def _prefactor_slope(x: np.ndarray, beta: np.ndarray) -> np.ndarray:
+    """h = d/dx [ln(beta^2/x) - 1/2 ln(1 - q^2)], q = beta/sinh beta (the prefactor of eq. 5):
+    2/(beta L') - 1/x - q^2 x / (L' (1 - q^2)), with dq/dbeta = -q L; series below _SERIES_BETA."""
+    b = np.where(np.isfinite(beta), beta, 1.0)
+    bsr = np.minimum(b, _SERIES_BETA)
+    ser = bsr * _even_series(_HC, bsr * bsr)
+    bl = np.maximum(b, _SERIES_BETA)
+    xl = np.maximum(x, 0.25)  # x >= L(1) = 0.313 where the closed form is used
+    lp = _lprime(bl)
+    lbs2 = 2.0 * log_beta_over_sinh(bl)
+    big = 2.0 / (bl * lp) - 1.0 / xl - np.exp(lbs2) * xl / (lp * -np.expm1(lbs2))
+    return np.where(b < _SERIES_BETA, ser, big)
+
+
+def dlog_Pn_dx(x, N: float, beta=None):
+    """d ln P_N / dx of eq. (5) at x = R/(N b): h(x) - N beta (d/dx [ln(beta/sinh beta) + x beta] = beta)."""
+    xa = np.asarray(x, dtype=float)
+    beta = inverse_langevin(xa) if beta is None else np.asarray(beta, dtype=float)
+    return _prefactor_slope(xa, beta) - N * beta
+
+
+def dlog_Pc_dlam(lam_bar, mat: Material, beta_n=None):
+    """d ln Pc / d lam_bar (section II.A, R = lam_bar sqrt(n) b): the folded strand's x_n = lam_bar/sqrt(n),
+    the unfolded one's x' = x_n n/(n+l), so d/dlam = (d ln P_n/dx(x_n) - n/(n+l) d ln P_{n+l}/dx(x'))/sqrt(n)."""
+    n, l_ = mat.n, mat.l
+    xn = np.asarray(lam_bar, dtype=float) / np.sqrt(n)
+    bn = inverse_langevin(xn) if beta_n is None else beta_n
+    xp = xn * (n / (n + l_))
+    return (dlog_Pn_dx(xn, n, bn) - (n / (n + l_)) * dlog_Pn_dx(xp, n + l_)) / np.sqrt(n)
+
+
+def pU_steady_and_slope(lam_bar, mat: Material, beta_n=None):
+    """(p_U, d p_U/d lam_bar) at steady state, eq. (6): p = 1/(1 + e^A), A = ln K + ln Pc - gamma0/b Linv(x_n),
+    dp/dlam = -p (1 - p) (d ln Pc/dlam - gamma0/(b sqrt(n) L'(beta_n))).  p_U = 1 and the slope 0 where the
+    folded strand is at or past full extension; (0, 0) for l = 0.  ``beta_n`` = Linv(lam_bar/sqrt(n)) if
+    the caller has it (two inverse Langevin evaluations otherwise: x_n and the unfolded strand's x')."""
+    lam = np.asarray(lam_bar, dtype=float)
+    if not mat.has_loops:
+        return np.zeros_like(lam), np.zeros_like(lam)
+    n, l_, b = mat.n, mat.l, mat.b
+    open_ = lam >= np.sqrt(n)
+    la = np.where(open_, 1.0, lam)
+    xn = la / np.sqrt(n)
+    bn = inverse_langevin(xn) if beta_n is None else np.where(open_, inverse_langevin(1.0 / np.sqrt(n)), beta_n)
+    xp = xn * (n / (n + l_))
+    bp = inverse_langevin(xp)
+    R = la * np.sqrt(n) * b
+    log_Pl0 = 1.5 * np.log(3.0 / (2.0 * np.pi * l_ * b * b))
+    A = np.log(mat.K) + log_Pn(R, n, b, bn) + log_Pl0 - log_Pn(R, n + l_, b, bp) - (mat.gamma0 / b) * bn
+    p = 0.5 * (1.0 - np.tanh(0.5 * A))  # = 1/(1 + e^A), no overflow (as pU_steady)
+    dlogPc = (dlog_Pn_dx(xn, n, bn) - (n / (n + l_)) * dlog_Pn_dx(xp, n + l_, bp)) / np.sqrt(n)
+    dA = dlogPc - (mat.gamma0 / b) / (np.sqrt(n) * _lprime(bn))
+    e = np.exp(-np.abs(A))
+    pq = e / (1.0 + e) ** 2  # p (1 - p) without cancellation
+    return np.where(open_, 1.0, p), np.where(open_ | (pq == 0.0), 0.0, -pq * dA)
+
+
+def dpU_steady_dlam(lam_bar, mat: Material):
+    """d p_U / d lam_bar of the steady state, eq. (6) (:func:`pU_steady_and_slope`)."""
+    return pU_steady_and_slope(lam_bar, mat)[1]

@@ -26,10 +26,10 @@ import numpy as np
 from loopgel import chains, mixing
 from loopgel.effects import Effects
 from loopgel.errors import ChainRupture
-from loopgel.langevin import linv_core, zeta0, zeta_of
+from loopgel.langevin import linv_core, zeta, zeta0, zeta_of
 from loopgel.params import Material
 
-__all__ = ["GelLaw"]
+__all__ = ["GelLaw", "LatticeCoefficients"]
 
 
 @dataclass(frozen=True)
@@ -149,3 +149,122 @@ class GelLaw:
         I1 = pre**2 * np.asarray(I1_lat, dtype=float)
         J = pre**3 * np.asarray(J_lat, dtype=float)
         return self.dI1(I1, pU) / pre, self.dJ(J, T, pU)
+
+    # --- second derivatives and the p_U dependence (issue 14) ------------------------------
+    # Exact (analytic) derivatives for Newton tangents: the FEM's quadrature kernel
+    # (fem/qkernel.py) and the gLSM.  p_U enters W linearly (eq. 23).
+    def d2I1(self, I1, pU=0.0):
+        """W_I1I1 = d^2 W/dI1^2 with p_U fixed: (c0v0/2) dP/dI1, zeta' from dbeta/dx = 1/L'(beta)
+        (:func:`loopgel.chains.zeta_slope`); 0 for Gaussian chains.  Raises ChainRupture like :meth:`P`."""
+        I1 = np.asarray(I1, dtype=float)
+        if not self.finite:
+            return np.zeros_like(I1)
+        m = self.mat
+        if not self.loops:
+            return chains.fjc_d2I1(I1, m.n, m.c0v0)
+        dn = chains.fjc_d2I1(I1, m.n, m.c0v0, on_pole="inf")  # inf past the folded strand's pole
+        dl = chains.fjc_d2I1(I1, m.n + m.l, m.c0v0)
+        pU = np.asarray(pU, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.where(pU >= 1.0, dl, (1.0 - pU) * dn + pU * dl)
+
+    def d2J(self, J, T: float, pU=0.0):
+        """W_JJ = d^2 W/dJ^2 = (c0v0/2) P0 / J^2 + d^2 W_FH/dJ^2 (eqs. 10, 20)."""
+        J = np.asarray(J, dtype=float)
+        return 0.5 * self.mat.c0v0 * self.P0(pU) / (J * J) + mixing.fh_d2J(J, T, self.mat)
+
+    def dI1_dpU(self, I1):
+        """d W_I1 / d p_U = (c0v0/2) (zeta(x_{n+l}) - zeta(x_n)); -inf past the folded strand's pole
+        (where p_U = 1 and its slope is 0); 0 without loops or for Gaussian chains."""
+        I1 = np.asarray(I1, dtype=float)
+        if not (self.loops and self.finite):
+            return np.zeros_like(I1)
+        m = self.mat
+        zn = zeta(np.sqrt(I1 / (3.0 * m.n)), on_pole="inf")
+        zl = zeta(np.sqrt(I1 / (3.0 * (m.n + m.l))))
+        return 0.5 * m.c0v0 * (zl - zn)
+
+    def dJ_dpU(self, J):
+        """d W_J / d p_U = -(c0v0/2) (zeta0(n+l) - zeta0(n)) / J; 0 without loops or for Gaussian chains."""
+        J = np.asarray(J, dtype=float)
+        if not (self.loops and self.finite):
+            return np.zeros_like(J)
+        z0, z0l = self._z0
+        return -0.5 * self.mat.c0v0 * (z0l - z0) / J
+
+    def dpU_dI1(self, I1):
+        """d p_U / d I1 of the steady state, eq. (6), lam_bar = sqrt(I1/3): (dp_U/dlam_bar)/(6 lam_bar)
+        (:func:`loopgel.chains.pU_steady_and_slope`); 0 past the folded strand's pole and for plain gels."""
+        I1 = np.asarray(I1, dtype=float)
+        if not self.loops:
+            return np.zeros_like(I1)
+        lam = np.sqrt(I1 / 3.0)
+        return chains.dpU_steady_dlam(lam, self.mat) / (6.0 * lam)
+
+    def lattice_coefficients(self, I1_lat, J_lat, T: float, pre: float = 1.0, pU=None) -> LatticeCoefficients:
+        """Stress and tangent coefficients of the lattice energy u = pre^-3 W(pre^2 I1, pre^3 J; p_U).
+
+        The residual is int (2 a F + b cof F) : grad v (eq. 11: p_U held fixed in the stress) and its
+        consistent Jacobian adds (a_I dI1 2F + (b_I dI1 + b_J dJ) cof F) : grad v to the kinematic part,
+        with dI1 = 2 F : grad du, dJ = cof F : grad du.  ``pU=None``: steady state p_U(I1) of eq. (6),
+        whose slope enters a_I (through dW_I1/dp_U) and b_I (only through p_U; non-symmetric).  A given
+        ``pU`` (kinetic p_U, an internal variable) is held fixed: no p_U terms.
+
+            a   = W_I1 / pre,                 a_I = pre (W_I1I1 + W_I1p dp_U/dI1)
+            b   = W_J,                        b_I = pre^2 W_Jp dp_U/dI1,      b_J = pre^3 W_JJ
+        """
+        I1 = pre**2 * np.asarray(I1_lat, dtype=float)
+        J = pre**3 * np.asarray(J_lat, dtype=float)
+        m = self.mat
+        steady = pU is None
+        dp = np.zeros_like(I1)
+        if not self.loops:
+            p = np.zeros_like(I1)
+        elif steady:
+            lam = np.sqrt(I1 / 3.0)
+            xn = lam / np.sqrt(m.n)
+            bn = linv_core(xn)  # shared by the folded strand's chain terms and eq. (6)
+            p, dpl = chains.pU_steady_and_slope(lam, m, beta_n=bn)
+            dp = dpl / (6.0 * lam)
+        else:
+            p = np.broadcast_to(np.asarray(pU, dtype=float), I1.shape)
+        if not self.finite:
+            W1 = 0.5 * m.c0v0 * np.ones_like(I1)
+            W11 = np.zeros_like(I1)
+            W1p = np.zeros_like(I1)
+        else:
+            xs = np.sqrt(I1 / (3.0 * (m.n + m.l if self.loops else m.n)))  # the load-carrying chain
+            if np.any(xs >= 1.0):
+                raise ChainRupture(float(np.max(xs)))
+            bs = linv_core(xs)
+            zs, ss = zeta_of(xs, bs), chains.zeta_slope(xs, bs) / (3.0 * (m.n + m.l if self.loops else m.n))
+            if self.loops:
+                xn = np.sqrt(I1 / (3.0 * m.n))
+                bn = linv_core(xn) if not steady else bn
+                with np.errstate(invalid="ignore"):
+                    zn, sn = zeta_of(xn, bn), chains.zeta_slope(xn, bn) / (3.0 * m.n)
+                    closed = p < 1.0
+                    W1 = np.where(closed, (1.0 - p) * zn + p * zs, zs)
+                    W11 = np.where(closed, (1.0 - p) * sn + p * ss, ss)
+                    W1p = np.where(closed, zs - zn, 0.0)
+            else:
+                W1, W11, W1p = zs, ss, np.zeros_like(I1)
+            W1, W11, W1p = 0.5 * m.c0v0 * W1, 0.5 * m.c0v0 * W11, 0.5 * m.c0v0 * W1p
+        a = W1 / pre
+        b = self.dJ(J, T, p)
+        a_I = pre * (W11 + np.where(dp != 0.0, W1p * dp, 0.0))
+        b_I = pre**2 * self.dJ_dpU(J) * dp
+        b_J = pre**3 * self.d2J(J, T, p)
+        return LatticeCoefficients(a, b, a_I, b_I, b_J, np.asarray(p, dtype=float) + 0.0 * I1)
+
+
+@dataclass(frozen=True)
+class LatticeCoefficients:
+    """Quadrature-point coefficients of :meth:`GelLaw.lattice_coefficients` (arrays of one shape)."""
+
+    a: np.ndarray  # du/dI1_lat
+    b: np.ndarray  # du/dJ_lat
+    a_I: np.ndarray  # d a / d I1_lat (with the p_U slope at steady state)
+    b_I: np.ndarray  # d b / d I1_lat (only through p_U)
+    b_J: np.ndarray  # d b / d J_lat
+    pU: np.ndarray  # the p_U used

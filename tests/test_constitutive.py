@@ -112,3 +112,151 @@ def test_pU_steady_and_kinetic_rates_agree():
 def _trapezoid(y, x):
     """The trapezoidal rule (np.trapz is gone in numpy 2)."""
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
+
+
+# --- exact second derivatives and the slope of p_U (issue 14) --------------------------------
+EPS = np.finfo(float).eps
+
+
+def _assert_fd(f, x, h, exact, scale=0.0):
+    """Central differences D(h) of f at x against ``exact``, to within their own error: twice the
+    truncation c h^2, estimated from the step-doubled difference D(2h) - D(h) = 3 c h^2, plus the
+    round-off of f (64 ulps of max(|f|, scale): a few tens of operations in log space, and
+    ``scale`` = 1 for p_U = (1 - tanh(A/2))/2, whose error is absolute) over h."""
+    x, h = np.asarray(x, float), np.asarray(h, float)
+    fp, fm = f(x + h), f(x - h)
+    d1 = (fp - fm) / (2 * h)
+    d2 = (f(x + 2 * h) - f(x - 2 * h)) / (4 * h)
+    noise = 64 * EPS * np.maximum(np.maximum(np.abs(fp), np.abs(fm)), scale)
+    tol = 2.0 * np.abs(d2 - d1) / 3.0 + noise / h
+    err = np.abs(d1 - exact)
+    assert np.all(err <= tol + 1e-13 * np.abs(exact)), (err / np.maximum(tol, 1e-300)).max()
+    return err, tol
+
+
+def _xs():
+    """Chain extensions across the series / closed-form switch (beta = 1 at x = 0.313) to the pole."""
+    return np.concatenate([[1e-3, 0.02], np.linspace(0.05, 0.95, 31), [0.3130, 0.3131], 1.0 - np.geomspace(1e-2, 1e-6, 5)])
+
+
+def test_zeta_slope_is_the_derivative_of_zeta():
+    from loopgel.langevin import inverse_langevin, zeta
+
+    x = _xs()
+    x2 = x * x
+    h = np.minimum(1e-4 * x2, 1e-2 * (1.0 - x2))
+    _assert_fd(lambda s: zeta(np.sqrt(s)), x2, h, chains.zeta_slope(x, inverse_langevin(x)))
+    # the limits: zeta = 1 + 3/5 x^2 + 99/175 x^4 + ..., and +inf at the pole
+    assert chains.zeta_slope(np.array([0.0]), np.array([0.0]))[0] == pytest.approx(0.6, rel=1e-15)
+    x0 = np.array([1e-3])
+    assert chains.zeta_slope(x0, inverse_langevin(x0))[0] == pytest.approx(0.6 + 2 * 99 / 175 * 1e-6, rel=1e-11)
+    assert chains.zeta_slope(np.array([1.0]), np.array([np.inf]))[0] == np.inf
+
+
+@pytest.mark.parametrize("N", [4.0, 9.0])
+def test_fjc_second_derivatives(N):
+    I1 = 3 * N * _xs() ** 2
+    h = np.minimum(1e-5 * I1, 1e-2 * (3 * N - I1))
+    _assert_fd(lambda v: chains.fjc_dI1(v, N, MAT.c0v0), I1, h, chains.fjc_d2I1(I1, N, MAT.c0v0))
+    J = np.linspace(0.3, 8.0, 20)
+    _assert_fd(lambda v: chains.fjc_dJ(v, N, MAT.c0v0), J, 1e-5 * J, chains.fjc_d2J(J, N, MAT.c0v0))
+
+
+def test_fjc_curvature_tends_to_the_gaussian_limit():
+    # zeta = 1 + 3/5 x^2 + ...: W_I1I1 -> (c0v0/2)(3/5)/(3N) = c0v0/(10 N) (0 for the Gaussian law)
+    N = 1e6
+    I1 = np.array([1.0, 3.0, 12.0])
+    assert np.allclose(chains.fjc_d2I1(I1, N, MAT.c0v0), MAT.c0v0 / (10 * N), rtol=1e-5)
+    law_g = GelLaw.of(MAT, Effects(finite_extensibility=False))
+    assert np.all(law_g.d2I1(I1, 0.4) == 0.0)
+
+
+@pytest.mark.parametrize("N", [4.0, 9.0])
+def test_dlog_Pn_dx(N):
+    x = _xs()
+    h = np.minimum(1e-5 * x, 1e-2 * (1.0 - x))
+    _assert_fd(lambda v: chains.log_Pn(v * N, N), x, h, chains.dlog_Pn_dx(x, N))
+    # small x: d ln P_N/dx = 3x - 3N x + O(x^3) (series of eq. 5)
+    assert chains.dlog_Pn_dx(np.array([1e-6]), N)[0] == pytest.approx(3e-6 * (1 - N), rel=1e-9)
+
+
+@pytest.mark.parametrize("K", [1e6, 1e3, 1e9])
+def test_pU_slope_of_eq6(K):
+    mat = Material(l=5.0, K=K)
+    lam = np.concatenate([np.linspace(0.4, 1.95, 40), 2.0 * (1.0 - np.geomspace(1e-2, 1e-7, 6))])
+    p, dp = chains.pU_steady_and_slope(lam, mat)
+    np.testing.assert_allclose(p, chains.pU_steady(lam, mat), rtol=1e-14, atol=1e-16)
+    h = np.minimum(1e-5 * lam, 1e-2 * (2.0 - lam))
+    _assert_fd(lambda v: chains.pU_steady(v, mat), lam, h, dp, scale=1.0)
+    # p_U = 1 at and past the folded strand's pole, where its slope is 0 (and tends to it)
+    p1, d1 = chains.pU_steady_and_slope(np.array([2.0, 2.3]), mat)
+    assert np.all(p1 == 1.0) and np.all(d1 == 0.0)
+    assert abs(dp[-1]) < 1e-100
+    # the closed-loop to open-loop passage is resolved: p_U spans (0.05, 0.95) in this range
+    assert p.min() < 0.05 and p.max() > 0.95
+
+
+LAWS = [
+    (Material(l=5.0), Effects()),
+    (Material(l=0.0), Effects()),
+    (Material(l=3.0), Effects(finite_extensibility=False)),
+]
+
+
+@pytest.mark.parametrize("mat,effects", LAWS, ids=["fjc_loops", "fjc", "gaussian"])
+def test_gellaw_second_derivatives_and_pU_terms(mat, effects):
+    law = GelLaw.of(mat, effects)
+    rng = np.random.default_rng(3)
+    I1 = rng.uniform(1.0, 11.5, 40)  # lam_bar 0.58 .. 1.96 < sqrt(n)
+    J = rng.uniform(0.4, 6.0, 40)
+    pU = rng.uniform(0.0, 1.0, 40) if law.loops else 0.0
+    T = 22.0
+    _assert_fd(lambda v: law.dI1(v, pU), I1, 1e-5 * I1, law.d2I1(I1, pU))
+    _assert_fd(lambda v: law.dJ(v, T, pU), J, 1e-5 * J, law.d2J(J, T, pU))
+    # linear in p_U: the difference quotient over the whole interval is exact to round-off
+    np.testing.assert_allclose(law.dI1(I1, 1.0) - law.dI1(I1, 0.0), law.dI1_dpU(I1), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(law.dJ(J, T, 1.0) - law.dJ(J, T, 0.0), law.dJ_dpU(J), rtol=1e-12, atol=1e-18)
+    _assert_fd(law.pU_steady, I1, 1e-5 * I1, law.dpU_dI1(I1), scale=1.0)
+
+
+@pytest.mark.parametrize("mat,effects", LAWS, ids=["fjc_loops", "fjc", "gaussian"])
+def test_lattice_coefficients_are_the_derivatives_of_the_steady_residual(mat, effects):
+    law = GelLaw.of(mat, effects)
+    pre, T = 1.4, 25.0
+    rng = np.random.default_rng(4)
+    I1 = rng.uniform(0.5, 5.8, 60)  # reference lam_bar = pre sqrt(I1/3) up to 1.95
+    J = rng.uniform(0.2, 2.5, 60)
+    c = law.lattice_coefficients(I1, J, T, pre)
+    pss = law.pU_steady(pre**2 * I1)
+    np.testing.assert_allclose(c.pU, pss, rtol=1e-14, atol=1e-16)
+    a0, b0 = law.lattice_derivs(I1, J, T, pss, pre)
+    np.testing.assert_allclose(c.a, a0, rtol=1e-14)
+    np.testing.assert_allclose(c.b, b0, rtol=1e-14, atol=1e-18)
+
+    def ab(i1, j):
+        return law.lattice_derivs(i1, j, T, law.pU_steady(pre**2 * i1), pre)
+
+    _assert_fd(lambda v: ab(v, J)[0], I1, 1e-5 * I1, c.a_I)
+    _assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
+    _assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
+    assert np.all(np.isfinite([c.a_I, c.b_I, c.b_J]))
+    if law.loops:
+        assert c.pU.min() < 0.05 and c.pU.max() > 0.95  # both sides of the loop opening sampled
+    if law.loops and law.finite:
+        assert np.max(np.abs(c.b_I)) > 0.0
+    else:  # plain gels; Gaussian chains do not feel p_U (W_Jp = 0)
+        assert np.all(c.b_I == 0.0)
+    # a kinetic p_U (an internal variable) is held fixed: no p_U terms
+    ck = law.lattice_coefficients(I1, J, T, pre, pU=pss)
+    np.testing.assert_allclose(ck.a, c.a, rtol=1e-14)
+    _assert_fd(lambda v: law.lattice_derivs(v, J, T, pss, pre)[0], I1, 1e-5 * I1, ck.a_I)
+    assert np.all(ck.b_I == 0.0)
+
+
+def test_lattice_coefficients_past_the_folded_strands_pole():
+    law = GelLaw.of(MAT, Effects())
+    I1 = np.array([4.0, 4.5, 6.0])
+    pre = 2.0  # reference I1 = 16, 18, 24 >= 12: the folded strand (n = 4) at or past full extension
+    c = law.lattice_coefficients(I1, np.full(3, 1.0), 25.0, pre)
+    assert np.all(c.pU == 1.0) and np.all(c.b_I == 0.0)
+    _assert_fd(lambda v: law.lattice_derivs(v, 1.0, 25.0, 1.0, pre)[0], I1, 1e-6 * I1, c.a_I)
