@@ -11,9 +11,10 @@ Everything else in ``fem/`` goes through these helpers for
 * the MPI launcher that belongs to the running interpreter (:func:`mpiexec_command`).
 
 Detected: the ``dolfinx_solver`` bootstrap of the PyPI wheels (imported first when present),
-``ufl.VectorElement`` vs ``basix.ufl``, the argument order of ``create_mesh``, ``functionspace``
-vs ``(Vector)FunctionSpace``, ``Function.vector`` vs ``x.petsc_vec``, ``Expression.eval``'s
-arguments, ``jit_params`` vs ``jit_options``, ``petsc.create_vector`` of a form or a space.
+``ufl.VectorElement`` / ``ufl.FiniteElement("Quadrature")`` vs ``basix.ufl``, the argument order of
+``create_mesh``, ``functionspace`` vs ``(Vector)FunctionSpace``, ``Function.vector`` vs
+``x.petsc_vec``, ``Expression.eval``'s arguments, ``jit_params`` vs ``jit_options``,
+``petsc.create_vector`` of a form or a space, the dofmap as an AdjacencyList or an array.
 Checked on dolfinx 0.5.2 (Debian) and 0.11 (``dolfinx-solver-real``).
 """
 
@@ -43,6 +44,9 @@ __all__ = [
     "create_hex_mesh",
     "vector_space",
     "scalar_dg0_space",
+    "quadrature_space",
+    "quadrature_points",
+    "cell_dofs",
     "form",
     "expression",
     "eval_expression",
@@ -58,6 +62,7 @@ __all__ = [
     "apply_lifting",
     "set_bc",
     "dirichletbc",
+    "bc_dofs",
     "constant",
     "constant_vector",
     "petsc_vec",
@@ -145,6 +150,35 @@ def scalar_dg0_space(msh: Any) -> Any:
     return _fem.FunctionSpace(msh, ("DG", 0))
 
 
+def quadrature_space(msh: Any, degree: int) -> Any:
+    """Scalar quadrature space of the default (Gauss-Jacobi) rule of ``degree`` on the mesh's cells:
+    ``ufl.FiniteElement("Quadrature", ...)`` (0.5) or ``basix.ufl.quadrature_element`` (>= 0.7).
+    Its dofs in a cell are the points of ``basix.make_quadrature(cell, degree)``, in that order."""
+    if hasattr(ufl, "FiniteElement"):
+        el = ufl.FiniteElement("Quadrature", msh.ufl_cell(), degree=degree, quad_scheme="default")
+        return _fem.FunctionSpace(msh, el)
+    import basix.ufl  # dolfinx >= 0.7
+
+    el = basix.ufl.quadrature_element(msh.basix_cell(), value_shape=(), scheme="default", degree=degree)
+    return _fem.functionspace(msh, el)
+
+
+def quadrature_points(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points (nq, 3), weights (nq,)) of the default rule of ``degree`` on the reference hexahedron."""
+    import basix
+
+    pts, wts = basix.make_quadrature(basix.CellType.hexahedron, degree)
+    return np.asarray(pts, dtype=np.float64), np.asarray(wts, dtype=np.float64)
+
+
+def cell_dofs(V: Any) -> np.ndarray:
+    """The dofmap as a (local cells, dofs per cell) array: an AdjacencyList (0.5) or an array (>= 0.8)."""
+    dl = V.dofmap.list
+    if isinstance(dl, np.ndarray):
+        return dl
+    return np.asarray(dl.array, dtype=np.int32).reshape(dl.num_nodes, -1)
+
+
 def owned_blocks(V: Any) -> int:
     """Number of owned dof blocks (nodes) of V on this rank."""
     return V.dofmap.index_map.size_local
@@ -221,6 +255,12 @@ def set_bc(b: Any, bcs: list, x0: Any = None, scale: float = 1.0) -> None:
 def dirichletbc(value: float, dofs: np.ndarray, Vsub: Any) -> Any:
     """Homogeneous component condition: ``dofs`` are the parent (unrolled) indices of V.sub(i)."""
     return _fem.dirichletbc(ScalarType(value), np.asarray(dofs, dtype=np.int32), Vsub)
+
+
+def bc_dofs(bc: Any) -> np.ndarray:
+    """Local dof indices (owned and ghost) constrained by a DirichletBC."""
+    d = bc.dof_indices()
+    return np.asarray(d[0] if isinstance(d, tuple) else d, dtype=np.int64)
 
 
 def petsc_vec(u: Any) -> Any:

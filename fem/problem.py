@@ -58,10 +58,12 @@ class SolverOptions:
     pseudo_transient: bool = True  # PTC where an increment keeps failing (a fold, a jump)
     ptc_after: int = 3  # failed attempts of one increment in a row before PTC is tried
     ptc_max_steps: int = 300  # pseudo-time steps per PTC attempt
+    kernel: str = "quadrature"  # "quadrature": the numpy law at the quadrature points (fem.qkernel); "ufl": UFL energy
 
     @classmethod
     def from_scene(cls, fem: dict, **over: Any) -> SolverOptions:
-        keys = ("degree", "quadrature", "linear", "rtol", "atol", "max_it", "max_cuts", "pseudo_transient", "ptc_after")
+        keys = ("degree", "quadrature", "linear", "rtol", "atol", "max_it", "max_cuts", "pseudo_transient", "ptc_after",
+                "kernel")
         kw = {k: fem[k] for k in keys if k in fem}
         kw.update({k: v for k, v in over.items() if v is not None})
         if kw.get("degree", 1) == 2 and kw.get("quadrature", 2) < 4:
@@ -158,33 +160,44 @@ class GelProblem:
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         q = opts.quadrature
         dx = ufl.Measure("dx", domain=msh, subdomain_data=fm.cell_tags, metadata={"quadrature_degree": q})
-        present = np.zeros(len(lat.laws), dtype=np.int64)
-        np.add.at(present, lat.cell_mat[fm.cell_element[: fm.n_owned_cells]], 1)
-        present = self.comm.allreduce(present)
         self.laws = [UflLaw(law) for law in lat.laws]
-        R = None
-        _, I1, J = kinematics(self.u)
-        for m, ul in enumerate(self.laws):
-            if present[m] == 0:
-                continue
-            pre = self.params[1 + m]
-            if ul.loops:
-                # p_U placeholder, replaced below (a DG0 Function rather than a Constant, for the
-                # same ordering reason): the stress is taken with p_U held fixed (eq. 11)
-                ph = dfem.Function(compat.scalar_dg0_space(msh))
-                Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
-                Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre, self.params[1 + M + m], self.params[1 + 2 * M + m])})
-            else:
-                Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, 0.0, pre) * dx(m), self.u, v)
-            R = Rm if R is None else R + Rm
-        self.R_ufl = R
-        self.J_ufl = ufl.derivative(R, self.u, du)
+        t0 = time.perf_counter()
+        self.qkernel = None
+        if opts.kernel == "quadrature":
+            # the law in numpy at the quadrature points (fem.qkernel): forms without material constants
+            from fem.qkernel import QuadratureKernel
+
+            self.qkernel = QuadratureKernel(fm, self.u, q)
+            self.R_ufl, self.J_ufl = self.qkernel.forms(v, du)
+        elif opts.kernel == "ufl":
+            present = np.zeros(len(lat.laws), dtype=np.int64)
+            np.add.at(present, lat.cell_mat[fm.cell_element[: fm.n_owned_cells]], 1)
+            present = self.comm.allreduce(present)
+            R = None
+            _, I1, J = kinematics(self.u)
+            for m, ul in enumerate(self.laws):
+                if present[m] == 0:
+                    continue
+                pre = self.params[1 + m]
+                if ul.loops:
+                    # p_U placeholder, replaced below (a DG0 Function rather than a Constant, for the
+                    # same ordering reason): the stress is taken with p_U held fixed (eq. 11)
+                    ph = dfem.Function(compat.scalar_dg0_space(msh))
+                    Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
+                    pU = ul.lattice_pU(I1, pre, self.params[1 + M + m], self.params[1 + 2 * M + m])
+                    Rm = ufl.replace(Rm, {ph: pU})
+                else:
+                    Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, 0.0, pre) * dx(m), self.u, v)
+                R = Rm if R is None else R + Rm
+            self.R_ufl = R
+            self.J_ufl = ufl.derivative(R, self.u, du)
+        else:
+            raise ValueError(f"unknown FEM kernel {opts.kernel!r}")
         # Fix both signatures before anything is compiled: otherwise the FFCx module name of the
         # Jacobian came out different when the residual had just been compiled than when it was
         # cached, i.e. one needless recompile per new form set.
         self.R_ufl.signature()
         self.J_ufl.signature()
-        t0 = time.perf_counter()
         self.R_form = compat.form(self.R_ufl)
         self.J_form = compat.form(self.J_ufl)
         self.compile_time = time.perf_counter() - t0
@@ -300,6 +313,8 @@ class GelProblem:
     def _F(self, snes: Any, x: Any, b: Any) -> None:
         t0 = time.perf_counter()
         self._set_u(x)
+        if self.qkernel is not None:
+            self.qkernel.update(float(self.params.value[0]))
         compat.assemble_vector(b, self.R_form)
         compat.apply_lifting(b, self.J_form, self.bcs, x, -1.0)
         compat.ghost_update_reverse_add(b)
@@ -318,6 +333,8 @@ class GelProblem:
     def _J(self, snes: Any, x: Any, A: Any, P: Any) -> None:
         t0 = time.perf_counter()
         self._set_u(x)
+        if self.qkernel is not None:
+            self.qkernel.update(float(self.params.value[0]))
         compat.assemble_matrix(A, self.J_form, self.bcs)
         if self._ptc is not None:  # + c diag(m)
             c, _, m, work = self._ptc

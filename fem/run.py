@@ -205,6 +205,7 @@ def _record_dict(pb: GelProblem, rec: ContinuationRecord, wall: float) -> dict:
             "degree": pb.opts.degree,
             "quadrature": pb.opts.quadrature,
             "linear": pb.opts.linear,
+            "kernel": pb.opts.kernel,
             "dofs": int(ndofs),
             "cells": int(pb.fm.mesh.topology.index_map(3).size_global),
             "compile_s": pb.compile_time,

@@ -47,11 +47,13 @@ FEM_KEYS = {
     "max_cuts": (int, 8),
     "pseudo_transient": (bool, True),  # pseudo-transient continuation past folds (fem.problem)
     "ptc_after": (int, 3),  # ... tried once an increment has failed this many times in a row
+    "kernel": (str, "quadrature"),  # constitutive kernel: numpy law at the quadrature points, or the UFL energy
 }
 ENUMS = {
     "solver.glsm.mode": ("average", "gauss"),
     "solver.glsm.method": ("fire", "newton", "explicit"),
     "solver.fem.linear": ("mumps", "gamg", "lu"),
+    "solver.fem.kernel": ("quadrature", "ufl"),
     "protocol.initial": ("stress_free", "as_prepared"),
 }
 

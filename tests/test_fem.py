@@ -100,12 +100,13 @@ def _lams(pb, lat) -> np.ndarray:
     return lat.extent(x) / lat.extent(lat.X) * lat.pre[0]
 
 
+@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
 @pytest.mark.parametrize("l", [0.0, 5.0])
-def test_homogeneous_matches_isotropic_roots(l):  # noqa: E741
+def test_homogeneous_matches_isotropic_roots(l, kernel):  # noqa: E741
     from fem.run import make_problem
 
     sc = parse_scene(_fig4(l))
-    pb = make_problem(sc, 1, 1, 2)
+    pb = make_problem(sc, 1, 1, 2, kernel=kernel)
     lat = pb.fm.lattice
     seen: list[tuple[float, np.ndarray]] = []
 
@@ -199,6 +200,10 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
            str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--no-progress"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
+    import json
+
+    res = json.loads((tmp_path / "result.json").read_text())
+    assert res["fem"]["ranks"] == 2 and res["fem"]["kernel"] == "quadrature"  # the default kernel
     a = meshio.read(out1 / "lattice.vtu").points
     b = meshio.read(tmp_path / "lattice.vtu").points
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))

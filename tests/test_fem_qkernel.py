@@ -1,0 +1,171 @@
+"""The FEM's quadrature kernel (fem/qkernel.py: the numpy law at the quadrature points) against
+its reference, the pure UFL energy (solver.fem.kernel = "ufl"): the quadrature point order,
+residual vectors and Jacobian matrices at a distorted, partly open-loop state, whole solves.
+The UFL reference forms compile for ~1-3 min per law set on a cold FFCx cache."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fem.compat")
+
+import ufl  # noqa: E402
+
+from fem import compat  # noqa: E402
+from loopgel.scene import parse_scene  # noqa: E402
+
+pytestmark = pytest.mark.fem
+ROOT = Path(__file__).resolve().parents[1]
+T_TEST = 25.0
+
+
+def _bilayer(shape=(3, 2, 2), effects=None, materials=None) -> dict:
+    """The bilayer's layout (loops in the bottom layer) at T_init = 25 C on a small grid."""
+    raw = tomllib.loads((ROOT / "scenes" / "fig5a_bilayer.toml").read_text())
+    raw["name"] = "qkernel_bilayer"
+    raw["grid"]["elements"] = list(shape)
+    raw["protocol"] = {"T_init": T_TEST, "step": [{"T": T_TEST, "increments": 1}]}
+    raw["boundary"] = {"fix": [{"nodes": {"i": 0}, "dofs": ["x"]}, {"nodes": {"i": 0, "j": 0, "k": 0}, "dofs": ["y", "z"]},
+                               {"nodes": {"i": 0, "j": shape[1], "k": 0}, "dofs": ["z"]}]}
+    if effects:
+        raw["effects"].update(effects)
+    if materials:
+        raw["materials"] = materials
+    return raw
+
+
+LAW_SETS = {
+    "fjc_loops": {},  # loops (n = 4, l = 5) below, plain gel above
+    "fjc_plain": {"materials": {"plain": {"l": 0}, "loops": {"l": 0, "phi0": 0.15}}},  # two plain gels
+    "gaussian": {"effects": {"finite_extensibility": False}},
+}
+
+
+def _distort(pb) -> None:
+    """A smooth non-affine state satisfying the Dirichlet conditions: local stretches 0.85 .. 1.0
+    (reference lam_bar of the loop layer across the loop opening at 25 C) plus shear."""
+
+    def f(x):
+        s = 0.925 + 0.075 * np.sin(1.3 * x[0] + 0.4) * np.cos(0.9 * x[1])
+        return np.stack([(s - 1.0) * x[0] + 0.04 * x[1] * x[2], (s - 1.0) * x[1] + 0.03 * np.sin(x[0]),
+                         (0.9 * s - 1.0) * x[2] + 0.05 * x[0] * x[1] / 3.0])
+
+    pb.u.interpolate(f)
+    compat.set_bc(compat.petsc_vec(pb.u), pb.bcs, None, 1.0)  # the Dirichlet components stay 0
+    compat.scatter_function(pb.u)
+
+
+def _pair(key: str, degree: int):
+    from fem.run import make_problem
+
+    sc = parse_scene(_bilayer(**LAW_SETS[key]))
+    out = []
+    for kernel in ("ufl", "quadrature"):
+        pb = make_problem(sc, 1, degree, None, kernel=kernel)
+        _distort(pb)
+        out.append(pb)
+    return out
+
+
+def _dense(A, pb) -> np.ndarray:
+    """The Jacobian on the free dofs (the Dirichlet rows and columns hold the identity), dense."""
+    import scipy.sparse as sp
+
+    ai, aj, av = A.getValuesCSR()
+    n = A.getSize()
+    free = np.setdiff1d(np.arange(n[0]), np.concatenate([compat.bc_dofs(bc) for bc in pb.bcs]))
+    return sp.csr_matrix((av, aj, ai), shape=n).toarray()[np.ix_(free, free)]
+
+
+@pytest.mark.parametrize("degree", [1, 2], ids=["Q1", "Q2"])
+def test_quadrature_point_order(degree):
+    """int J dx and int J x_0 dx through the quadrature Function equal the UFL integrals to round-off:
+    the point order of the quadrature space is that of basix.make_quadrature (the Expression's)."""
+    import dolfinx.fem as dfem
+
+    from fem.energy import kinematics
+    from fem.run import make_problem
+
+    pb = make_problem(parse_scene(_bilayer()), 1, degree, None, kernel="quadrature")
+    _distort(pb)
+    k = pb.qkernel
+    I1, J = k.invariants()
+    assert np.ptp(J) > 0.05  # J varies inside the cells: a permuted point order would show
+    fq = dfem.Function(k.Q)
+    k.write(fq, J)  # the path of the law's coefficients
+    msh = pb.fm.mesh
+    dx = ufl.Measure("dx", domain=msh, metadata={"quadrature_degree": k.q, "quadrature_rule": "default"})
+    X = ufl.SpatialCoordinate(msh)
+    _, _, Ju = kinematics(pb.u)
+    for w in (1.0, X[0] * X[1] + X[2] ** 2):
+        a = dfem.assemble_scalar(compat.form(fq * w * dx))
+        b = dfem.assemble_scalar(compat.form(Ju * w * dx))
+        assert a == pytest.approx(b, rel=1e-13)
+
+
+@pytest.mark.parametrize("degree", [1, 2], ids=["Q1", "Q2"])
+@pytest.mark.parametrize("key", list(LAW_SETS))
+def test_residual_and_jacobian_match_the_ufl_energy(key, degree):
+    pu, pq = _pair(key, degree)
+    np.testing.assert_array_equal(pu.V.tabulate_dof_coordinates(), pq.V.tabulate_dof_coordinates())
+    x = compat.petsc_vec(pq.u).copy()
+    pq._F(None, x, pq.b)
+    pu._F(None, x, pu.b)
+    if key == "fjc_loops":  # the state is partly open: both sides of the loop opening are sampled
+        pU = pq.qkernel.fields(T_TEST)["pU"][pq.qkernel.cell_mat == 1]
+        assert np.any((pU > 0.05) & (pU < 0.95))
+    ru, rq = pu.b.getArray(), pq.b.getArray()
+    assert np.max(np.abs(ru)) > 0.0
+    assert np.max(np.abs(rq - ru)) <= 1e-9 * np.max(np.abs(ru))
+    pq._J(None, x, pq.A, pq.A)
+    pu._J(None, x, pu.A, pu.A)
+    Au, Aq = _dense(pu.A, pu), _dense(pq.A, pq)
+    assert np.max(np.abs(Aq - Au)) <= 1e-8 * np.max(np.abs(Au))
+    if key == "fjc_loops":  # the p_U terms make the tangent non-symmetric; both kernels agree on that
+        asym = np.max(np.abs(Au - Au.T))
+        assert asym > 1e-5 * np.max(np.abs(Au))
+        assert np.max(np.abs((Aq - Aq.T) - (Au - Au.T))) <= 1e-8 * asym
+
+
+def test_small_bilayer_solve_matches_the_ufl_kernel():
+    """The whole protocol of a 6x2x2 bilayer (30 C -> 24 C -> 18 C): node positions to 1e-8."""
+    from fem.run import solve_scene
+
+    raw = tomllib.loads((ROOT / "scenes" / "fig5a_bilayer.toml").read_text())
+    raw["grid"]["elements"] = [6, 2, 2]
+    raw["protocol"]["step"] = [{"T": 24.0, "increments": 3}, {"T": 18.0, "increments": 3}]
+    raw["boundary"]["fix"] = [
+        {"nodes": {"i": 3}, "dofs": ["x"]},
+        {"nodes": {"i": 3, "j": 0, "k": 0}, "dofs": ["y", "z"]},
+        {"nodes": {"i": 3, "j": 2, "k": 0}, "dofs": ["z"]},
+    ]
+    sc = parse_scene(raw)
+    lat, xu, pUu, recu = solve_scene(sc, kernel="ufl")
+    _, xq, pUq, recq = solve_scene(sc, kernel="quadrature")
+    assert all(s.converged for s in recu.steps) and all(s.converged for s in recq.steps)
+    assert np.max(np.abs(xq - lat.X)) > 0.1  # the protocol moved the nodes by far more than the tolerance
+    assert np.max(np.abs(xq - xu)) <= 1e-8 * np.max(np.abs(xu))
+    np.testing.assert_allclose(pUq, pUu, rtol=0, atol=1e-8)
+
+
+def test_kinetic_pU_hook_holds_pU_fixed():
+    """p_U given per quadrature point (the kinetic hook) equal to the steady state gives the same
+    residual, and a Jacobian without the p_U slope (symmetric)."""
+    from fem.run import make_problem
+
+    pb = make_problem(parse_scene(_bilayer()), 1, 1, None, kernel="quadrature")
+    _distort(pb)
+    k = pb.qkernel
+    x = compat.petsc_vec(pb.u).copy()
+    pb._F(None, x, pb.b)
+    r0 = pb.b.getArray().copy()
+    k.pU_internal = k.fields(T_TEST)["pU"]
+    pb._F(None, x, pb.b)
+    np.testing.assert_allclose(pb.b.getArray(), r0, rtol=0, atol=1e-13 * np.max(np.abs(r0)))
+    pb._J(None, x, pb.A, pb.A)
+    A = _dense(pb.A, pb)
+    assert np.max(np.abs(A - A.T)) <= 1e-12 * np.max(np.abs(A))
