@@ -31,7 +31,7 @@ test-fem011:
 	elif [ $$rc -ne 0 ]; then \
 	  echo "make test: setting up the dolfinx 0.11 stack failed (exit $$rc)" >&2; exit $$rc; \
 	else \
-	  $(PY312) -m pytest -q -m fem tests/test_fem.py; \
+	  $(PY312) -m pytest -q -m fem tests/test_fem.py tests/test_fem_qkernel.py; \
 	fi
 
 lint: setup

@@ -88,6 +88,7 @@ def baseline_case(refine: int = 1, degree: int = 1) -> dict:
         "jacobian_asm_s": t["J"] / max(t["nJ"], 1),
         "residual_asm_s": t["F"] / max(t["nF"], 1),
         "solve_s": solve,
+        "linear_per_it_s": max(solve - t["F"] - t["J"], 0.0) / its_total,  # linear solves and vector ops
         "u": gp.u.x.array.copy(),
     }
 

@@ -47,6 +47,7 @@ def project_case(refine: int, kernel: str) -> dict:
         "per_it_s": t.solve_total / t.newton_its,
         "jacobian_asm_s": t.assembly_J / max(t.n_J, 1),
         "residual_asm_s": t.assembly_F / max(t.n_F, 1),
+        "linear_per_it_s": t.linear / t.newton_its,  # linear solves and SNES vector ops
         "u": pb.u.x.array.copy(),
         "pb": pb,
     }
@@ -75,7 +76,11 @@ def newton_table(ks: list[int], repeats: int) -> dict:
                 r = project_case(k, kern)
                 r.pop("pb")
                 res[kern].append(r)
-        st = {n: {q: _stats([r[q] for r in rs]) for q in ("per_it_s", "jacobian_asm_s")} for n, rs in res.items()}
+        for rs in res.values():
+            for r in rs:
+                r["nonlinear_per_it_s"] = r["per_it_s"] - r["linear_per_it_s"]
+        st = {n: {q: _stats([r[q] for r in rs]) for q in ("per_it_s", "jacobian_asm_s", "linear_per_it_s",
+                                                           "nonlinear_per_it_s")} for n, rs in res.items()}
         its = "/".join(str(res[n][0]["newton"]) for n in res)
         du = max(float(np.max(np.abs(r["u"] - res["baseline"][0]["u"]))) for n in res for r in res[n])
 
@@ -90,6 +95,18 @@ def newton_table(ks: list[int], repeats: int) -> dict:
               f"{f('quadrature', 'jacobian_asm_s')} | {rit:5.2f}  {rj:6.2f}   (max |u - u_baseline| {du:.1e})",
               flush=True)
         out[k] = st
+    print("   per Newton iteration split: linear solve (MUMPS, SNES vector ops) + the rest (assembly, law, guard), "
+          "min / median (ms); ratio of the rest baseline/quadrature, and the bound baseline/linear on the ratio")
+    for k, st in out.items():
+        def g(n, q, st=st):
+            a, b = st[n][q]
+            return f"{1e3 * a:.1f}/{1e3 * b:.1f}"
+
+        rr = st["baseline"]["nonlinear_per_it_s"][0] / st["quadrature"]["nonlinear_per_it_s"][0]
+        bound = st["baseline"]["per_it_s"][0] / st["quadrature"]["linear_per_it_s"][0]
+        print(f"   k={k}: linear " + ", ".join(f"{n} {g(n, 'linear_per_it_s')}" for n in st)
+              + ";  rest " + ", ".join(f"{n} {g(n, 'nonlinear_per_it_s')}" for n in st)
+              + f";  rest ratio {rr:.1f}, bound {bound:.2f}", flush=True)
     print("   ", _load())
     return out
 
@@ -193,9 +210,9 @@ def main() -> int:
     ap.add_argument("--skip", nargs="*", default=[], choices=["newton", "glsm", "compile"])
     a = ap.parse_args()
     os.environ.setdefault("PYTHONHASHSEED", "0")
-    import dolfinx
+    from fem import compat  # imports the dolfinx-solver wheel's bootstrap first, where present
 
-    print(f"qkernel benchmark: bilayer 18x6x2, 30 C -> 29 C in 2 increments, Q1, MUMPS; dolfinx {dolfinx.__version__}")
+    print("qkernel benchmark: bilayer 18x6x2, 30 C -> 29 C in 2 increments, Q1, MUMPS; dolfinx", compat.dolfinx_version)
     if "newton" not in a.skip:
         newton_table(a.ks, a.repeats)
     if "glsm" not in a.skip:
