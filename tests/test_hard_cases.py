@@ -293,35 +293,46 @@ def test_glsm_bistable_window_hysteresis():
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
-def test_fem_bistable_window_hysteresis():
-    """Natural continuation cannot pass the fold at the end of the collapsed branch (cooling);
-    pseudo-transient continuation takes the jump.  On heating Newton sometimes lands on the
-    other branch by itself (its basin reaches across at 25.0 C); where PTC is needed there,
-    it jumps just past that fold too."""
+@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
+def test_fem_bistable_window_hysteresis(kernel):
+    """Natural continuation stalls at a fold of the branch it follows (the end of the collapsed
+    branch on cooling, of the swollen one on heating); pseudo-transient continuation takes the jump,
+    just past the fold.  Whether Newton escapes the stagnation near a fold by itself depends on the
+    last bits of the state (the two kernels' iterates agree to 1e-12 for six iterations at 24.4 C,
+    then one escapes): at least one of the two jumps needs PTC, each PTC jump is just past a fold."""
     mat = _three_roots_in_window()
-    lat, pb, rec, seen = fem_continuation(bistable_scene())
+    raw = bistable_scene()
+    raw.setdefault("solver", {}).setdefault("fem", {})["kernel"] = kernel
+    lat, pb, rec, seen = fem_continuation(raw)
     check_fem(pb, rec)
     _check_hysteresis(seen, lat, mat)
     jumps = [s for s in rec.steps if s.method == "ptc" and s.converged]
     assert 1 <= len(jumps) == rec.ptc <= 2
     cooling = [s.T for s in jumps if s.step < len(T_COOL)]
     heating = [s.T for s in jumps if s.step >= len(T_COOL)]
-    assert len(cooling) == 1 and 24.4 <= cooling[0] < 24.5  # just past the fold
+    assert len(cooling) <= 1 and len(heating) <= 1
+    assert all(24.4 <= T < 24.5 for T in cooling)  # just past the fold
     assert all(24.9 < T <= 25.0 for T in heating)
 
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
-def test_fem_without_pseudo_transient_stops_at_the_fold():
-    """The same protocol with PTC switched off fails cleanly at the cooling fold (the fold is
-    real: no equilibrium continues the swollen branch), with the last good state kept."""
+@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
+def test_fem_without_pseudo_transient_stops_at_the_fold(kernel):
+    """The same protocol with PTC switched off fails cleanly at a fold (the fold is real: no
+    equilibrium continues the branch; which of the two folds Newton cannot pass by itself depends
+    on the last bits, see above), with the last good state kept."""
     raw = bistable_scene()
-    raw.setdefault("solver", {}).setdefault("fem", {})["pseudo_transient"] = False
+    raw.setdefault("solver", {}).setdefault("fem", {}).update(pseudo_transient=False, kernel=kernel)
     with pytest.raises(SolverError) as ei:
         fem_continuation(raw)
     assert "did not converge" in str(ei.value)
-    T_last = [s.T for s in ei.value.record.steps if s.converged][-1]
-    assert 24.4 < T_last < 24.5
+    ok = [s for s in ei.value.record.steps if s.converged]
+    T_last = ok[-1].T
+    if ok[-1].step < len(T_COOL):  # on cooling: just above the end of the collapsed branch
+        assert 24.4 < T_last < 24.5
+    else:  # on heating: just below the end of the swollen branch
+        assert 24.9 < T_last < 25.0
 
 
 # --- 3. approach to full chain extension: rupture -----------------------------------------
@@ -366,9 +377,15 @@ def test_cli_force_ramp_reports_rupture(tmp_path):
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 def test_fem_quasistatic_force_ramp_ruptures():
+    """Kernel "ufl": its Newton fails near the pole (x_n ~ 0.997, line search) and that ends the ramp.
+    The exact law of the quadrature kernel has an equilibrium for every force (x -> 1 only as F -> inf):
+    it follows the branch to the cap F_max (x_n = 0.9989), so a FEM rupture criterion (the gLSM's
+    rupture_x) is still to be decided; until then this test pins the ufl kernel."""
     from fem.run import lattice_positions
 
-    sc, pb = fem_problem(force_ramp(0.0, rate=2.0) | {"grid": {"elements": [1, 1, 1]}})
+    raw = force_ramp(0.0, rate=2.0) | {"grid": {"elements": [1, 1, 1]}}
+    raw.setdefault("solver", {}).setdefault("fem", {})["kernel"] = "ufl"
+    sc, pb = fem_problem(raw)
     rec = pb.continuation(sc.steps, sc.T_init)
     F = rec.rupture_force
     assert F is not None and np.isfinite(F) and 20.0 < F < 1e3  # below the ramp's cap F_max = 1e3
