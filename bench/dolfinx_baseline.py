@@ -37,10 +37,10 @@ def baseline_case(refine: int = 1, degree: int = 1) -> dict:
     import dolfinx.fem.petsc as fpetsc
     import dolfinx.nls.petsc as nls
 
-    from fem.run import make_problem
+    from fem.api import make_problem
 
     sc = short_protocol()
-    gp = make_problem(sc, refine, degree, None, "mumps", kernel="ufl")  # forms, mesh, BCs only
+    gp = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear="mumps", kernel="ufl"))  # forms, BCs
     Problem = getattr(fpetsc, "NewtonSolverNonlinearProblem", None) or fpetsc.NonlinearProblem
     problem = Problem(gp.R_ufl, gp.u, bcs=gp.bcs, J=gp.J_ufl)
     t = {"F": 0.0, "J": 0.0, "nF": 0, "nJ": 0}
@@ -57,7 +57,8 @@ def baseline_case(refine: int = 1, degree: int = 1) -> dict:
     problem.F = timed("F", problem.F)  # before the solver binds them
     problem.J = timed("J", problem.J)
     solver = nls.NewtonSolver(gp.comm, problem)
-    solver.rtol, solver.atol, solver.max_it = gp.opts.rtol, gp.opts.atol, gp.opts.max_it
+    # the project's test is max |R_free| < tol c0v0 h^2; dolfinx's is |R|_2 < atol (stricter by <= sqrt(ndofs))
+    solver.rtol, solver.atol, solver.max_it = 0.0, gp.opts.tol * gp.force_scale, gp.opts.max_it
     solver.convergence_criterion = "residual"
     ksp = solver.krylov_solver
     ksp.setOptionsPrefix("baseline_")  # an options prefix of its own (none of the project's SNES)

@@ -6,8 +6,8 @@
    pure UFL energy), the project with kernel "ufl" and with kernel "quadrature"; the ratio
    baseline / quadrature; every case repeated (min and median);
 2. a full Jacobian from scratch (kinematics, the law at the quadrature points, assembly) against
-   the gLSM's numpy tangent on the identical discrete energy (glsm GelEnergy "gauss" mode:
-   geometry + p_U + tangent) at the same 18x6x2 state;
+   the gLSM's numpy tangent on the identical discrete energy (glsm GelEnergy "gauss" mode, p_U per
+   Gauss point: geometry + p_U + its slope + tangent) at the same 18x6x2 state;
 3. cold-cache compile time of the forms (a fresh XDG_CACHE_HOME per run, one process each):
    kernel "quadrature" against kernel "ufl".
 
@@ -35,11 +35,11 @@ from dolfinx_baseline import baseline_case, short_protocol  # noqa: E402
 
 
 def project_case(refine: int, kernel: str) -> dict:
-    from fem.run import make_problem
+    from fem.api import make_problem, walk_problem
 
     sc = short_protocol()
-    pb = make_problem(sc, refine, 1, None, "mumps", kernel=kernel)
-    pb.continuation(sc.steps, sc.T_init)
+    pb = make_problem(sc, sc.fem.replace(refine=refine, linear="mumps", kernel=kernel))
+    walk_problem(pb, sc)
     t = pb.timers
     return {
         "refine": refine,
@@ -114,13 +114,13 @@ def newton_table(ks: list[int], repeats: int) -> dict:
 def tangent_vs_glsm(repeats: int) -> None:
     """A full Jacobian of the quadrature kernel from scratch against the gLSM's gauss-mode tangent."""
     from fem import compat
-    from fem.run import lattice_positions
+    from fem.backend import FemBackend
     from glsm.model import GelEnergy
 
     print(f"-- 2. Jacobian from scratch at the same 18x6x2 state (ms), min / median of {repeats} x 10 calls;", _load())
     r = project_case(1, "quadrature")
     pb = r["pb"]
-    x_lat = lattice_positions(pb)
+    x_lat = FemBackend(pb).lattice_positions()
     T = 29.0
     xv = compat.petsc_vec(pb.u).copy()
 
@@ -139,13 +139,14 @@ def tangent_vs_glsm(repeats: int) -> None:
 
     def glsm_tangent():
         geo = ge.geometry(x_lat)
-        ge.tangent(geo, T, ge.pU_steady(geo), steady=True)
+        ge.tangent(geo, T, ge.pU_steady(geo), ge.dpU_dI1_steady(geo))
 
     geo0 = ge.geometry(x_lat)
     pU0 = ge.pU_steady(geo0)
+    dpU0 = ge.dpU_dI1_steady(geo0)
 
     def glsm_tangent_only():
-        ge.tangent(geo0, T, pU0, steady=True)
+        ge.tangent(geo0, T, pU0, dpU0)
 
     rows = {}
     for name, fn in [("FEM quadrature: kinematics + law + assembly", fem_jac), ("  of which kinematics + law", fem_law),
@@ -169,9 +170,10 @@ import json, time, sys
 sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
 t0 = time.perf_counter()
 from dolfinx_baseline import short_protocol
-from fem.run import make_problem
+from fem.api import make_problem
 t1 = time.perf_counter()
-pb = make_problem(short_protocol(), 1, 1, None, "mumps", kernel={kernel!r})
+sc = short_protocol()
+pb = make_problem(sc, sc.fem.replace(linear="mumps", kernel={kernel!r}))
 print("JSON " + json.dumps({{"compile_s": pb.compile_time, "setup_s": time.perf_counter() - t1, "import_s": t1 - t0}}))
 """
 

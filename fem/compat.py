@@ -52,7 +52,6 @@ __all__ = [
     "eval_expression",
     "meshtags_cells",
     "original_cell_index",
-    "num_owned_cells",
     "mpiexec_command",
     "owned_blocks",
     "assemble_vector",
@@ -63,7 +62,6 @@ __all__ = [
     "set_bc",
     "dirichletbc",
     "bc_dofs",
-    "constant",
     "constant_vector",
     "petsc_vec",
     "ghost_update_forward",
@@ -73,6 +71,13 @@ __all__ = [
 ]
 
 dolfinx_version: str = getattr(dolfinx, "__version__", "unknown")
+
+# FFCx's JIT reports every compiler call at INFO through the root logger (its build_ext): keep
+# the terminal to the progress lines (the run reports "compiling forms" itself).
+import logging  # noqa: E402
+
+if logging.getLogger().getEffectiveLevel() < logging.WARNING:
+    logging.getLogger().setLevel(logging.WARNING)
 ScalarType = PETSc.ScalarType
 
 
@@ -119,10 +124,6 @@ def original_cell_index(msh: Any) -> np.ndarray:
     if isinstance(oci, (list, tuple)):  # one array per cell type (mixed-topology API)
         oci = oci[0]
     return np.asarray(oci, dtype=np.int64)
-
-
-def num_owned_cells(msh: Any) -> int:
-    return msh.topology.index_map(msh.topology.dim).size_local
 
 
 def meshtags_cells(msh: Any, values: np.ndarray) -> Any:
@@ -182,10 +183,6 @@ def cell_dofs(V: Any) -> np.ndarray:
 def owned_blocks(V: Any) -> int:
     """Number of owned dof blocks (nodes) of V on this rank."""
     return V.dofmap.index_map.size_local
-
-
-def constant(msh: Any, value: float) -> Any:
-    return _fem.Constant(msh, ScalarType(value))
 
 
 def constant_vector(msh: Any, values: np.ndarray) -> Any:

@@ -1,6 +1,6 @@
 """Chain statistics and loop kinetics, eqs. (1)-(6), vectorised numpy.
 
-* FJC chain energy (exact 8-chain potential of MODEL-NOTES) and its invariant
+* FJC chain energy (exact 8-chain potential, docs/model.md section 3) and its invariant
   derivatives; the Gaussian (neo-Hookean) limit of eq. (19);
 * log P_n(R) of eq. (5) in log space; the contact probability Pc(R);
 * the steady-state unfolding probability p_U of eq. (6);
@@ -23,7 +23,6 @@ from loopgel.params import Material
 __all__ = [
     "fjc_energy",
     "fjc_dI1",
-    "fjc_dJ",
     "gaussian_energy",
     "log_Pn",
     "log_Pc",
@@ -40,7 +39,7 @@ def _x(I1, N):
 def fjc_energy(I1, J, N: float, c0v0: float, on_pole: str = "raise"):
     """W_chain(N) = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J], x = sqrt(I1/(3N)).
 
-    The exact potential of the FJC stress of eq. (10) (MODEL-NOTES: eq. (22) drops
+    The exact potential of the FJC stress of eq. (10) (docs/model.md section 3: eq. (22) drops
     the I1-dependence of zeta).  Per unit reference volume, stress unit kBT/v0.
     """
     x = _x(I1, N)
@@ -54,11 +53,6 @@ def fjc_energy(I1, J, N: float, c0v0: float, on_pole: str = "raise"):
 def fjc_dI1(I1, N: float, c0v0: float, on_pole: str = "raise"):
     """dW_chain/dI1 = (c0v0/2) zeta(x), x = lam_bar/sqrt(N): the B-coefficient of eq. (10)."""
     return 0.5 * c0v0 * zeta(_x(I1, N), on_pole=on_pole)
-
-
-def fjc_dJ(J, N: float, c0v0: float):
-    """dW_chain/dJ = -(c0v0/2) zeta0(N)/J: the isotropic part of eq. (10)."""
-    return -0.5 * c0v0 * float(zeta0(N)) / np.asarray(J, dtype=float)
 
 
 def gaussian_energy(I1, J, c0v0: float):

@@ -1,7 +1,7 @@
 """The sample as both solvers see it: nodes, 8-node hexahedra, materials, the initial
 (stress-free) state, boundary conditions and nodal loads.  No solver code here.
 
-Initial state (MODEL-NOTES, "Ambiguities"): with ``protocol.initial = "stress_free"``
+Initial state (docs/model.md, section 6): with ``protocol.initial = "stress_free"``
 (the default) the lattice of spacing ``grid.size`` *is* the equilibrium state at
 T_init, and each element's as-prepared reference is that lattice shrunk by
 ``pre[e] = lam_m(T_init)``, the isotropic free-swelling stretch of its material.  With
@@ -14,12 +14,13 @@ Element node order (VTK_HEXAHEDRON): the bottom face (k) counter-clockwise
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from loopgel.analytic import isotropic_roots
 from loopgel.energy import GelLaw
+from loopgel.errors import SceneError
 from loopgel.scene import Scene
 
 HEX_OFFSETS = np.array(
@@ -46,6 +47,11 @@ class Lattice:
     pre_mat: np.ndarray  # (M,) the same per material
     fixed: np.ndarray  # (N, 3) bool: constrained displacement components
     load_dirs: np.ndarray  # (N, 3) nodal force per unit protocol force factor (units kBT/v0 * length^2)
+    # the same loads as tractions where a force set covers whole element faces: per set, the
+    # faces (nf, 4) (node indices) and the dead traction per unit lattice area (3,) whose
+    # consistent Q1 nodal loads they are; ``point_loads`` (N, 3) the sets without whole faces
+    load_faces: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    point_loads: np.ndarray | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -63,19 +69,40 @@ class Lattice:
         """Reference (as-prepared) volume of every element, (size/pre)^3."""
         return (self.size / self.pre) ** 3
 
+    @property
+    def phi0_cell(self) -> np.ndarray:
+        """As-prepared polymer fraction phi0 (1 + l/n) of every element's material (E,)."""
+        return np.array([law.mat.phi0_eff for law in self.laws])[self.cell_mat]
+
+    def reference_invariants(self, I1_lat, J_lat, cells=None) -> tuple[np.ndarray, np.ndarray]:
+        """(I1, J) relative to the as-prepared reference from lattice invariants of the
+        elements ``cells`` (all if None; leading axis): I1 = pre^2 I1_lat, J = pre^3 J_lat."""
+        pre = self.pre if cells is None else self.pre[cells]
+        pre = pre.reshape(pre.shape + (1,) * (np.ndim(I1_lat) - 1))
+        return pre**2 * np.asarray(I1_lat), pre**3 * np.asarray(J_lat)
+
+    def n_max_cell(self) -> np.ndarray:
+        """Kuhn segments N of every element's load-bearing chain (n + l with loops, n without;
+        inf for Gaussian chains): the chain extension is x = lam_bar / sqrt(N)."""
+        N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf
+                      for law in self.laws])
+        return N[self.cell_mat]
+
     def extent(self, x: np.ndarray) -> np.ndarray:
         return x.max(axis=0) - x.min(axis=0)
 
 
-def initial_stretch(scene: Scene, law: GelLaw) -> float:
+def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
     """lam_m(T_init): the free-swelling stretch of a material at the initial temperature.
 
-    The swollen (largest) stable root where eq. (11) has several."""
+    The swollen (largest) stable root where eq. (11) has several.  A material without a stable
+    free-swelling state at T_init raises SceneError naming it."""
     if scene.initial == "as_prepared":
         return 1.0
     roots = [r for r in isotropic_roots(scene.T_init, law.mat, _effects_of(law)) if r.stable]
     if not roots:
-        raise RuntimeError(f"no stable free-swelling state at T_init = {scene.T_init}")
+        raise SceneError(scene.path, f"materials.{name}" if name else "materials",
+                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (no stress-free start)")
     return roots[-1].lam
 
 
@@ -101,7 +128,7 @@ def build_lattice(scene: Scene) -> Lattice:
     X = np.stack([ii, jj, kk], axis=1).astype(float) * scene.size
 
     laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
-    pre_mat = np.array([initial_stretch(scene, law) for law in laws])
+    pre_mat = np.array([initial_stretch(scene, law, nm) for law, nm in zip(laws, scene.material_names)])
     pre = pre_mat[cell_mat]
 
     fixed = np.zeros((used.size, 3), dtype=bool)
@@ -111,49 +138,43 @@ def build_lattice(scene: Scene) -> Lattice:
             fixed[idx, d] = True
 
     loads = np.zeros((used.size, 3))
+    point = np.zeros((used.size, 3))
+    faces_out: list[tuple[np.ndarray, np.ndarray]] = []
     c0v0 = laws[0].mat.c0v0
     for fs in scene.forces:
-        idx = renum[fs.nodes]
+        faces, face_pre = _loaded_faces(flat, fs, pre)
         if fs.unit == "element":
             F0 = c0v0 * scene.size**2
+        elif faces.size:
+            F0 = c0v0 * float(np.sum((scene.size / face_pre) ** 2))
+        else:  # no whole face in the set: the lattice area its nodes stand for
+            F0 = c0v0 * float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
+        total = fs.total * F0
+        if faces.size:
+            # a uniform traction over the faces (lattice area size^2 each); its consistent Q1
+            # load gives each face's 4 nodes a quarter of the face's share
+            t = total / (len(faces) * scene.size**2)
+            cf = renum[faces]
+            np.add.at(loads, cf.ravel(), np.tile(t * scene.size**2 / 4.0, (cf.size, 1)))
+            faces_out.append((cf, t))
         else:
-            F0 = c0v0 * _face_ref_area(scene, keep, flat, pre, fs)
-        w = _node_weights(scene, keep, flat, fs, renum)
-        loads[idx] += np.outer(w, fs.total * F0)
-    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
+            idx = renum[fs.nodes]
+            np.add.at(point, idx, np.tile(total / len(idx), (len(idx), 1)))
+            np.add.at(loads, idx, np.tile(total / len(idx), (len(idx), 1)))
+    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, faces_out, point)
 
 
-def _loaded_faces(flat, fs):
-    """(local face nodes, element mask) for the element faces, normal to the force's main
-    axis, whose four nodes all lie in the force set."""
+def _loaded_faces(flat, fs, pre) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct element faces normal to the force's main axis whose four nodes all lie in
+    the force set: (flat node ids (nf, 4), pre of an element owning each face (nf,))."""
     inset = np.isin(flat, fs.nodes)
+    seen: dict[tuple, tuple[np.ndarray, float]] = {}
     for f in HEX_FACES[int(np.argmax(np.abs(fs.total)))]:
-        yield f, np.all(inset[:, f], axis=1)
-
-
-def _face_ref_area(scene: Scene, keep, flat, pre, fs) -> float:
-    """Reference area of the element faces whose 4 nodes all lie in the force set."""
-    area = 0.0
-    for _, on in _loaded_faces(flat, fs):
-        area += float(np.sum((scene.size / pre[on]) ** 2))
-    if area == 0.0:
-        # no full face in the set (e.g. a few nodes): the lattice area they stand for
-        area = float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
-    return area
-
-
-def _node_weights(scene: Scene, keep, flat, fs, renum) -> np.ndarray:
-    """Share of the total force at each node of the set (sums to 1).
-
-    Area weighting: each element face lying in the set gives 1/4 of its lattice area
-    to its four nodes (the consistent load of a uniform traction on Q1 faces);
-    sets without full faces share the force equally."""
-    pos = {int(n): q for q, n in enumerate(fs.nodes)}
-    w = np.zeros(len(fs.nodes))
-    for f, on in _loaded_faces(flat, fs):
-        for row in flat[on][:, f]:
-            for n in row:
-                w[pos[int(n)]] += 0.25
-    if w.sum() == 0.0:
-        w[:] = 1.0
-    return w / w.sum()
+        on = np.flatnonzero(np.all(inset[:, f], axis=1))
+        for e in on:
+            row = flat[e, f]
+            seen.setdefault(tuple(sorted(row.tolist())), (row, float(pre[e])))
+    if not seen:
+        return np.zeros((0, 4), dtype=np.int64), np.zeros(0)
+    rows, pres = zip(*seen.values())
+    return np.array(rows, dtype=np.int64), np.array(pres)

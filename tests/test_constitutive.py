@@ -49,7 +49,7 @@ def test_chi_relation_of_model_notes():
 
 
 def test_chi0_sign_correction():
-    # MODEL-NOTES: chi0(20 C) = 0.338, chi0(30 C) = 0.4395 with s = -4.717
+    # docs/model.md section 2: chi0(20 C) = 0.338, chi0(30 C) = 0.4395 with s = -4.717
     assert MAT.chi0(20.0) == pytest.approx(0.338, abs=1e-3)
     assert MAT.chi0(30.0) == pytest.approx(0.4395, abs=1e-4)
 
@@ -158,8 +158,10 @@ def test_fjc_second_derivatives(N):
     I1 = 3 * N * _xs() ** 2
     h = np.minimum(1e-5 * I1, 1e-2 * (3 * N - I1))
     _assert_fd(lambda v: chains.fjc_dI1(v, N, MAT.c0v0), I1, h, chains.fjc_d2I1(I1, N, MAT.c0v0))
-    J = np.linspace(0.3, 8.0, 20)
-    _assert_fd(lambda v: chains.fjc_dJ(v, N, MAT.c0v0), J, 1e-5 * J, chains.fjc_d2J(J, N, MAT.c0v0))
+    from loopgel.langevin import zeta0
+
+    J = np.linspace(0.3, 8.0, 20)  # dW_chain/dJ = -(c0v0/2) zeta0(N)/J (eq. 10)
+    _assert_fd(lambda v: -0.5 * MAT.c0v0 * float(zeta0(N)) / v, J, 1e-5 * J, chains.fjc_d2J(J, N, MAT.c0v0))
 
 
 def test_fjc_curvature_tends_to_the_gaussian_limit():

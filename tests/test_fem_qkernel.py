@@ -14,6 +14,7 @@ import pytest
 pytest.importorskip("fem.compat")
 
 import ufl  # noqa: E402
+from conftest import solve  # noqa: E402
 
 from fem import compat  # noqa: E402
 from loopgel.scene import parse_scene  # noqa: E402
@@ -59,13 +60,17 @@ def _distort(pb) -> None:
     compat.scatter_function(pb.u)
 
 
-def _pair(key: str, degree: int):
-    from fem.run import make_problem
+def _problem(sc, degree: int, kernel: str):
+    from fem.api import make_problem
 
+    return make_problem(sc, sc.fem.replace(degree=degree, kernel=kernel))
+
+
+def _pair(key: str, degree: int):
     sc = parse_scene(_bilayer(**LAW_SETS[key]))
     out = []
     for kernel in ("ufl", "quadrature"):
-        pb = make_problem(sc, 1, degree, None, kernel=kernel)
+        pb = _problem(sc, degree, kernel)
         _distort(pb)
         out.append(pb)
     return out
@@ -88,9 +93,8 @@ def test_quadrature_point_order(degree):
     import dolfinx.fem as dfem
 
     from fem.energy import kinematics
-    from fem.run import make_problem
 
-    pb = make_problem(parse_scene(_bilayer()), 1, degree, None, kernel="quadrature")
+    pb = _problem(parse_scene(_bilayer()), degree, "quadrature")
     _distort(pb)
     k = pb.qkernel
     I1, J = k.invariants()
@@ -133,8 +137,6 @@ def test_residual_and_jacobian_match_the_ufl_energy(key, degree):
 
 def test_small_bilayer_solve_matches_the_ufl_kernel():
     """The whole protocol of a 6x2x2 bilayer (30 C -> 24 C -> 18 C): node positions to 1e-8."""
-    from fem.run import solve_scene
-
     raw = tomllib.loads((ROOT / "scenes" / "fig5a_bilayer.toml").read_text())
     raw["grid"]["elements"] = [6, 2, 2]
     raw["protocol"]["step"] = [{"T": 24.0, "increments": 3}, {"T": 18.0, "increments": 3}]
@@ -144,20 +146,18 @@ def test_small_bilayer_solve_matches_the_ufl_kernel():
         {"nodes": {"i": 3, "j": 2, "k": 0}, "dofs": ["z"]},
     ]
     sc = parse_scene(raw)
-    lat, xu, pUu, recu = solve_scene(sc, kernel="ufl")
-    _, xq, pUq, recq = solve_scene(sc, kernel="quadrature")
-    assert all(s.converged for s in recu.steps) and all(s.converged for s in recq.steps)
-    assert np.max(np.abs(xq - lat.X)) > 0.1  # the protocol moved the nodes by far more than the tolerance
-    assert np.max(np.abs(xq - xu)) <= 1e-8 * np.max(np.abs(xu))
-    np.testing.assert_allclose(pUq, pUu, rtol=0, atol=1e-8)
+    su = solve("fem", sc, kernel="ufl")
+    sq = solve("fem", sc, kernel="quadrature")
+    assert len(sq.records) == len(su.records) and not sq.failed_attempts
+    assert np.max(np.abs(sq.x - sq.lattice.X)) > 0.1  # the protocol moved the nodes by far more than the tolerance
+    assert np.max(np.abs(sq.x - su.x)) <= 1e-8 * np.max(np.abs(su.x))
+    np.testing.assert_allclose(sq.fields["pU"], su.fields["pU"], rtol=0, atol=1e-8)
 
 
 def test_kinetic_pU_hook_holds_pU_fixed():
     """p_U given per quadrature point (the kinetic hook) equal to the steady state gives the same
     residual, and a Jacobian without the p_U slope (symmetric)."""
-    from fem.run import make_problem
-
-    pb = make_problem(parse_scene(_bilayer()), 1, 1, None, kernel="quadrature")
+    pb = _problem(parse_scene(_bilayer()), 1, "quadrature")
     _distort(pb)
     k = pb.qkernel
     x = compat.petsc_vec(pb.u).copy()
