@@ -16,15 +16,27 @@ from typing import Any
 
 import numpy as np
 
+from glsm.model import InvalidState
 from glsm.solver import GLSMProblem
 from loopgel.contract import Attempt, Snapshot
-from loopgel.errors import ChainRupture, SolverError
+from loopgel.errors import ChainRupture, CheckpointError, SolverError
 from loopgel.lattice import Lattice
 from loopgel.results import element_fields
 from loopgel.settings import GlsmSettings
 
 EXPLICIT_SAFETY = 0.8  # explicit dynamics: dt <= 0.8 * 2 / lam_max(M K)
 EXPLICIT_EVERY = 10  # ... re-estimated every 10 time steps
+
+
+def kernel_for(scene, settings: GlsmSettings) -> str:
+    """The element kernels of a run: ``"auto"`` means the compiled ones where force evaluations
+    are the work (explicit dynamics, ``fire``, ``explicit``: 4-10x faster whole runs,
+    docs/glsm.md) and numpy where Newton's tangent and linear solves are (its import and JIT
+    would cost more than they save)."""
+    if settings.kernel != "auto":
+        return settings.kernel
+    explicit_dyn = scene.effects.dynamics and settings.integrator == "explicit"
+    return "auto" if explicit_dyn or settings.method in ("fire", "explicit") else "numpy"
 
 
 def _failed(e: Exception, what: str) -> Attempt:
@@ -38,7 +50,7 @@ class GlsmBackend:
 
     def __init__(self, lat: Lattice, settings: GlsmSettings) -> None:
         self.lat, self.set = lat, settings
-        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0)
+        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0, kernel=kernel_for(lat.scene, settings))
         self.x = lat.X.copy()
         self.max_iter = settings.max_iter or None
         self._dt_stable: float | None = None
@@ -131,8 +143,19 @@ class GlsmBackend:
         return Snapshot(step, T, force, time, self.x.copy(), self.fields(), ck)
 
     def load(self, checkpoint: dict[str, np.ndarray]) -> None:
+        """Restart from a checkpoint; one that does not fit this lattice or holds an inadmissible
+        state raises CheckpointError."""
+        missing = [k for k in ("x", "pU") if k not in checkpoint]
+        if missing:
+            raise CheckpointError(f"glsm: the checkpoint has no {', '.join(missing)} (not a gLSM state)")
         x, pU = np.asarray(checkpoint["x"], dtype=float), np.asarray(checkpoint["pU"], dtype=float)
         if x.shape != self.x.shape or pU.shape != self.pb.pU.shape:
-            raise SolverError(f"glsm: the checkpoint holds {x.shape[0]} nodes and p_U of shape {pU.shape}, "
-                              f"this run {self.x.shape[0]} and {self.pb.pU.shape}")
+            raise CheckpointError(f"glsm: the checkpoint holds {x.shape[0] if x.ndim else 0} nodes and p_U of shape "
+                                  f"{pU.shape}, this run {self.x.shape[0]} and {self.pb.pU.shape}")
+        try:
+            self.pb.model.state(x)
+        except InvalidState as e:
+            raise CheckpointError(f"glsm: the checkpoint's state is not admissible ({e})") from None
+        if np.any(pU < 0.0) or np.any(pU > 1.0):
+            raise CheckpointError("glsm: the checkpoint's p_U lies outside [0, 1]")
         self.x, self.pb.pU = x.copy(), pU.copy()
