@@ -38,10 +38,11 @@ def discretisation(scene: Scene, settings: FemSettings) -> dict:
 
 
 def check(scene: Scene, settings: FemSettings, comm: Any = None) -> None:
-    """Refuse what the FEM cannot run (SettingError): loop kinetics."""
-    if scene.effects.kinetics:
-        raise SettingError("effects.kinetics", "loop kinetics in the FEM need the quadrature-point kernel "
-                           "(not in this build): run the gLSM")
+    """Refuse what the FEM cannot run (SettingError): loop kinetics with the UFL kernel (p_U per
+    quadrature point is an internal variable of the quadrature kernel)."""
+    if scene.effects.kinetics and settings.kernel != "quadrature":
+        raise SettingError("effects.kinetics", "loop kinetics in the FEM need the quadrature kernel "
+                           f"(solver.fem.kernel = \"quadrature\", not {settings.kernel!r})")
 
 
 def make_problem(scene: Scene, settings: FemSettings | None = None, comm: Any = None,

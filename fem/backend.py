@@ -45,9 +45,16 @@ class FemBackend:
 
     # --- state ---------------------------------------------------------------------------
     def state(self) -> Any:
+        if self.pb.kinetic:
+            return self.pb.state(), self.pb.qkernel.pU_internal.copy()
         return self.pb.state()
 
     def restore(self, state: Any) -> None:
+        if self.pb.kinetic:
+            u, pU = state
+            self.pb.set_state(u)
+            self.pb.qkernel.pU_internal = pU.copy()
+            return
         self.pb.set_state(state)
 
     def tolerance(self) -> float:
@@ -196,7 +203,25 @@ class FemBackend:
         K = np.concatenate([k for k, _ in parts])
         U = np.concatenate([v for _, v in parts])
         order = np.argsort(K, kind="stable")
-        return {"keys": K[order], "u": U[order]}
+        out = {"keys": K[order], "u": U[order]}
+        if pb.kinetic:  # p_U per quadrature point, keyed by the cell
+            cparts = self.comm.gather((self._cell_keys(), pb.qkernel.pU_internal), root=0)
+            if self.comm.rank == 0:
+                CK = np.concatenate([k for k, _ in cparts])
+                P = np.concatenate([p for _, p in cparts])
+                o = np.argsort(CK, kind="stable")
+                out.update(cell_keys=CK[o], pU=P[o])
+        return out
+
+    def _cell_keys(self) -> np.ndarray:
+        """A partition-independent key of every owned cell: its midpoint on the grid of spacing
+        size / (2 refine) in the lattice configuration."""
+        pb, lat = self.pb, self.lat
+        m = 2 * pb.fm.refine
+        X = compat.cell_midpoints(pb.fm.mesh, np.arange(pb.fm.n_owned_cells, dtype=np.int32))
+        g = np.rint(X * (m / lat.size)).astype(np.int64)
+        NX, NY, NZ = (np.asarray(lat.scene.node_shape, dtype=np.int64) - 1) * m + 1
+        return (g[:, 0] * NY + g[:, 1]) * NZ + g[:, 2]
 
     def snapshot(self, step: int, T: float, force: float, time: float, checkpoint: bool) -> Snapshot:
         x = self.lattice_positions()
@@ -220,9 +245,29 @@ class FemBackend:
                                   "or degree?)")
         self.pb.set_state(np.ascontiguousarray(U[pos].ravel()))
         compat.scatter_function(self.pb.u)
+        if self.pb.kinetic:
+            self._load_pU(data)
         if not self.pb.admissible(compat.petsc_vec(self.pb.u)):
             raise CheckpointError("fem: the checkpoint's state is not admissible (phi >= 1, an inverted element or "
                                   "a chain at full extension)")
+
+    def _load_pU(self, data: dict[str, np.ndarray]) -> None:
+        """The kinetic p_U of a checkpoint (per cell and quadrature point) into the kernel."""
+        k = self.pb.qkernel
+        if "pU" not in data or "cell_keys" not in data:
+            raise CheckpointError("fem: the checkpoint has no p_U (not a run with loop kinetics)")
+        ck, P = np.asarray(data["cell_keys"]), np.asarray(data["pU"], dtype=float)
+        if ck.ndim != 1 or P.shape != (ck.size, k.nq) or not np.all(np.diff(ck) > 0):
+            raise CheckpointError(f"fem: the checkpoint's cell keys {ck.shape} and p_U {P.shape} do not fit "
+                                  f"({k.nq} quadrature points per cell)")
+        if not np.all(np.isfinite(P)) or np.any(P < 0.0) or np.any(P > 1.0):
+            raise CheckpointError("fem: the checkpoint's p_U is not a probability")
+        mine = self._cell_keys()
+        pos = np.searchsorted(ck, mine)
+        ok = (pos < ck.size) & (ck[np.minimum(pos, ck.size - 1)] == mine)
+        if not self.comm.allreduce(bool(np.all(ok)), op=compat.MPI.LAND):
+            raise CheckpointError("fem: cells of this mesh are missing from the checkpoint's p_U")
+        k.pU_internal = np.ascontiguousarray(P[pos])
 
 
 __all__ = ["FemBackend"]

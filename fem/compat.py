@@ -49,6 +49,7 @@ __all__ = [
     "quadrature_space",
     "quadrature_points",
     "cell_dofs",
+    "cell_midpoints",
     "form",
     "expression",
     "eval_expression",
@@ -180,6 +181,13 @@ def cell_dofs(V: Any) -> np.ndarray:
     if isinstance(dl, np.ndarray):
         return dl
     return np.asarray(dl.array, dtype=np.int32).reshape(dl.num_nodes, -1)
+
+
+def cell_midpoints(msh: Any, cells: np.ndarray) -> np.ndarray:
+    """Midpoints (cells, 3) of the given local cells."""
+    from dolfinx.mesh import compute_midpoints
+
+    return np.asarray(compute_midpoints(msh, msh.topology.dim, np.asarray(cells, dtype=np.int32)))[:, :3]
 
 
 def owned_blocks(V: Any) -> int:

@@ -17,6 +17,9 @@ This class alone talks to PETSc (through :mod:`fem.compat`).
   sample size and refinement.
 * Dynamics (eq. 15, backward Euler): R(u) + (u - u_n) m / dt = 0 with the nodal friction
   m = 1/M of the gLSM's mobility (:meth:`GelProblem.friction`), frozen at the step's start.
+  With loop kinetics (quadrature kernel only) p_U is an internal variable per quadrature point,
+  advanced in the same step by eq. (1) integrated exactly with the rates of the step's end state
+  (as the gLSM's implicit step), held fixed in quasi-static solves.
   The protocol (increments, cuts, time steps, relaxation, rupture) is walked by
   ``loopgel.stepper`` through ``fem.backend``.
 """
@@ -177,6 +180,13 @@ class GelProblem:
         self._tol_floor = 0.0  # the residual a time step can resolve (set_dynamics)
         h = lat.size / (fm.refine * opts.degree)
         self.force_scale = float(lat.laws[0].mat.c0v0) * h * h  # residual unit (c0v0 h^2)
+        # loop kinetics (eq. 1): p_U per quadrature point, an internal variable of the quadrature
+        # kernel, from the steady state of the lattice configuration (as the gLSM starts)
+        self.kinetic = bool(lat.scene.effects.kinetics) and any(ul.loops for ul in self.laws)
+        if self.kinetic:
+            if self.qkernel is None:
+                raise ValueError("fem: loop kinetics need the quadrature kernel (solver.fem.kernel)")
+            self.qkernel.pU_internal = self.qkernel.fields(float(T))["pU"]
 
     # --- boundary conditions, loads ---------------------------------------------------------
     def _setup_bcs_and_loads(self) -> None:
@@ -409,6 +419,9 @@ class GelProblem:
         ok = reason > 0 and math.isfinite(fnorm)
         if ok:
             self._set_u(self.x)
+            if self.kinetic and self.qkernel.kinetic is not None:  # p_U at t_{n+1}: eq. (1) at the new state
+                self.qkernel.update(float(T))
+                self.qkernel.pU_internal = self.qkernel.pU.copy()
         elif self.opts.linear in ("mumps", "lu"):
             # a failed factorization (e.g. MUMPS workspace, FACTOR_OUTMEMORY) would otherwise be
             # reused through the kept symbolic analysis: start the next solve from a fresh PC
@@ -462,7 +475,11 @@ class GelProblem:
         if dt is None:
             self._ptc = None
             self._tol_floor = 0.0
+            if self.kinetic:
+                self.qkernel.kinetic = None
             return
+        if self.kinetic:  # p_U in the step's residual: eq. (1) over dt from p_U(t_n), rates of the new state
+            self.qkernel.kinetic = (self.qkernel.pU_internal.copy(), float(dt))
         m = self.friction()
         xprev = compat.petsc_vec(self.u).copy()
         self._ptc = (1.0 / dt, xprev, m, xprev.duplicate())

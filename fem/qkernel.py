@@ -17,9 +17,12 @@ quadrature degree) serves every scene.  Each residual / Jacobian assembly first 
 Expression), the numpy law per material (the cell's lattice element gives its material and pre),
 the coefficients written into the quadrature Functions, ghosts updated.
 
-Kinetic p_U (a later issue): set :attr:`QuadratureKernel.pU_internal` (owned cells, nq) to hold p_U
-per quadrature point as an internal variable instead of the steady state (its slope terms vanish);
-assign a new array or call :meth:`QuadratureKernel.invalidate` after changing it in place.
+Kinetic p_U (eq. 1, ``effects.kinetics``): :attr:`QuadratureKernel.pU_internal` (owned cells, nq) holds
+p_U per quadrature point as an internal variable instead of the steady state (held fixed: no slope
+terms); during a backward-Euler step :attr:`QuadratureKernel.kinetic` = (p_U at t_n, dt) makes p_U the
+exact update of eq. (1) over dt with the rates of the current state (the gLSM's implicit kinetic
+step, :func:`loopgel.chains.pU_step`), with its slope in the tangent.  Assign new arrays or call
+:meth:`QuadratureKernel.invalidate` after changing them in place.
 """
 
 from __future__ import annotations
@@ -73,7 +76,8 @@ class QuadratureKernel:
         # per material: (material, cell rows, their quadrature dofs (cells, nq))
         self.groups = [(m, np.flatnonzero(cm == m)) for m in range(len(lat.laws)) if np.any(cm == m)]
         self.dofs = dofs
-        self.pU_internal: np.ndarray | None = None  # kinetic p_U per point (owned cells, nq): a hook
+        self.pU_internal: np.ndarray | None = None  # kinetic p_U per point (owned cells, nq)
+        self.kinetic: tuple[np.ndarray, float] | None = None  # implicit step of eq. (1): (p_U at t_n, dt)
         self._key: tuple | None = None
         self._u_seen: np.ndarray | None = None
         self.I1 = np.zeros((owned, self.nq))
@@ -111,7 +115,8 @@ class QuadratureKernel:
         the Jacobian at the state of the last residual).  An inadmissible state (a chain past full
         extension, phi >= 1) gives NaN coefficients, hence a NaN residual, as the UFL kernel does."""
         uarr = self.u.x.array
-        key = (float(T), None if self.pU_internal is None else id(self.pU_internal))
+        kin = None if self.kinetic is None else (id(self.kinetic[0]), float(self.kinetic[1]))
+        key = (float(T), None if self.pU_internal is None else id(self.pU_internal), kin)
         if self._key == key and self._u_seen is not None and np.array_equal(self._u_seen, uarr):
             return
         I1, J = self.invariants()
@@ -122,8 +127,10 @@ class QuadratureKernel:
             for m, rows in self.groups:
                 law = lat.laws[m]
                 p_in = None if (self.pU_internal is None or not law.loops) else self.pU_internal[rows]
+                kin = None if (self.kinetic is None or not law.loops) else (self.kinetic[0][rows], self.kinetic[1])
                 try:
-                    c = law.lattice_coefficients(I1[rows], J[rows], float(T), float(lat.pre_mat[m]), pU=p_in)
+                    c = law.lattice_coefficients(I1[rows], J[rows], float(T), float(lat.pre_mat[m]), pU=p_in,
+                                                 kinetic=kin)
                 except ChainRupture:
                     for name in COEFFICIENTS:
                         out[name][rows] = np.nan

@@ -201,7 +201,8 @@ def pU_step(pU, lam_bar, mat: Material, dt: float):
 # combinations cancel to leading order for small beta and are summed as series for beta < 1:
 #   S(beta) = L - beta L'                            (the curvature of the chain energy)
 #   h(beta) = d/dx [ln(beta^2/x) - 1/2 ln(1 - (beta/sinh beta)^2)]   (the prefactor of eq. 5)
-__all__ += ["zeta_slope", "fjc_d2I1", "fjc_d2J", "dlog_Pn_dx", "dlog_Pc_dlam", "pU_steady_and_slope", "dpU_steady_dlam"]
+__all__ += ["zeta_slope", "fjc_d2I1", "fjc_d2J", "dlog_Pn_dx", "dlog_Pc_dlam", "pU_steady_and_slope", "dpU_steady_dlam",
+            "pU_step_and_slope"]
 
 _SERIES_BETA = 1.0  # below: series (each term (beta/pi)^2 <= 0.1 of the last); above: closed forms
 
@@ -338,3 +339,28 @@ def pU_steady_and_slope(lam_bar, mat: Material, beta_n=None):
 def dpU_steady_dlam(lam_bar, mat: Material):
     """d p_U / d lam_bar of the steady state, eq. (6) (:func:`pU_steady_and_slope`)."""
     return pU_steady_and_slope(lam_bar, mat)[1]
+
+
+def pU_step_and_slope(pU, lam_bar, mat: Material, dt: float, beta_n=None):
+    """(p_U, d p_U/d lam_bar) after a step dt of eq. (1) from ``pU`` with the rates of lam_bar
+    (:func:`pU_step`): p = p_ss + (pU - p_ss) E, p_ss = k_r/k, k = k_r + k_f, E = exp(-k dt), so
+    dp/dlam = dp_ss/dlam (1 - E) - dt (pU - p_ss) E dk/dlam, with dp_ss/dlam = (k_f dk_r - k_r dk_f)/k^2,
+    dk_r/dlam = k_r gamma0/(b sqrt(n) L'(beta_n)) (eq. 2), dk_f/dlam = k_f d ln Pc/dlam.  Raises
+    ChainRupture at the folded strand's pole, as :func:`pU_step`.  ``beta_n`` = Linv(lam_bar/sqrt(n))
+    if the caller has it."""
+    lam = np.asarray(lam_bar, dtype=float)
+    n, b = mat.n, mat.b
+    inverse_langevin(np.max(lam / np.sqrt(n), initial=0.0))  # ChainRupture at the folded strand's pole
+    bn = inverse_langevin(lam / np.sqrt(n)) if beta_n is None else np.asarray(beta_n, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        kr, kf = rates_k(lam, n, mat.l, b, mat.K, mat.gamma0, mat.kr0)
+        k = kr + kf
+        p_ss = kr / k
+        E = np.exp(-k * dt)
+        p0 = np.asarray(pU, dtype=float)
+        p = p_ss + (p0 - p_ss) * E
+        dkr = kr * (mat.gamma0 / b) / (np.sqrt(n) * _lprime(bn))
+        dkf = kf * dlog_Pc_dlam(lam, mat, bn)
+        dp_ss = (kf * dkr - kr * dkf) / (k * k)
+        dp = dp_ss * -np.expm1(-k * dt) - dt * (p0 - p_ss) * E * (dkr + dkf)
+    return p, dp

@@ -301,14 +301,17 @@ class GelLaw:
         lam = np.sqrt(I1 / 3.0)
         return chains.dpU_steady_dlam(lam, self.mat) / (6.0 * lam)
 
-    def lattice_coefficients(self, I1_lat, J_lat, T: float, pre: float = 1.0, pU=None) -> LatticeCoefficients:
+    def lattice_coefficients(self, I1_lat, J_lat, T: float, pre: float = 1.0, pU=None,
+                             kinetic: tuple | None = None) -> LatticeCoefficients:
         """Stress and tangent coefficients of the lattice energy u = pre^-3 W(pre^2 I1, pre^3 J; p_U).
 
         The residual is int (2 a F + b cof F) : grad v (eq. 11: p_U held fixed in the stress) and its
         consistent Jacobian adds (a_I dI1 2F + (b_I dI1 + b_J dJ) cof F) : grad v to the kinematic part,
         with dI1 = 2 F : grad du, dJ = cof F : grad du.  ``pU=None``: steady state p_U(I1) of eq. (6),
         whose slope enters a_I (through dW_I1/dp_U) and b_I (only through p_U; non-symmetric).  A given
-        ``pU`` (kinetic p_U, an internal variable) is held fixed: no p_U terms.
+        ``pU`` (kinetic p_U, an internal variable) is held fixed: no p_U terms.  ``kinetic = (pU_n, dt)``
+        (an implicit step of eq. 1): p_U = pU_step(pU_n, lam_bar, dt) of the state, exact for frozen
+        strain (:func:`loopgel.chains.pU_step_and_slope`), with its slope in a_I and b_I as at steady state.
 
             a   = W_I1 / pre,                 a_I = pre (W_I1I1 + W_I1p dp_U/dI1)
             b   = W_J,                        b_I = pre^2 W_Jp dp_U/dI1,      b_J = pre^3 W_JJ
@@ -316,15 +319,20 @@ class GelLaw:
         I1 = pre**2 * np.asarray(I1_lat, dtype=float)
         J = pre**3 * np.asarray(J_lat, dtype=float)
         m = self.mat
-        steady = pU is None
+        steady = pU is None or kinetic is not None  # p_U a function of the state (bn computed here)
         dp = np.zeros_like(I1)
         if not self.loops:
             p = np.zeros_like(I1)
         elif steady:
             lam = np.sqrt(I1 / 3.0)
             xn = lam / np.sqrt(m.n)
-            bn = linv_core(xn)  # shared by the folded strand's chain terms and eq. (6)
-            p, dpl = chains.pU_steady_and_slope(lam, m, beta_n=bn)
+            if kinetic is not None:  # eq. (1) over dt from pU_n (raises ChainRupture at the folded pole)
+                pU_n, dt = kinetic
+                bn = linv_core(xn)
+                p, dpl = chains.pU_step_and_slope(np.broadcast_to(pU_n, I1.shape), lam, m, float(dt), beta_n=bn)
+            else:
+                bn = linv_core(xn)  # shared by the folded strand's chain terms and eq. (6)
+                p, dpl = chains.pU_steady_and_slope(lam, m, beta_n=bn)
             dp = dpl / (6.0 * lam)
         else:
             p = np.broadcast_to(np.asarray(pU, dtype=float), I1.shape)

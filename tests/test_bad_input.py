@@ -319,7 +319,9 @@ def test_fem_without_dolfinx_is_one_line(tmp_path, capsys, monkeypatch):
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
 def test_what_the_fem_cannot_run_is_refused_before_the_folder_is_touched(tmp_path, capsys, used_out):
     kin = tmp_path / "kin.toml"
-    kin.write_text(DYN.replace("dynamics = true", "dynamics = true\nkinetics = true"))
+    # loop kinetics need the quadrature kernel's internal p_U: the UFL kernel refuses them
+    kin.write_text(with_solver(DYN.replace("dynamics = true", "dynamics = true\nkinetics = true"), "fem")
+                   + 'kernel = "ufl"\n')
     before = digest(used_out)
     rc, _, err = call(["run", str(kin), "--solver", "fem", "--out", str(used_out), "--quiet"], capsys)
     assert_one_line(rc, err, 2, "effects.kinetics: loop kinetics in the FEM")

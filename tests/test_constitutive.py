@@ -6,6 +6,7 @@ import pytest
 from loopgel import chains, mixing
 from loopgel.effects import Effects
 from loopgel.energy import GelLaw
+from loopgel.errors import ChainRupture
 from loopgel.params import Material
 
 MAT = Material(l=5.0)
@@ -262,3 +263,49 @@ def test_lattice_coefficients_past_the_folded_strands_pole():
     c = law.lattice_coefficients(I1, np.full(3, 1.0), 25.0, pre)
     assert np.all(c.pU == 1.0) and np.all(c.b_I == 0.0)
     _assert_fd(lambda v: law.lattice_derivs(v, 1.0, 25.0, 1.0, pre)[0], I1, 1e-6 * I1, c.a_I)
+
+
+@pytest.mark.parametrize("dt", [1e-2, 1.0, 1e3])
+def test_pU_step_slope_of_eq1(dt):
+    """The exact step of eq. (1) and its slope in lam_bar (the FEM's implicit kinetic tangent): the
+    value is pU_step's, the slope its finite difference; a long step tends to the steady state's."""
+    mat = Material(l=5.0, kr0=1.0)
+    lam = np.linspace(0.4, 1.95, 40)
+    p0 = np.random.default_rng(5).uniform(0.0, 1.0, lam.size)
+    p, dp = chains.pU_step_and_slope(p0, lam, mat, dt)
+    np.testing.assert_allclose(p, chains.pU_step(p0, lam, mat, dt), rtol=1e-14, atol=1e-16)
+    h = np.minimum(1e-5 * lam, 1e-2 * (2.0 - lam))
+    _assert_fd(lambda v: chains.pU_step(p0, v, mat, dt), lam, h, dp, scale=1.0)
+    if dt >= 1e3:  # k dt >> 1 everywhere here: the steady state's slope (eq. 6)
+        _, dss = chains.pU_steady_and_slope(lam, mat)
+        np.testing.assert_allclose(dp, dss, rtol=1e-6, atol=1e-12)
+    with pytest.raises(ChainRupture):
+        chains.pU_step_and_slope(p0[:1], np.array([2.0]), mat, dt)
+
+
+def test_lattice_coefficients_of_an_implicit_kinetic_step():
+    """kinetic = (p_U at t_n, dt): p_U = pU_step of the state, and a_I, b_I the derivatives of the
+    residual with that p_U inside (as the steady state's, eq. 6, with eq. 1 instead)."""
+    law = GelLaw.of(Material(l=5.0, kr0=1.0), Effects())
+    pre, T, dt = 1.4, 25.0, 0.3
+    rng = np.random.default_rng(6)
+    I1 = rng.uniform(0.5, 5.8, 60)
+    J = rng.uniform(0.2, 2.5, 60)
+    p0 = rng.uniform(0.0, 1.0, 60)
+    c = law.lattice_coefficients(I1, J, T, pre, kinetic=(p0, dt))
+
+    def pk(i1):
+        return chains.pU_step(p0, pre * np.sqrt(i1 / 3.0), law.mat, dt)
+
+    np.testing.assert_allclose(c.pU, pk(I1), rtol=1e-14, atol=1e-16)
+
+    def ab(i1, j):
+        return law.lattice_derivs(i1, j, T, pk(i1), pre)
+
+    a0, b0 = ab(I1, J)
+    np.testing.assert_allclose(c.a, a0, rtol=1e-14)
+    np.testing.assert_allclose(c.b, b0, rtol=1e-14, atol=1e-18)
+    _assert_fd(lambda v: ab(v, J)[0], I1, 1e-5 * I1, c.a_I)
+    _assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
+    _assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
+    assert np.max(np.abs(c.b_I)) > 0.0

@@ -37,6 +37,29 @@ def test_implicit_glsm_and_fem_follow_the_same_trajectory():
     assert volume(g) > 1.15  # it swelled: the comparison is not of two resting states
 
 
+def test_kinetic_glsm_and_fem_follow_the_same_trajectory():
+    """Loop kinetics (eq. 1) in both: p_U per Gauss / quadrature point, advanced in each
+    backward-Euler step exactly for the step's end strain (gLSM Gauss mode, FEM Q1 k = 1 with the
+    quadrature kernel).  Slow loops (kr0 = 1e-3, K = 1e5) lag behind the swelling: p_U ends far
+    from its steady state, and both solvers give the same time steps, positions (to the Newton
+    tolerance, as above) and p_U (its slope d p_U/d lam_bar is O(1) here, so to 1e-8)."""
+    raw = jump()
+    raw["effects"]["kinetics"] = True
+    raw["materials"]["gel"].update(kr0=1e-3, K=1e5)
+    g = solve("glsm", raw, mode="gauss", tol=1e-9)
+    f = solve("fem", raw, tol=1e-9, kernel="quadrature")
+    assert [r.time for r in g.records] == pytest.approx([r.time for r in f.records], rel=1e-9)
+    assert len(g.snapshots) == len(f.snapshots) >= 3
+    for a, b in zip(g.snapshots, f.snapshots):
+        assert np.max(np.abs(a.x - b.x)) < 1e-9 * g.lattice.size
+        assert np.max(np.abs(a.fields["pU"] - b.fields["pU"])) < 1e-8
+    law = g.lattice.laws[0]
+    steady = law.pU_steady(3.0 * g.fields["lam_bar"] ** 2)
+    p0, p1 = g.snapshots[0].fields["pU"], g.fields["pU"]
+    assert np.all(p1 - p0 > 1e-2) and np.all(steady - p1 > 1e-2)  # loops opening, behind eq. (6)
+    assert 0.1 < p1.min() and p1.max() < 0.9  # partly open
+
+
 def test_explicit_glsm_and_implicit_fem_differ_at_first_order_in_dt():
     """The paper's forward Euler (gLSM) against backward Euler (FEM) on the same ODE: both are
     first order, so their difference at a fixed time falls as dt^1."""

@@ -169,3 +169,50 @@ def test_kinetic_pU_hook_holds_pU_fixed():
     pb._J(None, x, pb.A, pb.A)
     A = _dense(pb.A, pb)
     assert np.max(np.abs(A - A.T)) <= 1e-12 * np.max(np.abs(A))
+
+
+def test_kinetic_pU_is_an_internal_variable_of_the_step():
+    """Loop kinetics (eq. 1): p_U per quadrature point starts at the steady state of the lattice
+    configuration, a backward-Euler step makes it eq. (1) over dt from p_U(t_n) with the rates of
+    the step's end state (per point, to round-off), and the backend's state and checkpoint carry it
+    (a corrupt one is refused)."""
+    from fem.backend import FemBackend
+    from loopgel import chains
+    from loopgel.errors import CheckpointError
+
+    raw = _bilayer(effects={"dynamics": True, "kinetics": True})
+    raw["materials"]["loops"].update(kr0=1e-3, K=1e5)
+    raw["protocol"]["step"] = [{"T": 22.0, "time": 1.0}]
+    sc = parse_scene(raw)
+    pb = _problem(sc, 1, "quadrature")
+    be, k = FemBackend(pb), pb.qkernel
+    lat = pb.fm.lattice
+    loops = k.cell_mat == [law.loops for law in lat.laws].index(True)
+    law = lat.laws[int(k.cell_mat[loops][0])]
+    pre = float(lat.pre_mat[int(k.cell_mat[loops][0])])
+    np.testing.assert_allclose(k.pU_internal[loops], law.pU_steady(np.full(loops.sum(), 3.0 * pre**2))[:, None]
+                               * np.ones(k.nq), rtol=1e-14)
+    assert be.begin(T_TEST).ok
+    p_n = k.pU_internal.copy()
+    dt = 0.5
+    assert be.reach(22.0, 0.0, dt).ok
+    k.update(22.0)  # the end state's invariants (p_U held)
+    lam = pre * np.sqrt(k.I1[loops] / 3.0)
+    expect = chains.pU_step(p_n[loops], lam, law.mat, dt)
+    np.testing.assert_allclose(k.pU_internal[loops], expect, rtol=0, atol=1e-13)
+    assert np.max(np.abs(k.pU_internal[loops] - p_n[loops])) > 1e-4  # the loops moved (5e-4 in this step)
+    assert np.all(k.pU_internal[~loops] == 0.0)
+    # the state (restore after a cut) and the checkpoint carry p_U
+    saved, ck = be.state(), be.checkpoint()
+    p_ref = k.pU_internal.copy()
+    k.pU_internal = np.zeros_like(p_ref)
+    be.restore(saved)
+    np.testing.assert_array_equal(k.pU_internal, p_ref)
+    k.pU_internal = np.zeros_like(p_ref)
+    be.load(ck)
+    np.testing.assert_array_equal(k.pU_internal, p_ref)
+    bad = dict(ck, pU=ck["pU"] + 2.0)
+    with pytest.raises(CheckpointError, match="p_U"):
+        be.load(bad)
+    with pytest.raises(CheckpointError, match="p_U"):
+        be.load({key: v for key, v in ck.items() if key != "pU"})
