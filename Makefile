@@ -41,7 +41,7 @@ test-pip:
 	elif [ $$rc -ne 0 ]; then \
 	  echo "make test: setting up the pip route failed (exit $$rc)" >&2; exit $$rc; \
 	else \
-	  $(PY312) -m pytest -q -m fem tests/test_fem.py && bash scripts/smoke_pip.sh .venv312; \
+	  $(PY312) -m pytest -q -m fem tests/test_fem.py tests/test_fem_qkernel.py && bash scripts/smoke_pip.sh .venv312; \
 	fi
 
 test-fem011: test-pip

@@ -17,6 +17,9 @@ This class alone talks to PETSc (through :mod:`fem.compat`).
   sample size and refinement.
 * Dynamics (eq. 15, backward Euler): R(u) + (u - u_n) m / dt = 0 with the nodal friction
   m = 1/M of the gLSM's mobility (:meth:`GelProblem.friction`), frozen at the step's start.
+  With loop kinetics (quadrature kernel only) p_U is an internal variable per quadrature point,
+  advanced in the same step by eq. (1) integrated exactly with the rates of the step's end state
+  (as the gLSM's implicit step), held fixed in quasi-static solves.
   The protocol (increments, cuts, time steps, relaxation, rupture) is walked by
   ``loopgel.stepper`` through ``fem.backend``.
 """
@@ -111,33 +114,44 @@ class GelProblem:
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         q = self.quadrature = quadrature_degree(opts)
         dx = ufl.Measure("dx", domain=msh, subdomain_data=fm.cell_tags, metadata={"quadrature_degree": q})
-        present = np.zeros(len(lat.laws), dtype=np.int64)
-        np.add.at(present, lat.cell_mat[fm.cell_element[: fm.n_owned_cells]], 1)
-        present = self.comm.allreduce(present)
         self.laws = [UflLaw(law) for law in lat.laws]
-        R = None
-        _, I1, J = kinematics(self.u)
-        for m, ul in enumerate(self.laws):
-            if present[m] == 0:
-                continue
-            pre = self.params[1 + m]
-            if ul.loops:
-                # p_U placeholder, replaced below (a DG0 Function rather than a Constant, for the
-                # same ordering reason): the stress is taken with p_U held fixed (eq. 11)
-                ph = dfem.Function(compat.scalar_dg0_space(msh))
-                Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
-                Rm = ufl.replace(Rm, {ph: ul.lattice_pU(I1, pre, self.params[1 + M + m], self.params[1 + 2 * M + m])})
-            else:
-                Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, 0.0, pre) * dx(m), self.u, v)
-            R = Rm if R is None else R + Rm
-        self.R_ufl = R
-        self.J_ufl = ufl.derivative(R, self.u, du)
+        t0 = time.perf_counter()
+        self.qkernel = None
+        if opts.kernel == "quadrature":
+            # the law in numpy at the quadrature points (fem.qkernel): forms without material constants
+            from fem.qkernel import QuadratureKernel
+
+            self.qkernel = QuadratureKernel(fm, self.u, q)
+            self.R_ufl, self.J_ufl = self.qkernel.forms(v, du)
+        elif opts.kernel == "ufl":
+            present = np.zeros(len(lat.laws), dtype=np.int64)
+            np.add.at(present, lat.cell_mat[fm.cell_element[: fm.n_owned_cells]], 1)
+            present = self.comm.allreduce(present)
+            R = None
+            _, I1, J = kinematics(self.u)
+            for m, ul in enumerate(self.laws):
+                if present[m] == 0:
+                    continue
+                pre = self.params[1 + m]
+                if ul.loops:
+                    # p_U placeholder, replaced below (a DG0 Function rather than a Constant, for the
+                    # same ordering reason): the stress is taken with p_U held fixed (eq. 11)
+                    ph = dfem.Function(compat.scalar_dg0_space(msh))
+                    Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, ph, pre) * dx(m), self.u, v)
+                    pU = ul.lattice_pU(I1, pre, self.params[1 + M + m], self.params[1 + 2 * M + m])
+                    Rm = ufl.replace(Rm, {ph: pU})
+                else:
+                    Rm = ufl.derivative(ul.lattice_energy(I1, J, self.T, 0.0, pre) * dx(m), self.u, v)
+                R = Rm if R is None else R + Rm
+            self.R_ufl = R
+            self.J_ufl = ufl.derivative(R, self.u, du)
+        else:
+            raise ValueError(f"unknown FEM kernel {opts.kernel!r}")
         # Fix both signatures before anything is compiled: otherwise the FFCx module name of the
         # Jacobian came out different when the residual had just been compiled than when it was
         # cached, i.e. one needless recompile per new form set.
         self.R_ufl.signature()
         self.J_ufl.signature()
-        t0 = time.perf_counter()
         self.R_form = compat.form(self.R_ufl)
         self.J_form = compat.form(self.J_ufl)
         self.compile_time = time.perf_counter() - t0
@@ -166,6 +180,13 @@ class GelProblem:
         self._tol_floor = 0.0  # the residual a time step can resolve (set_dynamics)
         h = lat.size / (fm.refine * opts.degree)
         self.force_scale = float(lat.laws[0].mat.c0v0) * h * h  # residual unit (c0v0 h^2)
+        # loop kinetics (eq. 1): p_U per quadrature point, an internal variable of the quadrature
+        # kernel, from the steady state of the lattice configuration (as the gLSM starts)
+        self.kinetic = bool(lat.scene.effects.kinetics) and any(ul.loops for ul in self.laws)
+        if self.kinetic:
+            if self.qkernel is None:
+                raise ValueError("fem: loop kinetics need the quadrature kernel (solver.fem.kernel)")
+            self.qkernel.pU_internal = self.qkernel.fields(float(T))["pU"]
 
     # --- boundary conditions, loads ---------------------------------------------------------
     def _setup_bcs_and_loads(self) -> None:
@@ -313,6 +334,8 @@ class GelProblem:
     def _F(self, snes: Any, x: Any, b: Any) -> None:
         t0 = time.perf_counter()
         self._set_u(x)
+        if self.qkernel is not None:
+            self.qkernel.update(float(self.params.value[0]))
         compat.assemble_vector(b, self.R_form)
         compat.apply_lifting(b, self.J_form, self.bcs, x, -1.0)
         compat.ghost_update_reverse_add(b)
@@ -331,6 +354,8 @@ class GelProblem:
     def _J(self, snes: Any, x: Any, A: Any, P: Any) -> None:
         t0 = time.perf_counter()
         self._set_u(x)
+        if self.qkernel is not None:
+            self.qkernel.update(float(self.params.value[0]))
         compat.assemble_matrix(A, self.J_form, self.bcs)
         if self._ptc is not None:  # + c diag(m)
             c, _, m, work = self._ptc
@@ -394,6 +419,9 @@ class GelProblem:
         ok = reason > 0 and math.isfinite(fnorm)
         if ok:
             self._set_u(self.x)
+            if self.kinetic and self.qkernel.kinetic is not None:  # p_U at t_{n+1}: eq. (1) at the new state
+                self.qkernel.update(float(T))
+                self.qkernel.pU_internal = self.qkernel.pU.copy()
         elif self.opts.linear in ("mumps", "lu"):
             # a failed factorization (e.g. MUMPS workspace, FACTOR_OUTMEMORY) would otherwise be
             # reused through the kept symbolic analysis: start the next solve from a fresh PC
@@ -447,7 +475,11 @@ class GelProblem:
         if dt is None:
             self._ptc = None
             self._tol_floor = 0.0
+            if self.kinetic:
+                self.qkernel.kinetic = None
             return
+        if self.kinetic:  # p_U in the step's residual: eq. (1) over dt from p_U(t_n), rates of the new state
+            self.qkernel.kinetic = (self.qkernel.pU_internal.copy(), float(dt))
         m = self.friction()
         xprev = compat.petsc_vec(self.u).copy()
         self._ptc = (1.0 / dt, xprev, m, xprev.duplicate())

@@ -161,3 +161,6 @@ class FemSettings(Settings):
     tol: float = setting(1e-9, "equilibrium: max nodal residual / (c0v0 h^2), h = size / (refine degree)",
                          lo=0.0, hi=1.0, lo_open=True)
     max_it: int = setting(30, "Newton iterations per solve", lo=1, hi=10000)
+    kernel: str = setting("quadrature", "constitutive kernel: the numpy law at the quadrature points (fem/qkernel.py; "
+                          "one compile for every scene) or the UFL energy (the tested reference)",
+                          choices=("quadrature", "ufl"))

@@ -103,10 +103,11 @@ def _vtu_x(path) -> np.ndarray:
     return m.points + m.point_data["displacement"]
 
 
+@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
 @pytest.mark.parametrize("l", [0.0, 5.0])
-def test_homogeneous_matches_isotropic_roots(l):  # noqa: E741
+def test_homogeneous_matches_isotropic_roots(l, kernel):  # noqa: E741
     sc = parse_scene(_fig4(l))
-    sol = solve("fem", sc)
+    sol = solve("fem", sc, kernel=kernel)
     lat = sol.lattice
     seen = [(s.T, lam_of(lat, s.x)) for s in sol.snapshots if s.step >= 0]
     assert all(r.residual < sc.fem.tol for r in sol.records)
@@ -182,6 +183,10 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
            str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
+    import json
+
+    res = json.loads((tmp_path / "result.json").read_text())
+    assert res["fem"]["ranks"] == 2 and res["fem"]["kernel"] == "quadrature"  # the default kernel
     a = _vtu_x(out1 / "step_000.vtu")
     b = _vtu_x(tmp_path / "step_000.vtu")
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))

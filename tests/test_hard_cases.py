@@ -241,13 +241,15 @@ def test_glsm_bistable_window_hysteresis():
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
-def test_fem_bistable_window_hysteresis():
+@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
+def test_fem_bistable_window_hysteresis(kernel):
     """The FEM follows both branches and jumps at both folds (the states match the analytic
-    branches at every protocol step).  Where Newton cannot pass a fold from the ending branch,
-    pseudo-transient relaxation takes the jump, just past that fold; whether Newton needs it at
-    a given fold depends on the last bits of the state (its basin reaches across there)."""
+    branches at every protocol step), with either kernel.  Where Newton cannot pass a fold from
+    the ending branch, pseudo-transient relaxation takes the jump, just past that fold; whether
+    Newton needs it at a given fold depends on the last bits of the state (its basin reaches
+    across there; the two kernels' iterates agree to ~1e-12, not to the last bit)."""
     mat = _three_roots_in_window()
-    sol, seen = fem_run_steps(bistable_scene())
+    sol, seen = fem_run_steps(bistable_scene(), kernel=kernel)
     check_solution(sol)
     _check_hysteresis(seen, sol.lattice, mat)
     jumps = [r for r in sol.records if r.kind == "relaxation"]
@@ -260,14 +262,15 @@ def test_fem_bistable_window_hysteresis():
 
 @pytest.mark.fem
 @pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
-def test_fem_without_relaxation_stops_at_the_fold():
+@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
+def test_fem_without_relaxation_stops_at_the_fold(kernel):
     """The same protocol with relaxation switched off fails cleanly at a fold (the folds are
     real: no equilibrium continues the ending branch, and Newton does not find the other one
     from there every time), with the last good state kept just before that fold."""
     raw = bistable_scene()
     raw["solver"] = {"stepping": {"relax": False}}
     with pytest.raises(SolverError) as ei:
-        fem_run_steps(raw)
+        fem_run_steps(raw, kernel=kernel)
     assert "failed after" in str(ei.value)
     T_last = ei.value.last_good.T
     assert 24.4 < T_last < 24.5 or 24.9 < T_last < 25.0
