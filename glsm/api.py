@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 
 from glsm.backend import GlsmBackend
+from glsm.linear import check_linear
 from loopgel.contract import Observer, Resume, Solution, SolveFailure
 from loopgel.errors import SettingError
 from loopgel.lattice import build_lattice
@@ -28,10 +29,12 @@ def discretisation(scene: Scene, settings: GlsmSettings) -> dict:
 
 
 def check(scene: Scene, settings: GlsmSettings, comm=None) -> None:
-    """Refuse what the gLSM cannot run (SettingError): several MPI ranks."""
+    """Refuse what the gLSM cannot run (SettingError): several MPI ranks, a PETSc linear solver
+    without petsc4py."""
     if comm is not None and comm.size > 1:
         raise SettingError("solver", f"the gLSM runs on one process (launched on {comm.size} MPI ranks): "
                            "run it without mpirun")
+    check_linear(settings.linear)
 
 
 def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepping | None = None,
@@ -57,6 +60,7 @@ def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepp
 def _solution(scene, lat, settings, stepping, be, records, snapshots, rupture, failed, t0, resume) -> Solution:
     info = {"mode": settings.mode, "method": settings.method, "integrator": settings.integrator,
             "kernel": be.pb.model.backend,
+            "linear": be.pb.linear.chosen or settings.linear, "linear_stats": dict(be.pb.linear.stats),
             "force_evals": be.pb.n_evals, "elements": lat.n_cells, "nodes": lat.n_nodes}
     return Solution(NAME, scene, lat, {"stepping": stepping.to_dict(), NAME: settings.to_dict()}, records,
                     snapshots, rupture, failed, info, time.perf_counter() - t0,

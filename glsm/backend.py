@@ -50,7 +50,8 @@ class GlsmBackend:
 
     def __init__(self, lat: Lattice, settings: GlsmSettings) -> None:
         self.lat, self.set = lat, settings
-        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0, kernel=kernel_for(lat.scene, settings))
+        self.pb = GLSMProblem(lat, settings.mode, T=lat.scene.T_init, force=0.0, kernel=kernel_for(lat.scene, settings),
+                              linear=settings.linear)
         self.x = lat.X.copy()
         self.max_iter = settings.max_iter or None
         self._dt_stable: float | None = None

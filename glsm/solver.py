@@ -17,7 +17,9 @@
 
   ``newton`` (default)  Newton on the force residual with p_U(state) inside it: the
       exact tangent (analytic Hessian with p_U fixed plus the non-symmetric
-      d p_U/d I1 term), a sparse LU solve and a backtracking line search on |F|.
+      d p_U/d I1 term), a sparse linear solve (:mod:`glsm.linear`, ``solver.glsm.linear``) and a
+      backtracking line search on |F|.  The same Newton, with the same linear solver, takes
+      the static increments and the backward-Euler time steps.
   ``fire``  FIRE (Bitzek et al. 2006) with p_U updated each step.
   ``explicit``  plain relaxation dr/dt = M F (forward Euler, the largest stable step).
 
@@ -35,6 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from glsm.linear import LinearSolver
 from glsm.model import GelEnergy, InvalidState
 from loopgel import chains
 from loopgel.errors import ChainRupture, SolverError
@@ -87,7 +90,7 @@ class GLSMProblem:
 
     def __init__(
         self, lat: Lattice, mode: str = "average", T: float | None = None, force: float = 0.0, pU=None,
-        kernel: str | None = None,
+        kernel: str | None = None, linear: str | None = None,
     ) -> None:
         self.lat = lat
         # element kernels: numba or numpy (solver.glsm.kernel, default "auto"; glsm.model.GelEnergy)
@@ -110,6 +113,10 @@ class GLSMProblem:
         self.Vref8 = lat.ref_volume() / 8.0
         self.V_node = np.asarray(self.model.S @ np.repeat(self.Vref8, 8))
         self.Lambda0_el = np.array([law.mat.Lambda0 for law in lat.laws])[lat.cell_mat]
+        # Newton's linear solves (glsm/linear.py): solver.glsm.linear unless ``linear`` is given
+        shape = "x".join(str(v) for v in lat.scene.shape)
+        self.linear = LinearSolver(linear or lat.scene.glsm.linear, lat.X, self.fdofs,
+                                   label=f"gLSM {shape} lattice, {lat.n_cells} elements")
 
     # --- state functions ----------------------------------------------------------
     def energy(self, x: np.ndarray, pU=None) -> float:
@@ -280,8 +287,8 @@ class GLSMProblem:
                 d = float(np.mean(np.abs(K.diagonal())))
                 K = K + (mu * d) * sp.identity(K.shape[0], format="csc")
             try:
-                dx = spla.splu(K).solve(rhs)
-            except RuntimeError:
+                dx = self.linear.solve(K, rhs)
+            except RuntimeError:  # a failed factorisation or Krylov solve (glsm.linear.LinearSolveFailed)
                 dx = None
             if dx is None or not np.all(np.isfinite(dx)):
                 mu = max(1e-8, 10.0 * mu)

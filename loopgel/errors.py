@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 __all__ = ["LoopgelError", "ParameterError", "SceneError", "SettingError", "ChainRupture", "OutputError",
-           "CheckpointError", "SolverError", "printable", "EXIT_BAD_INPUT", "EXIT_SOLVER_FAILED"]
+           "CheckpointError", "SolverError", "MemoryLimitError", "printable", "EXIT_BAD_INPUT", "EXIT_SOLVER_FAILED"]
 
 EXIT_BAD_INPUT = 2
 EXIT_SOLVER_FAILED = 3
@@ -65,6 +65,13 @@ class CheckpointError(OutputError):
 
 class SolverError(LoopgelError):
     """A solve that failed after all step cutting."""
+
+    exit_code = EXIT_SOLVER_FAILED
+
+
+class MemoryLimitError(LoopgelError):
+    """A problem whose solver would need more memory than the machine has (estimated before
+    the allocation): refused, not retried with smaller steps."""
 
     exit_code = EXIT_SOLVER_FAILED
 

@@ -145,6 +145,9 @@ class GlsmSettings(Settings):
     kernel: str = setting("auto", "element kernels: compiled (numba, glsm/fastkernel.py) or numpy; auto: numba "
                           "where forces are the work (explicit dynamics, fire, explicit), numpy for Newton",
                           choices=("auto", "numpy", "numba"))
+    linear: str = setting("auto", "Newton's linear solves: SuperLU (scipy), MUMPS or GMRES + GAMG (PETSc via "
+                          "petsc4py); auto: SuperLU below 2000 free dofs, GAMG above (glsm/linear.py)",
+                          choices=("auto", "superlu", "mumps", "gamg"))
 
 
 @dataclass(frozen=True)

@@ -107,6 +107,8 @@ def _parser() -> argparse.ArgumentParser:
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled like SIGINT (completed steps are kept); exit code 128 + 15."""
 
+    exit_code = 143  # also read by glsm.linear when a worker thread is left in a C library
+
 
 def _on_sigterm(signum, frame):  # noqa: ARG001
     raise _Terminated()
