@@ -318,33 +318,36 @@ def _cpu_seconds(pid: int) -> float:
 )
 def test_signal_inside_a_long_solve_ends_the_run_at_once(tmp_path, strategy, sig, code, msg):
     """32x32x4 (16k free dofs), 30 -> 15 C in one jump (Newton takes minutes).  superlu: one
-    factorisation takes ~2 s, a single C call; the signal arrives while the main thread waits for
-    the worker.  auto (GAMG): the signal arrives in the Newton iterations (GMRES with its Python
-    monitor, set-ups in the worker, the tangent assembly), once the run has used 4 s of CPU.
-    The CLI's exit code (143 / 130) within 2 s, one line on stderr."""
+    factorisation takes ~2 s of CPU, a single C call; the signal arrives while the main thread
+    waits for the worker.  auto (GAMG): the signal arrives in the Newton iterations (GMRES with
+    its Python monitor, set-ups in the worker, the tangent assembly), once the run has used 4 s
+    of CPU.  The CLI's exit code (143 / 130), one line on stderr, and the process uses less than
+    0.5 s of CPU after the signal (no waiting for the factorisation to end; CPU time, not wall
+    time, so that a loaded machine does not decide the test)."""
     scene = write_scene(tmp_path / "s.toml", bilayer((32, 32, 4), T_end=15.0, linear=strategy))
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     cmd = [PY, "-m", "loopgel_cli", "run", str(scene), "--solver", "glsm", "--out", str(tmp_path / "out"), "--quiet"]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     try:
-        t0, held = time.time(), 0
-        while held < 15:  # superlu: 0.3 s in a row in the worker (not a passing page fault)
+        held = 0
+        while held < 15:  # superlu: 15 samples in a row in the worker (not a passing page fault)
             assert p.poll() is None, p.communicate()
-            assert time.time() - t0 < 60, "the solve never entered a factorisation"
+            assert _cpu_seconds(p.pid) < 60.0, "the solve never entered a factorisation"
             if strategy == "auto":
                 held = 15 if _cpu_seconds(p.pid) > 4.0 else 0
             else:
                 held = held + 1 if _in_released_call(p.pid) else 0
             time.sleep(0.02)
-        t_sig = time.time()
+        cpu_sig = _cpu_seconds(p.pid)
         p.send_signal(sig)
-        _, err = p.communicate(timeout=30)
-        waited = time.time() - t_sig
+        err = p.stderr.read()  # until the process closes it (exits)
+        _, status, usage = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
     finally:
-        if p.poll() is None:
+        if p.returncode is None and p.poll() is None:
             p.kill()
             p.communicate()
     assert p.returncode == code, err
-    assert waited < 2.0
+    assert usage.ru_utime + usage.ru_stime - cpu_sig < 0.5
     lines = err.strip().splitlines()
     assert len(lines) == 1 and msg in lines[0]
