@@ -10,7 +10,9 @@ Mirrors :class:`loopgel.energy.GelLaw` term by term (per unit reference volume):
                     chi_FH = chi0(T) + chi1/2 + (chi1/2) phi (docs/model.md section 2), chi0 = (h - Tk s)/(kB Tk)
     p_U           = 1/(1 + K Pc(R) exp(-gamma0/b Linv(x_n))), eq. (6), Pc from eq. (5)
 
-and the lattice form: energy per lattice volume pre^-3 W(pre^2 I1_lat, pre^3 J_lat).
+and the lattice form: energy per lattice volume pre^-3 W(pre^2 I1_lat, pre^3 J_lat).  A loop
+fraction f (docs/model.md section 10) enters as a coefficient: f p_U in place of p_U and
+phi0 (1 + f l/n) in W_FH (``frac`` of :meth:`UflLaw.energy`).
 Every function takes UFL expressions (or numbers) and returns a UFL expression; the
 material constants are Python floats, except those a problem may pass as dolfinx Constants:
 T (no recompilation under temperature continuation), ln K and gamma0 of eq. (6) (one compiled
@@ -130,16 +132,26 @@ class UflLaw:
     def loops(self) -> bool:
         return self.law.loops
 
-    def energy(self, I1: Expr, J: Expr, T: Expr, pU: Expr = 0.0) -> Expr:
-        """W(I1, J; p_U) of eq. (23) per reference volume (eq. 18/21 without loops)."""
+    def energy(self, I1: Expr, J: Expr, T: Expr, pU: Expr = 0.0, frac: Expr | None = None) -> Expr:
+        """W(I1, J; p_U) of eq. (23) per reference volume (eq. 18/21 without loops).
+
+        ``frac``: a loop fraction f (a DG0 Function; docs/model.md section 10, the twin of
+        :class:`loopgel.energy.FractionLaw`): the share f p_U of unfolded chains in place of p_U
+        and the mixing energy at phi0 (1 + f l/n)."""
         m, law = self.law.mat, self.law
+        phi0 = m.phi0_eff
+        if frac is not None:
+            if not law.loops:
+                raise ValueError("a loop fraction needs the law of a material with loops")
+            pU = frac * pU
+            phi0 = m.phi0 * (1.0 + frac * (m.l / m.n))
         if not law.finite:
             w = gaussian_energy(I1, J, m.c0v0)
         elif not law.loops:
             w = fjc_energy(I1, J, m.n, m.c0v0)
         else:
             w = (1.0 - pU) * fjc_energy(I1, J, m.n, m.c0v0, x_max=X_OPEN) + pU * fjc_energy(I1, J, m.n + m.l, m.c0v0)
-        return w + fh_energy(J, T, m.phi0_eff, m.chi1, m.h, m.s, m.kB, m.T0)
+        return w + fh_energy(J, T, phi0, m.chi1, m.h, m.s, m.kB, m.T0)
 
     def pU(self, I1: Expr, log_K: Expr | None = None, gamma0: Expr | None = None) -> Expr:
         """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3) (reference I1); ln K and gamma0
@@ -151,9 +163,11 @@ class UflLaw:
         gamma0 = m.gamma0 if gamma0 is None else gamma0
         return pU_steady(I1, m.n, m.l, m.b, log_K, gamma0)
 
-    def lattice_energy(self, I1_lat: Expr, J_lat: Expr, T: Expr, pU: Expr, pre: Expr) -> Expr:
-        """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat) (loopgel.energy)."""
-        return self.energy(pre**2 * I1_lat, pre**3 * J_lat, T, pU) / pre**3
+    def lattice_energy(self, I1_lat: Expr, J_lat: Expr, T: Expr, pU: Expr, pre: Expr, frac: Expr | None = None
+                       ) -> Expr:
+        """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat) (loopgel.energy); ``frac`` a
+        loop fraction as in :meth:`energy` (``pre`` then per cell too, a DG0 Function)."""
+        return self.energy(pre**2 * I1_lat, pre**3 * J_lat, T, pU, frac) / pre**3
 
     def lattice_pU(self, I1_lat: Expr, pre: Expr, log_K: Expr | None = None, gamma0: Expr | None = None) -> Expr:
         return self.pU(pre**2 * I1_lat, log_K, gamma0)

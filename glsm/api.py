@@ -12,7 +12,7 @@ import time
 
 from glsm.backend import GlsmBackend
 from loopgel.contract import Observer, Resume, Solution, SolveFailure
-from loopgel.lattice import build_lattice
+from loopgel.lattice import Lattice, build_lattice
 from loopgel.scene import Scene
 from loopgel.settings import GlsmSettings, Stepping
 from loopgel.stepper import walk
@@ -27,9 +27,11 @@ def discretisation(scene: Scene, settings: GlsmSettings) -> dict:
 
 
 def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepping | None = None,
-          resume: Resume | None = None, observer: Observer | None = None, comm=None) -> Solution:
+          resume: Resume | None = None, observer: Observer | None = None, comm=None,
+          lattice: Lattice | None = None) -> Solution:
     """Run ``scene``'s protocol with the gLSM; raises SolveFailure (with ``.solution``, the run
-    up to the last good state) when a step fails after all cutting."""
+    up to the last good state) when a step fails after all cutting.  ``lattice``: the scene's
+    lattice built beforehand (e.g. with a loop fraction, ``build_lattice(scene, frac=f)``)."""
     t0 = time.perf_counter()
     settings = settings or scene.glsm
     stepping = stepping or scene.stepping
@@ -38,7 +40,7 @@ def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepp
 
         raise SettingError("solver", f"the gLSM runs on one process (launched on {comm.size} MPI ranks): "
                            "run it without mpirun")
-    lat = build_lattice(scene)
+    lat = build_lattice(scene) if lattice is None else lattice
     be = GlsmBackend(lat, settings)
     try:
         w = walk(NAME, scene, be, stepping, resume=resume, observer=observer)

@@ -120,10 +120,13 @@ class GlsmBackend:
 
     # --- output ----------------------------------------------------------------------------
     def fields(self) -> dict[str, np.ndarray]:
-        """phi, lam_bar (element averages), p_U (mean over the evaluation points), material."""
+        """phi, lam_bar (element averages), p_U (mean over the evaluation points), material.  With a
+        loop fraction f, p_U is that of the looped chains, reported as 0 where f = 0 (no loops)."""
         geo = self.pb.model.geometry(self.x, check=False)
         pU = self.pb.pU
         pU_el = pU.mean(axis=1) if pU.ndim == 2 else pU
+        if self.lat.frac is not None:
+            pU_el = np.where(self.lat.frac > 0.0, pU_el, 0.0)
         return element_fields(self.lat, geo.J, geo.I1, pU_el)
 
     def snapshot(self, step: int, T: float, force: float, time: float, checkpoint: bool) -> Snapshot:

@@ -20,7 +20,7 @@ import scipy.sparse as sp
 
 from glsm.element import Geometry, HexKernel
 from loopgel import chains
-from loopgel.langevin import zeta, zeta0
+from loopgel.energy import FractionLaw, GelLaw
 from loopgel.lattice import Lattice
 
 __all__ = ["GelEnergy", "InvalidState", "MODES"]
@@ -62,8 +62,17 @@ class GelEnergy:
         self.kernel = HexKernel(lat.size)
         self.N, self.E = lat.n_nodes, lat.n_cells
         self.cells = np.ascontiguousarray(lat.cells)
+        # (material, its elements); with a loop fraction (lat.frac) one group -1 of every element
+        # whose law and pre are per element, shaped like the invariants ((E,) or (E, 1))
         self.groups: list[tuple[int, slice | np.ndarray]] = []
-        for m in range(len(lat.laws)):
+        self._flaw: FractionLaw | None = None
+        if lat.frac_law is not None:
+            shape = (self.E, 1) if mode == "gauss" else (self.E,)
+            fl = lat.frac_law
+            self._flaw = FractionLaw.bound(GelLaw(fl.mat, fl.finite, True), np.asarray(lat.frac).reshape(shape))
+            self._fpre = np.asarray(lat.pre, dtype=float).reshape(shape)
+            self.groups.append((-1, slice(None)))
+        for m in range(len(lat.laws) if self._flaw is None else 0):
             idx = np.flatnonzero(lat.cell_mat == m)
             if idx.size == self.E:
                 self.groups.append((m, slice(None)))
@@ -81,13 +90,21 @@ class GelEnergy:
         if mode == "average":
             idx = np.concatenate([(cT[None, :, :] * 3 + np.arange(3)[:, None, None]).ravel() for cT in self._cellsT])
             self._S_blk = _scatter_matrix(idx, 3 * self.N)  # one sparse product: faster than np.bincount
-        self.loop_groups = [(m, s) for m, s in self.groups if lat.laws[m].loops]
+        self.loop_groups = [(m, s) for m, s in self.groups if self.law_of(m).loops]
         self._patterns: dict = {}
         self._ws: dict | None = None
         self._gxv: list = []
         self._gen = 0
         self._fe: np.ndarray | None = None
         self._dof = (self.cells[:, :, None] * 3 + np.arange(3)[None, None, :]).reshape(self.E, 24)
+
+    def law_of(self, m: int) -> GelLaw:
+        """The law of group m (a material, or -1: the loop fraction of every element)."""
+        return self._flaw if m < 0 else self.lat.laws[m]
+
+    def pre_of(self, m: int):
+        """The initial stretch of group m: a number, or per element (group -1)."""
+        return self._fpre if m < 0 else self.lat.pre_mat[m]
 
     # ----------------------------------------------------------------------------
     def geometry(self, x: np.ndarray, check: bool = True) -> Geometry:
@@ -158,9 +175,8 @@ class GelEnergy:
         """size^3 u per element (E,)."""
         I1, J = self.invariants(geo)
         u = np.empty_like(I1)
-        lat = self.lat
         for m, sel in self.groups:
-            u[sel] = lat.laws[m].lattice_energy(I1[sel], J[sel], T, self._pU_b(pU, sel), lat.pre_mat[m])
+            u[sel] = self.law_of(m).lattice_energy(I1[sel], J[sel], T, self._pU_b(pU, sel), self.pre_of(m))
         if self.mode == "gauss":
             u = u @ self.kernel.w
         return self.kernel.size**3 * u
@@ -174,13 +190,12 @@ class GelEnergy:
         Second derivatives by central differences of the analytic first derivatives
         (relative step 1e-6): only the Newton tangent uses them."""
         I1, J = self.invariants(geo)
-        lat = self.lat
         a = np.empty_like(I1)
         b = np.empty_like(I1)
         a2 = np.empty_like(I1) if second else None
         b2 = np.empty_like(I1) if second else None
         for m, sel in self.groups:
-            law, pre, p = lat.laws[m], lat.pre_mat[m], self._pU_b(pU, sel)
+            law, pre, p = self.law_of(m), self.pre_of(m), self._pU_b(pU, sel)
             i1, j = I1[sel], J[sel]
             a[sel], b[sel] = law.lattice_derivs(i1, j, T, p, pre)
             if second:
@@ -237,7 +252,7 @@ class GelEnergy:
         I1, _ = self.invariants(geo)
         pU = np.zeros(self.pU_shape())
         for m, sel in self.loop_groups:
-            pU[sel] = self.lat.laws[m].pU_steady(self.lat.pre_mat[m] ** 2 * I1[sel])
+            pU[sel] = self.law_of(m).pU_steady(self.pre_of(m) ** 2 * I1[sel])
         return pU
 
     def pU_kinetic(self, geo: Geometry | AvgState, pU_old: np.ndarray, dt: float) -> np.ndarray:
@@ -246,8 +261,8 @@ class GelEnergy:
         I1, _ = self.invariants(geo)
         pU = np.zeros(self.pU_shape())
         for m, sel in self.loop_groups:
-            lam = np.sqrt(self.lat.pre_mat[m] ** 2 * I1[sel] / 3.0)
-            pU[sel] = chains.pU_step(self._pU_b(pU_old, sel), lam, self.lat.laws[m].mat, dt)
+            lam = np.sqrt(self.pre_of(m) ** 2 * I1[sel] / 3.0)
+            pU[sel] = chains.pU_step(self._pU_b(pU_old, sel), lam, self.law_of(m).mat, dt)
         return pU
 
     def dpU_dI1(self, geo: Geometry | AvgState, pU_of) -> np.ndarray:
@@ -263,8 +278,7 @@ class GelEnergy:
 
     def dpU_dI1_steady(self, geo: Geometry | AvgState) -> np.ndarray:
         """d p_U / d I1 of the steady state, eq. (6), at every evaluation point."""
-        lat = self.lat
-        return self.dpU_dI1(geo, lambda i1, m, sel: lat.laws[m].pU_steady(lat.pre_mat[m] ** 2 * i1))
+        return self.dpU_dI1(geo, lambda i1, m, sel: self.law_of(m).pU_steady(self.pre_of(m) ** 2 * i1))
 
     def chain_extension(self, geo: Geometry | AvgState) -> float:
         """Largest x = lam_bar / sqrt(N) of a load-bearing chain over the evaluation points."""
@@ -326,27 +340,13 @@ class GelEnergy:
                  gJ: np.ndarray) -> np.ndarray:
         """sum over evaluation points of (d grad U / d p_U) (x) (dp_U/dI1 grad I1), (E, 24, 24).
 
-        The law is linear in p_U: d u_I1/d p_U = (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre and
-        d u_J/d p_U = -(c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref (eqs. 10, 23).  Where the folded
-        strand is past its pole p_U = 1 is flat and the term vanishes."""
+        The law is linear in p_U (:meth:`loopgel.energy.GelLaw.lattice_dpU`, eqs. 10, 23).  Where the
+        folded strand is past its pole p_U = 1 is flat and the term vanishes."""
         I1, J = self.invariants(geo)
         da = np.zeros_like(I1)
         db = np.zeros_like(I1)
-        lat = self.lat
         for m, sel in self.loop_groups:
-            law, pre = lat.laws[m], lat.pre_mat[m]
-            if not law.finite:
-                continue
-            mat = law.mat
-            I1r = pre**2 * I1[sel]
-            zn = zeta(np.sqrt(I1r / (3.0 * mat.n)), on_pole="inf")
-            znl = zeta(np.sqrt(I1r / (3.0 * (mat.n + mat.l))), on_pole="inf")
-            with np.errstate(invalid="ignore"):
-                dam = 0.5 * mat.c0v0 * (znl - zn) / pre
-            dbm = -0.5 * mat.c0v0 * (float(zeta0(mat.n + mat.l)) - float(zeta0(mat.n))) / (pre**3 * J[sel])
-            ok = np.isfinite(dam)
-            da[sel] = np.where(ok, dam, 0.0)
-            db[sel] = np.where(ok, dbm, 0.0)
+            da[sel], db[sel] = self.law_of(m).lattice_dpU(I1[sel], J[sel], self.pre_of(m))
         s3 = self.kernel.size**3
         w = self.kernel.w
         if self.mode == "gauss":  # per Gauss point q: s3 w_q (da_q gI_q + db_q gJ_q) (x) dp_q gI_q

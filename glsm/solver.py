@@ -150,14 +150,13 @@ class GLSMProblem:
         """d p_U / d I1 of :meth:`pU_of` (None when p_U is frozen)."""
         if not self.state_dependent_pU or not self.model.loop_groups:
             return None
-        lat = self.lat
         if self.steady:
             return self.model.dpU_dI1_steady(geo)
         pU_n, dt = self.kin
 
         def f(i1, m, sel):
-            lam = np.sqrt(lat.pre_mat[m] ** 2 * i1 / 3.0)
-            return chains.pU_step(self.model._pU_b(pU_n, sel), lam, lat.laws[m].mat, dt)
+            lam = np.sqrt(self.model.pre_of(m) ** 2 * i1 / 3.0)
+            return chains.pU_step(self.model._pU_b(pU_n, sel), lam, self.model.law_of(m).mat, dt)
         return self.model.dpU_dI1(geo, f)
 
     def update_pU(self, x: np.ndarray, dt: float | None = None, geo=None) -> np.ndarray:

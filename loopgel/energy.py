@@ -20,16 +20,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
 from loopgel import chains, mixing
 from loopgel.effects import Effects
 from loopgel.errors import ChainRupture
-from loopgel.langevin import linv_core, zeta0, zeta_of
+from loopgel.langevin import linv_core, zeta, zeta0, zeta_of
 from loopgel.params import Material
 
-__all__ = ["GelLaw"]
+__all__ = ["GelLaw", "FractionLaw"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,16 @@ class GelLaw:
         return cls(m, finite=effects.finite_extensibility, loops=effects.loops and m.has_loops)
 
     # --- loops -------------------------------------------------------------------
+    def _p(self, pU):
+        """The share of all chains that are unfolded: p_U (every chain carries a loop);
+        :class:`FractionLaw` returns f p_U (docs/model.md section 10)."""
+        return np.asarray(pU, dtype=float)
+
+    @property
+    def phi0_eff(self):
+        """As-prepared polymer fraction of the mixing energy: phi0 (1 + l/n)."""
+        return self.mat.phi0_eff
+
     def pU_steady(self, I1):
         """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3); 0 for plain gels."""
         I1 = np.asarray(I1, dtype=float)
@@ -63,13 +74,13 @@ class GelLaw:
         # the folded strand's term vanishes with (1 - p_U); p_U = 1 at and past its pole
         w = chains.fjc_energy(I1, J, m.n, m.c0v0, on_pole="inf")
         wl = chains.fjc_energy(I1, J, m.n + m.l, m.c0v0, on_pole=on_pole)
-        pU = np.asarray(pU, dtype=float)
+        pU = self._p(pU)
         with np.errstate(invalid="ignore"):
             return np.where(pU >= 1.0, 0.0, (1.0 - pU) * w) + pU * wl
 
     def energy(self, I1, J, T: float, pU=0.0, on_pole: str = "raise"):
         """W of eq. (23) (eq. 18 in the Gaussian limit, eq. 21 without loops)."""
-        return self.chain_energy(I1, J, pU, on_pole) + mixing.fh_energy(J, T, self.mat)
+        return self.chain_energy(I1, J, pU, on_pole) + mixing.fh_energy(J, T, self.mat, self.phi0_eff)
 
     def P(self, I1, pU=0.0):
         """P = (1-p_U) zeta(x_n) + p_U zeta(x_{n+l}) (section III.B); 1 for Gaussian chains.
@@ -92,7 +103,7 @@ class GelLaw:
             raise ChainRupture(float(np.max(xl)))
         z = zeta_of(xn, linv_core(xn))  # inf past the folded strand's pole
         zl = zeta_of(xl, linv_core(xl))
-        pU = np.asarray(pU, dtype=float)
+        pU = self._p(pU)
         with np.errstate(invalid="ignore"):
             return np.where(pU >= 1.0, zl, (1.0 - pU) * z + pU * zl)
 
@@ -104,7 +115,7 @@ class GelLaw:
 
     def P0(self, pU=0.0):
         """P0 = (1-p_U) zeta0(n) + p_U zeta0(n+l); 1 for Gaussian chains."""
-        pU = np.asarray(pU, dtype=float)
+        pU = self._p(pU)
         if not self.finite:
             return np.ones_like(pU)
         z0, z0l = self._z0
@@ -119,7 +130,7 @@ class GelLaw:
     def dJ(self, J, T: float, pU=0.0):
         """W_J = dW/dJ = -(c0v0/2) P0 / J - pi_FH(phi0/J)."""
         J = np.asarray(J, dtype=float)
-        return -0.5 * self.mat.c0v0 * self.P0(pU) / J + mixing.fh_dJ(J, T, self.mat)
+        return -0.5 * self.mat.c0v0 * self.P0(pU) / J + mixing.fh_dJ(J, T, self.mat, self.phi0_eff)
 
     # --- stresses ---------------------------------------------------------------------
     def principal_stress(self, lams, T: float, pU=None):
@@ -149,3 +160,75 @@ class GelLaw:
         I1 = pre**2 * np.asarray(I1_lat, dtype=float)
         J = pre**3 * np.asarray(J_lat, dtype=float)
         return self.dI1(I1, pU) / pre, self.dJ(J, T, pU)
+
+    def _dp_dpU(self):
+        """d(share of unfolded chains)/d p_U: 1 here, f in :class:`FractionLaw`."""
+        return 1.0
+
+    def lattice_dpU(self, I1_lat, J_lat, pre=1.0):
+        """(d/dp_U of the two :meth:`lattice_derivs`) at fixed state: the law is linear in p_U,
+        d u_I1/d p_U = (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre and d u_J/d p_U =
+        -(c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref (eqs. 10, 23), times :meth:`_dp_dpU`.  Zero
+        without loops, for Gaussian chains, and where the folded strand is past its pole
+        (p_U = 1 is flat there)."""
+        I1r = pre**2 * np.asarray(I1_lat, dtype=float)
+        Jr = pre**3 * np.asarray(J_lat, dtype=float)
+        if not (self.loops and self.finite):
+            z = np.zeros(np.broadcast(I1r, Jr).shape)
+            return z, z.copy()
+        m = self.mat
+        zn = zeta(np.sqrt(I1r / (3.0 * m.n)), on_pole="inf")
+        znl = zeta(np.sqrt(I1r / (3.0 * (m.n + m.l))), on_pole="inf")
+        z0, z0l = self._z0
+        with np.errstate(invalid="ignore"):
+            da = 0.5 * m.c0v0 * (znl - zn) / pre
+        db = -0.5 * m.c0v0 * (z0l - z0) / Jr
+        ok = np.isfinite(da)
+        s = self._dp_dpU()
+        return np.where(ok, s * da, 0.0), np.where(ok, s * db, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class FractionLaw(GelLaw):
+    """A loop material whose loops sit on a fraction f of the chains (docs/model.md section 10):
+
+        W_f = (1 - f) W_chain(n) + f [(1 - p_U) W_chain(n) + p_U W_chain(n + l)] + W_FH(J)
+            = (1 - f p_U) W_chain(n) + f p_U W_chain(n + l) + W_FH(J),
+
+    the mixing energy at the as-prepared polymer fraction phi0 (1 + f l/n), p_U of eq. (6)
+    unchanged (it is the state of the looped chains).  So every formula of :class:`GelLaw` holds
+    with the share of unfolded chains f p_U in place of p_U: f = 1 is the loop material, f = 0 the
+    plain one (to round-off).  ``frac`` is a number or an array that broadcasts against the
+    invariants the methods are given (one f per element: shape (E,), or (E, 1) against Gauss-point
+    arrays (E, 8))."""
+
+    frac: Any = 1.0
+
+    @classmethod
+    def bound(cls, loop: GelLaw, frac) -> FractionLaw:
+        """The law ``loop`` (a material with loops) with loop fraction ``frac``."""
+        return cls(loop.mat, finite=loop.finite, loops=True, frac=frac)
+
+    def _p(self, pU):
+        return self.frac * np.asarray(pU, dtype=float)
+
+    def _dp_dpU(self):
+        return self.frac
+
+    @property
+    def phi0_eff(self):
+        """phi0 (1 + f l/n)."""
+        m = self.mat
+        return m.phi0 * (1.0 + self.frac * (m.l / m.n))
+
+    def lattice_df(self, I1_lat, J_lat, T: float, pU, pre=1.0):
+        """d/df of the two :meth:`lattice_derivs` at fixed state, p_U and pre:
+        d u_I1/df = p_U (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre,
+        d u_J/df = -p_U (c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref - (d pi_FH/d phi) phi0 (l/n)/J_ref."""
+        loop = GelLaw(self.mat, self.finite, True)
+        da, db = loop.lattice_dpU(I1_lat, J_lat, pre)
+        pU = np.asarray(pU, dtype=float)
+        m = self.mat
+        Jr = pre**3 * np.asarray(J_lat, dtype=float)
+        dmix = -mixing.dpi_dphi(self.phi0_eff / Jr, T, m) * (m.phi0 * m.l / m.n) / Jr
+        return pU * da, pU * db + dmix

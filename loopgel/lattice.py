@@ -8,6 +8,11 @@ T_init, and each element's as-prepared reference is that lattice shrunk by
 ``"as_prepared"`` every pre = 1: the lattice is the as-prepared state and the solvers
 first equilibrate at T_init.
 
+Loop fraction (docs/model.md section 10): ``build_lattice(scene, frac=f)`` gives every kept element
+its own loop fraction f in [0, 1] between the scene's plain and loop materials
+(:class:`loopgel.energy.FractionLaw`); its stress-free start is then the free-swelling stretch
+pre(f) of that mixture at T_init (:func:`fraction_stretch`, with dpre/df for gradients).
+
 Element node order (VTK_HEXAHEDRON): the bottom face (k) counter-clockwise
 (0,0,0) (1,0,0) (1,1,0) (0,1,0), then the top face (k+1) likewise.
 """
@@ -19,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from loopgel.analytic import isotropic_roots
-from loopgel.energy import GelLaw
+from loopgel.energy import FractionLaw, GelLaw
 from loopgel.errors import SceneError
 from loopgel.scene import Scene
 
@@ -47,6 +52,9 @@ class Lattice:
     pre_mat: np.ndarray  # (M,) the same per material
     fixed: np.ndarray  # (N, 3) bool: constrained displacement components
     load_dirs: np.ndarray  # (N, 3) nodal force per unit protocol force factor (units kBT/v0 * length^2)
+    frac: np.ndarray | None = None  # (E,) loop fraction of every element (None: the materials as they are)
+    frac_law: FractionLaw | None = None  # the loop material's law with loop fraction ``frac`` (E,)
+    dpre_df: np.ndarray | None = None  # (E,) d pre / d f (stress-free start of a loop fraction)
 
     @property
     def n_nodes(self) -> int:
@@ -66,7 +74,10 @@ class Lattice:
 
     @property
     def phi0_cell(self) -> np.ndarray:
-        """As-prepared polymer fraction phi0 (1 + l/n) of every element's material (E,)."""
+        """As-prepared polymer fraction phi0 (1 + l/n) of every element's material (E,)
+        (phi0 (1 + f l/n) with a loop fraction f)."""
+        if self.frac_law is not None:
+            return np.asarray(self.frac_law.phi0_eff, dtype=float)
         return np.array([law.mat.phi0_eff for law in self.laws])[self.cell_mat]
 
     def reference_invariants(self, I1_lat, J_lat, cells=None) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +89,14 @@ class Lattice:
 
     def n_max_cell(self) -> np.ndarray:
         """Kuhn segments N of every element's load-bearing chain (n + l with loops, n without;
-        inf for Gaussian chains): the chain extension is x = lam_bar / sqrt(N)."""
+        inf for Gaussian chains): the chain extension is x = lam_bar / sqrt(N).  With a loop fraction
+        f < 1 the plain share of the chains (n segments) bears the largest extension: N = n + l only
+        where f = 1."""
+        if self.frac_law is not None:
+            m = self.frac_law.mat
+            if not self.frac_law.finite:
+                return np.full(self.n_cells, np.inf)
+            return np.where(self.frac >= 1.0, m.n + m.l, m.n)
         N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf
                       for law in self.laws])
         return N[self.cell_mat]
@@ -107,7 +125,100 @@ def _effects_of(law: GelLaw):
     return Effects(loops=law.loops, finite_extensibility=law.finite)
 
 
-def build_lattice(scene: Scene) -> Lattice:
+def fraction_pair(scene: Scene, loops: str | None = None) -> tuple[int, int]:
+    """(plain, loop) material indices for a loop fraction: the scene's material without loops and
+    the one with loops (``loops`` names it when several have l > 0).  The two must agree in every
+    parameter but l and the loop-only ones (K, gamma0, kr0), so that f mixes exactly the two
+    materials (docs/model.md section 10).  One SceneError otherwise."""
+    names = scene.material_names
+    key = "materials"
+    if not scene.effects.loops:
+        raise SceneError(scene.path, "effects.loops", "a loop fraction needs loops = true")
+    plain = [q for q, n in enumerate(names) if not scene.materials[n].has_loops]
+    looped = [q for q, n in enumerate(names) if scene.materials[n].has_loops]
+    if loops is not None:
+        if loops not in names or not scene.materials[loops].has_loops:
+            raise SceneError(scene.path, key, f"no material {loops!r} with loops (l > 0) for the loop fraction")
+        looped = [names.index(loops)]
+    if len(plain) != 1 or len(looped) != 1:
+        raise SceneError(scene.path, key, "a loop fraction needs exactly one material without loops (l = 0) and one "
+                         f"with loops (l > 0); this scene has {len(plain)} and {len(looped)}")
+    a, b = scene.materials[names[plain[0]]], scene.materials[names[looped[0]]]
+    for name in a.field_names():
+        if name in ("l", "K", "gamma0", "kr0"):
+            continue
+        if getattr(a, name) != getattr(b, name):
+            raise SceneError(scene.path, f"materials.{names[looped[0]]}.{name}",
+                             f"differs from materials.{names[plain[0]]}.{name} ({getattr(b, name):g} against "
+                             f"{getattr(a, name):g}): a loop fraction mixes two materials that differ only in l")
+    return plain[0], looped[0]
+
+
+def fraction_stretch(scene: Scene, law: GelLaw, frac, ngrid: int = 240) -> tuple[np.ndarray, np.ndarray]:
+    """(pre, dpre/df) per element: the isotropic free-swelling stretch at T_init of the loop fraction
+    ``frac`` of the loop material ``law`` (the largest stable root of eq. 11, as
+    :func:`initial_stretch`), and its derivative by the implicit function theorem on the isotropic
+    stress s(lam, f) = 0: dpre/df = -(ds/df)/(ds/dlam) (ds/df analytic, ds/dlam by central
+    differences).  All ones and zeros for ``protocol.initial = "as_prepared"``."""
+    f = np.asarray(frac, dtype=float)
+    if scene.initial == "as_prepared":
+        return np.ones_like(f), np.zeros_like(f)
+    m = law.mat
+    T = scene.T_init
+    lo = (m.phi0 * (1.0 + f * m.l / m.n)) ** (1.0 / 3.0) * (1.0 + 1e-9)
+    if law.finite:
+        hi = np.sqrt(np.where(f >= 1.0, m.n + m.l, m.n)) * (1.0 - 1e-9)
+    else:
+        hi = np.full_like(f, 20.0)
+
+    def s(lam, fr):
+        fl = FractionLaw.bound(law, fr)
+        lam = np.asarray(lam, dtype=float)
+        return fl.principal_stress(np.stack([lam, lam, lam], axis=-1), T)[..., 0]
+
+    t = np.linspace(0.0, 1.0, ngrid)
+    grid = lo[:, None] * (hi / lo)[:, None] ** t[None, :]  # (E, G), geometric
+    sg = s(grid.ravel(), np.repeat(f, ngrid)).reshape(grid.shape)
+    up = (sg[:, :-1] < 0.0) & (sg[:, 1:] > 0.0)  # stable crossings (ds/dlam > 0)
+    if not np.all(up.any(axis=1)):
+        bad = int(np.flatnonzero(~up.any(axis=1))[0])
+        raise SceneError(scene.path, "materials", f"the loop fraction f = {f[bad]:.4g} has no stable free-swelling "
+                         f"state at T_init = {T:g} C (no stress-free start)")
+    i = (up.shape[1] - 1) - np.argmax(up[:, ::-1], axis=1)  # the largest stable root
+    r = np.arange(f.size)
+    a, b = grid[r, i], grid[r, i + 1]
+    sa, sb = sg[r, i], sg[r, i + 1]
+    side = np.zeros(f.size, dtype=int)
+    for _ in range(100):  # Illinois regula falsi, vectorised; then Newton polishes
+        c = b - sb * (b - a) / (sb - sa)
+        c = np.where(np.isfinite(c) & (c > a) & (c < b), c, 0.5 * (a + b))
+        sc = s(c, f)
+        left = sc < 0.0  # the root lies in (c, b)
+        sb = np.where(left & (side == 1), 0.5 * sb, sb)
+        sa = np.where(~left & (side == -1), 0.5 * sa, sa)
+        a, sa = np.where(left, c, a), np.where(left, sc, sa)
+        b, sb = np.where(left, b, c), np.where(left, sb, sc)
+        side = np.where(left, 1, -1)
+        if np.all(b - a <= 1e-12 * b):
+            break
+    lam = 0.5 * (a + b)
+    for _ in range(2):
+        h = 1e-7 * lam
+        sl = s(lam, f)
+        lam = lam - sl * (2.0 * h) / (s(lam + h, f) - s(lam - h, f))
+    h = 1e-6 * lam
+    ds_dlam = (s(lam + h, f) - s(lam - h, f)) / (2.0 * h)
+    I1, J = 3.0 * lam**2, lam**3
+    fl = FractionLaw.bound(law, f)
+    da, db = fl.lattice_df(I1, J, T, law.pU_steady(I1), 1.0)
+    ds_df = (2.0 / J) * da * lam**2 + db  # eq. (16), B = lam^2 I
+    return lam, -ds_df / ds_dlam
+
+
+def build_lattice(scene: Scene, frac=None, loops: str | None = None) -> Lattice:
+    """The lattice of ``scene``; with ``frac`` (one loop fraction per kept element, in lattice
+    order) every element mixes the scene's plain and loop materials (``loops`` names the latter
+    when needed; :func:`fraction_pair`)."""
     nx, ny, nz = scene.shape
     NX, NY, NZ = scene.node_shape
     keep = np.argwhere(scene.element_material >= 0)  # (E, 3), lexicographic i, j, k
@@ -125,6 +236,16 @@ def build_lattice(scene: Scene) -> Lattice:
     laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
     pre_mat = np.array([initial_stretch(scene, law, nm) for law, nm in zip(laws, scene.material_names)])
     pre = pre_mat[cell_mat]
+    frac_law = dpre = None
+    if frac is not None:
+        ip, il = fraction_pair(scene, loops)
+        frac = np.array(frac, dtype=float)
+        if frac.shape != (keep.shape[0],) or not np.all(np.isfinite(frac)) or frac.min() < 0.0 or frac.max() > 1.0:
+            raise SceneError(scene.path, "loop fraction", f"needs {keep.shape[0]} values in [0, 1] (one per kept "
+                             f"element), got shape {frac.shape}")
+        cell_mat = np.where(frac >= 0.5, il, ip)
+        frac_law = FractionLaw.bound(laws[il], frac)
+        pre, dpre = fraction_stretch(scene, laws[il], frac)
 
     fixed = np.zeros((used.size, 3), dtype=bool)
     for fs in scene.fixes:
@@ -142,7 +263,7 @@ def build_lattice(scene: Scene) -> Lattice:
             F0 = c0v0 * _face_ref_area(scene, keep, flat, pre, fs)
         w = _node_weights(scene, keep, flat, fs, renum)
         loads[idx] += np.outer(w, fs.total * F0)
-    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads)
+    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, frac, frac_law, dpre)
 
 
 def _loaded_faces(flat, fs):

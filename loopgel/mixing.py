@@ -38,10 +38,11 @@ def dpi_dphi(phi, T: float, mat: Material):
     return p / (1.0 - p) - 2.0 * mat.chi0(T) * p - 3.0 * mat.chi1 * p * p
 
 
-def fh_energy(J, T: float, mat: Material):
-    """W_FH(J) of eq. (20) per reference volume; phi = phi0_eff/J; +inf for J <= phi0."""
+def fh_energy(J, T: float, mat: Material, phi0=None):
+    """W_FH(J) of eq. (20) per reference volume; phi = phi0/J (phi0 = phi0_eff unless given, e.g.
+    phi0 (1 + f l/n) of a loop fraction f, docs/model.md section 10); +inf for J <= phi0."""
     Ja = np.asarray(J, dtype=float)
-    phi0 = mat.phi0_eff
+    phi0 = mat.phi0_eff if phi0 is None else phi0
     ok = Ja > phi0
     Js = np.where(ok, Ja, 1.0)
     p = phi0 / Js
@@ -49,9 +50,11 @@ def fh_energy(J, T: float, mat: Material):
     return np.where(ok, w, np.inf)
 
 
-def fh_dJ(J, T: float, mat: Material):
-    """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of docs/model.md section 2)."""
-    return -pi_fh(mat.phi0_eff / np.asarray(J, dtype=float), T, mat)
+def fh_dJ(J, T: float, mat: Material, phi0=None):
+    """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of docs/model.md section 2); phi0 as in
+    :func:`fh_energy`."""
+    phi0 = mat.phi0_eff if phi0 is None else phi0
+    return -pi_fh(phi0 / np.asarray(J, dtype=float), T, mat)
 
 
 def fh_d2J(J, T: float, mat: Material):
