@@ -23,10 +23,12 @@ def _quiet_vtk() -> None:
 
 
 def _grid(lat: Lattice, x: np.ndarray):
+    """Hexahedra (cells of 8 nodes, VTK order) or quadrilaterals (cells of 4)."""
     import pyvista as pv
 
-    cells = np.hstack([np.full((lat.n_cells, 1), 8), lat.cells]).ravel()
-    types = np.full(lat.n_cells, 12, dtype=np.uint8)  # VTK_HEXAHEDRON
+    npc = lat.cells.shape[1]
+    cells = np.hstack([np.full((lat.n_cells, 1), npc), lat.cells]).ravel()
+    types = np.full(lat.n_cells, 12 if npc == 8 else 9, dtype=np.uint8)  # VTK_HEXAHEDRON / VTK_QUAD
     return pv.UnstructuredGrid(cells, types, np.asarray(x, dtype=float))
 
 
@@ -71,8 +73,11 @@ def _render_one(
     cmap: str = "viridis",
     size=(640, 420),
     view: str = "iso",
+    overlay=None,
 ) -> bytes:
-    """Render the deformed lattice, coloured by a cell or point field; returns PNG bytes."""
+    """Render the deformed lattice, coloured by a cell or point field; returns PNG bytes.
+    ``overlay``: (points, cells) of a second mesh (hexahedra or quadrilaterals) drawn as a red
+    wireframe over it (e.g. a target shape)."""
     import pyvista as pv
 
     pv.OFF_SCREEN = True
@@ -90,6 +95,9 @@ def _render_one(
         p.add_mesh(g, scalars=label or "f", preference="point", scalar_bar_args=bar, **kw)
     else:
         p.add_mesh(g, color="#bbbbbb", show_edges=True)
+    if overlay is not None:
+        ox, oc = overlay
+        p.add_mesh(_grid(_Cells(np.asarray(oc, dtype=np.int64)), ox), style="wireframe", color="red", line_width=2)
     if title:
         p.add_text(title, font_size=10, color="black")
     if view == "xz":

@@ -25,6 +25,7 @@ EXAMPLES = {
     "compare": "loopgel compare scenes/fig5a_bilayer.toml --out out/compare",
     "study": "loopgel study accuracy scenes/fig5a_bilayer.toml --out out/study",
     "gallery": "loopgel gallery --quick --out out/gallery",
+    "design": "loopgel design designs/curl.toml --out out/design_curl",
 }
 
 # command-line flag -> (solver or None for both, setting name); help and defaults from loopgel.settings
@@ -93,6 +94,13 @@ def _parser() -> argparse.ArgumentParser:
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
     g.add_argument("--quick", action="store_true", help="the quick set (minutes)")
+    d = cmd("design", "inverse design: the loop pattern that turns the sample into a target shape "
+            "(docs/design.md)")
+    d.add_argument("design", metavar="DESIGN", help="design file (TOML): sample scene, target, optimiser")
+    d.add_argument("--out", required=True, help="output folder (design_scene.toml, design.json, report.html)")
+    d.add_argument("--no-check", action="store_true", help="skip the re-run of the binary design by the check solver")
+    d.add_argument("--no-render", action="store_true", help="no renders (report.html without pictures)")
+    d.add_argument("--quiet", action="store_true", help="no progress output")
     return ap
 
 
@@ -188,6 +196,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     _, rank = _mpi_size_rank()
@@ -215,6 +227,12 @@ def main(argv: list[str] | None = None) -> int:
             from compare.study import accuracy_study
 
             accuracy_study(args.scene, args.out)
+            return 0
+        if args.cmd == "design":
+            from design.run import run_design
+
+            run_design(args.design, args.out, log=(lambda m: None) if args.quiet else _log,
+                       check=not args.no_check, render=not args.no_render)
             return 0
         if args.cmd == "gallery":
             from compare.gallery import gallery

@@ -1,0 +1,228 @@
+"""``loopgel design DESIGN.toml --out DIR``: optimise, binarise, write the scene, cross-check, report.
+
+Files in ``--out``:
+
+* ``design_scene.toml``: the binarised design as an ordinary scene (``loopgel run`` /
+  ``loopgel compare`` read it unchanged);
+* ``design.json``: settings, the per-iteration history, the results table (continuous design,
+  binary design with the design's solver through the ordinary scene, binary design with the
+  check solver), timings;
+* ``history.csv``: objective, shape error, projected gradient, grayness, evaluations, time per
+  iteration;
+* ``fraction.npz``: rho, the filtered and projected f, the binary f (lattice element order) and
+  the achieved node positions;
+* ``convergence.png`` and ``report.html`` (renders of target against achieved).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+
+from design.forward import make_forward
+from design.objectives import Target
+from design.optimize import Design
+from design.scene_out import design_scene_raw, dumps
+from design.spec import DesignSpec, load_design
+from loopgel.lattice import build_lattice
+from loopgel.results import atomic_save_npz, atomic_write_bytes, atomic_write_json, atomic_write_text
+from loopgel.scene import load_scene
+
+__all__ = ["run_design", "build_targets", "initial_rho"]
+
+
+def _describe(t) -> str:
+    p = t.params
+    if t.kind == "curve":
+        return "curve, curvature " + ", ".join(f"{k:g}" for k in p["kappa"]) + " along x" + _st(p)
+    if t.kind == "quadric":
+        return f"quadric z = (kx u^2 + ky v^2)/2, kx = {p['kx']:g}, ky = {p['ky']:g}" + _st(p)
+    if t.kind == "curvature":
+        return f"mean curvature H = {p['value']:g}"
+    if t.kind == "delta_z":
+        return f"Delta z = {p['value']:g}"
+    if t.kind == "fold":
+        return f"fold angle {p['value']:g} deg at node column i = {p['column']}"
+    return f"{t.kind} ({Path(p.get('scene', 'file')).name})"
+
+
+def _st(p) -> str:
+    return ", stretch fitted" if p.get("stretch") is None else f", stretch {p['stretch']:g}"
+
+
+def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list[Target]:
+    """The objective's terms on the sample ``lat`` (``nodes`` from a scene: solved here)."""
+    out = []
+    for ts in spec.targets:
+        par = dict(ts.params)
+        if ts.kind == "nodes" and "scene" in par:
+            from compare.registry import solve
+
+            name = solver_name or spec.solver
+            sc = load_scene(par.pop("scene"))
+            sol = solve(name, sc, **spec.settings.get(name, {}))
+            par["y"] = sol.x
+        y = par.get("y")
+        if ts.kind == "nodes" and y is not None and y.shape[0] != lat.n_nodes:
+            from design.spec import DesignError
+
+            raise DesignError(spec.path, "target", f"the target has {y.shape[0]} nodes, the sample {lat.n_nodes}")
+        t = Target(ts.kind, lat, weight=ts.weight, **par)
+        if ts.kind == "points" and y.shape[0] != t.mid.P:
+            from design.spec import DesignError
+
+            raise DesignError(spec.path, "target", f"the target has {y.shape[0]} points, the mid-surface {t.mid.P}")
+        if ts.kind in ("curvature", "fold") and not t.mid.complete:
+            from design.spec import DesignError
+
+            raise DesignError(spec.path, "target", f"{ts.kind} needs a complete mid-surface (a sheet without holes)")
+        out.append(t)
+    return out
+
+
+def initial_rho(spec: DesignSpec, n: int) -> np.ndarray:
+    if spec.initial_file is not None:
+        with np.load(spec.initial_file) as z:
+            rho = np.asarray(z["rho"], dtype=float)
+        if rho.shape != (n,):
+            from design.spec import DesignError
+
+            raise DesignError(spec.path, "initial.file", f"holds {rho.shape} values, the sample {n} elements")
+        return np.clip(rho, 0.0, 1.0)
+    rng = np.random.default_rng(spec.seed)
+    return np.clip(spec.initial_value + spec.initial_noise * (2.0 * rng.random(n) - 1.0), 0.0, 1.0)
+
+
+def make_design(spec: DesignSpec, log=print) -> Design:
+    """The forward models (one per K sample) and targets of a design file."""
+    scenes = [spec.scene_with_K(K) for K in spec.robust_K] if spec.robust_K else [spec.scene]
+    st = spec.solver_settings(spec.solver)
+    forwards = [make_forward(spec.solver, sc, st, spec.loops, spec.stepping()) for sc in scenes]
+    lat = build_lattice(spec.scene, frac=np.full(forwards[0].n_design, 0.5), loops=spec.loops)
+    targets = [build_targets(spec, lat) for _ in scenes]
+    return Design(forwards, targets, lat.cell_ijk, spec.radius, spec.eta, spec.volume, spec.volume_target,
+                  spec.perimeter, log=log)
+
+
+def _errors(targets: list[Target], x: np.ndarray) -> tuple[float, float | None, list[dict]]:
+    J, err, infos = 0.0, None, []
+    for t in targets:
+        Jt, _, info = t.value_grad(x)
+        J += Jt
+        infos.append(info)
+        if err is None and "shape_error" in info:
+            err = info["shape_error"]
+    return J, err, infos
+
+
+def run_design(path: str | Path, out: str | Path, log=print, check: bool = True, render: bool = True) -> dict:
+    """The whole design run of a design file (module docstring); returns design.json's content."""
+    t0 = time.perf_counter()
+    spec = load_design(path)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    dsg = make_design(spec, log)
+    n = dsg.forwards[0].n_design
+    rho0 = initial_rho(spec, n)
+    log(f"design: {spec.name}: {n} design elements, solver {spec.solver}, targets: "
+        + "; ".join(_describe(t) for t in spec.targets))
+    rho, ev = dsg.run(rho0, spec.betas, spec.iterations)
+    t_opt = time.perf_counter() - t0
+    lat = dsg.forwards[0].lat
+    f_cont = ev.f
+    f_bin = dsg.binary(rho)
+    # the binary design as an ordinary scene, re-read and solved the ordinary way
+    raw = design_scene_raw(spec.scene, lat, f_bin, f"{spec.name}_design",
+                           f"loop pattern designed by loopgel design from {Path(spec.path).name}", spec.loops)
+    scene_file = out / "design_scene.toml"
+    atomic_write_text(scene_file, dumps(raw, f"designed by `loopgel design {Path(spec.path).name}` (binarised)"))
+    sc_bin = load_scene(scene_file)
+    from compare.registry import solve
+
+    targets0 = dsg.targets[0]
+    rows = [{"design": "continuous (last beta)", "solver": spec.solver, "J": float(ev.J),
+             "shape_error_%": _pct(ev.shape_error), "iterations": len(dsg.history),
+             "note": f"{dsg.n_evals} evaluations"}]
+    solved = {}
+    for name in [spec.solver] + ([spec.check] if check and spec.check else []):
+        ts = time.perf_counter()
+        sol = solve(name, sc_bin, **spec.settings.get(name, {}))
+        J, err, infos = _errors(targets0, sol.x)
+        solved[name] = (sol, infos)
+        rows.append({"design": "binary (design_scene.toml)", "solver": name, "J": J, "shape_error_%": _pct(err),
+                     "iterations": "", "note": f"{'design solver' if name == spec.solver else 'cross-check'}, "
+                     f"{time.perf_counter() - ts:.1f} s"})
+        log(f"design: binary design with {name}: J {J:.4e}"
+            + ("" if err is None else f", shape error {100 * err:.3f} %"))
+    res = {
+        "design": spec.name, "design_file": str(path), "scene": spec.scene.path, "solver": spec.solver,
+        "check": spec.check if check else None, "elements": n, "loop_fraction_binary": float(np.mean(f_bin)),
+        "target_descriptions": [_describe(t) for t in spec.targets],
+        "settings": {"radius": spec.radius, "eta": spec.eta, "betas": spec.betas, "iterations": spec.iterations,
+                     "volume": spec.volume, "volume_target": spec.volume_target, "perimeter": spec.perimeter,
+                     "initial": {"value": spec.initial_value, "noise": spec.initial_noise, "seed": spec.seed},
+                     "robust_K": spec.robust_K, "solver_overrides": spec.settings},
+        "table": rows, "history": dsg.history, "evaluations": dsg.n_evals, "optimise_s": t_opt,
+        "wall_s": time.perf_counter() - t0,
+    }
+    atomic_save_npz(out / "fraction.npz", rho=rho, f=f_cont, f_binary=f_bin, x=ev.x[0],
+                    x_binary=solved[spec.solver][0].x)
+    buf = io.StringIO()
+    keys = sorted({k for h in dsg.history for k in h}, key=lambda k: (k not in dsg.history[0], k))
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(dsg.history)
+    atomic_write_text(out / "history.csv", buf.getvalue())
+    from compare.render import figure_bytes
+
+    conv = figure_bytes(_conv(dsg.history))
+    atomic_write_bytes(out / "convergence.png", conv)
+    if render:
+        renders = _renders(spec, lat, targets0, ev, f_cont, f_bin, solved)
+        from design.report import build_html
+
+        res["wall_s"] = time.perf_counter() - t0
+        atomic_write_text(out / "report.html", build_html(spec, res, renders, conv))
+    res["wall_s"] = time.perf_counter() - t0
+    atomic_write_json(out / "design.json", res)
+    log(f"design: wrote {out / 'design_scene.toml'}, {out / 'report.html'} and {out / 'design.json'} "
+        f"({res['wall_s']:.1f} s)")
+    return res
+
+
+def _pct(e):
+    return "" if e is None else 100.0 * e
+
+
+def _conv(history):
+    from design.report import convergence_figure
+
+    return convergence_figure(history)
+
+
+def _renders(spec, lat, targets, ev, f_cont, f_bin, solved) -> list[tuple[bytes, str]]:
+    from compare.render import render_many
+    from design.report import overlay_of
+
+    t = targets[0]
+    jobs = [(lat.X, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction (binary)", "clim": (0, 1),
+                                "title": "binary design on the sample at T_init"})]
+    alts = ["pattern"]
+    ov = overlay_of(t, ev.info[0][0], lat)
+    jobs.append((ev.x[0], lat.cells, {"cell_scalars": f_cont, "label": "loop fraction f", "clim": (0, 1),
+                                      "title": f"continuous design ({spec.solver})", "overlay": ov}))
+    alts.append("continuous")
+    for name, (sol, infos) in solved.items():
+        jobs.append((sol.x, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction", "clim": (0, 1),
+                                        "title": f"binary design, {name}", "overlay": overlay_of(t, infos[0], lat)}))
+        alts.append(f"binary {name}")
+    try:
+        pngs = render_many(jobs)
+    except Exception as e:  # noqa: BLE001 - pictures are optional (no GL library, no pyvista)
+        print(f"design: renders skipped ({str(e).splitlines()[-1] if str(e) else e})")
+        return []
+    return list(zip(pngs, alts))

@@ -1,0 +1,295 @@
+"""Inverse design (issue 16): the loop fraction f, the gLSM adjoint, objectives, the design loop.
+
+The FEM halves (f = 0 / 1 in the FEM, its Taylor test, gLSM-FEM gradient agreement) are in
+tests/test_design_fem.py."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from design.filter import binarise, density_filter, project, project_deriv
+from design.forward import GlsmForward, NotDifferentiable, fold_on_path
+from design.objectives import Target
+from design.scene_out import dumps
+from design.spec import DesignError, parse_design
+from loopgel.contract import StepRecord
+from loopgel.energy import FractionLaw, GelLaw
+from loopgel.lattice import build_lattice, fraction_stretch, initial_stretch
+from loopgel.params import Material
+from loopgel.scene import load_scene, parse_scene
+
+# a small bilayer (loops in the bottom layer), stopped at 27 C where loops are partly open
+SMALL = {
+    "grid": {"elements": [4, 2, 2]},
+    "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
+    "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
+    "protocol": {"T_init": 30.0, "step": [{"T": 27.0, "increments": 3}]},
+    "boundary": {"fix": [{"nodes": {"i": 2}, "dofs": ["x"]}, {"nodes": {"i": 2, "j": 0, "k": 0}, "dofs": ["y", "z"]},
+                         {"nodes": {"i": 2, "j": 2, "k": 0}, "dofs": ["z"]}]},
+}
+
+
+def small_scene(**protocol):
+    raw = copy.deepcopy(SMALL)
+    raw["protocol"].update(protocol)
+    return parse_scene(raw, "small.toml")
+
+
+# --- the law -------------------------------------------------------------------------------
+def test_fraction_law_ends_are_the_two_materials():
+    """f = 0 is the plain law and f = 1 the loop law, to round-off (energy and both derivatives)."""
+    rng = np.random.default_rng(0)
+    I1 = 3.0 * rng.uniform(1.2, 3.4, 50)
+    J = rng.uniform(1.2, 6.0, 50)
+    pU = rng.uniform(0.0, 1.0, 50)
+    loop, plain = GelLaw(Material(l=5.0)), GelLaw(Material(l=0.0), loops=False)
+    for f, ref, p in ((0.0, plain, 0.0 * pU), (1.0, loop, pU)):
+        fl = FractionLaw.bound(loop, f)
+        for a, b in ((fl.energy(I1, J, 20.0, pU), ref.energy(I1, J, 20.0, p)),
+                     (fl.dI1(I1, pU), ref.dI1(I1, p)), (fl.dJ(J, 20.0, pU), ref.dJ(J, 20.0, p))):
+            np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-18)
+
+
+def test_fraction_law_f_derivative_against_differences():
+    """lattice_df (analytic d/df of u_I1, u_J at fixed p_U and pre) against central differences."""
+    rng = np.random.default_rng(1)
+    I1, J, pU, pre = 3.0 * rng.uniform(0.8, 2.0, 30), rng.uniform(1.2, 6.0, 30), rng.uniform(0, 1, 30), 1.3
+    f = rng.uniform(0.1, 0.9, 30)
+    loop = GelLaw(Material(l=5.0))
+    da, db = FractionLaw.bound(loop, f).lattice_df(I1, J, 22.0, pU, pre)
+    h = 1e-6
+    ap, bp = FractionLaw.bound(loop, f + h).lattice_derivs(I1, J, 22.0, pU, pre)
+    am, bm = FractionLaw.bound(loop, f - h).lattice_derivs(I1, J, 22.0, pU, pre)
+    np.testing.assert_allclose(da, (ap - am) / (2 * h), rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(db, (bp - bm) / (2 * h), rtol=1e-7, atol=1e-14)
+
+
+def test_fraction_stretch_ends_and_derivative():
+    """pre(0), pre(1) are the plain and loop free-swelling stretches at T_init; dpre/df by the implicit
+    function theorem agrees with central differences of pre(f) (interior f)."""
+    sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
+    lat = build_lattice(sc)
+    loop = lat.laws[1]
+    f = np.array([0.0, 1.0, 0.1, 0.37, 0.5, 0.81, 0.95])
+    pre, d = fraction_stretch(sc, loop, f)
+    assert abs(pre[0] - initial_stretch(sc, lat.laws[0])) < 1e-13
+    assert abs(pre[1] - initial_stretch(sc, loop)) < 1e-13
+    h = 1e-6
+    fd = (fraction_stretch(sc, loop, f[2:] + h)[0] - fraction_stretch(sc, loop, f[2:] - h)[0]) / (2 * h)
+    np.testing.assert_allclose(d[2:], fd, rtol=1e-6)
+    assert np.all(np.diff(pre[[0, 2, 3, 4, 5, 6, 1]]) > 0)  # more loops swell more
+
+
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_glsm_fraction_zero_one_is_the_two_materials(mode):
+    """The bilayer as a loop fraction (f = 1 in the loop layer, 0 elsewhere) is the bilayer itself."""
+    from glsm.api import solve
+
+    sc = small_scene()
+    st = sc.glsm.replace(mode=mode, tol=1e-11)
+    a = solve(sc, st)
+    lat = build_lattice(sc)
+    b = solve(sc, st, lattice=build_lattice(sc, frac=(lat.cell_mat == 1).astype(float)))
+    L = float(np.max(lat.extent(a.x)))
+    assert np.max(np.abs(a.x - b.x)) / L < 1e-12
+    for k in ("phi", "pU", "lam_bar"):
+        np.testing.assert_allclose(b.fields[k], a.fields[k], rtol=0, atol=1e-12)
+    assert 0.05 < a.fields["pU"].max() < 0.95  # loops partly open at 27 C
+
+
+# --- the adjoint: Taylor test ----------------------------------------------------------------
+def _taylor(forward, targets, f0, d, hs):
+    def J(f):
+        x = forward.solve(f).x
+        return sum(t.value_grad(x)[0] for t in targets), x
+
+    J0, x0 = J(f0)
+    dJdx = sum(t.value_grad(x0)[1] for t in targets)
+    g = forward.gradient(dJdx)
+    rem = [abs(J(f0 + h * d)[0] - J0 - h * float(g @ d)) for h in hs]
+    return float(np.polyfit(np.log(hs), np.log(rem), 1)[0]), rem, g
+
+
+def taylor_targets(lat, rng):
+    return [Target("curve", lat, kappa=[0.05]),
+            Target("nodes", lat, y=lat.X * 1.2 + 0.3 * rng.standard_normal(lat.X.shape), weight=0.5)]
+
+
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_glsm_gradient_taylor(mode):
+    """|J(f + h d) - J(f) - h dJ.d| falls as h^2 (fitted order 1.8-2.2) for a random direction d, with
+    loops partly open (27 C): the adjoint gradient is exact (to the tangent's accuracy)."""
+    sc = small_scene()
+    fw = GlsmForward(sc, sc.glsm.replace(mode=mode, tol=1e-12))
+    rng = np.random.default_rng(3)
+    f0 = rng.uniform(0.25, 0.75, fw.n_design)
+    fw.solve(f0)
+    pU = fw.sol.fields["pU"]
+    assert 0.01 < pU.max() < 0.95
+    d = rng.standard_normal(f0.size)
+    d *= 0.2 / np.max(np.abs(d))
+    order, rem, g = _taylor(fw, taylor_targets(fw.lat, rng), f0, d, [0.4, 0.2, 0.1, 0.05])
+    assert 1.8 <= order <= 2.2, (order, rem)
+
+
+# --- objectives, filter, scene writer, spec ------------------------------------------------------
+@pytest.mark.parametrize("kind", ["curve", "quadric", "curvature", "fold", "delta_z", "nodes", "points"])
+def test_objective_gradients(kind):
+    """dJ/dx of every target kind against central differences on a curled, noisy sheet."""
+    sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
+    lat = build_lattice(sc)
+    rng = np.random.default_rng(5)
+    X = lat.X
+    R = 12.0
+    c = X[:, 0] - 9.0
+    x = np.stack([(R - X[:, 2]) * np.sin(c / R) * 1.2, X[:, 1] * 1.2, R - (R - X[:, 2]) * np.cos(c / R)], 1)
+    x += 0.05 * rng.standard_normal(X.shape)
+    par = {"curve": {"kappa": [0.08, -0.04]}, "quadric": {"kx": 0.05, "ky": -0.03}, "curvature": {"value": 0.04},
+           "fold": {"value": 120.0, "column": 9}, "delta_z": {"value": 5.0},
+           "nodes": {"y": X + 0.3 * rng.standard_normal(X.shape)}}
+    t = Target(kind, lat, **par.get(kind, {}))
+    if kind == "points":
+        t = Target(kind, lat, y=t.mid.X * 1.1 + 0.2 * rng.standard_normal(t.mid.X.shape))
+    J, g, _ = t.value_grad(x)
+    d = rng.standard_normal(x.shape)
+    h = 1e-6
+    fd = (t.value_grad(x + h * d)[0] - t.value_grad(x - h * d)[0]) / (2 * h)
+    assert J > 0.0
+    assert abs(fd - float(np.sum(g * d))) <= 1e-6 * abs(fd)
+
+
+def test_curve_target_is_the_arc():
+    """A one-piece curve target of curvature 1/R is a circular arc of radius R; the shape error of
+    the arc itself is zero and the fitted stretch is the layout's."""
+    sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
+    lat = build_lattice(sc)
+    t = Target("curve", lat, kappa=[1.0 / 12.0])
+    y = t.layout(1.17)
+    r = np.hypot(y[:, 0], y[:, 2] - 12.0)
+    np.testing.assert_allclose(r, 12.0, rtol=1e-12)
+    p = t.mid.points(lat.X)
+    x = lat.X.copy()
+    x[:] = 0.0
+    # put the mid-surface on the arc: every node at its column's arc point (thickness ignored)
+    for q in range(t.mid.P):
+        sel = (lat.X[:, 0] == p[q, 0]) & (lat.X[:, 1] == p[q, 1])
+        x[sel] = y[q]
+    _, _, info = t.value_grad(x)
+    assert info["shape_error"] < 1e-7
+    assert abs(info["stretch"] - 1.17) < 1e-6
+
+
+def test_filter_and_projection():
+    ijk = np.array([(i, j, k) for i in range(5) for j in range(3) for k in range(2)])
+    W = density_filter(ijk, 1.6)
+    np.testing.assert_allclose(np.asarray(W.sum(axis=1)).ravel(), 1.0)
+    assert W[0, 1] == 0.0  # (0, 0, 0) and (0, 0, 1): different layers never mix
+    ft = np.linspace(0.0, 1.0, 41)
+    for beta in (1.0, 8.0):
+        p = project(ft, beta)
+        assert abs(p[0]) < 1e-15 and abs(p[-1] - 1.0) < 1e-15
+        h = 1e-6
+        np.testing.assert_allclose(project_deriv(ft, beta), (project(ft + h, beta) - project(ft - h, beta)) / (2 * h),
+                                   rtol=1e-6)
+    assert np.array_equal(binarise(ft), (ft >= 0.5).astype(float))
+
+
+def test_scene_writer_round_trip():
+    """Every shipped scene written back to TOML parses to the same document."""
+    for p in sorted((ROOT / "scenes").glob("*.toml")):
+        raw = tomllib.loads(p.read_text())
+        assert tomllib.loads(dumps(raw, "header\nline")) == raw, p.name
+
+
+def _design_raw(tmp_path, **over):
+    raw = {"scene": str(tmp_path / "small.toml"), "target": [{"kind": "curve", "curvature": [0.05]}]}
+    raw.update(over)
+    return raw
+
+
+def test_design_file_errors(tmp_path):
+    """Bad design files: one DesignError naming the key."""
+    (tmp_path / "small.toml").write_text(dumps(SMALL))
+    cases = [
+        ({"target": [{"kind": "helix"}]}, "target[0].kind"),
+        ({"target": []}, "target"),
+        ({"projection": {"beta": [1.0, 4.0], "iterations": [5]}}, "projection.iterations"),
+        ({"solver": "abaqus"}, "solver"),
+        ({"solver": {"name": "glsm", "glsm": {"mode": "fast"}}}, "solver.glsm.mode"),
+        ({"filter": {"radius": -1.0}}, "filter.radius"),
+        ({"target": [{"kind": "fold", "i": 99, "angle": 90.0}]}, "target[0].i"),
+        ({"target": [{"kind": "nodes"}]}, "target[0]"),
+        ({"unknown": 1}, "unknown"),
+    ]
+    for over, key in cases:
+        with pytest.raises(DesignError) as e:
+            parse_design(_design_raw(tmp_path, **over), str(tmp_path / "d.toml"))
+        assert f": {key}: " in str(e.value), (key, str(e.value))
+    bad = copy.deepcopy(SMALL)
+    bad["materials"]["loops"]["chi1"] = 0.6
+    (tmp_path / "small.toml").write_text(dumps(bad))
+    with pytest.raises(DesignError, match="differ only in l"):
+        parse_design(_design_raw(tmp_path), str(tmp_path / "d.toml"))
+
+
+def test_fold_on_the_path_is_refused():
+    """A path with an increment reached by relaxation (or a FIRE burst) is not differentiated."""
+    sc = small_scene()
+    fw = GlsmForward(sc)
+    rec = StepRecord(0, "increment", 28.0, 0.0, 0.0, 0.5, 4, 1e-10, "newton")
+    ok = SimpleNamespace(records=[rec])
+    assert fold_on_path(ok) is None
+    for bad in (StepRecord(0, "relaxation", 27.5, 0.0, 0.0, 0.5, 9, 1e-10, "relaxation"),
+                StepRecord(0, "increment", 27.5, 0.0, 0.0, 0.5, 9, 1e-10, "newton", extra={"fallbacks": 1})):
+        fw.sol = SimpleNamespace(records=[rec, bad])
+        with pytest.raises(NotDifferentiable, match="crosses a fold .*T = 27.5"):
+            fw.gradient(np.zeros((fw.scene.node_shape[0], 3)))
+
+
+# --- one short design run, end to end ------------------------------------------------------------
+def test_short_design_run(tmp_path):
+    """A small sheet (8x2x2, 30 -> 20 C) designed to the node positions of a known pattern (loops in
+    the bottom layer of the left half, on top in the right half: an S): 15 L-BFGS-B iterations
+    (beta 1, then 8) from a noisy uniform start reduce the objective at least 100-fold and the binary
+    design is the pattern itself; it is an ordinary scene whose gLSM solve is the fraction solve of
+    the binary f (to round-off)."""
+    from design.run import run_design
+    from glsm.api import solve
+
+    raw = copy.deepcopy(SMALL)
+    raw["grid"]["elements"] = [8, 2, 2]
+    raw["protocol"]["step"] = [{"T": 20.0, "increments": 3}]
+    raw["boundary"]["fix"] = [{"nodes": {"i": 4}, "dofs": ["x"]}, {"nodes": {"i": 4, "j": 0, "k": 0}, "dofs": ["y", "z"]},
+                              {"nodes": {"i": 4, "j": 2, "k": 0}, "dofs": ["z"]}]
+    (tmp_path / "sheet.toml").write_text(dumps(raw))
+    pat = copy.deepcopy(raw)
+    pat["layout"]["region"] = [{"i": [0, 3], "k": 0, "material": "loops"}, {"i": [4, 7], "k": 1, "material": "loops"}]
+    (tmp_path / "pattern.toml").write_text(dumps(pat))
+    design = {"name": "s_small", "scene": "sheet.toml", "check": "none",
+              "solver": {"name": "glsm", "glsm": {"tol": 1e-9}},
+              "target": [{"kind": "nodes", "scene": "pattern.toml"}],
+              "filter": {"radius": 1.0}, "projection": {"beta": [1.0, 8.0], "iterations": [10, 5]},
+              "initial": {"value": 0.5, "noise": 0.1, "seed": 2}}
+    (tmp_path / "d.toml").write_text(dumps(design))
+    res = run_design(tmp_path / "d.toml", tmp_path / "out", log=lambda m: None, render=False)
+    J = [h["J"] for h in res["history"]]
+    assert res["history"][0]["iteration"] == 0 and res["history"][-1]["iteration"] <= 15
+    J_bin = res["table"][1]["J"]
+    assert J_bin < J[0] / 100.0, (J, J_bin)
+    sc = load_scene(tmp_path / "out" / "design_scene.toml")
+    z = np.load(tmp_path / "out" / "fraction.npz")
+    lat = build_lattice(sc)
+    assert np.array_equal((lat.cell_mat == sc.material_names.index("loops")).astype(float), z["f_binary"])
+    target = build_lattice(load_scene(tmp_path / "pattern.toml"))
+    assert np.array_equal(lat.cell_mat, target.cell_mat)  # the known pattern, recovered
+    a = solve(sc, sc.glsm.replace(tol=1e-9))
+    b = GlsmForward(load_scene(tmp_path / "sheet.toml"), sc.glsm.replace(tol=1e-9)).solve(z["f_binary"])
+    np.testing.assert_allclose(a.x, b.x, atol=1e-10)
+    assert Path(tmp_path / "out" / "history.csv").read_text().count("\n") == len(J) + 1
