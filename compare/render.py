@@ -86,6 +86,8 @@ def _render_one(
     p = pv.Plotter(off_screen=True, window_size=list(size))
     p.set_background("white")
     kw = {"show_edges": True, "edge_color": "#333333", "line_width": 0.5, "cmap": cmap, "clim": clim}
+    if overlay is not None:  # see the target through the sample
+        kw["opacity"] = 0.55
     bar = {"title": label, "color": "black", "vertical": False, "position_x": 0.2, "position_y": 0.02}
     if cell_scalars is not None:
         g.cell_data[label or "f"] = np.asarray(cell_scalars, dtype=float)

@@ -24,7 +24,7 @@ def convergence_figure(history: list[dict]):
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     if it.size:
         J = np.array([h["J"] for h in history])
-        ax[0].semilogy(it, J / J[0], "o-", ms=3, label="J / J(first iteration)")
+        ax[0].semilogy(it, J / J[0], "o-", ms=3, label="J / J(start)")
         se = [h["shape_error"] for h in history]
         if all(s is not None for s in se):
             ax[0].semilogy(it, np.array(se) * 100.0, "s-", ms=3, label="shape error (%)")

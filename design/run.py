@@ -119,10 +119,14 @@ def _errors(targets: list[Target], x: np.ndarray) -> tuple[float, float | None, 
     return J, err, infos
 
 
-def run_design(path: str | Path, out: str | Path, log=print, check: bool = True, render: bool = True) -> dict:
-    """The whole design run of a design file (module docstring); returns design.json's content."""
+def run_design(path: str | Path, out: str | Path, log=print, check: bool = True, render: bool = True,
+               solver: str | None = None) -> dict:
+    """The whole design run of a design file (module docstring); returns design.json's content.
+    ``solver``: design with this solver instead of the file's (the check solver is then the other)."""
     t0 = time.perf_counter()
     spec = load_design(path)
+    if solver is not None and solver != spec.solver:
+        spec.solver, spec.check = solver, (spec.solver if spec.check is not None else None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     dsg = make_design(spec, log)

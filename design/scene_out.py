@@ -54,7 +54,8 @@ def _emit(d: dict, prefix: str, lines: list[str], inline_tables: bool) -> None:
     for k, v in d.items():
         name = prefix + _key(k)
         if isinstance(v, dict) and not inline_tables:
-            lines.append(f"\n[{name}]")
+            if not v or any(not isinstance(q, dict) and not _aot(q) for q in v.values()):
+                lines.append(f"\n[{name}]")  # (a table holding only tables needs no header of its own)
             _emit(v, name + ".", lines, False)
         elif _aot(v):
             for item in v:

@@ -98,6 +98,8 @@ def _parser() -> argparse.ArgumentParser:
             "(docs/design.md)")
     d.add_argument("design", metavar="DESIGN", help="design file (TOML): sample scene, target, optimiser")
     d.add_argument("--out", required=True, help="output folder (design_scene.toml, design.json, report.html)")
+    d.add_argument("--solver", choices=["glsm", "fem"], default=None,
+                   help="design with this solver instead of the file's (the check solver is then the other one)")
     d.add_argument("--no-check", action="store_true", help="skip the re-run of the binary design by the check solver")
     d.add_argument("--no-render", action="store_true", help="no renders (report.html without pictures)")
     d.add_argument("--quiet", action="store_true", help="no progress output")
@@ -232,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
             from design.run import run_design
 
             run_design(args.design, args.out, log=(lambda m: None) if args.quiet else _log,
-                       check=not args.no_check, render=not args.no_render)
+                       check=not args.no_check, render=not args.no_render, solver=args.solver)
             return 0
         if args.cmd == "gallery":
             from compare.gallery import gallery
