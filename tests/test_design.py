@@ -293,3 +293,37 @@ def test_short_design_run(tmp_path):
     b = GlsmForward(load_scene(tmp_path / "sheet.toml"), sc.glsm.replace(tol=1e-9)).solve(z["f_binary"])
     np.testing.assert_allclose(a.x, b.x, atol=1e-10)
     assert Path(tmp_path / "out" / "history.csv").read_text().count("\n") == len(J) + 1
+
+
+def test_cli_design_bad_file(tmp_path, capsys):
+    """``loopgel design`` on a bad design file: exit code 2 and one line naming the file and key."""
+    from loopgel_cli.main import main
+
+    (tmp_path / "small.toml").write_text(dumps(SMALL))
+    (tmp_path / "d.toml").write_text(dumps(_design_raw(tmp_path, target=[{"kind": "curve"}])))
+    rc = main(["design", str(tmp_path / "d.toml"), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "d.toml: target[0].curvature: missing" in err[0], err
+
+
+def test_robust_objective_is_the_mean_over_K(tmp_path):
+    """Robust design: the objective and its gradient are the means over the K samples."""
+    from design.run import make_design
+    from design.spec import load_design
+
+    (tmp_path / "small.toml").write_text(dumps(SMALL))
+    raw = _design_raw(tmp_path, robust={"K": [3e5, 3e6]}, solver={"name": "glsm", "glsm": {"tol": 1e-10}})
+    (tmp_path / "d.toml").write_text(dumps(raw))
+    spec = load_design(tmp_path / "d.toml")
+    rob = make_design(spec, log=None)
+    f = np.random.default_rng(0).uniform(0.2, 0.8, rob.forwards[0].n_design)
+    ev = rob.evaluate_f(f)
+    single = []
+    for K in spec.robust_K:
+        s = copy.copy(spec)
+        s.robust_K = []
+        s.scene = spec.scene_with_K(K)
+        single.append(make_design(s, log=None).evaluate_f(f))
+    assert single[0].J != pytest.approx(single[1].J, rel=1e-3)  # K matters at 27 C
+    assert ev.J == pytest.approx(0.5 * (single[0].J + single[1].J), rel=1e-12)
+    np.testing.assert_allclose(ev.grad, 0.5 * (single[0].grad + single[1].grad), rtol=1e-9, atol=1e-18)
