@@ -64,7 +64,7 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
 
             name = solver_name or spec.solver
             sc = load_scene(par.pop("scene"))
-            sol = solve(name, sc, **spec.settings.get(name, {}))
+            sol = solve(name, sc, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
             par["y"] = sol.x
         y = par.get("y")
         if ts.kind == "nodes" and y is not None and y.shape[0] != lat.n_nodes:
@@ -149,12 +149,12 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
 
     targets0 = dsg.targets[0]
     rows = [{"design": "continuous (last beta)", "solver": spec.solver, "J": float(ev.J),
-             "shape_error_%": _pct(ev.shape_error), "iterations": len(dsg.history),
+             "shape_error_%": _pct(ev.shape_error), "iterations": dsg.history[-1]["iteration"],
              "note": f"{dsg.n_evals} evaluations"}]
     solved = {}
     for name in [spec.solver] + ([spec.check] if check and spec.check else []):
         ts = time.perf_counter()
-        sol = solve(name, sc_bin, **spec.settings.get(name, {}))
+        sol = solve(name, sc_bin, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
         J, err, infos = _errors(targets0, sol.x)
         solved[name] = (sol, infos)
         rows.append({"design": "binary (design_scene.toml)", "solver": name, "J": J, "shape_error_%": _pct(err),
