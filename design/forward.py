@@ -71,7 +71,10 @@ class GlsmForward(_Forward):
 
     def __init__(self, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
         super().__init__(scene, loops)
-        self.settings = settings or scene.glsm
+        settings = settings or scene.glsm
+        # the compiled kernels (glsm.fastkernel) hold one law per material, not a loop fraction
+        # per element: the design's forward model runs numpy (GelEnergy refuses "numba" here)
+        self.settings = settings.replace(kernel="numpy") if settings.kernel == "auto" else settings
         self.stepping = stepping or scene.stepping
         self._pb = None
 
@@ -86,7 +89,7 @@ class GlsmForward(_Forward):
             raise self._failed(e) from None
         self.lat, self.sol = lat, sol
         fin = sol.final
-        pb = GLSMProblem(lat, self.settings.mode, T=fin.T, force=fin.force)
+        pb = GLSMProblem(lat, self.settings.mode, T=fin.T, force=fin.force, kernel=self.settings.kernel)
         pb.pU = pb.pU_of(pb.model.state(sol.x))
         self._pb = pb
         return sol

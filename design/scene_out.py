@@ -87,7 +87,14 @@ def design_scene_raw(scene: Scene, lat: Lattice, frac_binary: np.ndarray, name: 
             legend["."] = "void"
         regions.append({"k": kk, "pattern": rows, "legend": legend})
     raw = {key: v for key, v in scene.raw.items() if key not in ("name", "description", "layout")}
+    # a scene refuses a material no element uses: a design all plain (or all loops) drops the other
+    used = {c for r in regions for row in r["pattern"] for c in row}
+    unused = [names[q] for q, c in ((il, "L"), (ip, "P")) if c not in used]
+    if unused:
+        raw["materials"] = {k: v for k, v in raw["materials"].items() if k not in unused}
+        for r in regions:
+            r["legend"] = {c: m for c, m in r["legend"].items() if m not in unused}
     out = {"name": name, "description": description}
     out.update(raw)
-    out["layout"] = {"default": names[ip], "region": regions}
+    out["layout"] = {"default": names[ip] if "P" in used else names[il], "region": regions}
     return out

@@ -36,6 +36,8 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from fem.jitcache import compile_guard
+
 __all__ = [
     "MPI",
     "PETSc",
@@ -66,6 +68,13 @@ __all__ = [
 ]
 
 dolfinx_version: str = getattr(dolfinx, "__version__", "unknown")
+
+# FFCx's JIT reports every compiler call at INFO through the root logger (its build_ext): keep
+# the terminal to the progress lines (the run reports "compiling forms" itself).
+import logging  # noqa: E402
+
+if logging.getLogger().getEffectiveLevel() < logging.WARNING:
+    logging.getLogger().setLevel(logging.WARNING)
 ScalarType = PETSc.ScalarType
 
 
@@ -153,13 +162,17 @@ _JIT_KEY = "jit_options" if "jit_options" in _params(_fem.form) else "jit_params
 
 
 def form(f: Any, jit_options: dict | None = None) -> Any:
-    if jit_options:
-        return _fem.form(f, **{_JIT_KEY: jit_options})
-    return _fem.form(f)
+    """``dolfinx.fem.form``, compiled under the cache lock (fem/jitcache.py)."""
+    with compile_guard(f):
+        if jit_options:
+            return _fem.form(f, **{_JIT_KEY: jit_options})
+        return _fem.form(f)
 
 
 def expression(expr: Any, points: np.ndarray) -> Any:
-    return _fem.Expression(expr, points)
+    """``dolfinx.fem.Expression``, compiled under the cache lock (fem/jitcache.py)."""
+    with compile_guard(expr):
+        return _fem.Expression(expr, points)
 
 
 # Expression.eval(cells) (0.5) or Expression.eval(mesh, cells) (>= 0.7)

@@ -18,14 +18,23 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from glsm import fastkernel
 from glsm.element import Geometry, HexKernel
 from loopgel import chains
 from loopgel.energy import FractionLaw, GelLaw
+from loopgel.errors import EXIT_BAD_INPUT, LoopgelError
 from loopgel.lattice import Lattice
 
-__all__ = ["GelEnergy", "InvalidState", "MODES"]
+__all__ = ["GelEnergy", "InvalidState", "MODES", "KERNELS", "KernelUnavailable"]
 
 MODES = ("average", "gauss")
+KERNELS = ("auto", "numpy", "numba")  # solver.glsm.kernel: compiled element kernels (glsm.fastkernel) or numpy
+
+
+class KernelUnavailable(LoopgelError):
+    """``kernel = "numba"`` asked for, numba not importable."""
+
+    exit_code = EXIT_BAD_INPUT
 
 
 class InvalidState(ArithmeticError):
@@ -53,11 +62,20 @@ def _scatter_matrix(rows: np.ndarray, n_rows: int) -> sp.csr_matrix:
 
 
 class GelEnergy:
-    """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``."""
+    """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``.
 
-    def __init__(self, lat: Lattice, mode: str = "average") -> None:
+    ``kernel``: ``"numba"`` evaluates forces, energy, average-mode kinematics and steady p_U
+    with the compiled kernels of :mod:`glsm.fastkernel` (the same law, compiled), ``"numpy"``
+    with the vectorised numpy below, ``"auto"`` numba when it can be imported (``backend``
+    says which one is used).  The tangent is numpy in every case.  A lattice with a loop
+    fraction (``lat.frac``, per-element laws) always runs numpy: ``"auto"`` picks it,
+    ``"numba"`` is refused (:class:`KernelUnavailable`)."""
+
+    def __init__(self, lat: Lattice, mode: str = "average", kernel: str = "auto") -> None:
         if mode not in MODES:
             raise ValueError(f"unknown gLSM mode {mode!r} (one of {', '.join(MODES)})")
+        if kernel not in KERNELS:
+            raise ValueError(f"unknown gLSM kernel {kernel!r} (one of {', '.join(KERNELS)})")
         self.lat, self.mode = lat, mode
         self.kernel = HexKernel(lat.size)
         self.N, self.E = lat.n_nodes, lat.n_cells
@@ -97,6 +115,19 @@ class GelEnergy:
         self._gen = 0
         self._fe: np.ndarray | None = None
         self._dof = (self.cells[:, :, None] * 3 + np.arange(3)[None, None, :]).reshape(self.E, 24)
+        if lat.frac is not None and kernel == "numba":
+            raise KernelUnavailable(
+                "solver.glsm.kernel = 'numba': the compiled kernels take one law per material, not a loop "
+                "fraction per element (a design's forward model); use 'auto' or 'numpy'")
+        if kernel == "numba" and not fastkernel.available():
+            raise KernelUnavailable(
+                "solver.glsm.kernel = 'numba': numba is not installed (pip install -c constraints.txt "
+                "'.[fast]'); use 'auto' or 'numpy'")
+        # a loop fraction (per-element laws) runs the numpy kernels: glsm.fastkernel has one
+        # parameter row per material
+        fast = kernel != "numpy" and lat.frac is None and fastkernel.available()
+        self.backend = "numba" if fast else "numpy"
+        self._fast = fastkernel.FastKernel(self) if self.backend == "numba" else None
 
     def law_of(self, m: int) -> GelLaw:
         """The law of group m (a material, or -1: the loop fraction of every element)."""
@@ -128,6 +159,9 @@ class GelEnergy:
         path in average mode (checks phi < 1 only), the full Gauss geometry otherwise."""
         if self.mode != "average":
             return self.geometry(x)
+        if self._fast is not None:
+            self._gen += 1
+            return AvgState(*self._fast.state(x), [], self._gen)
         xT = np.ascontiguousarray(x.T)
         E = self.E
         I1 = np.empty(E)
@@ -182,6 +216,8 @@ class GelEnergy:
         return self.kernel.size**3 * u
 
     def energy(self, x: np.ndarray, T: float, pU: np.ndarray) -> float:
+        if self._fast is not None:
+            return float(np.sum(self._fast.element_energy(x, T, pU, self.mode)))
         return float(np.sum(self.element_energy(self.geometry(x), T, pU)))
 
     def derivs(self, geo: Geometry, T: float, pU: np.ndarray, second: bool = False):
@@ -200,12 +236,13 @@ class GelEnergy:
             a[sel], b[sel] = law.lattice_derivs(i1, j, T, p, pre)
             if second:
                 h = 1e-6
-                ap, _ = law.lattice_derivs(i1 * (1 + h), j, T, p, pre)
-                am, _ = law.lattice_derivs(i1 * (1 - h), j, T, p, pre)
-                _, bp = law.lattice_derivs(i1, j * (1 + h), T, p, pre)
-                _, bm = law.lattice_derivs(i1, j * (1 - h), T, p, pre)
-                a2[sel] = (ap - am) / (2 * h * i1)
-                b2[sel] = (bp - bm) / (2 * h * j)
+                with np.errstate(invalid="ignore", divide="ignore"):  # a side past phi = 1 / full extension
+                    ap, _ = law.lattice_derivs(i1 * (1 + h), j, T, p, pre)
+                    am, _ = law.lattice_derivs(i1 * (1 - h), j, T, p, pre)
+                    _, bp = law.lattice_derivs(i1, j * (1 + h), T, p, pre)
+                    _, bm = law.lattice_derivs(i1, j * (1 - h), T, p, pre)
+                a2[sel] = _difference(ap, a[sel], am, h * i1)
+                b2[sel] = _difference(bp, b[sel], bm, h * j)
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             raise InvalidState("a folded strand is past full extension (infinite chain force)")
         return (a, b, a2, b2) if second else (a, b)
@@ -227,6 +264,8 @@ class GelEnergy:
 
     def forces(self, x: np.ndarray, T: float, pU: np.ndarray, geo=None) -> np.ndarray:
         """Internal nodal forces F = -dU/dx (eq. 14), p_U fixed, (N, 3)."""
+        if self._fast is not None:  # compiled: kinematics from x again (cheaper than storing them)
+            return self._fast.forces(x, T, pU, self.mode)
         geo = self.state(x) if geo is None else geo
         if not isinstance(geo, AvgState):
             return -self.scatter(self.element_grad(geo, T, pU))
@@ -249,6 +288,8 @@ class GelEnergy:
     def pU_steady(self, geo: Geometry | AvgState) -> np.ndarray:
         """Steady-state p_U, eq. (6), at every evaluation point (element averages in average
         mode, Gauss points in gauss mode), lam_bar^2 = pre^2 I1 / 3."""
+        if self._fast is not None and self.mode == "average":
+            return self._fast.pU_steady(geo.I1)
         I1, _ = self.invariants(geo)
         pU = np.zeros(self.pU_shape())
         for m, sel in self.loop_groups:
@@ -356,3 +397,10 @@ class GelEnergy:
         gJa = np.einsum("q,eqa->ea", w, gJ)
         dgrad = s3 * (da[:, None] * gIa + db[:, None] * gJa)
         return dgrad[:, :, None] * (dp[:, None] * gIa)[:, None, :]
+
+
+def _difference(fp: np.ndarray, f0: np.ndarray, fm: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """df/dx from f(x + dx), f(x), f(x - dx): central, or one-sided where one side lies outside
+    the admissible states (phi >= 1 or past full extension: not finite) within dx of x."""
+    central = (fp - fm) / (2.0 * dx)
+    return np.where(np.isfinite(fm), np.where(np.isfinite(fp), central, (f0 - fm) / dx), (fp - f0) / dx)

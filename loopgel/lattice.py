@@ -19,7 +19,7 @@ Element node order (VTK_HEXAHEDRON): the bottom face (k) counter-clockwise
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -52,6 +52,11 @@ class Lattice:
     pre_mat: np.ndarray  # (M,) the same per material
     fixed: np.ndarray  # (N, 3) bool: constrained displacement components
     load_dirs: np.ndarray  # (N, 3) nodal force per unit protocol force factor (units kBT/v0 * length^2)
+    # the same loads as tractions where a force set covers whole element faces: per set, the
+    # faces (nf, 4) (node indices) and the dead traction per unit lattice area (3,) whose
+    # consistent Q1 nodal loads they are; ``point_loads`` (N, 3) the sets without whole faces
+    load_faces: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    point_loads: np.ndarray | None = None
     frac: np.ndarray | None = None  # (E,) loop fraction of every element (None: the materials as they are)
     frac_law: FractionLaw | None = None  # the loop material's law with loop fraction ``frac`` (E,)
     dpre_df: np.ndarray | None = None  # (E,) d pre / d f (stress-free start of a loop fraction)
@@ -110,12 +115,13 @@ def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
 
     The swollen (largest) stable root where eq. (11) has several.  A material without a stable
     free-swelling state at T_init raises SceneError naming it."""
-    if scene.initial == "as_prepared":
-        return 1.0
     roots = [r for r in isotropic_roots(scene.T_init, law.mat, _effects_of(law)) if r.stable]
     if not roots:
         raise SceneError(scene.path, f"materials.{name}" if name else "materials",
-                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (no stress-free start)")
+                         f"has no stable free-swelling state at T_init = {scene.T_init:g} C (eq. 11 has no stable "
+                         "root between phi = 1 and full chain extension)")
+    if scene.initial == "as_prepared":
+        return 1.0
     return roots[-1].lam
 
 
@@ -254,49 +260,102 @@ def build_lattice(scene: Scene, frac=None, loops: str | None = None) -> Lattice:
             fixed[idx, d] = True
 
     loads = np.zeros((used.size, 3))
+    point = np.zeros((used.size, 3))
+    faces_out: list[tuple[np.ndarray, np.ndarray]] = []
     c0v0 = laws[0].mat.c0v0
-    for fs in scene.forces:
-        idx = renum[fs.nodes]
+    for q, fs in enumerate(scene.forces):
+        faces, face_pre = _loaded_faces(flat, fs, pre)
         if fs.unit == "element":
             F0 = c0v0 * scene.size**2
+        elif faces.size:
+            F0 = c0v0 * float(np.sum((scene.size / face_pre) ** 2))
         else:
-            F0 = c0v0 * _face_ref_area(scene, keep, flat, pre, fs)
-        w = _node_weights(scene, keep, flat, fs, renum)
-        loads[idx] += np.outer(w, fs.total * F0)
-    return Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, frac, frac_law, dpre)
+            ax = "xyz"[int(np.argmax(np.abs(fs.total)))]
+            raise SceneError(scene.path, f"boundary.force[{q}].unit",
+                             f"'face' needs element faces normal to the force ({ax}) with all four nodes in the "
+                             "set, and this node set holds none (use unit = 'element', or select a face)")
+        total = fs.total * F0
+        if faces.size:
+            # a uniform traction over the faces (lattice area size^2 each); its consistent Q1
+            # load gives each face's 4 nodes a quarter of the face's share
+            t = total / (len(faces) * scene.size**2)
+            cf = renum[faces]
+            np.add.at(loads, cf.ravel(), np.tile(t * scene.size**2 / 4.0, (cf.size, 1)))
+            faces_out.append((cf, t))
+        else:
+            idx = renum[fs.nodes]
+            np.add.at(point, idx, np.tile(total / len(idx), (len(idx), 1)))
+            np.add.at(loads, idx, np.tile(total / len(idx), (len(idx), 1)))
+    _check_translation(scene, fixed, loads)
+    lat = Lattice(scene, X, cells, keep, cell_mat, used, laws, pre, pre_mat, fixed, loads, faces_out, point,
+                  frac=frac, frac_law=frac_law, dpre_df=dpre)
+    _check_rupture_start(scene, lat)
+    return lat
 
 
-def _loaded_faces(flat, fs):
-    """(local face nodes, element mask) for the element faces, normal to the force's main
-    axis, whose four nodes all lie in the force set."""
+def _check_translation(scene: Scene, fixed: np.ndarray, loads: np.ndarray) -> None:
+    """A net force along an axis in which no node is fixed has no equilibrium (the sample
+    would translate for ever): SceneError.  (A free rotation under dead loads is fine: the
+    sample turns until the loads' moment vanishes.)"""
+    if not np.any(loads):
+        return
+    net = loads.sum(axis=0)
+    scale = np.abs(loads).sum(axis=0).max()
+    for d in range(3):
+        if not fixed[:, d].any() and abs(net[d]) > 1e-9 * scale:
+            ax = "xyz"[d]
+            raise SceneError(scene.path, "boundary.fix",
+                             f"no node is fixed in {ax}, but the force sets pull the sample along {ax} (net force "
+                             f"{net[d] / (scene.size**2 * scene.law_materials()[0].c0v0):.4g} F0): there is no "
+                             f"equilibrium; fix some node in {ax} or balance the forces")
+
+
+def _check_rupture_start(scene: Scene, lat: Lattice) -> None:
+    """A ramp to rupture must start below rupture_x: the chain extension x = pre / sqrt(N) of
+    every material's initial (free-swelling) state (SceneError otherwise)."""
+    if not any(s.until == "rupture" for s in scene.steps):
+        return
+    N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf for law in lat.laws])
+    x0 = lat.pre_mat / np.sqrt(N)
+    m = int(np.argmax(x0))
+    if x0[m] >= scene.rupture_x:
+        raise SceneError(scene.path, "protocol.rupture_x",
+                         f"the chains of material {scene.material_names[m]!r} start at x = {x0[m]:.4g} >= rupture_x "
+                         f"= {scene.rupture_x:g} (n = {lat.laws[m].mat.n:g}): the ramp would rupture before any load")
+
+
+def check_protocol_states(scene: Scene) -> None:
+    """Every material has a stable free-swelling state (eq. 11) at T_init and at the end
+    temperature of every protocol step (SceneError naming the step otherwise): without one the
+    gel has no equilibrium to go to (it collapses to phi -> 1 or swells to full chain extension)
+    and no solver can follow.  About 30 ms per (T, material):
+    ``loopgel check`` and ``loopgel run`` call it, the solvers do not."""
+    laws = [GelLaw.of(m, scene.effects) for m in scene.law_materials()]
+    seen: set[float] = set()
+    for q, st in [(-1, None)] + list(enumerate(scene.steps)):
+        T = scene.T_init if st is None else float(st.T)
+        if T in seen:
+            continue
+        seen.add(T)
+        for law, name in zip(laws, scene.material_names):
+            if not [r for r in isotropic_roots(T, law.mat, _effects_of(law)) if r.stable]:
+                where = "protocol.T_init" if st is None else f"protocol.step[{q}].T"
+                raise SceneError(scene.path, where, f"material {name!r} has no stable free-swelling state at "
+                                 f"T = {T:g} C (eq. 11 has no stable root between phi = 1 and full chain "
+                                 "extension)")
+
+
+def _loaded_faces(flat, fs, pre) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct element faces normal to the force's main axis whose four nodes all lie in
+    the force set: (flat node ids (nf, 4), pre of an element owning each face (nf,))."""
     inset = np.isin(flat, fs.nodes)
+    seen: dict[tuple, tuple[np.ndarray, float]] = {}
     for f in HEX_FACES[int(np.argmax(np.abs(fs.total)))]:
-        yield f, np.all(inset[:, f], axis=1)
-
-
-def _face_ref_area(scene: Scene, keep, flat, pre, fs) -> float:
-    """Reference area of the element faces whose 4 nodes all lie in the force set."""
-    area = 0.0
-    for _, on in _loaded_faces(flat, fs):
-        area += float(np.sum((scene.size / pre[on]) ** 2))
-    if area == 0.0:
-        # no full face in the set (e.g. a few nodes): the lattice area they stand for
-        area = float(len(fs.nodes)) * scene.size**2 / float(np.mean(pre)) ** 2
-    return area
-
-
-def _node_weights(scene: Scene, keep, flat, fs, renum) -> np.ndarray:
-    """Share of the total force at each node of the set (sums to 1).
-
-    Area weighting: each element face lying in the set gives 1/4 of its lattice area
-    to its four nodes (the consistent load of a uniform traction on Q1 faces);
-    sets without full faces share the force equally."""
-    pos = {int(n): q for q, n in enumerate(fs.nodes)}
-    w = np.zeros(len(fs.nodes))
-    for f, on in _loaded_faces(flat, fs):
-        for row in flat[on][:, f]:
-            for n in row:
-                w[pos[int(n)]] += 0.25
-    if w.sum() == 0.0:
-        w[:] = 1.0
-    return w / w.sum()
+        on = np.flatnonzero(np.all(inset[:, f], axis=1))
+        for e in on:
+            row = flat[e, f]
+            seen.setdefault(tuple(sorted(row.tolist())), (row, float(pre[e])))
+    if not seen:
+        return np.zeros((0, 4), dtype=np.int64), np.zeros(0)
+    rows, pres = zip(*seen.values())
+    return np.array(rows, dtype=np.int64), np.array(pres)

@@ -104,6 +104,36 @@ def test_glsm_fraction_zero_one_is_the_two_materials(mode):
     assert 0.05 < a.fields["pU"].max() < 0.95  # loops partly open at 27 C
 
 
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_fraction_lattice_runs_the_numpy_kernels(mode):
+    """A loop fraction (per-element laws) runs the numpy kernels: 'auto' picks them, 'numba' is one
+    clear refusal, the design's forward model selects 'numpy' explicitly (and its solution says so).
+    Where numba is installed, the numpy loop-fraction forces at f = 0 / 1 equal the compiled kernels'
+    forces of the two-material bilayer to 1e-12 (so the choice costs speed, not the law)."""
+    from glsm import fastkernel
+    from glsm.model import GelEnergy, KernelUnavailable
+
+    sc = small_scene()
+    lat = build_lattice(sc)
+    latf = build_lattice(sc, frac=(lat.cell_mat == 1).astype(float))
+    assert GelEnergy(latf, mode, "auto").backend == "numpy"
+    with pytest.raises(KernelUnavailable, match="loop fraction"):
+        GelEnergy(latf, mode, "numba")
+    fw = GlsmForward(sc, sc.glsm.replace(kernel="auto"))
+    assert fw.settings.kernel == "numpy"
+    assert fw.solve(np.full(fw.n_design, 0.5)).info["kernel"] == "numpy"
+    if not fastkernel.available():
+        return
+    nb, npf = GelEnergy(lat, mode, "numba"), GelEnergy(latf, mode, "numpy")
+    assert nb.backend == "numba"
+    rng = np.random.default_rng(5)
+    x = lat.X * 1.1 + 0.05 * sc.size * rng.standard_normal(lat.X.shape)
+    pU = npf.pU_steady(npf.geometry(x))
+    F_nb, F_np = nb.forces(x, 27.0, pU), npf.forces(x, 27.0, pU)
+    assert 0.05 < pU.max() < 0.95
+    assert np.max(np.abs(F_np - F_nb)) / np.max(np.abs(F_nb)) < 1e-12
+
+
 # --- the adjoint: Taylor test ----------------------------------------------------------------
 def _taylor(forward, targets, f0, d, hs):
     def J(f):
@@ -206,6 +236,22 @@ def test_scene_writer_round_trip():
     for p in sorted((ROOT / "scenes").glob("*.toml")):
         raw = tomllib.loads(p.read_text())
         assert tomllib.loads(dumps(raw, "header\nline")) == raw, p.name
+
+
+@pytest.mark.parametrize("fill", [0.0, 1.0])
+def test_binary_design_of_one_material_is_a_scene(fill):
+    """A binary design all plain (or all loops) is written without the unused material (a scene
+    refuses a material no element uses) and parses to that layout; a mixed one keeps both."""
+    from design.scene_out import design_scene_raw
+
+    sc = small_scene()
+    lat = build_lattice(sc)
+    for fb, names in ((np.full(lat.n_cells, fill), ["loops"] if fill else ["plain"]),
+                      ((lat.cell_mat == 1).astype(float), ["plain", "loops"])):
+        out = parse_scene(tomllib.loads(dumps(design_scene_raw(sc, lat, fb, "d", "d"))), "d.toml")
+        assert sorted(out.material_names) == sorted(names)
+        mats = np.array(out.material_names)[out.element_material[tuple(lat.cell_ijk.T)]]
+        np.testing.assert_array_equal(mats, np.where(fb >= 0.5, "loops", "plain"))
 
 
 def _design_raw(tmp_path, **over):

@@ -127,8 +127,10 @@ def test_homogeneous_refined_is_still_exact():
     np.testing.assert_allclose(lam_of(lat, sol.x), ref, rtol=1e-6)
 
 
-@pytest.mark.parametrize("l", [0.0, 5.0])
-def test_uniaxial_force_matches_analytic(l):  # noqa: E741
+@pytest.mark.parametrize("l,refine", [(0.0, 1), (5.0, 1), (5.0, 2)])
+def test_uniaxial_force_matches_analytic(l, refine):  # noqa: E741
+    """Uniaxial tension (eqs. 25-26): exact at refine 2 too, because the force is a uniform
+    traction on the loaded faces (the lattice's nodal loads are its refine-1 limit)."""
     T = 25.0
     raw = {
         "grid": {"elements": [2, 2, 2]},
@@ -141,7 +143,7 @@ def test_uniaxial_force_matches_analytic(l):  # noqa: E741
             "force": [{"nodes": "x_max", "unit": "face", "total": [0.7, 0.0, 0.0]}],
         },
     }
-    sol = solve("fem", raw)
+    sol = solve("fem", raw, refine=refine)
     assert sol.records[-1].force == 1.0
     lat = sol.lattice
     la, lp, _ = uniaxial(T, 0.7, lat.laws[0].mat)
@@ -296,3 +298,39 @@ def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
     res = json.loads((tmp_path / "res" / "result.json").read_text())
     assert res["resumed_from_step"] == 1 and res["fem"]["ranks"] == 2 and res["converged"] is True
     assert res["delta_z"] == pytest.approx(full["delta_z"], rel=1e-8)
+
+
+_COMPILE_ONE_FORM = """
+import sys
+from fem import compat
+import ufl
+m = compat.create_hex_mesh(compat.MPI.COMM_SELF, __import__('numpy').arange(8)[None, :], CUBE)
+X = ufl.SpatialCoordinate(m)
+compat.form(ufl.sin(X[0]) * X[1] ** 3 * ufl.dx(metadata={"quadrature_degree": 2}))
+print("compiled")
+"""
+
+
+def test_a_killed_compile_does_not_block_later_runs(tmp_path):
+    """A compile killed between FFCx's ``.c`` (in progress) and ``.c.cached`` (done) used to
+    make every later run wait and fail with "JIT compilation timed out" (fem/jitcache.py)."""
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path), PYTHONHASHSEED="0")
+    code = f"CUBE = __import__('numpy').array({CUBE.tolist()})\n" + _COMPILE_ONE_FORM
+
+    def compile_once():
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                              cwd=ROOT, timeout=300)
+
+    r = compile_once()
+    assert r.returncode == 0 and "compiled" in r.stdout, r.stderr[-2000:]
+    cache = tmp_path / "fenics"
+    done = list(cache.glob("libffcx_forms_*.c.cached"))
+    assert len(done) == 1
+    # what a kill -9 mid-compile leaves: the module's .c, no .c.cached and no library
+    done[0].unlink()
+    for lib in cache.glob(done[0].name.removesuffix(".c.cached") + "*.so"):
+        lib.unlink()
+    r = compile_once()
+    assert r.returncode == 0 and "compiled" in r.stdout, r.stderr[-2000:]
+    assert len(list(cache.glob("libffcx_forms_*.c.stale"))) == 1
+    assert len(list(cache.glob("libffcx_forms_*.c.cached"))) == 1
