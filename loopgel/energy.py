@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from loopgel.langevin import linv_core, linv_k, zeta, zeta0, zeta_of, zeta_of_k
 from loopgel.mixing import fh_dJ_k, fh_energy_k
 from loopgel.params import Material
 
-__all__ = ["GelLaw", "LatticeCoefficients", "N_PRM"]
+__all__ = ["FractionLaw", "GelLaw", "LatticeCoefficients", "N_PRM"]
 
 
 # The law's parameters as one float vector (GelLaw.params), the argument of the kernels below.
@@ -161,6 +162,16 @@ class GelLaw:
             raise ChainRupture(float(x))
 
     # --- loops -------------------------------------------------------------------
+    def _p(self, pU):
+        """The share of all chains that are unfolded: p_U (every chain carries a loop);
+        :class:`FractionLaw` returns f p_U (docs/model.md section 10)."""
+        return np.asarray(pU, dtype=float)
+
+    @property
+    def phi0_eff(self):
+        """As-prepared polymer fraction of the mixing energy: phi0 (1 + l/n)."""
+        return self.mat.phi0_eff
+
     def pU_steady(self, I1):
         """p_U at steady state, eq. (6), at lam_bar = sqrt(I1/3); 0 for plain gels."""
         I1 = np.asarray(I1, dtype=float)
@@ -177,11 +188,11 @@ class GelLaw:
         if on_pole == "raise":
             self._rupture_check(I1)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            return chain_energy_k(I1, np.asarray(J, dtype=float), np.asarray(pU, dtype=float), self._prm0)
+            return chain_energy_k(I1, np.asarray(J, dtype=float), self._p(pU), self._prm0)
 
     def energy(self, I1, J, T: float, pU=0.0, on_pole: str = "raise"):
         """W of eq. (23) (eq. 18 in the Gaussian limit, eq. 21 without loops)."""
-        return self.chain_energy(I1, J, pU, on_pole) + mixing.fh_energy(J, T, self.mat)
+        return self.chain_energy(I1, J, pU, on_pole) + mixing.fh_energy(J, T, self.mat, self.phi0_eff)
 
     def P(self, I1, pU=0.0):
         """P = (1-p_U) zeta(x_n) + p_U zeta(x_{n+l}) (section III.B); 1 for Gaussian chains.
@@ -193,7 +204,7 @@ class GelLaw:
         I1 = np.asarray(I1, dtype=float)
         self._rupture_check(I1)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            return P_k(I1, np.asarray(pU, dtype=float), self._prm0)
+            return P_k(I1, self._p(pU), self._prm0)
 
     @cached_property
     def _z0(self) -> tuple[float, float]:
@@ -203,7 +214,7 @@ class GelLaw:
 
     def P0(self, pU=0.0):
         """P0 = (1-p_U) zeta0(n) + p_U zeta0(n+l); 1 for Gaussian chains."""
-        return P0_k(np.asarray(pU, dtype=float), self._prm0)
+        return P0_k(self._p(pU), self._prm0)
 
     def dI1(self, I1, pU=0.0):
         """W_I1 = dW/dI1 = (c0v0/2) P."""
@@ -212,7 +223,7 @@ class GelLaw:
     def dJ(self, J, T: float, pU=0.0):
         """W_J = dW/dJ = -(c0v0/2) P0 / J - pi_FH(phi0/J)."""
         with np.errstate(divide="ignore", invalid="ignore"):
-            return dJ_k(np.asarray(J, dtype=float), np.asarray(pU, dtype=float), self.params(T))
+            return dJ_k(np.asarray(J, dtype=float), self._p(pU), self.params(T))
 
     # --- stresses ---------------------------------------------------------------------
     def principal_stress(self, lams, T: float, pU=None):
@@ -239,16 +250,42 @@ class GelLaw:
         if on_pole == "raise":
             self._rupture_check(pre**2 * I1)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            return lattice_energy_k(I1, np.asarray(J_lat, dtype=float), np.asarray(pU, dtype=float), pre,
-                                    self.params(T))
+            return lattice_energy_k(I1, np.asarray(J_lat, dtype=float), self._p(pU), pre, self.params(T))
 
     def lattice_derivs(self, I1_lat, J_lat, T: float, pU, pre: float = 1.0):
         """(d/dI1_lat, d/dJ_lat) of :meth:`lattice_energy`: (W_I1/pre, W_J)."""
         I1 = np.asarray(I1_lat, dtype=float)
         self._rupture_check(pre**2 * I1)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            return lattice_derivs_k(I1, np.asarray(J_lat, dtype=float), np.asarray(pU, dtype=float), pre,
-                                    self.params(T))
+            return lattice_derivs_k(I1, np.asarray(J_lat, dtype=float), self._p(pU), pre, self.params(T))
+
+    def _dp_dpU(self):
+        """d(share of unfolded chains)/d p_U: 1 here, f in :class:`FractionLaw`."""
+        return 1.0
+
+    def lattice_dpU(self, I1_lat, J_lat, pre=1.0):
+        """(d/dp_U of the two :meth:`lattice_derivs`) at fixed state: the law is linear in p_U,
+        d u_I1/d p_U = (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre and d u_J/d p_U =
+        -(c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref (eqs. 10, 23), times :meth:`_dp_dpU`.  Zero
+        without loops, for Gaussian chains, and where the folded strand is past its pole
+        (p_U = 1 is flat there)."""
+        I1r = pre**2 * np.asarray(I1_lat, dtype=float)
+        Jr = pre**3 * np.asarray(J_lat, dtype=float)
+        if not (self.loops and self.finite):
+            z = np.zeros(np.broadcast(I1r, Jr).shape)
+            return z, z.copy()
+        m = self.mat
+        zn = zeta(np.sqrt(I1r / (3.0 * m.n)), on_pole="inf")
+        znl = zeta(np.sqrt(I1r / (3.0 * (m.n + m.l))), on_pole="inf")
+        z0, z0l = self._z0
+        with np.errstate(invalid="ignore"):
+            da = 0.5 * m.c0v0 * (znl - zn) / pre
+        db = -0.5 * m.c0v0 * (z0l - z0) / Jr
+        ok = np.isfinite(da)
+        s = self._dp_dpU()
+        return np.where(ok, s * da, 0.0), np.where(ok, s * db, 0.0)
+
+
 
     # --- second derivatives and the p_U dependence (issue 14) ------------------------------
     # Exact (analytic) derivatives for Newton tangents: the FEM's quadrature kernel
@@ -375,3 +412,69 @@ class LatticeCoefficients:
     b_I: np.ndarray  # d b / d I1_lat (only through p_U)
     b_J: np.ndarray  # d b / d J_lat
     pU: np.ndarray  # the p_U used
+
+
+@dataclass(frozen=True, eq=False)
+class FractionLaw(GelLaw):
+    """A loop material whose loops sit on a fraction f of the chains (docs/model.md section 10):
+
+        W_f = (1 - f) W_chain(n) + f [(1 - p_U) W_chain(n) + p_U W_chain(n + l)] + W_FH(J)
+            = (1 - f p_U) W_chain(n) + f p_U W_chain(n + l) + W_FH(J),
+
+    the mixing energy at the as-prepared polymer fraction phi0 (1 + f l/n), p_U of eq. (6)
+    unchanged (it is the state of the looped chains).  So every formula of :class:`GelLaw` holds
+    with the share of unfolded chains f p_U in place of p_U: f = 1 is the loop material, f = 0 the
+    plain one (to round-off).  ``frac`` is a number or an array that broadcasts against the
+    invariants the methods are given (one f per element: shape (E,), or (E, 1) against Gauss-point
+    arrays (E, 8)).  The chain part runs the shared kernels with f p_U; the mixing part (and so
+    every method with W_FH in it) the mixing kernels with the per-element phi0 (1 + f l/n), which
+    the scalar parameter vector of :meth:`GelLaw.params` cannot hold."""
+
+    frac: Any = 1.0
+
+    @classmethod
+    def bound(cls, loop: GelLaw, frac) -> FractionLaw:
+        """The law ``loop`` (a material with loops) with loop fraction ``frac``."""
+        return cls(loop.mat, finite=loop.finite, loops=True, frac=frac)
+
+    def _p(self, pU):
+        return self.frac * np.asarray(pU, dtype=float)
+
+    def _dp_dpU(self):
+        return self.frac
+
+    @property
+    def phi0_eff(self):
+        """phi0 (1 + f l/n)."""
+        m = self.mat
+        return m.phi0 * (1.0 + self.frac * (m.l / m.n))
+
+    def dJ(self, J, T: float, pU=0.0):
+        """W_J = -(c0v0/2) P0(f p_U) / J - pi_FH(phi0 (1 + f l/n) / J)."""
+        J = np.asarray(J, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return -0.5 * self.mat.c0v0 * self.P0(pU) / J + mixing.fh_dJ(J, T, self.mat, self.phi0_eff)
+
+    def lattice_energy(self, I1_lat, J_lat, T: float, pU, pre=1.0, on_pole="raise"):
+        """pre^-3 W_f(pre^2 I1_lat, pre^3 J_lat) (``pre`` per element)."""
+        I1 = pre**2 * np.asarray(I1_lat, dtype=float)
+        J = pre**3 * np.asarray(J_lat, dtype=float)
+        return self.energy(I1, J, T, pU, on_pole) / pre**3
+
+    def lattice_derivs(self, I1_lat, J_lat, T: float, pU, pre=1.0):
+        """(W_I1/pre, W_J) of W_f (``pre`` per element)."""
+        I1 = pre**2 * np.asarray(I1_lat, dtype=float)
+        J = pre**3 * np.asarray(J_lat, dtype=float)
+        return self.dI1(I1, pU) / pre, self.dJ(J, T, pU)
+
+    def lattice_df(self, I1_lat, J_lat, T: float, pU, pre=1.0):
+        """d/df of the two :meth:`lattice_derivs` at fixed state, p_U and pre:
+        d u_I1/df = p_U (c0v0/2)(zeta(x_{n+l}) - zeta(x_n))/pre,
+        d u_J/df = -p_U (c0v0/2)(zeta0(n+l) - zeta0(n))/J_ref - (d pi_FH/d phi) phi0 (l/n)/J_ref."""
+        loop = GelLaw(self.mat, self.finite, True)
+        da, db = loop.lattice_dpU(I1_lat, J_lat, pre)
+        pU = np.asarray(pU, dtype=float)
+        m = self.mat
+        Jr = pre**3 * np.asarray(J_lat, dtype=float)
+        dmix = -mixing.dpi_dphi(self.phi0_eff / Jr, T, m) * (m.phi0 * m.l / m.n) / Jr
+        return pU * da, pU * db + dmix

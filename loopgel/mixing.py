@@ -72,15 +72,19 @@ def dpi_dphi(phi, T: float, mat: Material):
     return p / (1.0 - p) - 2.0 * mat.chi0(T) * p - 3.0 * mat.chi1 * p * p
 
 
-def fh_energy(J, T: float, mat: Material):
-    """W_FH(J) of eq. (20) per reference volume; phi = phi0_eff/J; +inf for J <= phi0."""
+def fh_energy(J, T: float, mat: Material, phi0=None):
+    """W_FH(J) of eq. (20) per reference volume; phi = phi0/J (phi0 = phi0_eff unless given, e.g.
+    phi0 (1 + f l/n) of a loop fraction f, docs/model.md section 10); +inf for J <= phi0."""
+    phi0 = mat.phi0_eff if phi0 is None else phi0
     with np.errstate(divide="ignore", invalid="ignore"):
-        return fh_energy_k(np.asarray(J, dtype=float), mat.phi0_eff, mat.chi0(T), mat.chi1)
+        return fh_energy_k(np.asarray(J, dtype=float), phi0, mat.chi0(T), mat.chi1)
 
 
-def fh_dJ(J, T: float, mat: Material):
-    """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of docs/model.md section 2)."""
-    return fh_dJ_k(np.asarray(J, dtype=float), mat.phi0_eff, mat.chi0(T), mat.chi1)
+def fh_dJ(J, T: float, mat: Material, phi0=None):
+    """dW_FH/dJ = -pi_FH(phi0/J) (the round-off identity of docs/model.md section 2); phi0 as in
+    :func:`fh_energy`."""
+    phi0 = mat.phi0_eff if phi0 is None else phi0
+    return fh_dJ_k(np.asarray(J, dtype=float), phi0, mat.chi0(T), mat.chi1)
 
 
 def fh_d2J(J, T: float, mat: Material):
