@@ -114,6 +114,9 @@ class FractionProblem(GelProblem):
         self.timers = Timers()
         self._ptc: tuple | None = None
         self._fric: tuple | None = None
+        self._tol_floor = 0.0
+        self.qkernel = None  # the UFL law with f and pre as coefficients (no quadrature kernel)
+        self.kinetic = False
         h = lat.size / (fm.refine * opts.degree)
         self.force_scale = float(law.mat.c0v0) * h * h
         self.G = compat.create_vector(self.G_form)
