@@ -5,7 +5,8 @@
     sol = solve(scene, scene.fem.replace(refine=2, linear="gamg"))
 
 Under mpirun every rank calls ``solve``; positions and fields of the Solution are on rank 0
-(None elsewhere).
+(None elsewhere).  An observer with an ``xdmf_path`` attribute (the command line's writer) also
+gets the FEM's XDMF time series there, one time step per accepted point (fem/output.py).
 """
 
 from __future__ import annotations
@@ -68,11 +69,21 @@ def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Steppi
     stepping = stepping or scene.stepping
     pb = make_problem(scene, settings, comm)
     be = FemBackend(pb)
+    series = None
+    xdmf = getattr(observer, "xdmf_path", None)  # the command line's writer asks for fem/output.py's series
+    if xdmf is not None:
+        from fem.output import XdmfObserver, XdmfSeries
+
+        series = XdmfSeries(be, xdmf)
+        observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records))
     try:
         w = walk(NAME, scene, be, stepping, resume=resume, observer=observer)
     except SolveFailure as e:
         e.solution = _solution(scene, pb, settings, stepping, e.records, e.snapshots, None, e.attempts, t0, resume)
         raise
+    finally:
+        if series is not None:
+            series.close()
     return _solution(scene, pb, settings, stepping, w.records, w.snapshots, w.rupture, w.failed_attempts, t0,
                      resume)
 

@@ -149,18 +149,22 @@ class FemBackend:
                 out[cells] = compat.eval_expression(ex, fm.mesh, cells).reshape(cells.size, -1)
         return out
 
-    def fields(self) -> dict[str, np.ndarray] | None:
-        """phi, lam_bar, p_U per lattice element from the FEM's quadrature-point values of J, I1
-        and p_U, averaged over the element's cells (gathered on rank 0)."""
+    def cell_values(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lattice element of every owned FEM cell, (cells, 3) cell means of J, I1, p_U over
+        its quadrature points), this rank's cells only."""
         pb = self.pb
         fm = pb.fm
-        lat = self.lat
         Jq, I1q = pb.kinematics_at_qp()
         pUq = self._qp_pU(I1q) if any(ul.loops for ul in pb.laws) else np.zeros_like(I1q)
         w = np.asarray(pb.qw) / np.sum(pb.qw)
         el = fm.cell_element[: fm.n_owned_cells]
-        loc = np.stack([Jq @ w, I1q @ w, pUq @ w], axis=1)
-        parts = self.comm.gather((el, loc), root=0)
+        return el, np.stack([Jq @ w, I1q @ w, pUq @ w], axis=1)
+
+    def fields(self) -> dict[str, np.ndarray] | None:
+        """phi, lam_bar, p_U per lattice element from the FEM's quadrature-point values of J, I1
+        and p_U, averaged over the element's cells (gathered on rank 0)."""
+        lat = self.lat
+        parts = self.comm.gather(self.cell_values(), root=0)
         if self.comm.rank != 0:
             return None
         acc = np.zeros((lat.n_cells, 3))

@@ -8,6 +8,7 @@
   written to a temporary name in the same folder, then renamed (a reader never sees half a
   file; a full disk leaves the previous files), with the usual permissions (0666 minus umask).
   A FileSet renames several files together, only once all of them were written.
+* :func:`load_result` reads a run folder back: positions and fields of every saved state.
 * VTU convention: points are the *initial lattice* (the reference configuration of the
   mesh) and the point field ``displacement`` = x - X, so ParaView's "Warp By Vector" shows the
   deformed state (once).  PVD time steps are the protocol's temperature (quasi-static) or time
@@ -19,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -380,3 +382,99 @@ def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
 def write_pvd(path: str | Path, entries: list[tuple[float, str]], variable: str) -> None:
     """A ParaView collection of VTU files (:func:`pvd_text`), written atomically."""
     atomic_write_text(path, pvd_text(entries, variable))
+
+
+# --- reading a run folder back ------------------------------------------------------------
+@dataclass
+class StepState:
+    """One saved state of a run: protocol step (-1 = initial), T [C], force, time, the VTU
+    file, node positions ``x`` (deformed, = ``X`` + displacement) and per-element ``fields``
+    (phi, pU, lam_bar, material)."""
+
+    step: int
+    T: float
+    force: float
+    time: float
+    file: str
+    x: np.ndarray
+    fields: dict[str, np.ndarray]
+
+
+@dataclass
+class RunResult:
+    """A run folder read back (:func:`load_result`): ``result`` (result.json as a dict), the
+    reference node positions ``X`` and hexahedra ``cells`` (VTK order) of the lattice, and the
+    saved states in protocol order (``steps``; also ``len(r)``, ``r[-1]``, iteration)."""
+
+    folder: Path
+    result: dict[str, Any]
+    X: np.ndarray
+    cells: np.ndarray
+    steps: list[StepState]
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def __getitem__(self, k: int) -> StepState:
+        return self.steps[k]
+
+    def __iter__(self):
+        return iter(self.steps)
+
+    def xdmf_series(self) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+        """FEM runs: fem_series.xdmf as (time value = index of the accepted point, point data,
+        cell data) per time step (needs h5py); T, force, time of point k: result["steps"][k]."""
+        return read_xdmf_series(self.folder / "fem_series.xdmf")
+
+
+def load_result(folder: str | Path) -> RunResult:
+    """Read a ``loopgel run`` folder (either solver): result.json and every VTU it lists.
+
+        from loopgel import load_result
+        r = load_result("out/fig5a")
+        r[-1].x, r[-1].fields["phi"], [s.T for s in r]
+    """
+    import meshio
+
+    from loopgel.errors import OutputError
+
+    folder = Path(folder)
+    try:
+        res = json.loads((folder / "result.json").read_text())
+    except FileNotFoundError:
+        raise OutputError(f"{folder}: no result.json (not a finished loopgel run folder)") from None
+    except (OSError, ValueError) as e:
+        raise OutputError(f"{folder}/result.json: unreadable ({e})") from None
+    steps, X, cells = [], None, None
+    for s in res.get("snapshots") or []:
+        if not s.get("file"):
+            continue
+        try:
+            m = meshio.read(folder / s["file"])
+        except (OSError, ValueError, KeyError) as e:
+            raise OutputError(f"{folder / s['file']}: unreadable ({type(e).__name__}: {e})") from None
+        X = np.asarray(m.points, dtype=float)
+        cells = m.cells_dict["hexahedron"]
+        fields = {k: np.asarray(v[0]) for k, v in m.cell_data.items()}
+        steps.append(StepState(int(s["step"]), float(s["T"]), float(s["force"]), float(s["time"]), s["file"],
+                               X + np.asarray(m.point_data["displacement"], dtype=float), fields))
+    if X is None:
+        raise OutputError(f"{folder}: result.json lists no VTU files (outputs.vtu = false?)")
+    return RunResult(folder, res, X, cells, steps)
+
+
+def read_xdmf_series(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py)."""
+    import meshio
+
+    out = []
+    with meshio.xdmf.TimeSeriesReader(str(path)) as r:
+        r.read_points_cells()
+        for k in range(r.num_steps):
+            t, pd, cd = r.read_data(k)
+            cells = {}
+            for n, v in cd.items():
+                a = np.concatenate([np.asarray(b) for b in v])
+                cells[n] = a.reshape(len(a)) if a.ndim == 2 and a.shape[1] == 1 else a
+            out.append((float(t), {n: np.asarray(v) for n, v in pd.items()}, cells))
+    return out

@@ -7,6 +7,8 @@ Files in ``--out`` (all written atomically: a temporary name, then a rename):
   phi, p_U, lam_bar, material) and ``series.pvd`` (timestep = temperature, or time in dynamics);
 * ``state_XXX.npz`` after every completed protocol step (the solver's full state, the path so
   far and the run's fingerprint): ``--resume`` continues after the last one;
+* fem: ``fem_series.xdmf`` + ``.h5``, the FEM mesh with displacement and cell fields phi, p_U,
+  lam_bar, material at every accepted point (fem/output.py);
 * ``steps.json``: the accepted points so far (rewritten after every protocol step);
 * on a failed solve ``last_good.vtu`` and ``last_good_state.npz`` (exit code 3);
 * ``.loopgel-run.json``: which scene, solver and fingerprint the folder belongs to.
@@ -214,6 +216,7 @@ class _Writer:
         self.series: list[tuple[Snapshot, str]] = []
         self.files: dict[int, str] = {}
         self.lat = None
+        self.xdmf_path: str | None = None  # fem: the FEM's own XDMF series (fem/output.py)
         self.stale: list[Path] = []  # removed with the first protocol step written (a resumed run's old result)
 
     def on_record(self, rec: StepRecord, progress: float) -> None:
@@ -317,6 +320,8 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         bar = Progress(f"{solver_name} {scene.name}", enabled=progress and root)
         writer = _Writer(folder, scene, solver_name, fp, bar, root, comm)
         writer.lat = lat
+        if solver_name == "fem" and scene.outputs.get("vtu", True):
+            writer.xdmf_path = str(folder.out / "fem_series.xdmf")
         if kind == "resume" and root:
             bar.note(f"resuming after protocol step {res.step}")
             writer.series = _earlier_series(folder, res)

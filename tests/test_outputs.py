@@ -1,0 +1,130 @@
+"""Outputs (issue 15): the FEM's XDMF time series, load_result for both solvers, the curvature
+sign and the per-axis stretches of result.json."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+from conftest import HAVE_DOLFINX, ROOT
+
+from loopgel import load_result
+from loopgel.lattice import build_lattice
+from loopgel.results import curvature_sign
+from loopgel.scene import load_scene, parse_scene
+from loopgel_cli.run import run
+
+
+def _small_bilayer() -> dict:
+    raw = tomllib.loads((ROOT / "scenes" / "fig5a_bilayer.toml").read_text())
+    raw["protocol"]["step"] = [{"T": 27.0, "increments": 3}]
+    raw["grid"] = {"elements": [6, 2, 2]}
+    raw["boundary"]["fix"] = [{"nodes": {"i": 3}, "dofs": ["x"]}, {"nodes": {"i": 3, "j": 0, "k": 0},
+                              "dofs": ["y", "z"]}, {"nodes": {"i": 3, "j": 2, "k": 0}, "dofs": ["z"]}]
+    return raw
+
+
+def _per_material_means(fields: dict, name: str) -> list[float]:
+    m = np.rint(fields["material"]).astype(int)
+    return [float(np.mean(fields[name][m == k])) for k in range(int(m.max()) + 1)]
+
+
+def _check_load_result(out, res: dict) -> None:
+    """load_result returns every saved state; the last one is the state result.json summarises."""
+    r = load_result(out)
+    assert [s.step for s in r] == [s["step"] for s in res["snapshots"]] and r[0].step == -1
+    assert [s.T for s in r] == [s["T"] for s in res["snapshots"]]
+    last = r[-1]
+    np.testing.assert_allclose(last.x.max(axis=0) - last.x.min(axis=0), res["extent"], rtol=1e-12)
+    names = list(res["parameters"])
+    np.testing.assert_allclose(_per_material_means(last.fields, "phi"),
+                               [res["materials"][n]["phi_mean"] for n in names], rtol=1e-12)
+    assert last.fields["material"].dtype.kind == "i"
+    assert r.X.shape == last.x.shape and r.cells.shape[1] == 8
+
+
+def test_load_result_glsm(tmp_path):
+    res = run(parse_scene(_small_bilayer(), "small"), "glsm", tmp_path, progress=False)
+    _check_load_result(tmp_path, res)
+
+
+_READ_XDMF = """
+import json, sys
+import meshio
+import numpy as np
+from loopgel.results import read_xdmf_series
+with meshio.xdmf.TimeSeriesReader(sys.argv[1]) as r:
+    X = np.asarray(r.read_points_cells()[0])
+out = []
+for t, pd, cd in read_xdmf_series(sys.argv[1]):
+    x = X + pd["displacement"]
+    out.append({"t": t, "point": sorted(pd), "cell": sorted(cd), "material": sorted(set(cd["material"].tolist())),
+                "phi_by_material": [float(np.mean(cd["phi"][cd["material"] == k])) for k in (0, 1)],
+                "x_extent": (x.max(0) - x.min(0)).tolist()})
+print(json.dumps(out))
+"""
+
+
+def _read_xdmf(path) -> list[dict]:
+    """meshio reads the XDMF (h5py) in a fresh process: h5py's HDF5 and dolfinx's clash in one."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", _READ_XDMF, str(path)], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout)
+
+
+@pytest.mark.fem
+@pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
+def test_fem_xdmf_time_series_and_load_result(tmp_path):
+    res = run(parse_scene(_small_bilayer(), "small"), "fem", tmp_path, progress=False)
+    _check_load_result(tmp_path, res)
+    ser = _read_xdmf(tmp_path / "fem_series.xdmf")
+    # one time step per accepted point (initial state + 3 increments), time value = its index
+    assert [s["t"] for s in ser] == list(range(len(res["steps"]))) and len(ser) == 4
+    for s in ser:
+        assert s["point"] == ["displacement"] and s["cell"] == ["lam_bar", "material", "p_U", "phi"]
+        assert s["material"] == [0.0, 1.0]
+    # the last time step is the state of result.json (refine 1: FEM cells = lattice elements)
+    names = list(res["parameters"])
+    np.testing.assert_allclose(ser[-1]["phi_by_material"], [res["materials"][n]["phi_mean"] for n in names],
+                               rtol=1e-12)
+    np.testing.assert_allclose(ser[-1]["x_extent"], res["extent"], rtol=1e-12)
+    assert ser[0]["phi_by_material"] != ser[-1]["phi_by_material"]  # the fields change over the series
+
+
+# --- curvature sign, stretches per axis -----------------------------------------------------------
+def _fig7a_short() -> dict:
+    raw = tomllib.loads((ROOT / "scenes" / "fig7a_bilayer.toml").read_text())
+    raw["protocol"]["step"] = [{"T": 20.0, "increments": 5}]
+    return raw
+
+
+@pytest.mark.parametrize("h", [0.05, -0.05, 0.0])
+def test_curvature_sign_of_a_paraboloid(h):
+    lat = build_lattice(load_scene(ROOT / "scenes" / "fig7a_bilayer.toml"))
+    X = lat.X
+    c = X[:, :2] - X[:, :2].mean(axis=0)
+    x = X.copy()
+    x[:, 2] += h * (c[:, 0] ** 2 + 0.5 * c[:, 1] ** 2) / lat.size
+    assert curvature_sign(lat, x) == int(np.sign(h))
+
+
+@pytest.mark.parametrize("solver", ["glsm", pytest.param("fem", marks=[pytest.mark.fem, pytest.mark.skipif(
+    not HAVE_DOLFINX, reason="dolfinx missing")])])
+def test_fig7a_bends_concave_up_like_fig5a(solver, tmp_path):
+    """Fig. 7a (loops in the bottom layer, as in Fig. 5a) is concave up: the same sign as
+    Fig. 5a's +1 (tests/test_glsm.py, tests/test_fem.py); lambda_axis is the element stretch,
+    between the two layers' stretches, not the bounding box (which holds the bending)."""
+    res = run(parse_scene(_fig7a_short(), "fig7a_short"), solver, tmp_path, progress=False)
+    assert res["converged"] and res["delta_z"] > 0.3
+    assert res["curvature_sign"] == 1
+    for ax in range(3):
+        lo = min(res["materials"][n]["stretch_mean"][ax] for n in ("plain", "loops"))
+        hi = max(res["materials"][n]["stretch_mean"][ax] for n in ("plain", "loops"))
+        assert lo - 1e-12 <= res["lambda_axis"][ax] <= hi + 1e-12
