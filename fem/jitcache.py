@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import fcntl
 import os
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -65,18 +66,46 @@ def _rank(obj: Any) -> int:
         return MPI.COMM_WORLD.rank if MPI.COMM_WORLD.size > 1 else 0
 
 
+_note: Callable[[str], None] | None = None
+_noted: set[str] = set()
+SLOW_S = 2.0  # a form that takes longer than this to load is being compiled
+
+
+def set_note(fn: Callable[[str], None] | None) -> None:
+    """Who hears the one-line notes ("compiling forms (first run only)", "waiting for ...");
+    the command line passes its progress line's ``note``.  Each note is given once per process."""
+    global _note
+    _note = fn
+
+
+def _say(key: str, text: str) -> None:
+    if _note is not None and key not in _noted:
+        _noted.add(key)
+        _note(text)
+
+
 @contextmanager
 def compile_guard(obj: Any) -> Iterator[None]:
-    """Hold the cache lock (on the compiling rank) while ``obj`` is compiled or loaded."""
+    """Hold the cache lock (on the compiling rank) while ``obj`` is compiled or loaded; a note
+    when the lock is held by another process or the load takes long (a compile)."""
     if _rank(obj) != 0:
         yield
         return
     cache = cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     with open(cache / LOCK_NAME, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            _say("wait", f"waiting for another process's form compile ({cache / LOCK_NAME})")
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        timer = threading.Timer(SLOW_S, _say, ("compile", "compiling forms (first run only, ~1 min per "
+                                                           "law combination; cached in " f"{cache})"))
+        timer.daemon = True
+        timer.start()
         try:
             sweep_stale(cache)
             yield
         finally:
+            timer.cancel()
             fcntl.flock(fh, fcntl.LOCK_UN)

@@ -320,6 +320,10 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         bar = Progress(f"{solver_name} {scene.name}", enabled=progress and root)
         writer = _Writer(folder, scene, solver_name, fp, bar, root, comm)
         writer.lat = lat
+        if solver_name == "fem":
+            from fem import jitcache
+
+            jitcache.set_note(bar.note)
         if solver_name == "fem" and scene.outputs.get("vtu", True):
             writer.xdmf_path = str(folder.out / "fem_series.xdmf")
         if kind == "resume" and root:

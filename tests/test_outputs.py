@@ -128,3 +128,36 @@ def test_fig7a_bends_concave_up_like_fig5a(solver, tmp_path):
         lo = min(res["materials"][n]["stretch_mean"][ax] for n in ("plain", "loops"))
         hi = max(res["materials"][n]["stretch_mean"][ax] for n in ("plain", "loops"))
         assert lo - 1e-12 <= res["lambda_axis"][ax] <= hi + 1e-12
+
+
+# --- the compile note -------------------------------------------------------------------------
+def test_compile_note_once_and_waiting_note(tmp_path, monkeypatch):
+    """A slow form load (a compile) gives one "compiling forms" note per process, a lock held
+    by another process one "waiting" note; a fast load none (fem/jitcache.py)."""
+    import fcntl
+    import threading
+    import time
+
+    from fem import jitcache
+
+    notes: list[str] = []
+    monkeypatch.setattr(jitcache, "cache_dir", lambda: tmp_path)
+    monkeypatch.setattr(jitcache, "SLOW_S", 0.05)
+    monkeypatch.setattr(jitcache, "_noted", set())
+    jitcache.set_note(notes.append)
+    try:
+        with jitcache.compile_guard(object()):
+            pass
+        assert notes == []
+        for _ in range(2):
+            with jitcache.compile_guard(object()):
+                time.sleep(0.3)
+        assert len(notes) == 1 and notes[0].startswith("compiling forms (first run only")
+        with open(tmp_path / jitcache.LOCK_NAME, "a") as other:  # another open file: another holder
+            fcntl.flock(other, fcntl.LOCK_EX)
+            threading.Timer(0.2, fcntl.flock, (other, fcntl.LOCK_UN)).start()
+            with jitcache.compile_guard(object()):
+                pass
+        assert len(notes) == 2 and notes[1].startswith("waiting for another process's form compile")
+    finally:
+        jitcache.set_note(None)
