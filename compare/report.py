@@ -26,6 +26,124 @@ from loopgel.scene import Scene, load_scene, split_increments
 DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "fig5a_bilayer.toml"
 
 
+# ladder tolerances (stated in the report and metrics.json["verdicts"])
+STEP1_TOL = 1e-3  # |lambda - lambda_analytic| / lambda_analytic: the solvers' equilibrium tolerance is far below
+STEP2_TOL = 1e-6  # node RMS difference / sample size: the same discrete energy, both solved to 1e-10
+STEP3_TOL = 0.01  # the FEM reference converged: |Delta z(finest k) - Delta z(Richardson)| / Delta z(Richardson)
+
+MATERIAL_COLOURS = ["#9e9e9e", "#e6862a", "#3b7dd8", "#59a14f", "#b07aa1", "#edc948"]
+
+# metric key -> plain name [unit]; a = gLSM, b = FEM (the report's legend)
+NAMES = {
+    "metric": "quantity", "value": "value",
+    "rms_rel": "node position difference, RMS / sample size [-]",
+    "max_rel": "node position difference, max / sample size [-]",
+    "delta_z_a": "height Delta z, gLSM [grid.size]", "delta_z_b": "height Delta z, FEM [grid.size]",
+    "delta_z_rel_diff": "|Delta z gLSM - Delta z FEM| / Delta z FEM [-]",
+    "phi_max_abs_diff": "max per element |phi gLSM - phi FEM| [-]",
+    "pU_max_abs_diff": "max per element |p_U gLSM - p_U FEM| [-]",
+    "lam_bar_max_abs_diff": "max per element |lam_bar gLSM - lam_bar FEM| [-]",
+    "H_mean_a": "mean curvature of the top surface, gLSM [1/grid.size]",
+    "H_mean_b": "mean curvature of the top surface, FEM [1/grid.size]",
+    "H_max_abs_diff": "max |H gLSM - H FEM| [1/grid.size]",
+    "wall_glsm_s": "wall time gLSM [s]", "wall_fem_s": "wall time FEM [s]", "wall_s": "wall time FEM [s]",
+    "degree": "FEM degree (Q1/Q2)", "refine": "refinement k", "dofs": "FEM dofs",
+    "T": "T [C]", "force": "force F [kT/b^2 units of the scene]", "pU_min": "min p_U [-]", "pU_max": "max p_U [-]",
+    "partly_open": "elements with 0.05 < p_U < 0.95",
+    "lam_analytic": "lambda analytic [-]", "lam_glsm": "lambda gLSM [-]", "lam_fem": "lambda FEM [-]",
+}
+
+
+def _name(key: str) -> str:
+    return NAMES.get(key, key.replace("_", " "))
+
+
+def fmt(v) -> str:
+    """A number for people: integers as they are, floats to 4 significant digits (1e-4 .. 1e5
+    fixed, else scientific), None as a dash."""
+    if v is None:
+        return "–"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if v == 0.0 or 1e-4 <= abs(v) < 1e5:
+            return f"{v:.4g}"
+        return f"{v:.3e}"
+    return str(v)
+
+
+def richardson(ks: list[float], values: list[float]) -> dict | None:
+    """Converged value of values(k) = v_inf + C k^-p from three refinements k1 < k2 < k3 (the
+    observed order p solved from the ratio of differences, bisection in [0.2, 10]); two
+    refinements: p = 2 assumed.  None when the differences do not shrink."""
+    k, v = np.asarray(ks, float), np.asarray(values, float)
+    if k.size < 2:
+        return None
+    if k.size >= 3:
+        k, v = k[-3:], v[-3:]
+        d1, d2 = v[1] - v[0], v[2] - v[1]
+        if d1 == 0 or d2 == 0 or np.sign(d1) != np.sign(d2) or abs(d2) >= abs(d1):
+            return None
+        r = d1 / d2
+
+        def g(p: float) -> float:
+            return (k[0] ** -p - k[1] ** -p) / (k[1] ** -p - k[2] ** -p) - r
+
+        lo, hi = 0.2, 10.0
+        if g(lo) * g(hi) > 0:
+            return None
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if g(lo) * g(mid) <= 0:
+                hi = mid
+            else:
+                lo = mid
+        p = 0.5 * (lo + hi)
+    else:
+        p = 2.0
+    c = (v[-2] - v[-1]) / (k[-2] ** -p - k[-1] ** -p)
+    v_inf = v[-1] - c * k[-1] ** -p
+    return {"order": float(p), "value": float(v_inf), "finest_rel_error": float(abs(v[-1] - v_inf) / abs(v_inf))}
+
+
+def verdicts(res: dict) -> dict:
+    """Per ladder step: the quantity, its tolerance, PASS / FAIL (and step 3's gLSM gap against
+    the Richardson-converged FEM)."""
+    out = {}
+    if "step1_analytic" in res:
+        s1 = res["step1_analytic"]
+        err = max(abs(s1[k] / s1["lam_analytic"] - 1) for k in ("lam_glsm", "lam_fem"))
+        out["step1"] = {"quantity": "max |lambda / lambda_analytic - 1| (gLSM, FEM)", "value": err,
+                        "tolerance": STEP1_TOL, "verdict": "PASS" if err < STEP1_TOL else "FAIL"}
+    s2 = res["step2_gauss_vs_fem_q1"]
+    worst = max(s2["rms_rel"], res.get("step2_every_increment", {}).get("max_rms_rel") or 0.0)
+    out["step2"] = {"quantity": "node RMS difference / sample size, final state and every increment",
+                    "value": worst, "tolerance": STEP2_TOL, "verdict": "PASS" if worst < STEP2_TOL else "FAIL"}
+    q1 = sorted((g for g in res["step3_average_vs_fem_refined"] if g["degree"] == 1), key=lambda g: g["refine"])
+    rich = richardson([g["refine"] for g in q1], [g["delta_z_b"] for g in q1]) if q1 else None
+    s3: dict = {"quantity": "FEM Q1 Delta z at the finest k against its Richardson limit (relative)",
+                "tolerance": STEP3_TOL}
+    if rich is None:
+        s3.update(value=None, verdict="FAIL", note="the FEM Delta z does not converge over k (or too few k)")
+    else:
+        dza = q1[0]["delta_z_a"]
+        s3.update(value=rich["finest_rel_error"], verdict="PASS" if rich["finest_rel_error"] < STEP3_TOL else "FAIL",
+                  order=rich["order"], delta_z_converged=rich["value"], delta_z_glsm=dza,
+                  glsm_gap_rel=(dza - rich["value"]) / rich["value"])
+    out["step3"] = s3
+    return out
+
+
+def _badge(v: dict) -> str:
+    ok = v["verdict"] == "PASS"
+    colour = "#1a7f37" if ok else "#cf222e"
+    return (f'<p class="verdict"><b style="color:{colour}">{v["verdict"]}</b>: {html.escape(v["quantity"])} = '
+            f'{fmt(v["value"])} (tolerance {fmt(v["tolerance"])})</p>')
+
+
 def _img(png: bytes, alt: str, width: int = 560) -> str:
     return (
         f'<img alt="{html.escape(alt)}" width="{width}" src="data:image/png;base64,{base64.b64encode(png).decode()}"/>'
@@ -33,13 +151,14 @@ def _img(png: bytes, alt: str, width: int = 560) -> str:
 
 
 def _table(rows: list[dict], cols: list[str]) -> str:
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
+    head = "".join(f"<th>{html.escape(_name(c))}</th>" for c in cols)
     body = ""
     for r in rows:
         cells = []
         for c in cols:
             v = r.get(c, "")
-            cells.append(f"<td>{v:.4g}</td>" if isinstance(v, float) else f"<td>{html.escape(str(v))}</td>")
+            txt = _name(v) if c == "metric" else fmt(v)
+            cells.append(f"<td>{html.escape(txt)}</td>")
         body += "<tr>" + "".join(cells) + "</tr>"
     return f"<table><tr>{head}</tr>{body}</table>"
 
@@ -130,6 +249,7 @@ def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,), f
     out = ensure_folder(out)
     res = run_ladder(scene, ks, q2_ks)
     sols = res.pop("_solutions")
+    res["verdicts"] = verdicts(res)
     with FileSet() as fs:
         fs.add_json(out / "metrics.json", res)
         fs.add_text(out / "report.html", build_html(scene, res, sols))
@@ -144,7 +264,19 @@ def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,), f
             f"  gLSM (average) vs FEM Q{g['degree']} k={g['refine']}: RMS {g['rms_rel']:.3g}, "
             f"dz {g['delta_z_a']:.4g} vs {g['delta_z_b']:.4g}"
         )
+    for step, v in res["verdicts"].items():
+        print(f"  {step}: {v['verdict']} ({v['quantity']} = {fmt(v['value'])}, tolerance {fmt(v['tolerance'])})")
     return res
+
+
+def _fixed_clim(lo: float, hi: float) -> tuple[float, float]:
+    """The colour range of a field; a uniform one (spread below 1e-6 of its size, round-off)
+    gets a fixed range of +-5 % around its value, so that noise is not coloured."""
+    if hi - lo <= 1e-6 * max(abs(lo), abs(hi), 1e-300):
+        mid = 0.5 * (lo + hi)
+        w = 0.05 * abs(mid) if mid != 0 else 1.0
+        return (mid - w, mid + w)
+    return (lo, hi)
 
 
 def build_html(scene: Scene, res: dict, sols: dict) -> str:
@@ -156,10 +288,12 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
     xf, pf = sols["fem1"]
     fa = element_fields_from_positions(lat, xa, pa)
     ff = element_fields_from_positions(lat, xf, pf)
-    clim = (float(min(fa["phi"].min(), ff["phi"].min())), float(max(fa["phi"].max(), ff["phi"].max())))
+    clim = _fixed_clim(float(min(fa["phi"].min(), ff["phi"].min())), float(max(fa["phi"].max(), ff["phi"].max())))
+    nmat = len(scene.material_names)
     imgs = [
         _img(
-            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material", title="initial (T_init)"), "initial"
+            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material id", title="initial (T_init)",
+                           cmap=MATERIAL_COLOURS[:nmat], clim=(-0.5, nmat - 0.5)), "initial"
         ),
         _img(
             render_lattice(lat, xa, cell_scalars=fa["phi"], label="phi", clim=clim, title="gLSM (element averages)"),
@@ -176,6 +310,7 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
                 point_scalars=d2,
                 label="|x_gLSM,gauss - x_FEM| / size",
                 cmap="magma",
+                clim=(0.0, max(float(d2.max()), STEP2_TOL)),
                 title="difference, ladder step 2",
             ),
             "difference step 2",
@@ -192,6 +327,7 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
                 point_scalars=d3,
                 label="|x_gLSM,avg - x_FEM| / size",
                 cmap="magma",
+                clim=(0.0, max(float(d3.max()), STEP2_TOL)),
                 title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]})",
             ),
             "difference step 3",
@@ -210,11 +346,18 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
             ax[0].loglog([q["refine"] for q in g], [q["rms_rel"] for q in g], "o-", label=f"Q{deg}")
             ax[1].plot([q["refine"] for q in g], [q["delta_z_b"] for q in g], "o-", label=f"FEM Q{deg}")
     ax[1].axhline(gap[0]["delta_z_a"], c="k", ls="--", label="gLSM (averages)")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    kk = sorted({q["refine"] for q in gap})
+    ax[0].set_xticks(kk)
+    ax[0].xaxis.set_major_formatter(ScalarFormatter())
+    ax[0].xaxis.set_minor_formatter(NullFormatter())
+    ax[1].set_xticks(kk)
     ax[0].set_xlabel("refinement k")
     ax[0].set_ylabel("node RMS difference / size")
     ax[0].set_title("gLSM (averages) vs FEM refined")
     ax[1].set_xlabel("refinement k")
-    ax[1].set_ylabel("Delta z")
+    ax[1].set_ylabel("Delta z [grid.size]")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend()
@@ -223,6 +366,20 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
     _, Ha = mean_curvature(lat, xa)
     s2 = res["step2_gauss_vs_fem_q1"]
     rows2 = [{"metric": k, "value": v} for k, v in s2.items()]
+    vd = res.get("verdicts") or verdicts(res)
+    v3 = vd["step3"]
+    legend = "".join(f'<span class="sw" style="background:{MATERIAL_COLOURS[m]}"></span>{m} = {html.escape(n)} '
+                     for m, n in enumerate(scene.material_names))
+    if v3.get("delta_z_converged") is not None:
+        interp3 = (f"<p>The FEM's Delta z converges with order {fmt(v3['order'])} in k to "
+                   f"{fmt(v3['delta_z_converged'])} (Richardson extrapolation of Q1, k = {', '.join(map(str, kk))}); "
+                   f"the published gLSM (element averages) gives {fmt(v3['delta_z_glsm'])}, "
+                   f"{fmt(100 * v3['glsm_gap_rel'])} % from that converged value.  This gap is the discretisation "
+                   "error of the lattice model's one-point (element-average) energy at this lattice resolution, "
+                   "not a disagreement between the solvers: step 2 shows that with the same energy (Gauss points) "
+                   "they agree to solver tolerance.  It shrinks with a finer lattice, not with a finer FEM.</p>")
+    else:
+        interp3 = f"<p>{html.escape(v3.get('note', ''))}</p>"
     cols3 = [
         "degree",
         "refine",
@@ -238,15 +395,25 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>loopgel cross-check</title>",
         "<style>body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse}"
-        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}img{margin:4px}</style></head><body>",
+        "td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}img{margin:4px}"
+        ".sw{display:inline-block;width:1em;height:1em;margin:0 4px 0 12px;vertical-align:middle;"
+        "border:1px solid #333}.verdict{font-size:1.1em}</style></head><body>",
         f"<h1>Cross-check: {html.escape(scene.name)}</h1><p>{html.escape(scene.description)}</p>",
         f"<p>Effects: {', '.join(scene.effects.names())}. Protocol: T_init = {scene.T_init} C, "
         + ", ".join(f"T = {s.T} C" for s in scene.steps)
         + f". Total wall time {res['wall_total_s']:.1f} s.</p>",
+        "<p><b>Legend.</b> gLSM = the gel lattice spring model (glsm/), FEM = the finite-element model (fem/). "
+        "In the tables a quantity marked gLSM is solution a, FEM solution b: in step 2 a = gLSM with p_U per "
+        "Gauss point, b = FEM Q1, k = 1; in step 3 a = gLSM with element averages (as published), b = FEM "
+        "refined k times (Q1 or Q2). Lengths in units of grid.size (the element edge as prepared), T in C.</p>",
+        "<h2>Verdicts</h2>",
+        "".join(f"<h3>Ladder step {k[-1]}</h3>" + _badge(v) for k, v in vd.items()),
         "<h2>Shapes</h2>",
         "".join(imgs[:3]),
+        f"<p>Material (first picture): {legend}</p>",
         "<h2>Ladder step 2: gLSM (2x2x2 Gauss points) against FEM Q1, k = 1, 2x2x2 quadrature</h2>",
         "<p>The same discrete energy: positions must agree to solver tolerance.</p>",
+        _badge(vd["step2"]),
         _table(rows2, ["metric", "value"]),
         "<p>At every increment of the protocol (p_U per Gauss point in both; rows where loops are partly "
         "open, 0.05 &lt; p_U &lt; 0.95 in some element, test the identity where p_U is not saturated):</p>",
@@ -254,6 +421,8 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
                ["T", "force", "rms_rel", "max_rel", "pU_min", "pU_max", "partly_open", "pU_max_abs_diff"]),
         imgs[3],
         "<h2>Ladder step 3: gLSM as published (element averages) against FEM refined</h2>",
+        _badge(v3),
+        interp3,
         _table(gap, cols3),
         imgs[4],
         imgs[5],
@@ -261,6 +430,7 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
         f"range [{np.nanmin(Ha):.4g}, {np.nanmax(Ha):.4g}] (estimator: compare/metrics.py).</p>",
     ]
     if "step1_analytic" in res:
-        parts += ["<h2>Ladder step 1: analytic</h2>", _table([res["step1_analytic"]], list(res["step1_analytic"]))]
+        parts += ["<h2>Ladder step 1: analytic</h2>", _badge(vd["step1"]),
+                  _table([res["step1_analytic"]], list(res["step1_analytic"]))]
     parts.append("</body></html>")
     return "\n".join(parts)

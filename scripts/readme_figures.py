@@ -1,0 +1,65 @@
+"""Regenerate the README's figures from committed results (never typed by hand).
+
+    python scripts/readme_figures.py          # rewrite README.md's generated blocks
+    python scripts/readme_figures.py --check  # exit 1 when README.md is stale
+
+Blocks: ``<!-- generated: gallery -->`` ... ``<!-- /generated -->``, the table of the paper's
+statements against the computed values from docs/gallery_quick/gallery.json.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
+_LONG_FLOAT = re.compile(r"-?\d+\.\d{5,}")
+
+
+def _tidy(text: str) -> str:
+    """Round floats printed with round-off tails (15.950999999996599 -> 15.95)."""
+    return _LONG_FLOAT.sub(lambda m: f"{float(m.group()):.4g}", text)
+
+
+def _cell(text: str) -> str:
+    return _tidy(str(text)).replace("|", "\\|").replace("\n", " ")
+
+
+def gallery_block(gallery: dict) -> str:
+    rows = ["| sample | solver | the paper | computed | holds |", "|---|---|---|---|---|"]
+    for s in gallery["samples"]:
+        for st in s["statements"]:
+            rows.append(f"| {s['name']} | {st['solver']} | {_cell(st['paper'])} | {_cell(st['computed'])} | "
+                        f"{st['holds']} |")
+    return "\n".join(rows)
+
+
+BLOCKS = {"gallery": lambda: gallery_block(json.loads(GALLERY.read_text()))}
+_BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
+
+
+def render(text: str) -> str:
+    def sub(m: re.Match) -> str:
+        return m.group(1) + BLOCKS[m.group(2)]() + "\n" + m.group(4)
+
+    return _BLOCK.sub(sub, text)
+
+
+def main(argv: list[str]) -> int:
+    text = README.read_text()
+    new = render(text)
+    if "--check" in argv:
+        if new != text:
+            print("README.md is stale: run python scripts/readme_figures.py", file=sys.stderr)
+            return 1
+        return 0
+    README.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
