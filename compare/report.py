@@ -188,18 +188,29 @@ def step2_every_increment(scene: Scene) -> dict:
 
 def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) -> dict:
     """Solve the scene by every rung and collect metrics and solutions."""
+    from loopgel_cli.progress import Progress
+
     t = time.perf_counter()
+    n_rungs = 4 + len(ks) + len(q2_ks)
+    bar = Progress(f"compare {scene.name}", enabled=progress, unit="solve")
+    done = 0
+
+    def tick(what: str) -> None:
+        nonlocal done
+        done += 1
+        bar.update(done / n_rungs, what)
+
     g = solve("glsm", scene, mode="gauss")
+    tick("gLSM (Gauss points)")
     a = solve("glsm", scene, mode="average")
+    tick("gLSM (element averages)")
     f = solve("fem", scene, refine=1, degree=1, quadrature=2)
+    tick("FEM Q1 k=1")
     lat = g.lattice
-    if progress:
-        print(f"compare: gLSM (Gauss, average) and FEM Q1 k=1 done in {time.perf_counter() - t:.1f} s", flush=True)
     step2 = compare_solutions(lat, g.x, g.pU, f.x, f.pU)
     step2["wall_glsm_s"], step2["wall_fem_s"] = g.wall_s, f.wall_s
     step2_inc = step2_every_increment(scene)
-    if progress:
-        print(f"compare: step 2 at every increment: max node RMS {step2_inc['max_rms_rel']:.3g}", flush=True)
+    tick(f"step 2 at every increment: max node RMS {step2_inc['max_rms_rel']:.3g}")
     gap = []
     sols = {}
     for deg, klist in ((1, ks), (2, q2_ks)):
@@ -210,11 +221,11 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
             sk = solve("fem", scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4,
                        **({"linear": "gamg"} if big else {}))
             m = compare_solutions(lat, a.x, a.pU, sk.x, sk.pU)
-            if progress:
-                print(f"compare: FEM Q{deg} k={k}: {sk.info['dofs']} dofs, {sk.wall_s:.1f} s", flush=True)
+            tick(f"FEM Q{deg} k={k}: {sk.info['dofs']} dofs, {sk.wall_s:.1f} s")
             m.update({"refine": k, "degree": deg, "dofs": sk.info["dofs"], "wall_s": sk.wall_s})
             gap.append(m)
             sols[(k, deg)] = (sk.x, sk.pU)
+    bar.close()
     out = {
         "scene": scene.name,
         "step2_gauss_vs_fem_q1": step2,

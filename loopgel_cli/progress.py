@@ -23,18 +23,26 @@ def _hms(s: float) -> str:
 class Progress:
     """``update(fraction, info)`` with fraction in [0, 1]; ``close()`` ends the line."""
 
-    def __init__(self, label: str, enabled: bool = True, stream=None) -> None:
-        self.label, self.enabled = label, enabled
+    def __init__(self, label: str, enabled: bool = True, stream=None, unit: str = "point") -> None:
+        self.label, self.enabled, self.unit = label, enabled, unit
         self.stream = stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.t0 = time.perf_counter()
         self._last_draw = 0.0
         self._last_frac = -1.0
         self._drawn = False
+        self.n = 0  # updates so far (accepted points): the rate
+
+    def rate(self) -> str:
+        """Seconds per update (per increment / time step / rung) so far."""
+        if self.n == 0:
+            return f"-- s/{self.unit}"
+        return f"{(time.perf_counter() - self.t0) / self.n:.3g} s/{self.unit}"
 
     def update(self, frac: float, info: str = "") -> None:
         if not self.enabled:
             return
+        self.n += 1
         now = time.perf_counter()
         el = now - self.t0
         frac = min(max(frac, 0.0), 1.0)
@@ -43,13 +51,14 @@ class Progress:
             if now - self._last_draw < 0.25 and frac < 1.0:
                 return
             bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-            line = f"\r{self.label} [{bar}] {100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)} {info}"
+            line = f"\r{self.label} [{bar}] {100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)} {self.rate()} {info}"
             self.stream.write(line[:200].ljust(80))
             self._drawn = True
         else:
             if frac - self._last_frac < 0.1 and now - self._last_draw < 30.0 and frac < 1.0:
                 return
-            self.stream.write(f"{self.label}: {100 * frac:5.1f}% after {_hms(el)}, ETA {_hms(eta)}; {info}\n")
+            self.stream.write(f"{self.label}: {100 * frac:5.1f}% after {_hms(el)}, ETA {_hms(eta)}, {self.rate()}; "
+                              f"{info}\n")
             self._last_frac = frac
         self._last_draw = now
         self.stream.flush()

@@ -161,3 +161,37 @@ def test_compile_note_once_and_waiting_note(tmp_path, monkeypatch):
         assert len(notes) == 2 and notes[1].startswith("waiting for another process's form compile")
     finally:
         jitcache.set_note(None)
+
+
+# --- progress lines -------------------------------------------------------------------------
+class _Stream:
+    def __init__(self, tty: bool) -> None:
+        self.text, self._tty = "", tty
+
+    def write(self, s: str) -> None:
+        self.text += s
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return self._tty
+
+
+@pytest.mark.parametrize("tty", [False, True])
+def test_progress_has_rate_and_eta_and_plain_lines_in_a_log(tty):
+    from loopgel_cli.progress import Progress
+
+    st = _Stream(tty)
+    bar = Progress("fem fig7a", stream=st, unit="increment")
+    for k in range(1, 6):
+        bar.update(k / 5, f"T={30 - k} C")
+    bar.close()
+    assert ("\r" in st.text) == tty
+    last = st.text.replace("\r", "\n").strip().splitlines()[-1]
+    assert "100.0%" in last and "ETA 00:00" in last and "s/increment" in last and "T=25 C" in last
+    if not tty:  # a log: whole lines, one per 10 % at most
+        assert all(line.startswith("fem fig7a: ") for line in st.text.splitlines())
+    off = _Stream(tty)
+    Progress("x", enabled=False, stream=off).update(0.5)
+    assert off.text == ""  # rank != 0 / --quiet: nothing
