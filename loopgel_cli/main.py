@@ -77,30 +77,35 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("scene", help="scene file (TOML)")
     r.add_argument("--solver", choices=["glsm", "fem"], default="glsm", help="solver (default: %(default)s)")
     r.add_argument("--out", required=True, help="output folder (result.json, VTU series, checkpoints)")
-    r.add_argument("--resume", action="store_true", help="continue after the last completed protocol step in --out")
+    r.add_argument("--resume", action="store_true",
+                   help="continue after the last completed protocol step in --out (default: start afresh)")
     r.add_argument("--stop-after", type=int, default=None, metavar="N",
-                   help="solve only the first N protocol steps (resume later with --resume)")
+                   help="solve only the first N protocol steps (resume later with --resume; default: all)")
     r.add_argument("--tol", type=float, default=None,
-                   help="equilibrium tolerance of the chosen solver (solver.glsm.tol / solver.fem.tol)")
+                   help="equilibrium tolerance of the chosen solver (scene key solver.glsm.tol / solver.fem.tol; "
+                        f"default: the scene's, else {GlsmSettings().tol:g} for glsm, {FemSettings().tol:g} for fem)")
     for flag, (solver, name) in FLAGS.items():
         _add_setting(r, flag, GlsmSettings if solver == "glsm" else FemSettings, name, solver)
     for flag, name in STEP_FLAGS.items():
         _add_setting(r, flag, Stepping, name, None)
     r.add_argument("--petsc", default=None, metavar="OPTIONS",
                    help="fem only; PETSc options for the FEM solver, e.g. --petsc='-snes_monitor -ksp_view' "
-                        "(with '=': the value starts with '-'; the solver's option prefix gel_ is added)")
-    r.add_argument("--quiet", action="store_true", help="no progress output")
+                        "(with '=': the value starts with '-'; the solver's option prefix gel_ is added; "
+                        "default: none; docs/output.md)")
+    r.add_argument("--quiet", action="store_true", help="no progress output (default: progress on stderr, rank 0)")
     m = cmd("compare", "cross-check FEM against gLSM on one scene: the ladder, report.html, metrics.json")
     m.add_argument("scene", nargs="?", default=None, help="scene file (default: scenes/fig5a_bilayer.toml)")
     m.add_argument("--out", default="out/compare", help="output folder (default: %(default)s)")
-    m.add_argument("--full", action="store_true", help="every rung of the ladder (Q1 k = 1, 2, 3 and Q2)")
+    m.add_argument("--full", action="store_true",
+                   help="every rung of the ladder (default: already every rung, Q1 k = 1, 2, 3 and Q2 k = 1)")
     s = cmd("study", "accuracy against wall time for every solver knob")
     s.add_argument("what", choices=["accuracy"], help="which study")
     s.add_argument("scene", help="scene file")
     s.add_argument("--out", default="out/study", help="output folder (default: %(default)s)")
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
-    g.add_argument("--quick", action="store_true", help="the quick set (minutes)")
+    g.add_argument("--quick", action="store_true",
+                   help="the quick set (minutes; default: every sample with both solvers, long)")
     return ap
 
 

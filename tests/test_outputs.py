@@ -195,3 +195,38 @@ def test_progress_has_rate_and_eta_and_plain_lines_in_a_log(tty):
     off = _Stream(tty)
     Progress("x", enabled=False, stream=off).update(0.5)
     assert off.text == ""  # rank != 0 / --quiet: nothing
+
+
+# --- command-line help -------------------------------------------------------------------------
+def test_every_subcommand_has_an_example_and_every_option_its_default():
+    import argparse
+
+    from loopgel_cli.main import _parser
+
+    ap = _parser()
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for name, p in sub.choices.items():
+        assert "example:\n  loopgel " + name in p.format_help() or f"loopgel {name}" in p.epilog, name
+        for a in p._actions:
+            if not a.option_strings or a.required or isinstance(a, argparse._HelpAction):
+                continue
+            if "default" not in (a.help or ""):
+                missing.append(f"{name} {a.option_strings[0]}")
+    assert not missing, missing
+
+
+def test_python_m_fem_takes_the_run_flags(capsys):
+    """python -m fem = loopgel run --solver fem: the same flags (e.g. --petsc, --linear,
+    --stop-after); a gLSM flag is refused with one line."""
+    from fem.__main__ import main as fem_main
+
+    with pytest.raises(SystemExit):
+        fem_main(["--help"])
+    text = capsys.readouterr().out
+    for flag in ("--petsc", "--linear", "--stop-after", "--refine", "--quiet", "--resume"):
+        assert flag in text
+    assert fem_main([str(ROOT / "scenes" / "fig4_homogeneous.toml"), "--out", "/nonexistent/x", "--mode",
+                     "gauss"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--mode: is a glsm setting" in err[0]
