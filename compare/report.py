@@ -35,7 +35,7 @@ MATERIAL_COLOURS = ["#9e9e9e", "#e6862a", "#3b7dd8", "#59a14f", "#b07aa1", "#edc
 
 # metric key -> plain name [unit]; a = gLSM, b = FEM (the report's legend)
 NAMES = {
-    "metric": "quantity", "value": "value",
+    "metric": "quantity", "value": "value", "size": "sample size (largest extent, FEM) [grid.size]",
     "rms_rel": "node position difference, RMS / sample size [-]",
     "max_rel": "node position difference, max / sample size [-]",
     "delta_z_a": "height Delta z, gLSM [grid.size]", "delta_z_b": "height Delta z, FEM [grid.size]",
@@ -48,7 +48,7 @@ NAMES = {
     "H_max_abs_diff": "max |H gLSM - H FEM| [1/grid.size]",
     "wall_glsm_s": "wall time gLSM [s]", "wall_fem_s": "wall time FEM [s]", "wall_s": "wall time FEM [s]",
     "degree": "FEM degree (Q1/Q2)", "refine": "refinement k", "dofs": "FEM dofs",
-    "T": "T [C]", "force": "force F [kT/b^2 units of the scene]", "pU_min": "min p_U [-]", "pU_max": "max p_U [-]",
+    "T": "T [C]", "force": "force F [c0v0 grid.size^2]", "pU_min": "min p_U [-]", "pU_max": "max p_U [-]",
     "partly_open": "elements with 0.05 < p_U < 0.95",
     "lam_analytic": "lambda analytic [-]", "lam_glsm": "lambda gLSM [-]", "lam_fem": "lambda FEM [-]",
 }
@@ -59,8 +59,8 @@ def _name(key: str) -> str:
 
 
 def fmt(v) -> str:
-    """A number for people: integers as they are, floats to 4 significant digits (1e-4 .. 1e5
-    fixed, else scientific), None as a dash."""
+    """A number for people: integers as they are, floats to 4 significant digits (scientific
+    outside 1e-4 .. 1e4), None as a dash."""
     if v is None:
         return "–"
     if isinstance(v, (bool, np.bool_)):
@@ -68,10 +68,7 @@ def fmt(v) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if v == 0.0 or 1e-4 <= abs(v) < 1e5:
-            return f"{v:.4g}"
-        return f"{v:.3e}"
+        return f"{float(v):.4g}"
     return str(v)
 
 

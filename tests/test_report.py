@@ -43,7 +43,7 @@ def test_verdicts_pass_and_fail_against_the_stated_tolerances():
 def test_numbers_are_formatted_for_people():
     assert fmt(15.950999999996599) == "15.95"
     assert fmt(3) == "3" and fmt(np.int64(7)) == "7" and fmt(None) == "–"
-    assert fmt(1.234e-9) == "1.234e-09" and fmt(0.0) == "0"
+    assert fmt(1.234e-9) == "1.234e-09" and fmt(0.0) == "0" and fmt(1e-12) == "1e-12"
 
 
 def test_uniform_field_gets_a_fixed_colour_range():
