@@ -17,6 +17,7 @@ load the finished module.
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import threading
 from collections.abc import Callable, Iterator
@@ -84,13 +85,43 @@ def _say(key: str, text: str) -> None:
         _note(text)
 
 
+class _CompilerChatter(logging.Filter):
+    """Drops the root logger's records below WARNING: setuptools' build_ext (FFCx's compile)
+    resets the root level to INFO and logs every gcc call there ("INFO:root:...")."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.WARNING
+
+
+_CHATTER = _CompilerChatter()
+
+
+@contextmanager
+def _quiet_compiler() -> Iterator[None]:
+    root = logging.getLogger()
+    level = root.level
+    root.addFilter(_CHATTER)
+    try:
+        yield
+    finally:
+        root.removeFilter(_CHATTER)
+        root.setLevel(level)
+
+
 @contextmanager
 def compile_guard(obj: Any) -> Iterator[None]:
     """Hold the cache lock (on the compiling rank) while ``obj`` is compiled or loaded; a note
     when the lock is held by another process or the load takes long (a compile)."""
-    if _rank(obj) != 0:
-        yield
-        return
+    with _quiet_compiler():
+        if _rank(obj) != 0:
+            yield
+            return
+        with _locked():
+            yield
+
+
+@contextmanager
+def _locked() -> Iterator[None]:
     cache = cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     with open(cache / LOCK_NAME, "a") as fh:

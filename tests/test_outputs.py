@@ -230,3 +230,31 @@ def test_python_m_fem_takes_the_run_flags(capsys):
                      "gauss"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--mode: is a glsm setting" in err[0]
+
+
+def test_compiler_chatter_is_silenced_during_a_compile(tmp_path, monkeypatch):
+    """setuptools' build_ext sets the root logger to INFO and logs every gcc call there; inside
+    the compile guard those lines are dropped, warnings pass, the level is restored after."""
+    import logging
+
+    from fem import jitcache
+
+    monkeypatch.setattr(jitcache, "cache_dir", lambda: tmp_path)
+    seen: list[str] = []
+
+    class H(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            seen.append(record.getMessage())
+
+    root = logging.getLogger()
+    h, before = H(), root.level
+    root.addHandler(h)
+    try:
+        with jitcache.compile_guard(object()):
+            root.setLevel(logging.INFO)  # what build_ext does
+            logging.info("x86_64-linux-gnu-gcc -c libffcx_forms.c")
+            logging.warning("a real warning")
+        assert seen == ["a real warning"] and root.level == before
+    finally:
+        root.removeHandler(h)
+        root.setLevel(before)
