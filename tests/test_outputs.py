@@ -258,3 +258,24 @@ def test_compiler_chatter_is_silenced_during_a_compile(tmp_path, monkeypatch):
     finally:
         root.removeHandler(h)
         root.setLevel(before)
+
+
+def test_glsm_vtu_warped_by_its_displacement_is_the_deformed_state_once(tmp_path):
+    """ParaView habit: the VTU holds reference points + displacement, so Warp By Vector (pyvista's
+    warp_by_vector, scale 1) lands on the solver's deformed positions (not twice the deformation)."""
+    pytest.importorskip("pyvista")
+    from conftest import solve
+
+    sc = parse_scene(_small_bilayer(), "small")
+    run(sc, "glsm", tmp_path, progress=False)
+    x = solve("glsm", sc).x
+    code = ("import sys, numpy as np, pyvista as pv; g = pv.read(sys.argv[1]); "
+            "np.save(sys.argv[2], np.stack([g.points, g.warp_by_vector('displacement').points]))")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "step_000.vtu"), str(tmp_path / "w.npy")],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ref, warped = np.load(tmp_path / "w.npy")
+    L = float(np.max(x.max(axis=0) - x.min(axis=0)))
+    assert np.max(np.abs(warped - x)) < 1e-9 * L
+    assert np.max(np.abs(ref - x)) > 1e-2 * L  # the points themselves are the reference, not the deformed state
