@@ -5,6 +5,7 @@ cached under $XDG_CACHE_HOME/fenics with PYTHONHASHSEED=0); later runs take seco
 from __future__ import annotations
 
 import copy
+import json
 import os
 import subprocess
 import sys
@@ -185,6 +186,18 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     a = _vtu_x(out1 / "step_000.vtu")
     b = _vtu_x(tmp_path / "step_000.vtu")
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+    # the XDMF series written by both ranks: one time step per accepted point, phi as in result.json
+    # (read in a fresh process: h5py's HDF5 and dolfinx's clash in one)
+    code = ("import json, sys; import numpy as np; from loopgel.results import read_xdmf_series; "
+            "s = read_xdmf_series(sys.argv[1]); c = s[-1][2]; "
+            "print(json.dumps([len(s), [float(np.mean(c['phi'][c['material'] == k])) for k in (0, 1)]]))")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "fem_series.xdmf")], capture_output=True,
+                       text=True, env=dict(env, PYTHONPATH=str(ROOT)), timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    n, phi = json.loads(r.stdout)
+    res = json.loads((tmp_path / "result.json").read_text())
+    assert n == len(res["steps"]) == 16
+    np.testing.assert_allclose(phi, [res["materials"][m]["phi_mean"] for m in res["parameters"]], rtol=1e-12)
 
 
 def test_guard_rejects_inadmissible_state():
