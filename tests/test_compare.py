@@ -119,3 +119,7 @@ dofs = ["z"]
     assert inc["same_points"] is True and len(inc["rows"]) == 11
     assert any(r["partly_open"] > 0 for r in inc["rows"]) and inc["max_rms_rel_partly_open"] < 1e-6
     assert [g["refine"] for g in m["step3_average_vs_fem_refined"]] == [1, 2]
+    v = m["verdicts"]  # a verdict per ladder step against its stated tolerance, in the page too
+    assert v["step2"]["verdict"] == "PASS" and v["step2"]["tolerance"] == 1e-6
+    assert v["step3"]["verdict"] in ("PASS", "FAIL") and v["step3"]["delta_z_converged"] > 0
+    assert html.count("PASS</b>") + html.count("FAIL</b>") >= 4 and "rms_rel" not in html
