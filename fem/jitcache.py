@@ -1,4 +1,4 @@
-"""A JIT cache that survives killed compiles.
+"""A JIT cache that survives killed compiles, and says when it compiles.
 
 FFCx marks a module as "being compiled" by creating ``<module>.c`` in the cache directory
 (``$XDG_CACHE_HOME/fenics``) and as "done" by writing ``<module>.c.cached``; a process that
@@ -15,25 +15,53 @@ module: a ``.c`` without ``.c.cached`` is then a dead compile's remnant and is m
 being compiled waits for the lock (as long as the compile takes) instead of timing out.
 Different modules compile concurrently; loading a cached module takes the lock only briefly.
 Under MPI only rank 0 compiles (``dolfinx.jit.mpi_jit``); the other ranks load afterwards.
+
+The command line hears two one-line notes (:func:`set_note`): "compiling forms (first run
+only ...)" when a module takes longer than ``SLOW_S`` (a compile, not a load), and "waiting for
+another process's form compile" when the lock is taken.  The gcc lines that setuptools logs at
+INFO on the root logger during a compile are dropped (warnings pass).
 """
 
 from __future__ import annotations
 
 import fcntl
 import functools
+import logging
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-_held = threading.local()  # per thread: the lock files taken inside the current compile_* call
+SLOW_S = 2.0  # a module that takes longer than this under its lock is being compiled
+_note: Callable[[str], None] | None = None
+_noted: set[str] = set()
+_held = threading.local()  # per thread: the module locks taken inside the current compile_* call
 
 
-def _stack() -> list:
-    if not hasattr(_held, "fds"):
-        _held.fds = []
-    return _held.fds
+def cache_dir() -> Path:
+    """dolfinx's JIT cache directory (its options, else the documented default)."""
+    try:
+        import dolfinx.jit as jit
+
+        get = getattr(jit, "get_options", None) or jit.get_parameters
+        return Path(str(get()["cache_dir"])).expanduser()
+    except Exception:  # pragma: no cover - a dolfinx without either accessor
+        return Path(os.getenv("XDG_CACHE_HOME", str(Path.home() / ".cache"))) / "fenics"
+
+
+def set_note(fn: Callable[[str], None] | None) -> None:
+    """Who hears the one-line notes; the command line passes its progress line's ``note``.
+    Each note is given once per process."""
+    global _note
+    _note = fn
+
+
+def _say(key: str, text: str) -> None:
+    if _note is not None and key not in _noted:
+        _noted.add(key)
+        _note(text)
 
 
 def move_aside_if_stale(cache: Path, module_name: str) -> bool:
@@ -45,15 +73,83 @@ def move_aside_if_stale(cache: Path, module_name: str) -> bool:
     return False
 
 
+class ModuleLock:
+    """The exclusive lock of one FFCx module (``<cache>/<module>.lock``), with the notes."""
+
+    def __init__(self, cache: Path, module_name: str) -> None:
+        self.cache, self.module_name = Path(cache), module_name
+        self._fh: Any = None
+        self._timer: threading.Timer | None = None
+
+    def acquire(self) -> None:
+        self.cache.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.cache / f"{self.module_name}.lock", "a")
+        try:
+            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            _say("wait", f"waiting for another process's form compile ({self.cache})")
+            fcntl.flock(self._fh, fcntl.LOCK_EX)
+        self._timer = threading.Timer(SLOW_S, _say, ("compile", "compiling forms (first run only, "
+                                                                "~1 min per law combination; cached in "
+                                                                f"{self.cache})"))
+        self._timer.daemon = True
+        self._timer.start()
+        move_aside_if_stale(self.cache, self.module_name)
+
+    def release(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        if self._fh is not None:
+            fcntl.flock(self._fh, fcntl.LOCK_UN)
+            self._fh.close()
+            self._fh = None
+
+
+@contextmanager
+def module_lock(cache: Path, module_name: str) -> Iterator[ModuleLock]:
+    lk = ModuleLock(cache, module_name)
+    lk.acquire()
+    try:
+        yield lk
+    finally:
+        lk.release()
+
+
+class _CompilerChatter(logging.Filter):
+    """Drops the root logger's records below WARNING: setuptools' build_ext (FFCx's compile)
+    resets the root level to INFO and logs every gcc call there ("INFO:root:...")."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.WARNING
+
+
+_CHATTER = _CompilerChatter()
+
+
+@contextmanager
+def quiet_compiler() -> Iterator[None]:
+    root = logging.getLogger()
+    level = root.level
+    root.addFilter(_CHATTER)
+    try:
+        yield
+    finally:
+        root.removeFilter(_CHATTER)
+        root.setLevel(level)
+
+
+def _stack() -> list[ModuleLock]:
+    if not hasattr(_held, "locks"):
+        _held.locks = []
+    return _held.locks
+
+
 def _locked_lookup(orig: Callable) -> Callable:
     @functools.wraps(orig)
     def get_cached_module(module_name, object_names, cache_dir, timeout):
-        cache = Path(cache_dir)
-        cache.mkdir(parents=True, exist_ok=True)
-        fh = open(cache / f"{module_name}.lock", "a")
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        _stack().append(fh)  # released when the enclosing compile_* returns (the module is done)
-        move_aside_if_stale(cache, module_name)
+        lk = ModuleLock(Path(cache_dir), module_name)
+        lk.acquire()
+        _stack().append(lk)  # released when the enclosing compile_* returns (the module is done)
         return orig(module_name, object_names, cache_dir, timeout)
 
     get_cached_module._loopgel = True  # type: ignore[attr-defined]
@@ -65,13 +161,12 @@ def _releasing(orig: Callable) -> Callable:
     def compile_objects(*args: Any, **kwargs: Any) -> Any:
         depth = len(_stack())
         try:
-            return orig(*args, **kwargs)
+            with quiet_compiler():
+                return orig(*args, **kwargs)
         finally:
-            fds = _stack()
-            while len(fds) > depth:
-                fh = fds.pop()
-                fcntl.flock(fh, fcntl.LOCK_UN)
-                fh.close()
+            locks = _stack()
+            while len(locks) > depth:
+                locks.pop().release()
 
     return compile_objects
 
