@@ -100,7 +100,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="out/study", help="output folder (default: %(default)s)")
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
-    g.add_argument("--quick", action="store_true", help="the quick set (minutes)")
+    g.add_argument("--quick", action="store_true", help="the quick set: gLSM and FEM k = 1, looser tolerances")
+    g.add_argument("--only", default=None, help="comma-separated figures (fig4,fig5a,fig5c,fig5e,fig6,fig7,fig8,fig9,"
+                   "fig10,fig11); default: all")
     return ap
 
 
@@ -254,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "gallery":
             from compare.gallery import gallery
 
-            gallery(args.out, quick=args.quick)
+            gallery(args.out, quick=args.quick, only=_gallery_only(args.only))
             return 0
     except LoopgelError as e:
         if rank == 0:
@@ -276,6 +278,19 @@ def main(argv: list[str] | None = None) -> int:
             print(f"loopgel: {what}{kept}", file=sys.stderr)
         return 143 if isinstance(e, _Terminated) else 130
     return 1
+
+
+def _gallery_only(only: str | None) -> list[str] | None:
+    """--only of ``loopgel gallery``: known figure keys, or one clear message."""
+    if only is None:
+        return None
+    from compare.gallery import MAKERS
+
+    keys = [k.strip() for k in only.split(",") if k.strip()]
+    bad = [k for k in keys if k not in MAKERS]
+    if bad or not keys:
+        raise SettingError("--only", f"unknown figure {', '.join(bad) or repr(only)} (one of {', '.join(MAKERS)})")
+    return keys
 
 
 def _error(message: str) -> None:
