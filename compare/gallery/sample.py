@@ -97,6 +97,8 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
     if phis:
         lo = min(float(p.min()) for p in phis.values())
         hi = max(float(p.max()) for p in phis.values())
+        if hi - lo < 1e-3 * hi:  # a homogeneous state: show it as one colour, not its round-off pattern
+            lo, hi = 0.98 * lo, 1.02 * hi
         for v, r in ok.items():
             fin = r.sol.final
             for view in views:
