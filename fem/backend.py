@@ -99,6 +99,8 @@ class FemBackend:
             return Attempt(True, its, r, method="newton" if dt is None else "implicit", history=hist,
                            extra={"snes_reason": int(reason)})
         why = SNES_REASONS.get(int(reason), f"SNES reason {reason}")
+        if pb.jacobian_nonfinite:
+            why += "; the Jacobian had NaN/inf entries"
         return Attempt(False, its, r, f"Newton diverged ({why}, SNES reason {reason}, {its} iterations)", hist,
                        extra={"snes_reason": int(reason)})
 

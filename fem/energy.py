@@ -34,6 +34,11 @@ Expr = Any  # a UFL expression or a number
 # beyond it eq. (6) gives p_U = 1 to double precision (gamma0 Linv(x) > 1e5).
 X_OPEN = 1.0 - 1e-6
 LINV_NEWTON_STEPS = 3
+# |a| of eq. (6)'s 1/(1 + e^a) is clamped here: tanh(a/2) is +-1 in double precision once
+# |a|/2 > 19.1, so p_U is unchanged, and UFL's derivative of tanh, sech^2 written as
+# (2 cosh y/(cosh 2y + 1))^2, stays finite (it is inf/inf = NaN once cosh overflows, |a| > 1420:
+# the folded strand at x_n > ~0.9985, where Linv(x_n) > 660; issue 12, Fig. 10's NaN Jacobian).
+A_CLAMP = 80.0
 
 
 def inverse_langevin(x: Expr, steps: int = LINV_NEWTON_STEPS) -> Expr:
@@ -120,6 +125,7 @@ def pU_steady(I1: Expr, n: float, l: float, b: float, log_K: Expr, gamma0: Expr)
     log_Pl0 = 1.5 * math.log(3.0 / (2.0 * math.pi * l * b * b))
     log_Pc = log_Pn(xc, beta_n, n, b) + log_Pl0 - log_Pn(x_nl, inverse_langevin(x_nl), n + l, b)
     a = log_K + log_Pc - (gamma0 / b) * beta_n
+    a = ufl.max_value(ufl.min_value(a, A_CLAMP), -A_CLAMP)  # same p_U, finite derivative (A_CLAMP)
     p = 0.5 * (1.0 - ufl.tanh(0.5 * a))  # = 1/(1 + e^a) without overflow
     return ufl.conditional(ufl.lt(xn, X_OPEN), p, 1.0)
 

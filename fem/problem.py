@@ -273,6 +273,7 @@ class GelProblem:
         snes.setConvergenceTest(self._converged)
         self.snes = snes
         self.history: list[float] = []
+        self.jacobian_nonfinite = False  # set by _J when an assembled Jacobian holds NaN / inf
 
     def _converged(self, snes: Any, it: int, norms: tuple) -> int:
         """SNES convergence test: max |R_free| / (c0v0 h^2) < tol (scale-free; module docstring)."""
@@ -332,6 +333,8 @@ class GelProblem:
         t0 = time.perf_counter()
         self._set_u(x)
         compat.assemble_matrix(A, self.J_form, self.bcs)
+        if not math.isfinite(A.norm(PETSc.NormType.NORM_FROBENIUS)):
+            self.jacobian_nonfinite = True  # named in the failure reason (solve_at), not a bare -3
         if self._ptc is not None:  # + c diag(m)
             c, _, m, work = self._ptc
             m.copy(work)
@@ -379,6 +382,7 @@ class GelProblem:
         self.params.value[0] = T
         self.force = force
         self.history = []
+        self.jacobian_nonfinite = False
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
         try:

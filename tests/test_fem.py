@@ -89,6 +89,29 @@ def test_ufl_energy_and_derivatives_match_gellaw(cube, mat, effects):
     np.testing.assert_allclose(vals[:, 3], law.pU_steady(I1n), rtol=1e-8, atol=1e-12)
 
 
+def test_pU_jacobian_is_finite_at_the_folded_strands_pole(cube):
+    """Issue 12 (Fig. 10 FEM failed with a NaN Jacobian, SNES reason -3): near the folded strand's
+    pole (x_n -> 1, Linv(x_n) > 660) eq. (6)'s exponent a < -1420 and UFL's derivative of tanh,
+    2 cosh(y)/(cosh(2y) + 1), was inf/inf.  Across that window p_U (UFL) equals the numpy law and
+    dp_U/dI1 is finite and equals the numpy law's central difference."""
+    mat = Material(l=5.0)
+    law = GelLaw.of(mat, Effects())
+    ul = UflLaw(law)
+    xn = np.concatenate([np.linspace(0.99, 0.998, 5), 1.0 - np.geomspace(1.4e-3, 2e-6, 12)])
+    I1n = 3.0 * mat.n * xn**2
+    pts = np.zeros((xn.size, 3))
+    pts[:, 0] = xn
+    X = ufl.SpatialCoordinate(cube)
+    I1 = ufl.variable(3.0 * mat.n * X[0] ** 2)
+    pU = ul.pU(I1)
+    vals = _eval(cube, ufl.as_vector([pU, ufl.diff(pU, I1)]), pts)
+    assert np.all(np.isfinite(vals)), vals
+    np.testing.assert_allclose(vals[:, 0], law.pU_steady(I1n), rtol=1e-12, atol=0.0)
+    h = 1e-7 * I1n
+    fd = (law.pU_steady(I1n + h) - law.pU_steady(I1n - h)) / (2.0 * h)
+    np.testing.assert_allclose(vals[:, 1], fd, rtol=1e-4, atol=1e-12)
+
+
 def _fig4(l: float) -> dict:  # noqa: E741
     raw = tomllib.loads((ROOT / "scenes" / "fig4_homogeneous.toml").read_text())
     raw["materials"]["gel"]["l"] = l
