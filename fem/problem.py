@@ -294,6 +294,7 @@ class GelProblem:
         snes.setConvergenceTest(self._converged)
         self.snes = snes
         self.history: list[float] = []
+        self.jacobian_nonfinite = False  # set by _J when an assembled Jacobian holds NaN / inf
 
     def _converged(self, snes: Any, it: int, norms: tuple) -> int:
         """SNES convergence test: max |R_free| / (c0v0 h^2) < tol (scale-free; module docstring)."""
@@ -357,6 +358,8 @@ class GelProblem:
         if self.qkernel is not None:
             self.qkernel.update(float(self.params.value[0]))
         compat.assemble_matrix(A, self.J_form, self.bcs)
+        if not math.isfinite(A.norm(PETSc.NormType.NORM_FROBENIUS)):
+            self.jacobian_nonfinite = True  # named in the failure reason (solve_at), not a bare -3
         if self._ptc is not None:  # + c diag(m)
             c, _, m, work = self._ptc
             m.copy(work)
@@ -404,6 +407,7 @@ class GelProblem:
         self.params.value[0] = T
         self.force = force
         self.history = []
+        self.jacobian_nonfinite = False
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
         try:
