@@ -106,6 +106,8 @@ class FemBackend:
             return Attempt(True, its, r, method="newton" if dt is None else "implicit", history=hist,
                            extra={"snes_reason": int(reason)})
         why = SNES_REASONS.get(int(reason), f"SNES reason {reason}")
+        if not pb.jacobian_finite:  # the law's tangent, not the step: cutting dt cannot help
+            why += "; the Jacobian has NaN/inf entries"
         return Attempt(False, its, r, f"Newton diverged ({why}, SNES reason {reason}, {its} iterations)", hist,
                        extra={"snes_reason": int(reason)})
 

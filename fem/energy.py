@@ -33,6 +33,11 @@ Expr = Any  # a UFL expression or a number
 # A loop is open (p_U = 1) once the folded strand reaches this fraction of full extension;
 # beyond it eq. (6) gives p_U = 1 to double precision (gamma0 Linv(x) > 1e5).
 X_OPEN = 1.0 - 1e-6
+# |ln K Pc - gamma0/b Linv(x_n)| is clamped to this in eq. (6): p_U is 0 or 1 to double precision
+# far before (1/(1 + e^700) ~ 1e-304).  Without the clamp UFL's derivative of tanh(y),
+# sech(y)^2 = (2 cosh y / (cosh 2y + 1))^2, is inf/inf = NaN for |y| > 710: a NaN Jacobian (a
+# failed linear solve) wherever the folded strand nears full extension (x_n > 0.9987 at gamma0 = 2.15).
+A_CLAMP = 700.0
 LINV_NEWTON_STEPS = 3
 
 
@@ -120,6 +125,7 @@ def pU_steady(I1: Expr, n: float, l: float, b: float, log_K: Expr, gamma0: Expr)
     log_Pl0 = 1.5 * math.log(3.0 / (2.0 * math.pi * l * b * b))
     log_Pc = log_Pn(xc, beta_n, n, b) + log_Pl0 - log_Pn(x_nl, inverse_langevin(x_nl), n + l, b)
     a = log_K + log_Pc - (gamma0 / b) * beta_n
+    a = ufl.max_value(ufl.min_value(a, A_CLAMP), -A_CLAMP)  # finite derivatives (A_CLAMP)
     p = 0.5 * (1.0 - ufl.tanh(0.5 * a))  # = 1/(1 + e^a) without overflow
     return ufl.conditional(ufl.lt(xn, X_OPEN), p, 1.0)
 

@@ -12,6 +12,8 @@ This class alone talks to PETSc (through :mod:`fem.compat`).
 * Newton: SNES newtonls + backtracking line search, with a pre-check that shortens the
   Newton step until J > 0 and phi < 1 (J_ref > phi0_eff) and, for FJC chains, lam_bar below
   full extension at every quadrature point.
+* Every assembled Jacobian is checked for NaN/inf (``jacobian_finite``: a failed linear solve
+  then names the tangent, not the step, as the cause).
 * Convergence: max |R| over the free dofs / (c0v0 h^2) < ``solver.fem.tol``, h = size / (refine
   degree) the node spacing (a SNES convergence test), so the tolerance means the same at every
   sample size and refinement.
@@ -178,6 +180,7 @@ class GelProblem:
         self._ptc: tuple | None = None  # implicit time step: (1/dt, x_n, friction, work)
         self._fric: tuple | None = None
         self._tol_floor = 0.0  # the residual a time step can resolve (set_dynamics)
+        self.jacobian_finite = True  # every Jacobian of the last solve_at was finite
         h = lat.size / (fm.refine * opts.degree)
         self.force_scale = float(lat.laws[0].mat.c0v0) * h * h  # residual unit (c0v0 h^2)
         # loop kinetics (eq. 1): p_U per quadrature point, an internal variable of the quadrature
@@ -357,6 +360,8 @@ class GelProblem:
         if self.qkernel is not None:
             self.qkernel.update(float(self.params.value[0]))
         compat.assemble_matrix(A, self.J_form, self.bcs)
+        # a NaN/inf tangent fails the linear solve whatever the step: say so (solve_at's reason)
+        self.jacobian_finite = self.jacobian_finite and math.isfinite(A.norm(PETSc.NormType.FROBENIUS))
         if self._ptc is not None:  # + c diag(m)
             c, _, m, work = self._ptc
             m.copy(work)
@@ -404,6 +409,7 @@ class GelProblem:
         self.params.value[0] = T
         self.force = force
         self.history = []
+        self.jacobian_finite = True
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
         try:

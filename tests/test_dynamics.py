@@ -72,3 +72,19 @@ def test_explicit_glsm_and_implicit_fem_differ_at_first_order_in_dt():
     order = np.polyfit(np.log(dts), np.log(diff), 1)[0]
     assert 0.8 < order < 1.2, (diff, order)
     assert diff[-1] < 1e-2 * np.max(np.abs(g.x - g.lattice.X))  # small against the motion itself
+
+
+def test_dynamic_rupture_glsm_and_fem_agree():
+    """The fast dynamic ramp to rupture (tests/test_hard_cases.py) with adaptive time steps in both
+    solvers (the same ODE, the same error control): the same steps, the same located rupture
+    (force to 1e-7, within rupture_xtol of rupture_x), as Fig. 11 (bench/rupture_dt.py)."""
+    from test_hard_cases import fast_dynamic_ramp
+
+    raw = fast_dynamic_ramp()
+    st = {"dt_tol": 1e-3, "rupture_xtol": 1e-8, "dt_init": 1e-3}  # the same first step (dt_scale differs)
+    g = solve("glsm", raw, mode="gauss", tol=1e-10, stepping=st)
+    f = solve("fem", raw, tol=1e-10, stepping=st)
+    for s in (g, f):
+        assert s.records[-1].kind == "rupture" and 0.99 - 1e-8 <= s.rupture.chain_extension <= 0.99
+    assert len(g.records) == len(f.records) > 10
+    assert f.rupture.force == pytest.approx(g.rupture.force, rel=1e-7)

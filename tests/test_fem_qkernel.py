@@ -216,3 +216,30 @@ def test_kinetic_pU_is_an_internal_variable_of_the_step():
         be.load(bad)
     with pytest.raises(CheckpointError, match="p_U"):
         be.load({key: v for key, v in ck.items() if key != "pU"})
+
+
+def test_jacobians_finite_where_the_folded_strand_nears_full_extension():
+    """Fig. 11b under the UFL kernel stopped at F = 72 (a failed linear solve at any dt): its
+    Jacobian was NaN where the folded strand reached x_n > 0.9987, where eq. (6)'s exponent
+    |ln K Pc - gamma0/b Linv(x_n)| passes 1420 and UFL's derivative of tanh is inf/inf.  A uniaxial
+    stretch putting the loop layer's folded strand at x_n = 0.9993 (the plain layer at x = 0.74):
+    both kernels' Jacobians are finite and agree as at the distorted state."""
+    pu, pq = _pair("fjc_loops", 1)
+    lat = pq.fm.lattice
+    pre = lat.pre_mat[1]
+    lam_lat = 0.9993 * np.sqrt(lat.laws[1].mat.n) / pre  # lattice lam_bar = sqrt(I1_lat / 3)
+    s = float(np.sqrt(3.0 * lam_lat**2 - 2.0))
+    for pb in (pu, pq):
+        pb.u.interpolate(lambda x: np.stack([(s - 1.0) * x[0], 0.0 * x[1], 0.0 * x[2]]))
+        compat.scatter_function(pb.u)
+    _, I1 = pq.kinematics_at_qp()
+    xn = pre * np.sqrt(I1[pq.qkernel.cell_mat == 1] / 3.0) / np.sqrt(lat.laws[1].mat.n)
+    assert np.allclose(xn, 0.9993, atol=1e-12)
+    x = compat.petsc_vec(pq.u).copy()
+    for pb in (pu, pq):
+        pb.jacobian_finite = True
+        pb._J(None, x, pb.A, pb.A)
+        assert pb.jacobian_finite
+    Au, Aq = _dense(pu.A, pu), _dense(pq.A, pq)
+    assert np.all(np.isfinite(Au)) and np.all(np.isfinite(Aq))
+    assert np.max(np.abs(Aq - Au)) <= 1e-8 * np.max(np.abs(Au))

@@ -313,6 +313,39 @@ def test_glsm_dynamic_force_ramp_ruptures():
     assert sol.rupture.force == pytest.approx(0.01 * sol.rupture.time, rel=1e-9)
 
 
+DT_RAMP = [0.02, 0.01, 0.005, 0.0025]  # fixed time steps of the fast dynamic ramp (rupture at t ~ 0.57)
+
+
+def fast_dynamic_ramp(n=(1, 1, 1)) -> dict:
+    """The loop gel pulled at force_rate 300 per unit time: it lags behind the load (rupture at
+    F = 171.62, the quasi-static ramp at 170.75), so the rupture force depends on the time step."""
+    raw = force_ramp(5.0, rate=300.0, dynamics=True)
+    raw["grid"]["elements"] = list(n)
+    return raw
+
+
+def test_glsm_dynamic_rupture_force_converges_at_first_order_in_dt():
+    """Issue 12: the rupture force converges with dt.  Backward Euler with fixed steps dt, the
+    rupture located inside the last step (regula falsi in time, to rupture_xtol = 1e-10, so the
+    location error is far below the time-step error): F_rupture(dt) - F_rupture(dt/2) falls as
+    dt^1 (fitted order 0.8 .. 1.4), the located rupture lies strictly inside a step (t not a
+    multiple of dt), F = force_rate t there, and at the finest dt the change is far below 1 %."""
+    F = []
+    for dt in DT_RAMP:
+        sol, _ = glsm_run_steps(fast_dynamic_ramp(), mode="gauss", tol=1e-10,
+                                stepping={"dt": dt, "rupture_xtol": 1e-10})
+        _check_rupture(sol, xtol=1e-10)
+        r = sol.rupture
+        assert r.force == pytest.approx(300.0 * r.time, rel=1e-12)
+        steps = r.time / dt
+        assert abs(steps - round(steps)) > 1e-6  # inside a step, not at its end point
+        F.append(r.force)
+    d = np.abs(np.diff(F))
+    order = np.polyfit(np.log(DT_RAMP[:-1]), np.log(d), 1)[0]
+    assert 0.8 < order < 1.4, (F, order)
+    assert d[-1] < 1e-4 * F[-1]
+
+
 def test_cli_force_ramp_reports_rupture(tmp_path):
     scene = write_scene(tmp_path / "ramp.toml", force_ramp(0.0, rate=2.0))
     out = tmp_path / "out"
