@@ -127,7 +127,7 @@ def pU_steady(I1: Expr, n: float, l: float, b: float, log_K: Expr, gamma0: Expr)
     log_Pl0 = 1.5 * math.log(3.0 / (2.0 * math.pi * l * b * b))
     log_Pc = log_Pn(xc, beta_n, n, b) + log_Pl0 - log_Pn(x_nl, inverse_langevin(x_nl), n + l, b)
     a = log_K + log_Pc - (gamma0 / b) * beta_n
-    a = ufl.max_value(ufl.min_value(a, A_CLAMP), -A_CLAMP)  # same p_U, finite derivative (A_CLAMP)
+    a = ufl.max_value(ufl.min_value(a, A_CLAMP), -A_CLAMP)  # finite derivatives (A_CLAMP)
     p = 0.5 * (1.0 - ufl.tanh(0.5 * a))  # = 1/(1 + e^a) without overflow
     return ufl.conditional(ufl.lt(xn, X_OPEN), p, 1.0)
 
