@@ -88,7 +88,9 @@ def _render_one(
     kw = {"show_edges": True, "edge_color": "#333333", "line_width": 0.5, "cmap": cmap, "clim": clim}
     if overlay is not None:  # see the target through the sample
         kw["opacity"] = 0.55
-    bar = {"title": label, "color": "black", "vertical": False, "position_x": 0.2, "position_y": 0.02}
+    # three labels in 3 significant digits: five 6-digit labels overlap in a small picture
+    bar = {"title": label, "color": "black", "vertical": False, "position_x": 0.2, "position_y": 0.02,
+           "n_labels": 3, "fmt": "%.3g"}
     if cell_scalars is not None:
         g.cell_data[label or "f"] = np.asarray(cell_scalars, dtype=float)
         p.add_mesh(g, scalars=label or "f", preference="cell", scalar_bar_args=bar, **kw)
