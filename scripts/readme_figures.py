@@ -4,7 +4,8 @@
     python scripts/readme_figures.py --check  # exit 1 when README.md is stale
 
 Blocks: ``<!-- generated: gallery -->`` ... ``<!-- /generated -->``, the table of the paper's
-statements against the computed values from docs/gallery_quick/gallery.json.
+statements from docs/gallery_quick/gallery.json: figure, statement, the test with its margin, the
+verdict and effect per solver, and the page's "holds" column (``compare.gallery.page.overall``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script: this checkout's compare/, not an installed one
+    sys.path.insert(0, str(ROOT))
+
+from compare.gallery.page import overall  # noqa: E402
+
 README = ROOT / "README.md"
 GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
 _LONG_FLOAT = re.compile(r"-?\d+\.\d{5,}")
@@ -29,12 +35,26 @@ def _cell(text: str) -> str:
     return _tidy(str(text)).replace("|", "\\|").replace("\n", " ")
 
 
+def _outcome(o: dict | None) -> str:
+    """One solver's cell: its verdict and, where measured, the effect tested."""
+    if o is None:
+        return "-"
+    if o["effect"] is None:
+        return o["verdict"]
+    return f"{o['verdict']} ({o['effect']:.3g})"
+
+
 def gallery_block(gallery: dict) -> str:
-    rows = ["| sample | solver | the paper | computed | holds |", "|---|---|---|---|---|"]
-    for s in gallery["samples"]:
-        for st in s["statements"]:
-            rows.append(f"| {s['name']} | {st['solver']} | {_cell(st['paper'])} | {_cell(st['computed'])} | "
-                        f"{st['holds']} |")
+    solvers = gallery["solvers"]
+    labels = gallery.get("labels", {})
+    rows = ["| figure | the paper | test (margin) | " + " | ".join(labels.get(v, v) for v in solvers) + " | holds |",
+            "|---|---|---|" + "---|" * len(solvers) + "---|"]
+    for st in gallery["statements"]:
+        outs = st["outcomes"]
+        cells = " | ".join(_outcome(outs.get(v)) for v in solvers)
+        holds = overall([outs[v]["verdict"] for v in solvers if v in outs])
+        rows.append(f"| {_cell(st['figure'])} | {_cell(st['paper'])} | {_cell(st['criterion'])} | {cells} | "
+                    f"{holds} |")
     return "\n".join(rows)
 
 
