@@ -40,17 +40,6 @@ _noted: set[str] = set()
 _held = threading.local()  # per thread: the module locks taken inside the current compile_* call
 
 
-def cache_dir() -> Path:
-    """dolfinx's JIT cache directory (its options, else the documented default)."""
-    try:
-        import dolfinx.jit as jit
-
-        get = getattr(jit, "get_options", None) or jit.get_parameters
-        return Path(str(get()["cache_dir"])).expanduser()
-    except Exception:  # pragma: no cover - a dolfinx without either accessor
-        return Path(os.getenv("XDG_CACHE_HOME", str(Path.home() / ".cache"))) / "fenics"
-
-
 def set_note(fn: Callable[[str], None] | None) -> None:
     """Who hears the one-line notes; the command line passes its progress line's ``note``.
     Each note is given once per process."""
