@@ -62,6 +62,31 @@ class _Cells:
         self.n_cells = cells.shape[0]
 
 
+# material id -> colour (the report's and the gallery's legend)
+MATERIAL_COLOURS = ["#9e9e9e", "#e6862a", "#3b7dd8", "#59a14f", "#b07aa1", "#edc948"]
+_STRIP = 0.3  # height of the legend strip under the picture, relative to the picture
+
+
+def uniform_value(values: np.ndarray, rel: float = 1e-3) -> float | None:
+    """The value of a field that is uniform at the 3 significant digits a colour bar shows
+    (spread <= ``rel`` x its magnitude), else None: such a field is drawn in one colour with its
+    value written out, never as a colour bar of round-off (0.0413 0.0413 0.0413)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0 or not np.all(np.isfinite(v)):
+        return None
+    lo, hi = float(v.min()), float(v.max())
+    scale = max(abs(lo), abs(hi))
+    if scale == 0.0 or hi - lo <= rel * scale:
+        return 0.5 * (lo + hi)
+    return None
+
+
+def _fit(text: str, width_px: int, largest: int) -> int:
+    """The largest font size up to ``largest`` at which ``text`` fits in ``width_px`` (a VTK
+    character is about 1.05 x the font size wide)."""
+    return max(5, min(largest, int(width_px / (1.05 * max(len(text), 1)))))
+
+
 def _render_one(
     lat,
     x: np.ndarray,
@@ -74,8 +99,16 @@ def _render_one(
     size=(640, 420),
     view: str = "iso",
     overlay=None,
+    categories: list[str] | None = None,
+    colours: list[str] | None = None,
 ) -> bytes:
     """Render the deformed lattice, coloured by a cell or point field; returns PNG bytes.
+
+    The legend sits in a strip of its own under the picture (it never covers the sample): a
+    colour bar with three labels above it and ``label`` under it; for ``categories`` (integer
+    cell ids 0..n-1, e.g. the material id) one colour block per category with its name
+    (``colours``, default :data:`MATERIAL_COLOURS`); for a uniform field (:func:`uniform_value`)
+    one colour and the line "label = value (uniform)".
     ``overlay``: (points, cells) of a second mesh (hexahedra or quadrilaterals) drawn as a red
     wireframe over it (e.g. a target shape)."""
     import pyvista as pv
@@ -83,22 +116,36 @@ def _render_one(
     pv.OFF_SCREEN = True
     _quiet_vtk()
     g = _grid(lat, x)
-    p = pv.Plotter(off_screen=True, window_size=list(size))
+    values = cell_scalars if cell_scalars is not None else point_scalars
+    p = pv.Plotter(off_screen=True, window_size=list(size), shape=(2, 1), row_weights=[1.0, _STRIP], border=False)
     p.set_background("white")
-    kw = {"show_edges": True, "edge_color": "#333333", "line_width": 0.5, "cmap": cmap, "clim": clim}
+    p.subplot(0, 0)
+    kw = {"show_edges": True, "edge_color": "#333333", "line_width": 0.5, "show_scalar_bar": False}
     if overlay is not None:  # see the target through the sample
         kw["opacity"] = 0.55
-    # three labels in 3 significant digits: five 6-digit labels overlap in a small picture
-    bar = {"title": label, "color": "black", "vertical": False, "position_x": 0.2, "position_y": 0.02,
-           "n_labels": 3, "fmt": "%.3g"}
-    if cell_scalars is not None:
-        g.cell_data[label or "f"] = np.asarray(cell_scalars, dtype=float)
-        p.add_mesh(g, scalars=label or "f", preference="cell", scalar_bar_args=bar, **kw)
-    elif point_scalars is not None:
-        g.point_data[label or "f"] = np.asarray(point_scalars, dtype=float)
-        p.add_mesh(g, scalars=label or "f", preference="point", scalar_bar_args=bar, **kw)
-    else:
+    legend = None
+    if values is None:
         p.add_mesh(g, color="#bbbbbb", show_edges=True)
+    else:
+        values = np.asarray(values, dtype=float)
+        (g.cell_data if cell_scalars is not None else g.point_data)["f"] = values
+        pref = "cell" if cell_scalars is not None else "point"
+        if categories is not None:
+            from matplotlib.colors import ListedColormap
+
+            n = len(categories)
+            cols = list(colours or MATERIAL_COLOURS)[:n]
+            actor = p.add_mesh(g, scalars="f", preference=pref, cmap=ListedColormap(cols), clim=(-0.5, n - 0.5),
+                               n_colors=n, annotations={float(q): f"{q} {name}" for q, name in enumerate(categories)},
+                               **kw)
+            legend = ("categories", actor)
+        else:
+            u = uniform_value(values)
+            if u is not None and (clim is None or clim[1] - clim[0] <= 1e-3 * max(abs(u), 1e-300)):
+                w = 0.05 * abs(u) if u != 0 else 1.0
+                clim = (u - w, u + w)  # a fixed range: one colour, not the round-off pattern
+            actor = p.add_mesh(g, scalars="f", preference=pref, cmap=cmap, clim=clim, **kw)
+            legend = ("uniform", u) if u is not None else ("bar", actor)
     if overlay is not None:
         ox, oc = overlay
         p.add_mesh(_grid(_Cells(np.asarray(oc, dtype=np.int64)), ox), style="wireframe", color="red", line_width=2)
@@ -111,6 +158,27 @@ def _render_one(
     else:
         p.view_isometric()
     p.camera.zoom(1.15)
+    p.subplot(1, 0)
+    strip_px = size[1] * _STRIP / (1.0 + _STRIP)
+    x0 = 0.15
+    if legend is not None:
+        kind, obj = legend
+        bar = {"color": "black", "vertical": False, "width": 0.7, "height": 0.3, "label_font_size": 12,
+               "unconstrained_font_size": True}  # the stated font size, not one shrunk to the bar
+        if kind == "bar":  # labels above the bar, its name under it
+            sb = p.add_scalar_bar(title=label or "f", mapper=obj.mapper, position_x=x0, position_y=0.5,
+                                  n_labels=3, fmt="%.3g", **bar)
+            sb.SetTitle("")
+            p.add_text(label, position=(4, 3), font_size=_fit(label, size[0] - 8, 9), color="black")
+        elif kind == "categories":  # the name on the left, colour blocks with their names under them
+            x0 = 0.3
+            sb = p.add_scalar_bar(title=label or "f", mapper=obj.mapper, position_x=x0, position_y=0.55,
+                                  n_labels=0, **{**bar, "width": 0.65})
+            sb.SetTitle("")
+            p.add_text(label or "id", position=(4, int(0.6 * strip_px)), font_size=8, color="black")
+        else:
+            text = f"{label or 'value'} = {obj:.4g} (uniform)"
+            p.add_text(text, position=(4, int(0.3 * strip_px)), font_size=_fit(text, size[0] - 8, 10), color="black")
     img = p.screenshot(return_img=True)
     p.close()
     return png_bytes(img)

@@ -19,6 +19,7 @@ import numpy as np
 
 from compare.metrics import compare_solutions, element_fields_from_positions, mean_curvature
 from compare.registry import solve
+from compare.render import MATERIAL_COLOURS  # the renders' legend colours (imports numpy only)
 from compare.study import refuse
 from loopgel.results import FileSet, ensure_folder
 from loopgel.scene import Scene, load_scene, split_increments
@@ -31,7 +32,6 @@ STEP1_TOL = 1e-3  # |lambda - lambda_analytic| / lambda_analytic: the solvers' e
 STEP2_TOL = 1e-6  # node RMS difference / sample size: the same discrete energy, both solved to 1e-10
 STEP3_TOL = 0.01  # the FEM reference converged: |Delta z(finest k) - Delta z(Richardson)| / Delta z(Richardson)
 
-MATERIAL_COLOURS = ["#9e9e9e", "#e6862a", "#3b7dd8", "#59a14f", "#b07aa1", "#edc948"]
 
 # metric key -> plain name [unit]; a = gLSM, b = FEM (the report's legend)
 NAMES = {
@@ -266,7 +266,7 @@ def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,), f
     print(f"  gLSM (Gauss) vs FEM Q1 k=1: node RMS {s2['rms_rel']:.3g}, max {s2['max_rel']:.3g} (relative)")
     s2i = res["step2_every_increment"]
     print(f"  ... at every increment: max node RMS {s2i['max_rms_rel']:.3g} "
-          f"(where loops are partly open: {s2i['max_rms_rel_partly_open']})")
+          f"(where loops are partly open: {fmt(s2i['max_rms_rel_partly_open'])})")
     for g in res["step3_average_vs_fem_refined"]:
         print(
             f"  gLSM (average) vs FEM Q{g['degree']} k={g['refine']}: RMS {g['rms_rel']:.3g}, "
@@ -300,8 +300,8 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
     nmat = len(scene.material_names)
     imgs = [
         _img(
-            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material id", title="initial (T_init)",
-                           cmap=MATERIAL_COLOURS[:nmat], clim=(-0.5, nmat - 0.5)), "initial"
+            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material", title="initial (T_init)",
+                           categories=list(scene.material_names), colours=MATERIAL_COLOURS[:nmat]), "initial"
         ),
         _img(
             render_lattice(lat, xa, cell_scalars=fa["phi"], label="phi", clim=clim, title="gLSM (element averages)"),
@@ -316,8 +316,8 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
                 lat,
                 xf,
                 point_scalars=d2,
-                label="|x_gLSM,gauss - x_FEM| / size",
-                cmap="magma",
+                label="node distance gLSM (Gauss) - FEM / sample size",
+                cmap="YlOrRd",
                 clim=(0.0, max(float(d2.max()), STEP2_TOL)),
                 title="difference, ladder step 2",
             ),
@@ -333,8 +333,8 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
                 lat,
                 xk,
                 point_scalars=d3,
-                label="|x_gLSM,avg - x_FEM| / size",
-                cmap="magma",
+                label="node distance gLSM (averages) - FEM / sample size",
+                cmap="YlOrRd",
                 clim=(0.0, max(float(d3.max()), STEP2_TOL)),
                 title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]})",
             ),
@@ -354,12 +354,14 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
             ax[0].loglog([q["refine"] for q in g], [q["rms_rel"] for q in g], "o-", label=f"Q{deg}")
             ax[1].plot([q["refine"] for q in g], [q["delta_z_b"] for q in g], "o-", label=f"FEM Q{deg}")
     ax[1].axhline(gap[0]["delta_z_a"], c="k", ls="--", label="gLSM (averages)")
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter, ScalarFormatter
 
     kk = sorted({q["refine"] for q in gap})
     ax[0].set_xticks(kk)
     ax[0].xaxis.set_major_formatter(ScalarFormatter())
     ax[0].xaxis.set_minor_formatter(NullFormatter())
+    ax[0].yaxis.set_major_formatter(FormatStrFormatter("%.3g"))  # plain numbers, not 1.9x10^-2
+    ax[0].yaxis.set_minor_formatter(FormatStrFormatter("%.3g"))
     ax[1].set_xticks(kk)
     ax[0].set_xlabel("refinement k")
     ax[0].set_ylabel("node RMS difference / size")

@@ -87,11 +87,10 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
     if start is not None and start.ok:
         lat = start.lat
         names = lat.scene.material_names
-        legend = "material: " + ", ".join(f"{q} {n}" for q, n in enumerate(names))
         for view in views:
-            jobs.append((lat.X, lat.cells, {"cell_scalars": lat.cell_mat.astype(float), "label": legend,
+            jobs.append((lat.X, lat.cells, {"cell_scalars": lat.cell_mat.astype(float), "label": "material",
                                             "title": f"start, T = {lat.scene.T_init:g} C{tag}", "size": size,
-                                            "view": view, "cmap": "Greys", "clim": (0, max(1, len(names) - 1))}))
+                                            "view": view, "categories": list(names)}))
             caps.append(f"start{tag}, {view}")
     phis = {v: element_fields_from_positions(r.lat, r.x, r.fields["pU"])["phi"] for v, r in ok.items()}
     if phis:
