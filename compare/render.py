@@ -65,6 +65,7 @@ class _Cells:
 # material id -> colour (the report's and the gallery's legend)
 MATERIAL_COLOURS = ["#9e9e9e", "#e6862a", "#3b7dd8", "#59a14f", "#b07aa1", "#edc948"]
 _STRIP = 0.3  # height of the legend strip under the picture, relative to the picture
+_TITLE = 0.12  # height of the title row above it
 
 
 def uniform_value(values: np.ndarray, rel: float = 1e-3) -> float | None:
@@ -117,9 +118,13 @@ def _render_one(
     _quiet_vtk()
     g = _grid(lat, x)
     values = cell_scalars if cell_scalars is not None else point_scalars
-    p = pv.Plotter(off_screen=True, window_size=list(size), shape=(2, 1), row_weights=[1.0, _STRIP], border=False)
+    rows = [_TITLE, 1.0, _STRIP] if title else [1.0, _STRIP]
+    p = pv.Plotter(off_screen=True, window_size=list(size), shape=(len(rows), 1), row_weights=rows, border=False)
     p.set_background("white")
-    p.subplot(0, 0)
+    if title:  # a row of its own: the title never covers the sample
+        p.subplot(0, 0)
+        p.add_text(title, position=(4, 2), font_size=_fit(title, size[0] - 8, 10), color="black")
+    p.subplot(len(rows) - 2, 0)
     kw = {"show_edges": True, "edge_color": "#333333", "line_width": 0.5, "show_scalar_bar": False}
     if overlay is not None:  # see the target through the sample
         kw["opacity"] = 0.55
@@ -149,8 +154,6 @@ def _render_one(
     if overlay is not None:
         ox, oc = overlay
         p.add_mesh(_grid(_Cells(np.asarray(oc, dtype=np.int64)), ox), style="wireframe", color="red", line_width=2)
-    if title:
-        p.add_text(title, font_size=10, color="black")
     if view == "xz":
         p.view_xz()
     elif view == "xy":
@@ -158,8 +161,8 @@ def _render_one(
     else:
         p.view_isometric()
     p.camera.zoom(1.15)
-    p.subplot(1, 0)
-    strip_px = size[1] * _STRIP / (1.0 + _STRIP)
+    p.subplot(len(rows) - 1, 0)
+    strip_px = size[1] * _STRIP / sum(rows)
     x0 = 0.15
     if legend is not None:
         kind, obj = legend

@@ -48,7 +48,7 @@ def test_material_legend_is_categorical_and_under_the_picture():
         (lat.X, lat.cells, {"cell_scalars": uniform, "label": "phi", "size": size}),
     ])
     img = _rgb(cat)
-    strip = slice(int(size[1] / 1.3) + 1, None)  # the legend strip: the bottom 0.3 / 1.3 of the picture
+    strip = slice(int(size[1] * (1 - 0.3 / 1.3)) + 1, None)  # the legend strip: the bottom 0.3 / 1.3
     for col in MATERIAL_COLOURS[:2]:  # the flat colour blocks of the legend (the mesh is shaded)
         assert _has_colour(img, col, strip) > 200, col
     assert _has_colour(img, MATERIAL_COLOURS[2], strip) == 0  # exactly two categories
