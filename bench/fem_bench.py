@@ -86,6 +86,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--one", nargs=2, metavar=("REFINE", "LINEAR"), help="internal: run one case, print JSON")
     ap.add_argument("--large-refine", type=int, default=7, help="refinement of the >= 2e5-dof mesh (7: 245k dofs)")
+    ap.add_argument("--json", help="write every row to this file (bench/results/fem_bench.json: the README's figures)")
     a = ap.parse_args()
     if a.one:
         r = case(int(a.one[0]), a.one[1])
@@ -106,6 +107,7 @@ def main() -> int:
             rows.append(r)
             print(_row(r), flush=True)
     if a.quick:
+        _write(a.json, rows)
         return 0
     print(f"-- 2. wall time at -n 1 and -n 2, k = {a.large_refine} (GMRES+GAMG)")
     mpirun = shutil.which("mpirun")
@@ -122,8 +124,17 @@ def main() -> int:
             print(f"n={n}: failed (rc {p.returncode}): {p.stderr[-800:]}")
             continue
         r = json.loads(line[0][5:])
+        rows.append(r)
         print(_row(r) + f";  process wall {wall:.1f} s", flush=True)
+    _write(a.json, rows)
     return 0
+
+
+def _write(path: str | None, rows: list[dict]) -> None:
+    if path:
+        from bench.record import write
+
+        write(path, "bench/fem_bench.py", rows=rows)
 
 
 if __name__ == "__main__":

@@ -49,6 +49,11 @@ def _sample(shape):
     return build_lattice(parse_scene(raw))
 
 
+# the figures of this run, for --json (bench/results/glsm_bench.json: the README's figures)
+FIGURES: dict = {"forces_per_s": {}, "numba_over_numpy": {}, "whole_runs_numpy_over_numba": {},
+                 "explicit_over_newton": {}}
+
+
 def _load() -> str:
     return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
@@ -170,6 +175,7 @@ def whole_runs(repeat: int, explicit_budget: float, only: set | None = None) -> 
             print(f"      {k:5s}: min {min(times[k]):8.2f} s, median {float(np.median(times[k])):8.2f} s"
                   f"  ({_run_summary(info[k])})")
         print(f"      numpy / numba = {tn / tb:.2f}x (min), {mn / mb:.2f}x (median)   [{_load()}]")
+        FIGURES["whole_runs_numpy_over_numba"][key] = [tn / tb]
 
 
 def _run_summary(res) -> str:
@@ -236,10 +242,13 @@ def _forces_section(sec: float, numba: bool) -> None:
         tag = f"{shape[0]}x{shape[1]}x{shape[2]}"
         rate_ref, ms_ref = force_rate(shape, "average", sec, reference=True)
         print(f"   {tag:9s} reference {rate_ref:10.3g} elements/s  ({ms_ref:.2f} ms per force evaluation)")
+        rates = FIGURES["forces_per_s"].setdefault(tag, {})
+        rates["reference"] = rate_ref
         if not numba:
             for mode in ("average", "gauss"):
                 rate, ms = force_rate(shape, mode, sec)
                 print(f"   {tag:9s} {mode:9s} {rate:10.3g} elements/s  ({ms:.2f} ms per force evaluation)")
+                rates[mode] = rate
             continue
         for mode in ("average", "gauss"):
             E, t = kernel_rates(shape, mode, sec)
@@ -249,6 +258,9 @@ def _forces_section(sec: float, numba: bool) -> None:
                 print(f"   {tag:9s} {label:15s} numpy {E / bn:9.3g} el/s ({bn * 1e3:.3f} ms, median {mn * 1e3:.3f})"
                       f"   numba {E / bb:9.3g} el/s ({bb * 1e3:.3f} ms, median {mb * 1e3:.3f})"
                       f"   numba / numpy = {bn / bb:.1f}x")
+                if what == "forces":
+                    rates[mode] = E / bn
+                    FIGURES["numba_over_numpy"].setdefault(tag, {})[mode] = [bn / bb]
         print(f"   {'':9s} [{_load()}]")
 
 
@@ -261,7 +273,18 @@ def main() -> None:
                     help="comma list of sections: forces, compile, runs, methods")
     ap.add_argument("--cases", default="dynamics,relax,explicit,fire,newton",
                     help="whole runs (section runs): dynamics, relax, explicit, fire, newton")
+    ap.add_argument("--json", help="write the figures to this file (bench/results/glsm_bench.json: the README's)")
     args = ap.parse_args()
+    try:
+        _main(args)
+    finally:
+        if args.json:
+            from bench.record import write
+
+            write(args.json, "bench/glsm_bench.py", figures=FIGURES)
+
+
+def _main(args) -> None:
     only = set(args.only.split(","))
     sec = 0.5 if args.quick else 2.0
     numba = fastkernel.available()
@@ -302,6 +325,7 @@ def main() -> None:
             f"   tol {tol:g}: explicit (Lambda0 = 100, dt = {dt[0]:.4g} -> {dt[1]:.4g}): {te:.2f} s ({n} steps); "
             f"max |x - x_newton| = {np.max(np.abs(xe - xn)):.1e}"
         )
+        FIGURES["explicit_over_newton"][f"{tol:g}"] = [te / tn]
         print(
             f"   tol {tol:g}: speed-up Newton (15 increments) / explicit = {te / tn:.1f}x, "
             f"Newton (one jump) / explicit = {te / tj:.1f}x"

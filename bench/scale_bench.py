@@ -131,7 +131,7 @@ def main() -> int:
                     f"({slab_dofs(LARGE_REFINE):,} dofs) at -n 2 only")
     ap.add_argument("--large-ranks", type=int, default=2)
     ap.add_argument("--timeout", type=float, default=1800.0, help="per case, seconds")
-    ap.add_argument("--json", help="write all rows to this file")
+    ap.add_argument("--json", help="write all rows to this file (bench/results/scale_bench.json: the README's figures)")
     ap.add_argument("--one", type=int, metavar="REFINE", help="internal: run one case, print JSON on rank 0")
     a = ap.parse_args()
     if a.one is not None:
@@ -171,7 +171,9 @@ def main() -> int:
             print(f"| {k} | {d:,} | {t1:.2f} s | {t2:.2f} s | {e:.2f} | {b1 / 1024:.2f} kB | {b2 / 1024:.2f} kB"
                   f" | {c1 / 1024:.2f} kB | {c2 / 1024:.2f} kB |")
     if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=1))
+        from bench.record import write
+
+        write(a.json, "bench/scale_bench.py", rows=rows)
     return 0
 
 

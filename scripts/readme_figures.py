@@ -1,18 +1,28 @@
 """Regenerate the README's figures from committed results (never typed by hand).
 
-    python scripts/readme_figures.py          # rewrite README.md's generated blocks
+    python scripts/readme_figures.py          # rewrite README.md's generated parts
     python scripts/readme_figures.py --check  # exit 1 when README.md is stale
 
-Blocks: ``<!-- generated: gallery -->`` ... ``<!-- /generated -->``, the table of the paper's
-statements from docs/gallery_quick/gallery.json: figure, statement, the test with its margin, the
-verdict and effect per solver, and the page's "holds" column (``compare.gallery.page.overall``).
+Blocks ``<!-- generated: NAME -->`` ... ``<!-- /generated -->`` and inline values
+``<!--v:NAME-->`` ... ``<!--/v-->`` (HTML comments: invisible on the rendered page). Sources:
+
+* ``gallery``: the table of the paper's statements from docs/gallery_quick/gallery.json (figure,
+  statement, test with its margin, verdict and effect per solver, ``compare.gallery.page.overall``);
+* ``performance`` and the ``glsm_*`` values: bench/results/{glsm,fem,scale}_bench.json, written by
+  ``bench/*.py --json`` (each file names its run in ``source``);
+* ``cmp_*``: docs/compare/fig5a_metrics.json, the metrics.json of ``loopgel compare
+  scenes/fig5a_bilayer.toml`` (ladder steps 2 and 3 on the bilayer); ``step1_*``: the gallery's
+  Fig. 4 analytic statement;
+* ``an_*``: the analytic solution (loopgel.analytic), computed here.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import sys
+import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,6 +33,8 @@ from compare.gallery.page import overall  # noqa: E402
 
 README = ROOT / "README.md"
 GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
+COMPARE = ROOT / "docs" / "compare" / "fig5a_metrics.json"
+BENCH = ROOT / "bench" / "results"
 _LONG_FLOAT = re.compile(r"-?\d+\.\d{5,}")
 
 
@@ -58,15 +70,173 @@ def gallery_block(gallery: dict) -> str:
     return "\n".join(rows)
 
 
-BLOCKS = {"gallery": lambda: gallery_block(json.loads(GALLERY.read_text()))}
+@functools.cache
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def _bench(name: str) -> dict:
+    return _json(BENCH / f"{name}.json")
+
+
+def _x(v: float) -> str:
+    """A ratio: 2 significant digits below 10, else whole numbers (3.9x, 51x)."""
+    return f"{v:.2g}" if v < 10 else f"{v:.0f}"
+
+
+def _span(vals) -> str:
+    """A range of ratios measured in several runs (3.7-5.2), or one value."""
+    lo, hi = min(vals), max(vals)
+    return _x(lo) if _x(lo) == _x(hi) else f"{_x(lo)}-{_x(hi)}"
+
+
+def _dofs(n: int) -> str:
+    return f"{n / 1e6:.3g}M" if n >= 1e6 else f"{n / 1e3:.2g}k" if n < 1e4 else f"{n / 1e3:.0f}k"
+
+
+def _s(t: float) -> str:
+    """Seconds: 3 significant digits (2 below 0.1 s), trailing zeros kept (0.400 s)."""
+    return f"{t:#.2g} s" if t < 0.1 else f"{t:#.3g} s".replace(". s", " s")
+
+
+def _e(v: float, digits: int = 3) -> str:
+    """6.2e5, 1.35e6: a power of ten without the '+0' of Python's format."""
+    m, e = f"{v:.{digits - 1}e}".split("e")
+    m = m.rstrip("0").rstrip(".")
+    return f"{m}e{int(e)}"
+
+
+def _tol(t: str) -> str:
+    return _e(float(t), 1)
+
+
+def _row(rows: list[dict], **kw) -> dict:
+    hit = [r for r in rows if all(r.get(k) == v for k, v in kw.items())]
+    if not hit:
+        raise KeyError(f"no row {kw} in the bench results")
+    return hit[-1]
+
+
+def performance_block() -> str:
+    g = _bench("glsm_bench")["figures"]
+    f = g["forces_per_s"]
+    nb, runs = g["numba_over_numpy"], g["whole_runs_numpy_over_numba"]
+    fem = _bench("fem_bench")["rows"]
+    sc = _bench("scale_bench")["rows"]
+    big = f["40x40x4"]
+    lines = [
+        f"* gLSM element force evaluations (average mode), numpy path: {_e(f['18x6x2']['average'])}/s (18x6x2), "
+        f"{_e(f['8x8x14']['average'])}/s (8x8x14), {_e(big['average'])}/s (40x40x4) on one core, "
+        f"{_x(big['average'] / big['reference'])}x the general Gauss-point path run side by side "
+        "(`bench/glsm_bench.py`); the compiled numba kernels (`solver.glsm.kernel = \"auto\"`, the default for "
+        "dynamics, FIRE and explicit runs; `docs/glsm.md`) are "
+        f"{_span(nb['18x6x2']['average'])}x (18x6x2) and {_span(nb['40x40x4']['average'])}x (40x40x4) faster than "
+        "that numpy path in the same run, whole dynamic / explicit / FIRE runs "
+        f"{_span(runs['dynamics'])}x / {_span(runs['relax'] + runs['explicit'])}x / {_span(runs['fire'])}x; "
+        f"equilibrium of the bilayer by Newton {newton_vs_explicit()} faster than plain explicit relaxation at the "
+        "same tolerance.",
+    ]
+    parts = []
+    for k in (1, 2, 3):
+        m, a = _row(fem, refine=k, linear="mumps", ranks=1), _row(fem, refine=k, linear="gamg", ranks=1)
+        parts.append(f"k = {k} ({_dofs(m['dofs'])} dofs) {_s(m['per_it_s'])} MUMPS / {_s(a['per_it_s'])} GAMG")
+    kmax = max(r["refine"] for r in fem)
+    s1, s2 = _row(fem, refine=kmax, ranks=1), _row(fem, refine=kmax, ranks=2)
+    lines.append(
+        "* FEM, 18x6x2 bilayer, per Newton iteration (`bench/fem_bench.py`): " + "; ".join(parts)
+        + f"; k = {kmax} ({_dofs(s1['dofs'])} dofs, GAMG) {_s(s1['per_it_s'])} at -n 1, {_s(s2['per_it_s'])} at -n 2 "
+        f"({s1['per_it_s'] / s2['per_it_s']:.2f}x, shared machine).")
+    ks = sorted({r["refine"] for r in sc if r["ranks"] == 1})
+    one = [_row(sc, refine=k, ranks=1) for k in ks]
+    eff = [q["per_it_s"] / (2 * _row(sc, refine=k, ranks=2)["per_it_s"]) for k, q in zip(ks, one)]
+    large = [r for r in sc if r["refine"] not in ks]
+    dofs = " / ".join(_dofs(q["dofs"]) for q in one)
+    times = " / ".join(f"{q['per_it_s']:.3g}" for q in one)
+    effs = " / ".join(f"{e:.2f}" for e in eff)
+    text = (f"* FEM slab 8x8x14 refined (`bench/scale_bench.py`, GAMG): {dofs} dofs at {times} s per Newton "
+            f"iteration serial, parallel efficiency at -n 2 {effs}")
+    for r in large:
+        text += (f"; {_dofs(r['dofs'])} dofs at -n {r['ranks']}: {r['per_it_s']:.3g} s per iteration, "
+                 f"{r['bytes_per_dof'] / 1024:.2g} kB/dof")
+    lines.append(text + " (`docs/scale.md`).")
+    lines = [textwrap.fill(q, 100, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False)
+             for q in lines]
+    sources = ", ".join(f"`bench/results/{n}.json`" for n in ("glsm_bench", "fem_bench", "scale_bench"))
+    lines.append("")
+    lines.append(textwrap.fill(f"Generated from {sources} (each names the run it holds; `python bench/NAME.py "
+                               "--json bench/results/NAME.json` replaces it).", 100, break_on_hyphens=False))
+    return "\n".join(lines)
+
+
+def newton_vs_explicit() -> str:
+    r = _bench("glsm_bench")["figures"]["explicit_over_newton"]
+    tols = sorted(r, key=float, reverse=True)
+    return " to ".join(f"{_span(r[t])}x (tol {_tol(t)})" for t in tols)
+
+
+def _step3(refine: int, degree: int) -> dict:
+    for g in _json(COMPARE)["step3_average_vs_fem_refined"]:
+        if g["refine"] == refine and g["degree"] == degree:
+            return g
+    raise KeyError(f"no FEM Q{degree} k={refine} in {COMPARE}")
+
+
+def _step1(solver: str) -> str:
+    st = [q for q in _json(GALLERY)["statements"] if q["key"] == "fig4.analytic"][0]
+    return _e(st["outcomes"][solver]["effect"], 2)
+
+
+@functools.cache
+def _analytic() -> dict:
+    import numpy as np
+
+    from loopgel.analytic import isotropic_branch, isotropic_roots
+    from loopgel.params import Material
+
+    lam5 = isotropic_roots(15.0, Material(l=5.0))[-1].lam
+    lam0 = isotropic_roots(15.0, Material(l=0.0))[-1].lam
+    r30 = [q for q in isotropic_roots(30.0, Material(l=5.0)) if q.stable][0]
+    T = np.round(np.arange(18.0, 28.001, 0.1), 1)
+    jumps = []
+    for l in (3, 4, 5):  # the steepest 0.1 C of the cooling branch
+        _, lam, _ = isotropic_branch(T, Material(l=float(l)))
+        i = int(np.argmax(np.abs(np.diff(lam))))
+        jumps.append(f"{0.5 * (T[i] + T[i + 1]):.2f}")
+    return {"an_ratio": f"{lam5 / lam0:.3f}", "an_volume": f"{(lam5 / lam0) ** 3:.3g}",
+            "an_chi0_30": f"{Material().chi0(30.0):.4g}", "an_pU_30": f"{r30.pU:.2g}", "an_phi_30": f"{r30.phi:.4g}",
+            "an_jumps": f"{jumps[0]}, {jumps[1]} and {jumps[2]} C"}
+
+
+VALUES = {
+    **{k: (lambda k=k: _analytic()[k]) for k in ("an_ratio", "an_volume", "an_chi0_30", "an_pU_30", "an_phi_30",
+                                                 "an_jumps")},
+    "glsm_newton": newton_vs_explicit,
+    "step1_glsm": lambda: _step1("glsm"),
+    "step1_fem": lambda: _step1("fem1"),
+    "cmp_dz_glsm": lambda: f"{_step3(1, 1)['delta_z_a']:.3g}",
+    "cmp_dz_q1k1": lambda: f"{_step3(1, 1)['delta_z_b']:.3g}",
+    "cmp_dz_q1k2": lambda: f"{_step3(2, 1)['delta_z_b']:.3g}",
+    "cmp_dz_q2k1": lambda: f"{_step3(1, 2)['delta_z_b']:.3g}",
+    "cmp_step2_open": lambda: _e(_json(COMPARE)['step2_every_increment']['max_rms_rel_partly_open'], 2),
+}
+BLOCKS = {"gallery": lambda: gallery_block(_json(GALLERY)), "performance": performance_block}
 _BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
+_VALUE = re.compile(r"(<!--v:(\w+)-->)(.*?)(<!--/v-->)")
 
 
 def render(text: str) -> str:
-    def sub(m: re.Match) -> str:
+    def block(m: re.Match) -> str:
         return m.group(1) + BLOCKS[m.group(2)]() + "\n" + m.group(4)
 
-    return _BLOCK.sub(sub, text)
+    def value(m: re.Match) -> str:
+        return m.group(1) + VALUES[m.group(2)]() + m.group(4)
+
+    return _VALUE.sub(value, _BLOCK.sub(block, text))
+
+
+def strip_generated(text: str) -> str:
+    """``text`` without its generated parts (what a person typed)."""
+    return _VALUE.sub("", _BLOCK.sub("", text))
 
 
 def main(argv: list[str]) -> int:

@@ -42,3 +42,20 @@ def test_material_legend_of_docs_matches_the_scenes():
             assert names == [legend["fig4_homogeneous, fig9_uniaxial"]], path
         else:
             assert names[0] == legend["every other scene in `scenes/`"] and names[1] == "loops", path
+
+
+def test_no_hand_typed_figures_in_the_readme():
+    """Speed-ups (2.9x), rates (/s), times (2.85 s) and measured decimals in the sections that
+    report results are generated (scripts/readme_figures.py), not typed: hand-typed figures go
+    stale (issue 15: 87.4 vs 86.9, 2.9x vs 2.85x)."""
+    mod = _script()
+    typed = mod.strip_generated((ROOT / "README.md").read_text())
+    sections = re.split(r"^## ", typed, flags=re.M)
+    checked = [q for q in sections if q.startswith(("Two solvers", "Cross-check", "Performance"))]
+    assert len(checked) == 3
+    figure = re.compile(r"\b\d+(?:\.\d+)?x(?!\w)|\d(?:\.\d+)?(?:e\d+)?/s\b|\b\d+\.\d+ s\b|\b\d+\.\d+\b")
+    for sec in checked:
+        # the accuracy study's paragraph is docs/study's (its own generator); versions are not figures
+        paras = [q for q in sec.split("\n\n") if "loopgel study" not in q]
+        text = re.sub(r"dolfinx \d[\d.]*( and \d[\d.]*)?", "", "\n\n".join(paras))
+        assert not figure.findall(text), (sec.splitlines()[0], figure.findall(text))
