@@ -26,6 +26,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from bench import record  # noqa: E402 - the load average at the start, for --json
+
 SCENE = ROOT / "scenes" / "fig5a_bilayer.toml"
 
 
@@ -132,9 +134,7 @@ def main() -> int:
 
 def _write(path: str | None, rows: list[dict]) -> None:
     if path:
-        from bench.record import write
-
-        write(path, "bench/fem_bench.py", rows=rows)
+        record.write(path, "bench/fem_bench.py", rows=rows)
 
 
 if __name__ == "__main__":

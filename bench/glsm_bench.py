@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench import record  # noqa: E402 - the load average at the start, for --json
 from glsm import fastkernel  # noqa: E402
 from glsm.api import solve  # noqa: E402
 from glsm.model import GelEnergy  # noqa: E402
@@ -279,9 +280,7 @@ def main() -> None:
         _main(args)
     finally:
         if args.json:
-            from bench.record import write
-
-            write(args.json, "bench/glsm_bench.py", figures=FIGURES)
+            record.write(args.json, "bench/glsm_bench.py", figures=FIGURES)
 
 
 def _main(args) -> None:

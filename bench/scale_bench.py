@@ -29,6 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from bench import record  # noqa: E402 - the load average at the start, for --json
+
 SCENE = ROOT / "scenes" / "fig5c_slab.toml"
 T_END = 29.5
 LARGE_REFINE = 8
@@ -171,9 +173,7 @@ def main() -> int:
             print(f"| {k} | {d:,} | {t1:.2f} s | {t2:.2f} s | {e:.2f} | {b1 / 1024:.2f} kB | {b2 / 1024:.2f} kB"
                   f" | {c1 / 1024:.2f} kB | {c2 / 1024:.2f} kB |")
     if a.json:
-        from bench.record import write
-
-        write(a.json, "bench/scale_bench.py", rows=rows)
+        record.write(a.json, "bench/scale_bench.py", rows=rows)
     return 0
 
 
