@@ -166,13 +166,14 @@ def _render_one(
     x0 = 0.15
     if legend is not None:
         kind, obj = legend
-        bar = {"color": "black", "vertical": False, "width": 0.7, "height": 0.3, "label_font_size": 12,
+        bar = {"color": "black", "vertical": False, "width": 0.7, "height": 0.3,
+               "label_font_size": max(12, size[0] // 40),  # readable when the page shows it smaller
                "unconstrained_font_size": True}  # the stated font size, not one shrunk to the bar
         if kind == "bar":  # labels above the bar, its name under it
             sb = p.add_scalar_bar(title=label or "f", mapper=obj.mapper, position_x=x0, position_y=0.5,
                                   n_labels=3, fmt="%.3g", **bar)
             sb.SetTitle("")
-            p.add_text(label, position=(4, 3), font_size=_fit(label, size[0] - 8, 9), color="black")
+            p.add_text(label, position=(4, 3), font_size=_fit(label, size[0] - 8, max(9, size[0] // 60)), color="black")
         elif kind == "categories":  # the name on the left, colour blocks with their names under them
             x0 = 0.3
             sb = p.add_scalar_bar(title=label or "f", mapper=obj.mapper, position_x=x0, position_y=0.55,
