@@ -5,7 +5,10 @@
   p_U at steady state, eq. (6).  Every root on the admissible range is returned,
   with its stability: a root is stable when ds/dlam > 0 (a stretched gel pulls back).
 * Uniaxial tensile force, eqs. (25)-(26) with the sign of docs/model.md section 5:
-      sigma_el_11 - F c0v0 / lam_perp^2 = pi_FH,   sigma_el_22 = pi_FH.
+      sigma_el_11 - F c0v0 / lam_perp^2 = pi_FH,   sigma_el_22 = pi_FH;
+  in force control (``uniaxial``) or in stretch control (``uniaxial_stretch``: eq. 26 solved
+  for lam_perp at a given lam, eq. 25 then gives F), which follows the path through the loops'
+  unfolding, where F(lam) is not monotonic, up to full extension.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ from loopgel.effects import Effects
 from loopgel.energy import GelLaw
 from loopgel.params import Material
 
-__all__ = ["Root", "isotropic_stress", "isotropic_roots", "isotropic_branch", "uniaxial", "lam_range"]
+__all__ = ["Root", "isotropic_stress", "isotropic_roots", "isotropic_branch", "uniaxial", "uniaxial_stretch",
+           "lam_range"]
 
 
 @dataclass(frozen=True)
@@ -135,3 +139,35 @@ def uniaxial(T: float, F: float, mat: Material, effects: Effects | None = None, 
     la, lp = v
     pU = float(law.pU_steady(la * la + 2 * lp * lp)[()])
     return float(la), float(lp), pU
+
+
+def uniaxial_stretch(T: float, lam: float, mat: Material, effects: Effects | None = None,
+                     guess: float | None = None) -> tuple[float, float, float]:
+    """(lam_perp, F, pU) at the axial stretch ``lam`` (from the as-prepared state), eqs. (25)-(26):
+    sigma_22(lam, lam_perp) = 0 solved for lam_perp (the root nearest ``guess``, default the
+    stable free-swelling stretch), then F = sigma_11 lam_perp^2 / c0v0.  Raises ValueError when no
+    admissible lam_perp balances eq. (26) near the guess."""
+    law = _law(mat, effects)
+    if guess is None:
+        st = [q for q in isotropic_roots(T, mat, effects) if q.stable]
+        guess = st[-1].lam if st else 1.0
+
+    def s22(p: float) -> float:
+        return float(law.principal_stress(np.array([lam, p, p]), T)[1])
+
+    lo_adm = np.sqrt(law.mat.phi0_eff / lam) * (1.0 + 1e-9)  # phi < 1
+    lo, hi = max(0.9 * guess, lo_adm), 1.1 * guess
+    for _ in range(200):  # widen the bracket around the guess until eq. (26) changes sign
+        try:
+            if s22(lo) * s22(hi) < 0.0:
+                break
+        except ArithmeticError:  # past full extension (ChainRupture): shrink the upper end
+            hi = 0.5 * (hi + guess)
+            continue
+        lo, hi = max(lo / 1.05, lo_adm), hi * 1.05
+    else:
+        raise ValueError(f"uniaxial_stretch: no lateral balance near lam_perp = {guess:g} at lam = {lam:g}")
+    p = brentq(s22, lo, hi, xtol=1e-14, rtol=1e-14)
+    sig = law.principal_stress(np.array([lam, p, p]), T)
+    pU = float(law.pU_steady(lam * lam + 2 * p * p)[()])
+    return float(p), float(sig[0] * p * p / law.mat.c0v0), pU

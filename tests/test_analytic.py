@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from loopgel.analytic import isotropic_branch, isotropic_roots, isotropic_stress, uniaxial
+from loopgel.analytic import isotropic_branch, isotropic_roots, isotropic_stress, uniaxial, uniaxial_stretch
 from loopgel.effects import Effects
 from loopgel.energy import GelLaw
 from loopgel.params import Material
@@ -66,6 +66,39 @@ def test_force_increases_swelling_and_satisfies_eqs_25_26():
         s = law.principal_stress(np.array([la, lp, lp]), T) / m.c0v0
         assert s[0] - 0.7 / lp**2 == pytest.approx(0.0, abs=1e-8)
         assert s[1] == pytest.approx(0.0, abs=1e-8)
+
+
+def test_uniaxial_stretch_control_is_the_force_controlled_solution():
+    """Stretch control (eq. 26 for lam_perp at a given lam, then eq. 25 for F) lands on the force
+    control's state: at lam of F = 0.7 it gives back F = 0.7 and its lam_perp."""
+    m = Material(l=5.0)
+    for T in (25.0, 33.5):
+        la, lp, pU = uniaxial(T, 0.7, m)
+        p, F, q = uniaxial_stretch(T, la, m)
+        assert p == pytest.approx(lp, rel=1e-9) and F == pytest.approx(0.7, rel=1e-7) and q == pytest.approx(pU, abs=1e-9)
+
+
+def test_pulled_gel_swells_then_deswells_towards_full_extension():
+    """Fig. 11's "the sample swells due to the force" in the homogeneous loop gel at 33.5 C: the
+    volume rises above free swelling (the loops unfold), peaks near chain extension x ~ 0.7 and
+    falls below free swelling before the chains reach rupture_x = 0.99 (finite extensibility:
+    the stiffening chains pull the lateral stretches in).  docs/fig11_swelling.py: peak J/J0 =
+    2.66 at x = 0.67, 0.78 at x = 0.99."""
+    m = Material(l=5.0)
+    T, N = 33.5, m.n + m.l
+    lam0 = _lam(T, 5)
+    J, X, p = [], [], lam0
+    for la in np.linspace(lam0, 3.0 * np.sqrt(N), 300)[1:]:
+        p, F, _ = uniaxial_stretch(T, la, m, guess=p)
+        x = np.sqrt((la * la + 2 * p * p) / (3 * N))
+        if x > 0.99:
+            break
+        J.append(la * p * p / lam0**3)
+        X.append(x)
+    J, X = np.array(J), np.array(X)
+    k = int(np.argmax(J))
+    assert J[k] > 2.0 and 0.6 < X[k] < 0.75  # swollen by the force, most at x ~ 0.7
+    assert X[-1] > 0.985 and J[-1] < 0.9  # near full extension: below free swelling
 
 
 def test_hysteresis_in_the_bistable_window():
