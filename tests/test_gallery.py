@@ -3,10 +3,17 @@ as assertions), and what it says where a solver cannot run a scene.
 
 Every figure of compare/gallery is run with the quick settings (gLSM, FEM k = 1) and every
 statement's verdict per solver must be the one in EXPECTED: a statement that holds must hold
-by its margin, one that does not hold (Fig. 7a's level edges, Fig. 7's Delta z with holes) must
-keep failing, and a solver that refuses a scene (the FEM and loop kinetics) must say "not run"
-with its reason.  The cheap figures (CHEAP) run in the suite; the others are marked slow and
-run only with LOOPGEL_GALLERY_TESTS=1 (each takes minutes: the suite must stay under ~20 min).
+by its margin, one that does not hold (Fig. 7a's level edges, Fig. 7's gains from the holes,
+Fig. 11's whole-sample swelling at rupture) must keep failing, and a solver that refuses a scene
+(the FEM and loop kinetics) must say "not run" with its reason.
+
+The default suite asserts every statement of every figure: both solvers where both are cheap,
+and for the four expensive figures the cheaper solver (SUITE: the gLSM for Figs. 5c, 5e and 11,
+the FEM k = 1 for Fig. 6, which the gLSM solves in twice its time).  The other solver on those
+four figures is marked slow and runs only with LOOPGEL_GALLERY_TESTS=1 (minutes each).  The
+settings are the quick gallery's own (no reduced sample or tolerance): what is asserted is what
+docs/gallery_quick/ shows.  One runner serves every figure of the module, so a scene two figures
+share (Fig. 8a is Fig. 7b) is solved once.
 """
 
 from __future__ import annotations
@@ -20,10 +27,11 @@ from tests.conftest import HAVE_DOLFINX
 
 pytestmark = [pytest.mark.fem, pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")]
 
-from compare.gallery import FIGURE_SCENES, MAKERS, run_samples  # noqa: E402
+from compare.gallery import FIGURE_SCENES, MAKERS  # noqa: E402
 from compare.gallery.checks import FAILS, HOLDS, NA, NOT_RUN  # noqa: E402
 from compare.gallery.page import html_page, json_data, overall  # noqa: E402
 from compare.gallery.runs import QUICK, Runner, load, raw_scene, scene_from  # noqa: E402
+from compare.gallery.sample import Context  # noqa: E402
 
 H, F, N, X = HOLDS, FAILS, NA, NOT_RUN
 # statement key -> (gLSM, FEM k = 1) verdicts of the quick gallery
@@ -39,8 +47,17 @@ EXPECTED: dict[str, dict[str, tuple[str, str]]] = {
              "fig7.curvature_holes": (F, F)},
     "fig8": {"fig8a.hole_shapes": (H, H), "fig8b.central_columns": (N, N), "fig8d.up": (H, H),
              "fig8d.down": (H, H)},
+    "fig6": {"fig6.core_dome": (H, H), "fig6.petals": (H, H)},
+    "fig10": {"fig10.unfold": (H, H), "fig10.swelling_difference": (H, H), "fig10.curves": (H, H)},
+    # at rupture the pulled bilayer is less swollen than without force (finite extensibility pulls
+    # the lateral stretches in near full extension); the force's swelling is in the ramp's peak
+    "fig11": {"fig11a.rupture": (H, H), "fig11b.rupture": (H, H), "fig11a.swelling": (F, F),
+              "fig11.higher_at_30": (H, H), "fig11b.swelling": (F, F), "fig11b.unfold": (H, H),
+              "fig11b.loop_layer": (H, H)},
 }
-CHEAP = ("fig4", "fig9")
+# the solvers the default suite runs per figure (every statement at least once); the rest: slow
+SUITE: dict[str, tuple[str, ...]] = {k: QUICK for k in MAKERS}
+SUITE.update({"fig5c": ("glsm",), "fig5e": ("glsm",), "fig6": ("fem1",), "fig11": ("glsm",)})
 
 
 def test_every_scene_of_scenes_is_in_the_gallery():
@@ -70,32 +87,52 @@ def test_overall_column():
 
 SLOW = [pytest.mark.slow, pytest.mark.skipif(not os.environ.get("LOOPGEL_GALLERY_TESTS"),
                                               reason="minutes per figure: set LOOPGEL_GALLERY_TESTS=1")]
+CASES = [pytest.param(k, SUITE[k], id=f"{k}-{'+'.join(SUITE[k])}") for k in MAKERS]
+CASES += [pytest.param(k, rest, id=f"{k}-{'+'.join(rest)}", marks=SLOW) for k in MAKERS
+          if (rest := tuple(v for v in QUICK if v not in SUITE[k]))]
 
 
-@pytest.mark.parametrize("fig", [pytest.param(k, marks=() if k in CHEAP else SLOW) for k in MAKERS])
-def test_quick_gallery_verdicts(fig):
-    if fig not in EXPECTED:
-        pytest.skip(f"{fig}: quick verdicts not recorded yet")
-    samples, runner = run_samples(True, [fig], log=None)
-    s = samples[0]
+@pytest.fixture(scope="module")
+def runners():
+    """One quick-gallery runner per solver set, shared by the module's figures (its cache)."""
+    out: dict[tuple[str, ...], Runner] = {}
+    yield out
+    out.clear()
+
+
+def test_every_figure_and_solver_is_asserted():
+    """EXPECTED covers every figure, and the suite's cases with the slow ones every solver of each."""
+    assert set(EXPECTED) == set(MAKERS) and set(SUITE) == set(MAKERS)
+    for k in MAKERS:
+        assert set(SUITE[k]) <= set(QUICK) and SUITE[k]
+        assert all(len(v) == len(QUICK) for v in EXPECTED[k].values()), k
+
+
+@pytest.mark.parametrize(("fig", "variants"), CASES)
+def test_quick_gallery_verdicts(fig, variants, runners):
+    runner = runners.setdefault(variants, Runner(True, variants, log=None))
+    s = MAKERS[fig](Context(runner))
     assert tuple(s.scenes) == FIGURE_SCENES[fig]
+    col = [QUICK.index(v) for v in variants]
     got = {st.key: tuple(o.verdict for o in outs) for st, outs in s.rows}
-    assert got == EXPECTED[fig]
+    assert got == {k: tuple(v[i] for i in col) for k, v in EXPECTED[fig].items()}
     for st, outs in s.rows:
-        assert [o.solver for o in outs] == list(QUICK)
+        assert [o.solver for o in outs] == list(variants)
         for o in outs:
             if o.verdict == HOLDS:  # held by the margin, computed from the effect shown
                 assert st.passes(o.effect)
-            elif o.verdict in (FAILS, NOT_RUN):
+            else:  # does not hold, not run, n/a: always with the reason shown on the page
                 assert o.reason, (st.key, o.solver)
-    # every scene of the figure by both solvers, in the page and in gallery.json
-    meta = {"quick": True, "solvers": runner.variants, "settings": {}, "settings_text": "", "wall_s": 0.0,
+                if o.verdict == FAILS:  # a known reason beside the numbers (issue 12)
+                    assert st.known and st.known in o.reason, (st.key, o.solver)
+    # every scene of the figure by the solvers run, in the page and in gallery.json
+    meta = {"quick": True, "solvers": variants, "settings": {}, "settings_text": "", "wall_s": 0.0,
             "cpu_s": 0.0, "load_start": [], "load_end": []}
-    data = json_data(samples, meta, runner.runs)
+    data = json_data([s], meta, s.runs)
     for name in FIGURE_SCENES[fig]:
         scene = load(name).name
-        assert set(data["scenes"][scene]) == set(QUICK), name
+        assert set(data["scenes"][scene]) == set(variants), name
     assert {d["key"] for d in data["statements"]} == set(EXPECTED[fig])
-    page = html_page(samples, meta)
+    page = html_page([s], meta)
     for st, _ in s.rows:
         assert st.key in page

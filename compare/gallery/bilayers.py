@@ -51,14 +51,19 @@ FIG7_DZ = Statement(
     ">", 0.0, 0.10,
     "Delta z itself differs by 8-10 % between the gLSM and the FEM (7x7x2: 3.81 against 3.52; "
     "18x6x2: 6.97 against 6.34 for Q2): a smaller difference is within the discretisation",
-    cause="holes", effect="ratio", fmt=".3f")
+    cause="holes", effect="ratio", fmt=".3f",
+    known="a swelling mismatch bends a bilayer to a curvature set through its thickness (the layers' "
+          "thicknesses and stiffnesses), not by its in-plane shape: holes through both layers leave "
+          "Delta z within 3-4 % of the uncut sheet's")
 FIG7_H = Statement(
     "fig7.curvature_holes", "Fig. 7c-d",
     "the curvature of sample (b) is greater as seen from the mean curvature",
     "mean |H| of the top surface (H: local quadratic fit, compare/metrics.py) with holes / without - 1",
     ">", 0.0, 0.10,
     "as for Delta z: the discretisations differ by about 10 % in the bending of these sheets",
-    cause="holes", effect="ratio", fmt=".3f")
+    cause="holes", effect="ratio", fmt=".3f",
+    known="as for Delta z: a bilayer's curvature is set through its thickness and the holes go through "
+          "both layers (mean |H| changes by -0.3 % to +3.5 %)")
 
 FIG8_HOLES = Statement(
     "fig8a.hole_shapes", "Fig. 8a-c",
@@ -76,20 +81,23 @@ FIG8_COLUMNS = Statement(
 FIG8_UP = Statement(
     "fig8d.up", "Fig. 8d-f",
     "with the loops in the bottom layer, the pads curve upward (side view)",
-    "height of the outer corners of the two quadrants with loops at the bottom above the centre (top "
-    "surface), against the control without loops (flat: 0)",
-    ">", 0.0, 0.1,
-    "0.1 lattice spacings, above the gLSM-FEM spread of the corner heights where they are small "
-    "(0.07 on the quadrants with loops on top)",
-    cause="loops", effect="diff", fmt=".3f")
+    "mean curvature H of the top surface over each quadrant with loops at the bottom (its node columns "
+    "off the quadrant boundaries; H > 0 concave up, 1/lattice spacing), the smaller of the two, against "
+    "the control without loops (flat: 0)",
+    ">", 0.0, 0.02,
+    "H = 0.02 is a radius of curvature of 50 spacings (a quadrant is 3-4 wide): above the gLSM-FEM "
+    "spread of the quadrants' H (<= 0.02) and far above the tolerance's effect.  Not the corners' "
+    "heights: the quadrants meet at hinges and tilt along a near-mechanism, so a corner's height "
+    "depends on the discretisation (docs/hard-cases.md, section 4), its curvature does not",
+    cause="loops", effect="diff", fmt=".4f")
 FIG8_DOWN = Statement(
     "fig8d.down", "Fig. 8d-f",
     "with the loops in the top layer, the upper layer is more expanded and the pads curve downwards",
-    "height of the outer corners of the two quadrants with loops on top above the centre (top surface), "
-    "against the control without loops (flat: 0)",
-    "<", 0.0, 0.1,
+    "mean curvature H of the top surface over each quadrant with loops on top (as for the others), the "
+    "larger (less negative) of the two, against the control without loops (flat: 0)",
+    "<", 0.0, 0.02,
     "as for the quadrants with loops at the bottom",
-    cause="loops", effect="diff", fmt=".3f")
+    cause="loops", effect="diff", fmt=".4f")
 
 
 def fig5a(c: Context) -> Sample:
@@ -103,7 +111,7 @@ def fig5a(c: Context) -> Sample:
             "delta_z": float(np.ptp(a.x[:, 2])), "sag": ms.mid_surface_range(a.lat, a.x)}
 
     s.assess(FIG5A_BEND, c.variants, bend)
-    pictures(s, main["glsm"], main, views=("iso", "xz"))
+    pictures(s, main.get("glsm"), main, views=("iso", "xz"))
     return s
 
 
@@ -143,8 +151,8 @@ def fig7(c: Context) -> Sample:
     s.assess(FIG7A_EDGES_LEVEL, c.variants, edges_level)
     s.assess(FIG7_DZ, c.variants, dz)
     s.assess(FIG7_H, c.variants, curv)
-    pictures(s, a["glsm"], a, what="7a, no holes")
-    pictures(s, b["glsm"], b, what="7b, holes")
+    pictures(s, a.get("glsm"), a, what="7a, no holes")
+    pictures(s, b.get("glsm"), b, what="7b, holes")
     return s
 
 
@@ -166,13 +174,22 @@ def fig8(c: Context) -> Sample:
 
     NX, NY, _ = load("fig8d_quadrants").node_shape
     centre = [(i, j) for i in (3, 4) for j in (3, 4)]
-    bottom = [(0, 0), (NX - 1, NY - 1)]  # outer corners of the quadrants with loops at the bottom
-    top = [(NX - 1, 0), (0, NY - 1)]  # ... and of those with loops on top
+    # quadrants by element i, j <= 3 | >= 4; their node columns off the shared boundary (i, j = 4)
+    lo, hi = (lambda v: v <= 3), (lambda v: v >= 5)
+    bottom = {"(0, 0)": (lambda i, j: lo(i) & lo(j), (0, 0)),  # loops at the bottom: (region, outer corner)
+              f"({NX - 1}, {NY - 1})": (lambda i, j: hi(i) & hi(j), (NX - 1, NY - 1))}
+    top = {f"({NX - 1}, 0)": (lambda i, j: hi(i) & lo(j), (NX - 1, 0)),  # ... and on top
+           f"(0, {NY - 1})": (lambda i, j: lo(i) & hi(j), (0, NY - 1))}
 
-    def corners(which):
+    def quadrants(which, pick):
         def f(v):
             r, r0 = d[v].need(), d0[v].need()
-            return ms.corner_rise(r.lat, r.x, which, centre), ms.corner_rise(r0.lat, r0.x, which, centre), {}
+            H = {k: ms.region_mean_curvature(r.lat, r.x, reg) for k, (reg, _) in which.items()}
+            H0 = {k: ms.region_mean_curvature(r0.lat, r0.x, reg) for k, (reg, _) in which.items()}
+            detail = {f"H {k}": h for k, h in H.items()}
+            detail.update({f"corner {k} above centre": ms.corner_rise(r.lat, r.x, [q], centre)
+                           for k, (_, q) in which.items()})
+            return pick(H.values()), pick(H0.values()), detail
         return f
 
     s.assess(FIG8_HOLES, c.variants, holes)
@@ -180,8 +197,8 @@ def fig8(c: Context) -> Sample:
     for o in outs:
         o.reason = ("this 7x7 checkerboard ((i + j) odd removed) is symmetric under x <-> y: no direction has "
                     "the paper's two equal central columns")
-    s.assess(FIG8_UP, c.variants, corners(bottom))
-    s.assess(FIG8_DOWN, c.variants, corners(top))
-    pictures(s, a["glsm"], a, what="8a", views=("iso", "xz"))
-    pictures(s, d["glsm"], d, what="8d", views=("iso", "xz"))
+    s.assess(FIG8_UP, c.variants, quadrants(bottom, min))
+    s.assess(FIG8_DOWN, c.variants, quadrants(top, max))
+    pictures(s, a.get("glsm"), a, what="8a", views=("iso", "xz"))
+    pictures(s, d.get("glsm"), d, what="8d", views=("iso", "xz"))
     return s

@@ -54,5 +54,5 @@ def fig6(c: Context) -> Sample:
 
     s.assess(FIG6_CORE, c.variants, region(_centre))
     s.assess(FIG6_PADS, c.variants, region(_pads))
-    pictures(s, main["glsm"], main)
+    pictures(s, main.get("glsm"), main)
     return s

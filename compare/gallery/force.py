@@ -58,7 +58,10 @@ FIG11_SWELL30 = Statement(
     "V/V0 of the whole sample at rupture / V/V0 of the control without force at 30 C - 1",
     ">", 0.0, 0.1,
     "10 % of the volume: the force's part of the swelling must be more than a small change",
-    cause="force", effect="ratio", fmt=".3f")
+    cause="force", effect="ratio", fmt=".3f", known=(
+        "near full extension the stiffening chains pull the lateral stretches in: the force swells the "
+        "bilayer on the way (gLSM: V/V0 3.08 at F = 50, control 2.09) and deswells it before rupture "
+        "(1.60); a homogeneous gel alike (docs/fig11_swelling.py)"))
 FIG11_HIGHER = Statement(
     "fig11.higher_at_30", "Fig. 11a-b",
     "the degree of swelling is very high at 30 C, lower above the critical temperature (33.5 C)",
@@ -73,7 +76,9 @@ FIG11_SWELL33 = Statement(
     "V/V0 of the whole sample at rupture / V/V0 of the control without force at 33.5 C - 1",
     ">", 0.0, 0.1,
     "10 % of the volume, as at 30 C",
-    cause="force", effect="ratio", fmt=".3f")
+    cause="force", effect="ratio", fmt=".3f", known=(
+        "as at 30 C: the force swells the bilayer on the way (gLSM: V/V0 1.68 at F = 100, control "
+        "0.66) and deswells it before rupture (0.61), the plain layer most (docs/fig11_swelling.py)"))
 FIG11_UNFOLD33 = Statement(
     "fig11b.unfold", "Fig. 11b",
     "(at 33.5 C) ... due to unfolding the loops by the applied force",
@@ -126,7 +131,7 @@ def fig10(c: Context) -> Sample:
     s.assess(FIG10_UNFOLD, c.variants, unfold)
     s.assess(FIG10_SWELL, c.variants, swell)
     s.assess(FIG10_CURVE, c.variants, curve)
-    pictures(s, main["glsm"], main, views=("iso", "xy"))
+    pictures(s, main.get("glsm"), main, views=("iso", "xy"))
     return s
 
 
@@ -196,7 +201,7 @@ def fig11(c: Context) -> Sample:
     s.assess(FIG11_UNFOLD33, c.variants, unfold)
     s.assess(FIG11_LAYER33, c.variants, layer)
     for T in names:
-        pictures(s, ramp[T]["glsm"], ramp[T], what=f"{T:g} C")
+        pictures(s, ramp[T].get("glsm"), ramp[T], what=f"{T:g} C")
     _force_plot(s, ramp)
     return s
 

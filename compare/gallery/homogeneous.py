@@ -91,7 +91,7 @@ def fig4(c: Context) -> Sample:
     s.assess(FIG4_RATIO, c.variants, ratio)
     s.assess(FIG4_VOLUME, c.variants, volume)
     s.assess(FIG4_ANALYTIC, c.variants, analytic)
-    pictures(s, with5["glsm"], with5, what="l = 5")
+    pictures(s, with5.get("glsm"), with5, what="l = 5")
     return s
 
 
@@ -115,7 +115,7 @@ def fig9(c: Context) -> Sample:
 
     s.assess(FIG9_FORCE, c.variants, force)
     s.assess(FIG9_ANALYTIC, c.variants, analytic)
-    pictures(s, forced["glsm"], forced)
+    pictures(s, forced.get("glsm"), forced)
     return s
 
 

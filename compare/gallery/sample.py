@@ -84,6 +84,8 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
     jobs, caps = [], []
     tag = f" ({what})" if what else ""
     ok = {v: r for v, r in ends.items() if r.ok}
+    if start is None:  # the gLSM not among the variants: the start state of the first that finished
+        start = next(iter(ok.values()), None)
     if start is not None and start.ok:
         lat = start.lat
         names = lat.scene.material_names

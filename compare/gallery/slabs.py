@@ -62,7 +62,7 @@ def slab(c: Context, name: str, fig: str, title: str) -> Sample:
 
     s.assess(_bulge(fig), c.variants, bulge)
     s.assess(_interior(fig), c.variants, interior)
-    pictures(s, main["glsm"], main)
+    pictures(s, main.get("glsm"), main)
     return s
 
 
