@@ -9,7 +9,7 @@ Fig. 11's whole-sample swelling at rupture) must keep failing, and a solver that
 
 The default suite asserts every statement of every figure: both solvers where both are cheap,
 and for the four expensive figures the cheaper solver (SUITE: the gLSM for Figs. 5c, 5e and 11,
-the FEM k = 1 for Fig. 6, which the gLSM solves in twice its time).  The other solver on those
+the FEM k = 1 for Fig. 6, which the gLSM solves in 1.6 times its time).  The other solver on those
 four figures is marked slow and runs only with LOOPGEL_GALLERY_TESTS=1 (minutes each).  The
 settings are the quick gallery's own (no reduced sample or tolerance): what is asserted is what
 docs/gallery_quick/ shows.  One runner serves every figure of the module, so a scene two figures
