@@ -1,6 +1,8 @@
 """The plain dolfinx baseline (issue 14): dolfinx's own NonlinearProblem + NewtonSolver on the pure
 UFL energy of today (solver.fem.kernel = "ufl": UFL differentiates the lattice energy through the
-iterated inverse Langevin), same mesh, same boundary conditions, same linear solver (MUMPS LU).
+iterated inverse Langevin), same mesh, same boundary conditions, same linear solver (MUMPS LU by
+default; ``linear="gamg"``: the project's GMRES + GAMG options, fem.problem.linear_options, with
+the same rigid-body near-nullspace on the matrix).
 
 Only the forms, the mesh and the Dirichlet conditions are taken from the project (a GelProblem
 with kernel "ufl": the identical compiled kernels); Newton, assembly and the linear solve are
@@ -32,12 +34,13 @@ def short_protocol(T_end: float = 29.0, increments: int = 2):
     return sc
 
 
-def baseline_case(refine: int = 1, degree: int = 1) -> dict:
+def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps") -> dict:
     """Solve the short protocol with dolfinx's NewtonSolver; per-iteration and per-assembly times."""
     import dolfinx.fem.petsc as fpetsc
     import dolfinx.nls.petsc as nls
 
     from fem.api import make_problem
+    from fem.problem import linear_options
 
     sc = short_protocol()
     gp = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear="mumps", kernel="ufl"))  # forms, BCs
@@ -65,11 +68,12 @@ def baseline_case(refine: int = 1, degree: int = 1) -> dict:
     from petsc4py import PETSc
 
     o = PETSc.Options()
-    o["baseline_ksp_type"] = "preonly"
-    o["baseline_pc_type"] = "lu"
-    o["baseline_pc_factor_mat_solver_type"] = "mumps"
-    o["baseline_mat_mumps_icntl_14"] = 100  # as the project (workspace only)
+    for key, value in linear_options(linear).items():  # as the project
+        o[f"baseline_{key}"] = value
     ksp.setFromOptions()
+    if linear == "gamg":
+        A = getattr(solver, "_A", None) or getattr(solver, "A", None)
+        A.setNearNullSpace(gp._rigid_body_modes())
     its_total, solve = 0, 0.0
     T0 = sc.T_init
     for i in range(1, sc.steps[0].increments + 1):
@@ -83,6 +87,7 @@ def baseline_case(refine: int = 1, degree: int = 1) -> dict:
     im = gp.V.dofmap.index_map
     return {
         "refine": refine,
+        "linear": linear,
         "dofs": int(im.size_global * gp.V.dofmap.index_map_bs),
         "newton": its_total,
         "per_it_s": solve / its_total,
@@ -97,9 +102,10 @@ def baseline_case(refine: int = 1, degree: int = 1) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--refine", type=int, default=1)
+    ap.add_argument("--linear", choices=["mumps", "gamg"], default="mumps")
     a = ap.parse_args()
     os.environ.setdefault("PYTHONHASHSEED", "0")
-    r = baseline_case(a.refine)
+    r = baseline_case(a.refine, linear=a.linear)
     r.pop("u")
     print(r)
     return 0

@@ -98,7 +98,7 @@ def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed
         "refine": pb.fm.refine,
         "degree": settings.degree,
         "quadrature": pb.quadrature,
-        "linear": settings.linear,
+        "linear": pb.linear,  # the solver run ("auto" resolved by size)
         "kernel": settings.kernel,
         "dofs": int(ndofs),
         "cells": int(pb.fm.mesh.topology.index_map(3).size_global),

@@ -43,8 +43,37 @@ from loopgel.settings import FemSettings
 
 PETSc = compat.PETSc
 KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/fem.md)
+# solver.fem.linear = "auto": MUMPS below this many (global) dofs, GMRES + GAMG from it on, per degree
+# (bench/fem_linear_bench.py, docs/fem.md "Linear solvers": Q1 per Newton iteration MUMPS/GAMG 0.87 at
+# 1.2k dofs, 1.50 at 7.2k, 3.75 at 22k, the power-law fits cross at 1.9k; auto switches at 6k, where the
+# gain is >= 1.4x, keeping every k = 1 scene but the slabs on the exact solver. Q2: MUMPS 1.5x faster
+# at 7.2k; 20k is the fits' extrapolated crossover, not measured)
+GAMG_MIN_DOFS = {1: 6000, 2: 20000}
 MUMPS_WORKSPACE = 100  # ICNTL(14): +100 % workspace (delayed pivots near instabilities)
 GUARD_HALVINGS = 40  # the step guard halves a Newton step at most this often
+
+
+def linear_solver(choice: str, dofs: int, degree: int = 1) -> str:
+    """The linear solver run for ``solver.fem.linear = choice`` on ``dofs`` global dofs of Lagrange
+    ``degree``: "auto" is MUMPS below GAMG_MIN_DOFS[degree] and GAMG from there on; any other
+    choice is itself."""
+    if choice == "auto":
+        return "gamg" if dofs >= GAMG_MIN_DOFS[degree] else "mumps"
+    return choice
+
+
+def linear_options(linear: str) -> dict[str, Any]:
+    """PETSc options (without prefix) of a resolved linear solver: "mumps"/"lu" preonly + LU
+    (MUMPS, ICNTL(14) workspace), "gamg" GMRES(100) + GAMG (agg, Chebyshev/Jacobi smoothing; the
+    rigid-body near-nullspace is set on the matrix apart)."""
+    if linear in ("mumps", "lu"):
+        return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+                "mat_mumps_icntl_14": MUMPS_WORKSPACE}
+    if linear == "gamg":
+        return {"ksp_type": "gmres", "ksp_rtol": KSP_RTOL, "ksp_gmres_restart": 100, "ksp_max_it": 1000,
+                "pc_type": "gamg", "pc_gamg_type": "agg", "pc_gamg_threshold": 0.01,
+                "mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi"}
+    raise ValueError(f"unknown linear solver {linear!r}")
 
 
 def quadrature_degree(settings: FemSettings) -> int:
@@ -100,6 +129,8 @@ class GelProblem:
         import dolfinx.fem as dfem
 
         self.u = dfem.Function(V, name="displacement")
+        self.dofs = int(V.dofmap.index_map.size_global * V.dofmap.index_map_bs)
+        self.linear = linear_solver(opts.linear, self.dofs, opts.degree)  # "auto" resolved by size
         self.w = dfem.Function(V)  # work function for the step guard
         # One vector Constant (T, pre_0, pre_1, ..., ln K_m, gamma0_m).  T, pre, K and gamma0 as
         # Constants: temperature continuation, scenes with other T_init and parameter variants
@@ -271,24 +302,10 @@ class GelProblem:
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_max_it"] = self.opts.max_it
-        if self.opts.linear in ("mumps", "lu"):
-            o[f"{prefix}ksp_type"] = "preonly"
-            o[f"{prefix}pc_type"] = "lu"
-            o[f"{prefix}pc_factor_mat_solver_type"] = "mumps"
-            o[f"{prefix}mat_mumps_icntl_14"] = MUMPS_WORKSPACE
-        elif self.opts.linear == "gamg":
-            o[f"{prefix}ksp_type"] = "gmres"
-            o[f"{prefix}ksp_rtol"] = KSP_RTOL
-            o[f"{prefix}ksp_gmres_restart"] = 100
-            o[f"{prefix}ksp_max_it"] = 1000
-            o[f"{prefix}pc_type"] = "gamg"
-            o[f"{prefix}pc_gamg_type"] = "agg"
-            o[f"{prefix}pc_gamg_threshold"] = 0.01
-            o[f"{prefix}mg_levels_ksp_type"] = "chebyshev"
-            o[f"{prefix}mg_levels_pc_type"] = "jacobi"
+        for key, value in linear_options(self.linear).items():
+            o[f"{prefix}{key}"] = value
+        if self.linear == "gamg":
             self.A.setNearNullSpace(self._rigid_body_modes())
-        else:
-            raise ValueError(f"unknown linear solver {self.opts.linear!r}")
         snes.setFunction(self._F, self.b)
         snes.setJacobian(self._J, self.A)
         snes.setFromOptions()
@@ -428,7 +445,7 @@ class GelProblem:
             if self.kinetic and self.qkernel.kinetic is not None:  # p_U at t_{n+1}: eq. (1) at the new state
                 self.qkernel.update(float(T))
                 self.qkernel.pU_internal = self.qkernel.pU.copy()
-        elif self.opts.linear in ("mumps", "lu"):
+        elif self.linear in ("mumps", "lu"):
             # a failed factorization (e.g. MUMPS workspace, FACTOR_OUTMEMORY) would otherwise be
             # reused through the kept symbolic analysis: start the next solve from a fresh PC
             self.snes.getKSP().getPC().reset()

@@ -159,8 +159,9 @@ class FemSettings(Settings):
     refine: int = setting(1, "every lattice element split into refine^3 hexahedra", lo=1, hi=8)
     degree: int = setting(1, "Lagrange degree of the displacement (Q1 or Q2)", choices=(1, 2))
     quadrature: int = setting(2, "quadrature degree (2: 2x2x2 Gauss; Q2 uses at least 4)", lo=2, hi=12)
-    linear: str = setting("mumps", "linear solver: LU (MUMPS) or GMRES + GAMG with rigid-body modes",
-                          choices=("mumps", "gamg", "lu"))
+    linear: str = setting("auto", "linear solver: LU (MUMPS) or GMRES + GAMG with rigid-body modes; auto: MUMPS "
+                          "below 6000 dofs (Q2: 20000), GAMG from there on (fem.problem.GAMG_MIN_DOFS, docs/fem.md)",
+                          choices=("auto", "mumps", "gamg", "lu"))
     tol: float = setting(1e-9, "equilibrium: max nodal residual / (c0v0 h^2), h = size / (refine degree)",
                          lo=0.0, hi=1.0, lo_open=True)
     max_it: int = setting(30, "Newton iterations per solve", lo=1, hi=10000)

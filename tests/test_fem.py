@@ -372,3 +372,23 @@ def test_a_killed_compile_does_not_block_later_runs(tmp_path):
     assert r.returncode == 0 and "compiled" in r.stdout, r.stderr[-2000:]
     assert len(list(cache.glob("libffcx_forms_*.c.stale"))) == 1
     assert len(list(cache.glob("libffcx_forms_*.c.cached"))) == 1
+
+
+def test_auto_linear_solver_switches_by_size_and_agrees(monkeypatch):
+    """solver.fem.linear = "auto": MUMPS below fem.problem.GAMG_MIN_DOFS, GMRES + GAMG (rigid-body
+    near-nullspace) from there on; with the threshold moved below the sample, auto runs GAMG and
+    lands on MUMPS's equilibrium (both to the Newton test; GMRES rtol 1e-8)."""
+    import fem.problem as fp
+
+    raw = _small_bilayer()
+    raw["protocol"]["step"] = [{"T": 24.0, "increments": 2}]
+    sc = parse_scene(raw)
+    lu = solve("fem", sc, linear="mumps")
+    auto = solve("fem", sc)
+    assert sc.fem.linear == "auto" and auto.info["dofs"] < fp.GAMG_MIN_DOFS[1] and auto.info["linear"] == "mumps"
+    monkeypatch.setattr(fp, "GAMG_MIN_DOFS", {1: auto.info["dofs"], 2: auto.info["dofs"]})
+    big = solve("fem", sc)
+    assert big.info["linear"] == "gamg"
+    size = float(np.max(big.lattice.extent(lu.x)))
+    assert np.max(np.abs(big.x - lu.x)) / size < 1e-7
+    assert np.max(np.abs(auto.x - lu.x)) / size < 1e-12  # the same solver: the same iterates
