@@ -5,7 +5,9 @@ Ladder (issue "Cross-check and reports"):
 2. gLSM in Gauss mode against FEM Q1, refine 1, 2x2x2 quadrature: the same discrete
    energy, so the two must agree to solver tolerance;
 3. gLSM as published (element averages) against FEM refined (k = 1.., Q1 and Q2):
-   the discretisation gap of the lattice model, and how it shrinks.
+   the discretisation gap of the lattice model, and how it shrinks.  Default rungs Q1 k = 1, 2 and
+   Q2 k = 1 (``LADDER_Q1``, ``LADDER_Q2``; ``--full`` adds Q1 k = 3); the verdict judges the finest
+   rung (Q2 where present) against the Richardson limit of the Q1 rungs.
 """
 
 from __future__ import annotations
@@ -29,7 +31,12 @@ DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "scenes" / "fig5a_bilayer.
 # ladder tolerances (stated in the report and metrics.json["verdicts"])
 STEP1_TOL = 1e-3  # |lambda - lambda_analytic| / lambda_analytic: the solvers' equilibrium tolerance is far below
 STEP2_TOL = 1e-6  # node RMS difference / sample size: the same discrete energy, both solved to 1e-10
-STEP3_TOL = 0.01  # the FEM reference converged: |Delta z(finest k) - Delta z(Richardson)| / Delta z(Richardson)
+STEP3_TOL = 0.01  # the FEM reference converged: |dz(finest rung) - dz(Richardson of Q1)| / dz(Richardson)
+
+# the ladder's FEM rungs (refinements k): the default fits `make demo` in 5 minutes on a cold cache
+# (README, docs/demo_time.json); --full adds Q1 k = 3 (22k dofs, GAMG, ~3-4 min on 2 cores)
+LADDER_Q1, LADDER_Q2 = (1, 2), (1,)
+FULL_Q1, FULL_Q2 = (1, 2, 3), (1,)
 
 MATERIAL_COLOURS = ["#9e9e9e", "#e6862a", "#3b7dd8", "#59a14f", "#b07aa1", "#edc948"]
 
@@ -120,16 +127,21 @@ def verdicts(res: dict) -> dict:
     out["step2"] = {"quantity": "node RMS difference / sample size, final state and every increment",
                     "value": worst, "tolerance": STEP2_TOL, "verdict": "PASS" if worst < STEP2_TOL else "FAIL"}
     q1 = sorted((g for g in res["step3_average_vs_fem_refined"] if g["degree"] == 1), key=lambda g: g["refine"])
+    q2 = sorted((g for g in res["step3_average_vs_fem_refined"] if g["degree"] == 2), key=lambda g: g["refine"])
     rich = richardson([g["refine"] for g in q1], [g["delta_z_b"] for g in q1]) if q1 else None
-    s3: dict = {"quantity": "FEM Q1 Delta z at the finest k against its Richardson limit (relative)",
+    # the reference judged: the finest rung, Q2 at its largest k where the ladder has Q2, else Q1's
+    fin = q2[-1] if q2 else (q1[-1] if q1 else None)
+    name = f"Q{fin['degree']} k={fin['refine']}" if fin else "Q1"
+    s3: dict = {"quantity": f"FEM Delta z of the finest rung ({name}) against the Richardson limit of Q1 (relative)",
                 "tolerance": STEP3_TOL}
     if rich is None:
         s3.update(value=None, verdict="FAIL", note="the FEM Delta z does not converge over k (or too few k)")
     else:
         dza = q1[0]["delta_z_a"]
-        s3.update(value=rich["finest_rel_error"], verdict="PASS" if rich["finest_rel_error"] < STEP3_TOL else "FAIL",
-                  order=rich["order"], delta_z_converged=rich["value"], delta_z_glsm=dza,
-                  glsm_gap_rel=(dza - rich["value"]) / rich["value"])
+        err = abs(fin["delta_z_b"] - rich["value"]) / abs(rich["value"])
+        s3.update(value=err, verdict="PASS" if err < STEP3_TOL else "FAIL", reference=name,
+                  order=rich["order"], order_assumed=len(q1) < 3, q1_finest_rel_error=rich["finest_rel_error"],
+                  delta_z_converged=rich["value"], delta_z_glsm=dza, glsm_gap_rel=(dza - rich["value"]) / rich["value"])
     out["step3"] = s3
     return out
 
@@ -183,7 +195,7 @@ def step2_every_increment(scene: Scene) -> dict:
             "max_rms_rel_partly_open": max((r["rms_rel"] for r in rows if r["partly_open"]), default=None)}
 
 
-def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) -> dict:
+def run_ladder(scene: Scene, ks=LADDER_Q1, q2_ks=LADDER_Q2, progress: bool = True) -> dict:
     """Solve the scene by every rung and collect metrics and solutions."""
     from loopgel_cli.progress import Progress
 
@@ -212,11 +224,8 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
     sols = {}
     for deg, klist in ((1, ks), (2, q2_ks)):
         for k in klist:
-            # the iterative solver past ~15k dofs (bench/fem_bench.py: 1.45 against 2.85 s per Newton
-            # iteration at k = 3 on the 18x6x2 bilayer)
-            big = deg == 1 and k >= 3 or deg == 2 and k >= 2
-            sk = solve("fem", scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4,
-                       **({"linear": "gamg"} if big else {}))
+            # the linear solver by size: solver.fem.linear = "auto" (MUMPS / GAMG, fem.problem.GAMG_MIN_DOFS)
+            sk = solve("fem", scene, refine=k, degree=deg, quadrature=2 if deg == 1 else 4)
             m = compare_solutions(lat, a.x, a.pU, sk.x, sk.pU)
             tick(f"FEM Q{deg} k={k}: {sk.info['dofs']} dofs, {sk.wall_s:.1f} s")
             m.update({"refine": k, "degree": deg, "dofs": sk.info["dofs"], "wall_s": sk.wall_s})
@@ -225,6 +234,7 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
     bar.close()
     out = {
         "scene": scene.name,
+        "ladder": {"q1": list(ks), "q2": list(q2_ks)},
         "step2_gauss_vs_fem_q1": step2,
         "step2_every_increment": step2_inc,
         "step3_average_vs_fem_refined": gap,
@@ -251,7 +261,13 @@ def run_ladder(scene: Scene, ks=(1, 2, 3), q2_ks=(1,), progress: bool = True) ->
     return out
 
 
-def compare_scene(path: str | None, out: str | Path, ks=(1, 2, 3), q2_ks=(1,), full: bool = False) -> dict:
+def compare_scene(path: str | None, out: str | Path, ks=None, q2_ks=None, full: bool = False) -> dict:
+    """The ladder on one scene, report.html and metrics.json in ``out``.  Rungs: Q1 at ``ks`` and Q2
+    at ``q2_ks``; by default LADDER_Q1 / LADDER_Q2, with ``full`` FULL_Q1 / FULL_Q2."""
+    if ks is None:
+        ks = FULL_Q1 if full else LADDER_Q1
+    if q2_ks is None:
+        q2_ks = FULL_Q2 if full else LADDER_Q2
     scene = load_scene(path or DEFAULT_SCENE)
     refuse(scene)  # what the cross-check cannot compare, before minutes of solves
     out = ensure_folder(out)
@@ -379,8 +395,12 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
     legend = "".join(f'<span class="sw" style="background:{MATERIAL_COLOURS[m]}"></span>{m} = {html.escape(n)} '
                      for m, n in enumerate(scene.material_names))
     if v3.get("delta_z_converged") is not None:
-        interp3 = (f"<p>The FEM's Delta z converges with order {fmt(v3['order'])} in k to "
-                   f"{fmt(v3['delta_z_converged'])} (Richardson extrapolation of Q1, k = {', '.join(map(str, kk))}); "
+        k1 = [q["refine"] for q in gap if q["degree"] == 1]
+        how = "assumed (two refinements)" if v3.get("order_assumed") else "observed"
+        interp3 = (f"<p>The FEM's Delta z converges with order {fmt(v3['order'])} ({how}) in k to "
+                   f"{fmt(v3['delta_z_converged'])} (Richardson extrapolation of Q1, k = {', '.join(map(str, k1))}); "
+                   f"the reference judged, {html.escape(v3.get('reference', ''))}, is {fmt(100 * v3['value'])} % "
+                   "from it; "
                    f"the published gLSM (element averages) gives {fmt(v3['delta_z_glsm'])}, "
                    f"{fmt(100 * v3['glsm_gap_rel'])} % from that converged value.  This gap is the discretisation "
                    "error of the lattice model's one-point (element-average) energy at this lattice resolution, "

@@ -98,7 +98,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("scene", nargs="?", default=None, help="scene file (default: scenes/fig5a_bilayer.toml)")
     m.add_argument("--out", default="out/compare", help="output folder (default: %(default)s)")
     m.add_argument("--full", action="store_true",
-                   help="every rung of the ladder (default: already every rung, Q1 k = 1, 2, 3 and Q2 k = 1)")
+                   help="the full ladder, FEM Q1 k = 1, 2, 3 and Q2 k = 1 (Q1 k = 3: 22k dofs on the default "
+                        "scene, minutes more) (default: Q1 k = 1, 2 and Q2 k = 1, with the gLSM both ways)")
     s = cmd("study", "accuracy against wall time for every solver knob")
     s.add_argument("what", choices=["accuracy"], help="which study")
     s.add_argument("scene", help="scene file")

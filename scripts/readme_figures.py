@@ -5,7 +5,9 @@
 
 Blocks: ``<!-- generated: gallery -->`` ... ``<!-- /generated -->``, the table of the paper's
 statements from docs/gallery_quick/gallery.json: figure, statement, the test with its margin, the
-verdict and effect per solver, and the page's "holds" column (``compare.gallery.page.overall``).
+verdict and effect per solver, and the page's "holds" column (``compare.gallery.page.overall``);
+``<!-- generated: demo -->``: `make demo`'s wall time on a cold FFCx cache from docs/demo_time.json
+(written by bench/demo_time.py).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from compare.gallery.page import overall  # noqa: E402
 
 README = ROOT / "README.md"
 GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
+DEMO = ROOT / "docs" / "demo_time.json"
 _LONG_FLOAT = re.compile(r"-?\d+\.\d{5,}")
 
 
@@ -58,7 +61,18 @@ def gallery_block(gallery: dict) -> str:
     return "\n".join(rows)
 
 
-BLOCKS = {"gallery": lambda: gallery_block(json.loads(GALLERY.read_text()))}
+def demo_block(d: dict) -> str:
+    """One sentence: the two commands' wall time, the rungs, the load, from bench/demo_time.py."""
+    rungs = ", ".join(f"Q{r['degree']} k = {r['refine']} {r['wall_s']:.0f} s" for r in d["rungs"])
+    load = f"{d['load_before'][0]:.1f} before, {d['load_after'][0]:.1f} after"
+    return (f"Measured (`{d['command']}`, {d['date']}, {d['cpus']} cores, an empty FFCx cache, load average "
+            f"{load}): `make demo`'s two commands take **{d['total_s']:.0f} s** ({d['total_s'] / 60:.1f} min): "
+            f"`curves all` {d['curves_s']:.0f} s, `compare` {d['compare_s']:.0f} s (FEM rungs {rungs}, "
+            "compiles included); set-up (`scripts/setup.sh`: apt, venv, pip) comes on top on a fresh machine.")
+
+
+BLOCKS = {"gallery": lambda: gallery_block(json.loads(GALLERY.read_text())),
+          "demo": lambda: demo_block(json.loads(DEMO.read_text()))}
 _BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
 
 

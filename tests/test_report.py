@@ -40,6 +40,23 @@ def test_verdicts_pass_and_fail_against_the_stated_tolerances():
     assert "step1" not in v
 
 
+def test_step3_judges_the_q2_rung_against_the_q1_limit():
+    """The default ladder (Q1 k = 1, 2; Q2 k = 1): Q1's Richardson limit with the order 2 assumed, and
+    the finest rung, Q2 k = 1, judged against it."""
+    res = _res(0.1 * STEP2_TOL, [5.97, 6.24], 6.97)
+    res["step3_average_vs_fem_refined"] = res["step3_average_vs_fem_refined"][:2]
+    limit = 6.24 + (6.24 - 5.97) / 3  # p = 2: v_inf = v2 + (v2 - v1) / (2^2 - 1)
+    for dz2, verdict in ((limit * (1 + 0.5 * STEP3_TOL), "PASS"), (limit * (1 - 2 * STEP3_TOL), "FAIL")):
+        r = dict(res, step3_average_vs_fem_refined=[*res["step3_average_vs_fem_refined"],
+                                                    {"degree": 2, "refine": 1, "delta_z_b": dz2, "delta_z_a": 6.97}])
+        v = verdicts(r)["step3"]
+        assert v["reference"] == "Q2 k=1" and v["order_assumed"] is True and v["verdict"] == verdict
+        assert v["delta_z_converged"] == pytest.approx(limit, rel=1e-12)
+        assert v["value"] == pytest.approx(abs(dz2 - limit) / limit, rel=1e-9)
+    assert verdicts(res)["step3"]["reference"] == "Q1 k=2"  # without Q2: Q1's finest, 1.4 % off the limit
+    assert verdicts(res)["step3"]["verdict"] == "FAIL"
+
+
 def test_numbers_are_formatted_for_people():
     assert fmt(15.950999999996599) == "15.95"
     assert fmt(3) == "3" and fmt(np.int64(7)) == "7" and fmt(None) == "–"
@@ -50,3 +67,24 @@ def test_uniform_field_gets_a_fixed_colour_range():
     lo, hi = _fixed_clim(0.0413, 0.0413 + 1e-12)
     assert hi - lo == pytest.approx(0.1 * 0.0413) and lo < 0.0413 < hi
     assert _fixed_clim(0.04, 0.08) == (0.04, 0.08)
+
+
+@pytest.mark.parametrize("argv, ladder", [([], ((1, 2), (1,))), (["--full"], ((1, 2, 3), (1,)))])
+def test_compare_ladder_default_and_full(monkeypatch, tmp_path, argv, ladder):
+    """`loopgel compare` runs the default ladder (fits `make demo`); `--full` adds Q1 k = 3."""
+    import compare.report as rep
+    from loopgel_cli.main import main
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake(scene, ks, q2_ks):
+        seen.append((tuple(ks), tuple(q2_ks)))
+        raise Stop
+
+    monkeypatch.setattr(rep, "run_ladder", fake)
+    with pytest.raises(Stop):
+        main(["compare", "--out", str(tmp_path), *argv])
+    assert seen == [ladder] and (rep.LADDER_Q1, rep.LADDER_Q2) == ((1, 2), (1,))
