@@ -5,6 +5,9 @@
     .venv/bin/python bench/glsm_linear_bench.py --quick       # 18x6x2 and 36x12x4 only
     .venv/bin/python bench/glsm_linear_bench.py --rtol        # + GAMG forcing term study (36x12x4)
     .venv/bin/python bench/glsm_linear_bench.py --no-equilibrium
+    .venv/bin/python bench/glsm_linear_bench.py --samples 72x24x8 --strategies baseline mumps gamg \
+        --repeats 2 --no-equilibrium                           # the issue-14 size (~25 min loaded)
+    .venv/bin/python bench/glsm_linear_bench.py --equilibrium-case 40x40x8 auto [--equilibrium-increments N]
 
 Samples: bilayer-like, loops (l = 5) in the bottom layer k = 0, plain gel above, the mid-plane
 x fixed in x and one node line pinned (as scenes/fig5a_bilayer.toml).  Every (sample, strategy)
@@ -231,18 +234,23 @@ def main() -> None:
     ap.add_argument("--rtol", action="store_true", help="GAMG forcing term study on 36x12x4")
     ap.add_argument("--no-equilibrium", action="store_true")
     ap.add_argument("--samples", nargs="*", default=None)
+    ap.add_argument("--strategies", nargs="*", default=None, choices=STRATEGIES,
+                    help="strategies to run (default: all, %(choices)s; the baseline always first)")
+    ap.add_argument("--equilibrium-increments", type=int, default=15,
+                    help="equal increments of the 40x40x8 equilibrium, 30 -> 15 C (default: %(default)s)")
     args = ap.parse_args()
     if args.case:
         print(json.dumps(case(args.case[0], args.case[1], args.repeats)))
         return
     if args.equilibrium_case:
-        print(json.dumps(equilibrium(*args.equilibrium_case)))
+        print(json.dumps(equilibrium(*args.equilibrium_case, increments=args.equilibrium_increments)))
         return
     if args.rtol_case:
         print(json.dumps(rtol_case(args.rtol_case[0], float(args.rtol_case[1]))))
         return
 
     samples = args.samples or (SAMPLES[:3] if args.quick else SAMPLES)
+    strategies = [st for st in STRATEGIES if st in (args.strategies or STRATEGIES)]
     print(f"gLSM Newton linear solves: SuperLU baseline against glsm/linear.py (one BLAS thread); "
           f"load average at start {os.getloadavg()[0]:.2f}")
     print("times: min / median of repeats, seconds; ratio = baseline / strategy (median)")
@@ -252,15 +260,15 @@ def main() -> None:
     all_runs: list[list[dict]] = []
     for s in samples:
         # repeats interleaved across the strategies (a burst of load hits all of them alike)
-        runs: dict[str, list[dict]] = {st: [] for st in STRATEGIES}
+        runs: dict[str, list[dict]] = {st: [] for st in strategies}
         for rep in range(args.repeats):
-            for strat in STRATEGIES:
+            for strat in strategies:
                 if (s, strat) in SLOW and rep > 0:
                     continue
                 runs[strat].append(sub("--case", s, strat, "--repeats", "1"))
-        all_runs.append([r for st in STRATEGIES for r in runs[st]])
+        all_runs.append([r for st in strategies for r in runs[st]])
         res: dict[str, dict] = {}
-        for strat in STRATEGIES:
+        for strat in strategies:
             ok = [r for r in runs[strat] if "error" not in r]
             if not ok:
                 print(f"{s:9s} {'':6s} {strat:9s} failed: {runs[strat][0]['error']}")
@@ -283,7 +291,7 @@ def main() -> None:
     if inits:
         print(f"PETSc initialisation (petsc4py import, MPI, once per process, not in the figures): "
               f"{mm(inits)} s")
-    print(f"load average {os.getloadavg()[0]:.2f}")
+    print(f"load average {os.getloadavg()}")
     if args.rtol:
         print("GAMG forcing term (relative GMRES residual), 36x12x4, 30 -> 15 C in 15 increments, tol 1e-7:")
         ref = None
@@ -298,17 +306,19 @@ def main() -> None:
                   f"{r['krylov_its']}, linear {r['linear_s']:.1f} s, "
                   f"max |x - x(rtol 0.1)| {np.max(np.abs(x - ref)):.1e}", flush=True)
     if not args.no_equilibrium and not args.quick:
-        r = sub("--equilibrium-case", "40x40x8", "auto")
+        print(f"load average at the start of the equilibrium {os.getloadavg()}")
+        r = sub("--equilibrium-case", "40x40x8", "auto", "--equilibrium-increments", str(args.equilibrium_increments))
         if "error" in r:
             print(f"40x40x8 equilibrium failed: {r['error']}")
         else:
-            print(f"40x40x8, 30 -> 15 C in 15 increments, linear = auto ({r['chosen']}): {r['wall_s']:.1f} s to "
+            print(f"40x40x8, 30 -> 15 C in {args.equilibrium_increments} increments, linear = auto ({r['chosen']}): "
+                  f"{r['wall_s']:.1f} s to "
                   f"equilibrium (target < 60 s), {r['newton_its']} Newton iterations, {r['fallbacks']} FIRE bursts; "
                   f"tangent assembly {r['tangent_s']:.1f} s, linear solves {r['linear_s']:.1f} s (set-ups "
                   f"{r['linear_setup_s']:.1f} s, {r['krylov_its']} GMRES its), "
                   f"other {r['wall_s'] - r['tangent_s'] - r['linear_s']:.1f} s; "
                   f"peak RSS {r['peak_rss_mb']:.0f} MB; delta_z {r['delta_z']:.3f}")
-        print(f"load average {os.getloadavg()[0]:.2f}")
+        print(f"load average {os.getloadavg()}")
 
 
 if __name__ == "__main__":
