@@ -13,7 +13,9 @@ Blocks ``<!-- generated: NAME -->`` ... ``<!-- /generated -->`` and inline value
 * ``cmp_*``: docs/compare/fig5a_metrics.json, the metrics.json of ``loopgel compare
   scenes/fig5a_bilayer.toml`` (ladder steps 2 and 3 on the bilayer); ``step1_*``: the gallery's
   Fig. 4 analytic statement;
-* ``an_*``: the analytic solution (loopgel.analytic), computed here.
+* ``an_*``: the analytic solution (loopgel.analytic), computed here;
+* ``demo``: `make demo`'s wall time on a cold FFCx cache from docs/demo_time.json (written by
+  bench/demo_time.py).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ README = ROOT / "README.md"
 GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
 COMPARE = ROOT / "docs" / "compare" / "fig5a_metrics.json"
 BENCH = ROOT / "bench" / "results"
+DEMO = ROOT / "docs" / "demo_time.json"
 _LONG_FLOAT = re.compile(r"-?\d+\.\d{5,}")
 
 
@@ -219,7 +222,18 @@ VALUES = {
     "cmp_dz_q2k1": lambda: f"{_step3(1, 2)['delta_z_b']:.3g}",
     "cmp_step2_open": lambda: _e(_json(COMPARE)['step2_every_increment']['max_rms_rel_partly_open'], 2),
 }
-BLOCKS = {"gallery": lambda: gallery_block(_json(GALLERY)), "performance": performance_block}
+def demo_block(d: dict) -> str:
+    """One sentence: the two commands' wall time, the rungs, the load, from bench/demo_time.py."""
+    rungs = ", ".join(f"Q{r['degree']} k = {r['refine']} {r['wall_s']:.0f} s" for r in d["rungs"])
+    load = f"{d['load_before'][0]:.1f} before, {d['load_after'][0]:.1f} after"
+    return (f"Measured (`{d['command']}`, {d['date']}, {d['cpus']} cores, an empty FFCx cache, load average "
+            f"{load}): `make demo`'s two commands take **{d['total_s']:.0f} s** ({d['total_s'] / 60:.1f} min): "
+            f"`curves all` {d['curves_s']:.0f} s, `compare` {d['compare_s']:.0f} s (FEM rungs {rungs}, "
+            "compiles included); set-up (`scripts/setup.sh`: apt, venv, pip) comes on top on a fresh machine.")
+
+
+BLOCKS = {"gallery": lambda: gallery_block(_json(GALLERY)), "performance": performance_block,
+          "demo": lambda: demo_block(_json(DEMO))}
 _BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
 _VALUE = re.compile(r"(<!--v:(\w+)-->)(.*?)(<!--/v-->)")
 
