@@ -29,7 +29,10 @@ figcaption{font-size:11px;color:#555;text-align:center}
 def _fmt(v: float | None, f: str) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
-    return format(v, f)
+    out = format(v, f)
+    if out.startswith("-") and not any(c in "123456789" for c in out.split("e")[0]):
+        out = out[1:]  # -0.0000: a tiny negative rounded to zero shows as 0.0000
+    return out
 
 
 def _img(cap: str, png: bytes, width: int | None = None) -> str:

@@ -74,6 +74,14 @@ class Context:
 
 
 # --- pictures ---------------------------------------------------------------------------------
+
+def _time_label(t: float | None) -> str:
+    """', t = 668485' in a picture title (plain digits, not 6.685e+05); nothing for a static state."""
+    if not t:
+        return ""
+    return f", t = {t:.0f}" if t >= 1e4 else f", t = {t:.4g}"
+
+
 def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = "", views=("iso",),
              size=(380, 270)) -> None:
     """Start state (materials) and the end state of every variant that finished (phi, one colour
@@ -105,7 +113,7 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
             for view in views:
                 jobs.append((r.x, r.lat.cells, {"cell_scalars": phis[v], "label": "phi", "clim": (lo, hi),
                                                 "title": f"{LABELS[v]}: T = {fin.T:g} C"
-                                                         + (f", t = {fin.time:.4g}" if fin.time else "") + tag,
+                                                         + _time_label(fin.time) + tag,
                                                 "size": size, "view": view}))
                 caps.append(f"{LABELS[v]} end{tag}, {view}")
     for cap, job in zip(caps, jobs):
