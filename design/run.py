@@ -11,7 +11,13 @@ Files in ``--out``:
   iteration;
 * ``fraction.npz``: rho, the filtered and projected f, the binary f (lattice element order) and
   the achieved node positions;
-* ``convergence.png`` and ``report.html`` (renders of target against achieved).
+* ``convergence.png`` and ``report.html`` (renders of target against achieved);
+  ``design_render.png``: the last of them (the binary design as the check solver solves it).
+
+As for ``loopgel run`` (loopgel_cli/run.py): the folder is used by one run at a time (the advisory
+lock ``.loopgel.lock``; a second design or run into it is refused with one line naming the first),
+and the files are written together or not at all (:class:`loopgel.results.FileSet`, committed once
+everything is computed; a failure or an interrupt leaves an earlier design's files as they were).
 """
 
 from __future__ import annotations
@@ -29,8 +35,8 @@ from design.optimize import Design
 from design.scene_out import design_scene_raw, dumps
 from design.spec import DesignSpec, load_design
 from loopgel.lattice import build_lattice
-from loopgel.results import atomic_save_npz, atomic_write_bytes, atomic_write_json, atomic_write_text
-from loopgel.scene import load_scene
+from loopgel.results import FileSet
+from loopgel.scene import load_scene, parse_scene
 
 __all__ = ["run_design", "build_targets", "initial_rho"]
 
@@ -123,12 +129,48 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
                solver: str | None = None) -> dict:
     """The whole design run of a design file (module docstring); returns design.json's content.
     ``solver``: design with this solver instead of the file's (the check solver is then the other)."""
+    import json
+    import os
+
+    from loopgel.errors import OutputError
+    from loopgel_cli.run import MANIFEST, RunFolder, _signals_deferred, _write
+
     t0 = time.perf_counter()
     spec = load_design(path)
     if solver is not None and solver != spec.solver:
         spec.solver, spec.check = solver, (spec.solver if spec.check is not None else None)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    folder = RunFolder(out)
+    folder.open()  # the lock: a second design / run into this folder is refused here, before any work
+    try:
+        out = folder.out
+        man = {"scene": spec.name, "design_file": str(path), "command": "design", "solver": spec.solver,
+               "pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        _write(MANIFEST, out, lambda fs: fs.add_text(out / MANIFEST, json.dumps(man, indent=2)))
+        fs = FileSet()
+        try:
+            res = _design(spec, path, out, fs, log, check, render, t0)
+            with _signals_deferred():
+                fs.commit()
+        except OSError as e:
+            fs.abort()
+            if e.filename is None or Path(e.filename).parent != out:  # not one of the design's files
+                raise
+            raise OutputError(f"{out}: the design's files could not be written ({e.strerror or e}); the files "
+                              "of an earlier design are kept") from None
+        except BaseException:
+            fs.abort()
+            raise
+    finally:
+        folder.close()
+    log(f"design: wrote {out / 'design_scene.toml'}, {out / 'report.html'} and {out / 'design.json'} "
+        f"({res['wall_s']:.1f} s)")
+    return res
+
+
+def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, render: bool, t0: float) -> dict:
+    """Optimise, binarise, re-solve, stage every output file in ``fs`` (committed by the caller)."""
+    import tomllib
+
     dsg = make_design(spec, log)
     n = dsg.forwards[0].n_design
     rho0 = initial_rho(spec, n)
@@ -139,12 +181,13 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
     lat = dsg.forwards[0].lat
     f_cont = ev.f
     f_bin = dsg.binary(rho)
-    # the binary design as an ordinary scene, re-read and solved the ordinary way
+    # the binary design as an ordinary scene, read back from its text and solved the ordinary way
     raw = design_scene_raw(spec.scene, lat, f_bin, f"{spec.name}_design",
                            f"loop pattern designed by loopgel design from {Path(spec.path).name}", spec.loops)
     scene_file = out / "design_scene.toml"
-    atomic_write_text(scene_file, dumps(raw, f"designed by `loopgel design {Path(spec.path).name}` (binarised)"))
-    sc_bin = load_scene(scene_file)
+    scene_text = dumps(raw, f"designed by `loopgel design {Path(spec.path).name}` (binarised)")
+    fs.add_text(scene_file, scene_text)
+    sc_bin = parse_scene(tomllib.loads(scene_text), str(scene_file))
     from compare.registry import solve
 
     targets0 = dsg.targets[0]
@@ -173,28 +216,33 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
         "table": rows, "history": dsg.history, "evaluations": dsg.n_evals, "optimise_s": t_opt,
         "wall_s": time.perf_counter() - t0,
     }
-    atomic_save_npz(out / "fraction.npz", rho=rho, f=f_cont, f_binary=f_bin, x=ev.x[0],
+    fs.add_npz(out / "fraction.npz", rho=rho, f=f_cont, f_binary=f_bin, x=ev.x[0],
                     x_binary=solved[spec.solver][0].x)
     buf = io.StringIO()
     keys = sorted({k for h in dsg.history for k in h}, key=lambda k: (k not in dsg.history[0], k))
     w = csv.DictWriter(buf, fieldnames=keys)
     w.writeheader()
     w.writerows(dsg.history)
-    atomic_write_text(out / "history.csv", buf.getvalue())
+    fs.add_text(out / "history.csv", buf.getvalue())
     from compare.render import figure_bytes
 
     conv = figure_bytes(_conv(dsg.history))
-    atomic_write_bytes(out / "convergence.png", conv)
+    fs.add_bytes(out / "convergence.png", conv)
     if render:
         renders = _renders(spec, lat, targets0, ev, f_cont, f_bin, solved)
         from design.report import build_html
 
         res["wall_s"] = time.perf_counter() - t0
-        atomic_write_text(out / "report.html", build_html(spec, res, renders, conv))
+        fs.add_text(out / "report.html", build_html(spec, res, renders, conv))
+        if renders:  # the last render on its own: the binary design re-run by the check solver
+            fs.add_bytes(out / "design_render.png", renders[-1][0])
+        else:
+            fs.remove(out / "design_render.png")
+    else:  # not an earlier design's report beside this design
+        fs.remove(out / "report.html")
+        fs.remove(out / "design_render.png")
     res["wall_s"] = time.perf_counter() - t0
-    atomic_write_json(out / "design.json", res)
-    log(f"design: wrote {out / 'design_scene.toml'}, {out / 'report.html'} and {out / 'design.json'} "
-        f"({res['wall_s']:.1f} s)")
+    fs.add_json(out / "design.json", res)
     return res
 
 
