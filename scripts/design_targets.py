@@ -1,19 +1,23 @@
 """The three design targets of docs/design.md, each designed with both solvers and re-run by the other.
 
-    PYTHONHASHSEED=0 .venv/bin/python scripts/design_targets.py [--out out/design] [NAME ...]
+    PYTHONHASHSEED=0 .venv/bin/python scripts/design_targets.py [--out out/design] [--solvers glsm,fem]
+        [--skip-existing] [--keep docs/design_results] [NAME ...]
 
 For every design file (designs/curl.toml, saddle.toml, s_strip.toml; or the NAMEs given) and each
 solver: ``loopgel design`` (designed with that solver, the binary design re-run by the other one),
 into OUT/NAME_SOLVER/.  For the curl, the forward bilayer with loops in one layer
 (scenes/fig5a_bilayer.toml) is evaluated against the same target with both solvers, and the designed
-pattern is compared with it.  Prints the table of docs/design.md (markdown) and writes
-OUT/summary.json.  Takes about an hour on the project machine.
+pattern is compared with it (OUT/curl_bilayer.json).  Prints the table of docs/design.md (markdown)
+and writes OUT/summary.json.  ``--keep DIR`` copies each run's small files (design.json,
+design_scene.toml, design_render.png) and curl_bilayer.json to DIR/ (the table of docs/design.md is
+generated from them by scripts/design_table.py).  Takes about an hour on the project machine.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -57,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("names", nargs="*", default=list(NAMES))
     ap.add_argument("--out", default=str(ROOT / "out" / "design"))
     ap.add_argument("--solvers", default="glsm,fem")
+    ap.add_argument("--skip-existing", action="store_true", help="keep runs whose design.json exists")
+    ap.add_argument("--keep", default=None, help="copy the small files of every run to this folder")
     args = ap.parse_args(argv)
     from design.run import run_design
 
@@ -66,16 +72,33 @@ def main(argv: list[str] | None = None) -> int:
         for solver in args.solvers.split(","):
             d = out / f"{name}_{solver}"
             t0 = time.perf_counter()
-            res = run_design(ROOT / "designs" / f"{name}.toml", d, solver=solver)
+            if args.skip_existing and (d / "design.json").exists():
+                res = json.loads((d / "design.json").read_text())
+                t0 -= res["wall_s"]
+            else:
+                res = run_design(ROOT / "designs" / f"{name}.toml", d, solver=solver)
             entry = {"solver": solver, "check": res["check"], "table": res["table"],
                      "iterations": res["history"][-1]["iteration"], "evaluations": res["evaluations"],
                      "optimise_s": res["optimise_s"], "wall_s": time.perf_counter() - t0,
                      "initial_shape_error": res["history"][0]["shape_error"],
                      "loop_fraction": res["loop_fraction_binary"]}
             if name == "curl":
-                entry.update(_bilayer_check(res, d))
+                bil = out / "curl_bilayer.json"
+                checks = json.loads(bil.read_text()) if bil.exists() else {}
+                if solver not in checks:
+                    checks[solver] = _bilayer_check(res, d)
+                    bil.write_text(json.dumps(checks, indent=2))
+                entry.update(checks[solver])
             summary[f"{name}_{solver}"] = entry
             (out / "summary.json").write_text(json.dumps(summary, indent=2))
+            if args.keep:
+                keep = Path(args.keep) / f"{name}_{solver}"
+                keep.mkdir(parents=True, exist_ok=True)
+                for f in ("design.json", "design_scene.toml", "design_render.png"):
+                    if (d / f).exists():
+                        shutil.copyfile(d / f, keep / f)
+                if name == "curl":
+                    shutil.copyfile(out / "curl_bilayer.json", Path(args.keep) / "curl_bilayer.json")
     print("| target | designed with | iterations | start | continuous | binary, same solver | binary, other solver |"
           " wall |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
