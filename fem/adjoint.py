@@ -37,7 +37,7 @@ from fem import compat
 from fem.backend import FemBackend
 from fem.energy import UflLaw, kinematics
 from fem.mesh import FemMesh, build_mesh
-from fem.problem import GelProblem, Timers, quadrature_degree
+from fem.problem import GelProblem, Timers
 from loopgel.contract import Solution
 from loopgel.errors import SettingError
 from loopgel.lattice import Lattice, build_lattice, fraction_pair
@@ -54,20 +54,16 @@ __all__ = ["FractionProblem", "FractionSolver", "solve_fraction"]
 class FractionProblem(GelProblem):
     """:class:`GelProblem` whose lattice carries a loop fraction (``lattice.frac``)."""
 
-    def __init__(self, fm: FemMesh, opts: FemSettings, T: float, prefix: str = "gelf_") -> None:  # noqa: PLR0915
+    def __init__(self, fm: FemMesh, opts: FemSettings, T: float, prefix: str = "gelf_") -> None:
         import dolfinx.fem as dfem
 
-        self.fm, self.opts = fm, opts
         lat = fm.lattice
         if lat.frac_law is None:
             raise SettingError("fem adjoint", "the lattice has no loop fraction (build_lattice(scene, frac=f))")
-        msh = fm.mesh
-        self.comm = msh.comm
-        if self.comm.size > 1:
+        if fm.mesh.comm.size > 1:
             raise SettingError("fem adjoint", "the loop-fraction FEM runs on one process (not under mpirun)")
-        self.V = V = compat.vector_space(msh, opts.degree)
-        self.u = dfem.Function(V, name="displacement")
-        self.w = dfem.Function(V)
+        self._setup_spaces(fm, opts)
+        msh, V = fm.mesh, self.V
         law = lat.frac_law
         self.params = compat.constant_vector(msh, np.array([T, math.log(law.mat.K), law.mat.gamma0]))
         self.T = self.params[0]
@@ -76,8 +72,7 @@ class FractionProblem(GelProblem):
         self.Q = Q
         self.f_fn, self.pre_fn, self.dpre_fn = dfem.Function(Q), dfem.Function(Q), dfem.Function(Q)
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
-        q = self.quadrature = quadrature_degree(opts)
-        dx = ufl.Measure("dx", domain=msh, metadata={"quadrature_degree": q})
+        _, dx = self._measure()
         from loopgel.energy import GelLaw
 
         ul = UflLaw(GelLaw(law.mat, law.finite, True))
@@ -93,32 +88,12 @@ class FractionProblem(GelProblem):
         Rl = ufl.replace(self.R_ufl, {v: self.lam})
         qt = ufl.TestFunction(Q)
         self.G_ufl = ufl.derivative(Rl, self.f_fn, qt) + ufl.derivative(Rl, self.pre_fn, self.dpre_fn * qt)
-        for form_ in (self.R_ufl, self.J_ufl, self.G_ufl):
-            form_.signature()
-        t0 = time.perf_counter()
-        self.R_form = compat.form(self.R_ufl)
-        self.J_form = compat.form(self.J_ufl)
-        self.G_form = compat.form(self.G_ufl)
-        self.compile_time = time.perf_counter() - t0
-
-        import basix
-
-        qp, self.qw = basix.make_quadrature(basix.CellType.hexahedron, q)
-        _, I1w, Jw = kinematics(self.w)
-        self.kin_expr = compat.expression(ufl.as_vector([Jw, I1w]), qp)
+        self.R_form, self.J_form, self.G_form = self._compile(time.perf_counter(), self.R_ufl, self.J_ufl,
+                                                              self.G_ufl)
+        qp = self._setup_rest(prefix, float(law.mat.c0v0))
         self.pU_expr = compat.expression(self.pU_ufl, qp)
-        self.nq = qp.shape[0]
-        self.owned_cells = np.arange(fm.n_owned_cells, dtype=np.int32)
-        self._setup_bcs_and_loads()
-        self._setup_solver(prefix)
-        self.timers = Timers()
-        self._ptc: tuple | None = None
-        self._fric: tuple | None = None
-        self._tol_floor = 0.0
         self.qkernel = None  # the UFL law with f and pre as coefficients (no quadrature kernel)
         self.kinetic = False
-        h = lat.size / (fm.refine * opts.degree)
-        self.force_scale = float(law.mat.c0v0) * h * h
         self.G = compat.create_vector(self.G_form)
         self.set_lattice(lat)
 

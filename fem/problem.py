@@ -91,16 +91,12 @@ class GelProblem:
     """Equilibrium of the loop gel on a :class:`fem.mesh.FemMesh`."""
 
     def __init__(self, fm: FemMesh, opts: FemSettings, T: float, prefix: str = "gel_") -> None:
-        self.fm, self.opts = fm, opts
+        self._setup_spaces(fm, opts)
         lat = fm.lattice
         msh = fm.mesh
-        self.comm = msh.comm
-        self.V = compat.vector_space(msh, opts.degree)
         V = self.V
         import dolfinx.fem as dfem
 
-        self.u = dfem.Function(V, name="displacement")
-        self.w = dfem.Function(V)  # work function for the step guard
         # One vector Constant (T, pre_0, pre_1, ..., ln K_m, gamma0_m).  T, pre, K and gamma0 as
         # Constants: temperature continuation, scenes with other T_init and parameter variants
         # reuse the compiled kernels.  One Constant, not
@@ -114,8 +110,7 @@ class GelProblem:
         self.T = self.params[0]
         self.force = 0.0
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
-        q = self.quadrature = quadrature_degree(opts)
-        dx = ufl.Measure("dx", domain=msh, subdomain_data=fm.cell_tags, metadata={"quadrature_degree": q})
+        q, dx = self._measure(subdomain_data=fm.cell_tags)
         self.laws = [UflLaw(law) for law in lat.laws]
         t0 = time.perf_counter()
         self.qkernel = None
@@ -149,40 +144,16 @@ class GelProblem:
             self.J_ufl = ufl.derivative(R, self.u, du)
         else:
             raise ValueError(f"unknown FEM kernel {opts.kernel!r}")
-        # Fix both signatures before anything is compiled: otherwise the FFCx module name of the
-        # Jacobian came out different when the residual had just been compiled than when it was
-        # cached, i.e. one needless recompile per new form set.
-        self.R_ufl.signature()
-        self.J_ufl.signature()
-        self.R_form = compat.form(self.R_ufl)
-        self.J_form = compat.form(self.J_ufl)
-        self.compile_time = time.perf_counter() - t0
+        self.R_form, self.J_form = self._compile(t0, self.R_ufl, self.J_ufl)
 
-        # per-quadrature-point kinematics for the guard and the output fields
-        import basix
-
-        qp, self.qw = basix.make_quadrature(basix.CellType.hexahedron, q)
-        _, I1w, Jw = kinematics(self.w)
-        self.kin_expr = compat.expression(ufl.as_vector([Jw, I1w]), qp)
-        self.nq = qp.shape[0]
         owned = fm.n_owned_cells
-        self.owned_cells = np.arange(owned, dtype=np.int32)
         cm = lat.cell_mat[fm.cell_element[:owned]]
         pre_c = lat.pre_mat[cm]
         self.cell_pre = pre_c
         self.cell_Jmin = np.array([ul.law.mat.phi0_eff for ul in self.laws])[cm] / pre_c**3
         lam_max = np.array([math.sqrt(ul.n_max()) if ul.law.finite else np.inf for ul in self.laws])[cm]
         self.cell_I1max = 3.0 * (lam_max / pre_c) ** 2
-
-        self._setup_bcs_and_loads()
-        self._setup_solver(prefix)
-        self.timers = Timers()
-        self._ptc: tuple | None = None  # implicit time step: (1/dt, x_n, friction, work)
-        self._fric: tuple | None = None
-        self._tol_floor = 0.0  # the residual a time step can resolve (set_dynamics)
-        self.jacobian_finite = True  # every Jacobian of the last solve_at was finite
-        h = lat.size / (fm.refine * opts.degree)
-        self.force_scale = float(lat.laws[0].mat.c0v0) * h * h  # residual unit (c0v0 h^2)
+        self._setup_rest(prefix, float(lat.laws[0].mat.c0v0))
         # loop kinetics (eq. 1): p_U per quadrature point, an internal variable of the quadrature
         # kernel, from the steady state of the lattice configuration (as the gLSM starts)
         self.kinetic = bool(lat.scene.effects.kinetics) and any(ul.loops for ul in self.laws)
@@ -190,6 +161,54 @@ class GelProblem:
             if self.qkernel is None:
                 raise ValueError("fem: loop kinetics need the quadrature kernel (solver.fem.kernel)")
             self.qkernel.pU_internal = self.qkernel.fields(float(T))["pU"]
+
+    # --- the set-up shared with fem.adjoint.FractionProblem ----------------------------------
+    def _setup_spaces(self, fm: FemMesh, opts: FemSettings) -> None:
+        """Mesh, settings, the displacement space and its functions."""
+        import dolfinx.fem as dfem
+
+        self.fm, self.opts = fm, opts
+        self.comm = fm.mesh.comm
+        self.V = compat.vector_space(fm.mesh, opts.degree)
+        self.u = dfem.Function(self.V, name="displacement")
+        self.w = dfem.Function(self.V)  # work function for the step guard
+
+    def _measure(self, **kw: Any) -> tuple[int, Any]:
+        """The quadrature degree of the settings and the cell measure with it (set explicitly)."""
+        q = self.quadrature = quadrature_degree(self.opts)
+        return q, ufl.Measure("dx", domain=self.fm.mesh, metadata={"quadrature_degree": q}, **kw)
+
+    def _compile(self, t0: float, *forms_ufl: Any) -> list[Any]:
+        """Compile the forms; ``compile_time`` from ``t0``.  Every signature is fixed before anything
+        is compiled: otherwise the FFCx module name of the Jacobian came out different when the
+        residual had just been compiled than when it was cached, i.e. one needless recompile per new
+        form set."""
+        for f in forms_ufl:
+            f.signature()
+        out = [compat.form(f) for f in forms_ufl]
+        self.compile_time = time.perf_counter() - t0
+        return out
+
+    def _setup_rest(self, prefix: str, c0v0: float) -> Any:
+        """Per-quadrature-point kinematics (the guard, the output fields), boundary conditions and
+        loads, the solver, the state of the stepping; returns the quadrature points."""
+        import basix
+
+        qp, self.qw = basix.make_quadrature(basix.CellType.hexahedron, self.quadrature)
+        _, I1w, Jw = kinematics(self.w)
+        self.kin_expr = compat.expression(ufl.as_vector([Jw, I1w]), qp)
+        self.nq = qp.shape[0]
+        self.owned_cells = np.arange(self.fm.n_owned_cells, dtype=np.int32)
+        self._setup_bcs_and_loads()
+        self._setup_solver(prefix)
+        self.timers = Timers()
+        self._ptc: tuple | None = None  # implicit time step: (1/dt, x_n, friction, work)
+        self._fric: tuple | None = None
+        self._tol_floor = 0.0  # the residual a time step can resolve (set_dynamics)
+        self.jacobian_finite = True  # every Jacobian of the last solve_at was finite
+        h = self.fm.lattice.size / (self.fm.refine * self.opts.degree)
+        self.force_scale = c0v0 * h * h  # residual unit (c0v0 h^2)
+        return qp
 
     # --- boundary conditions, loads ---------------------------------------------------------
     def _setup_bcs_and_loads(self) -> None:
