@@ -9,6 +9,13 @@ Variables rho in [0, 1], one per kept element; f~ = W rho (density filter), f = 
 scaled by its value at the start so that L-BFGS-B sees J ~ 1; the gradient
 dJ/drho = W^T (H_beta'(f~) dJ/df), dJ/df by the adjoint.  The continuation runs one L-BFGS-B
 (scipy) per beta for the given number of iterations; the last stage's f~ is binarised.
+
+A trial point of the line search whose forward path crosses a fold (``NotDifferentiable``) or
+whose forward solve fails (``ForwardFailed``) is not a design: it is refused, the line search
+sees 10 times the objective of the stage's last accepted point (with that point's gradient) and
+backs off towards it.  Only accepted points (objective and exact gradient) enter the L-BFGS-B
+memory.  A stage whose start (the previous stage's design at the new beta) is refused ends the
+continuation: the design is the previous stage's.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import numpy as np
 from scipy.optimize import Bounds, minimize
 
 from design.filter import binarise, density_filter, neighbour_pairs, project, project_deriv
+from design.forward import ForwardFailed, NotDifferentiable
 from design.objectives import Target
 
 __all__ = ["Design", "Evaluation"]
@@ -56,6 +64,8 @@ class Design:
     log: Callable[[str], None] | None = print
     history: list[dict] = field(default_factory=list)
     n_evals: int = 0
+    refused: list[str] = field(default_factory=list)  # the trial points refused (why), in order
+    final_beta: float | None = None  # the beta of the returned design (the last stage reached)
 
     def __post_init__(self) -> None:
         self.W = density_filter(self.cell_ijk, self.radius)
@@ -138,19 +148,35 @@ class Design:
         it_total = 0
         t_start = time.perf_counter()
         last: Evaluation | None = None
+        self.final_beta = None
         for stage, (beta, nit) in enumerate(zip(betas, iterations)):
             cache: dict[bytes, Evaluation] = {}
+            bad: set[bytes] = set()
+            anchor: list[tuple[np.ndarray, Evaluation]] = []  # the stage's accepted points (rho, evaluation)
 
-            def fun(r, beta=beta, cache=cache):
+            def fun(r, beta=beta, cache=cache, bad=bad, anchor=anchor):
                 ev = cache.get(r.tobytes())
                 if ev is None:
-                    ev = self.evaluate(r, beta)
+                    try:
+                        ev = self.evaluate(r, beta)
+                    except (NotDifferentiable, ForwardFailed) as e:
+                        if not anchor:  # the stage's start: nothing to back off to
+                            raise
+                        bad.add(r.tobytes())
+                        self.refused.append(str(e))
+                        if self.log is not None:
+                            self.log(f"design: trial point refused ({str(e).split(': ', 1)[-1][:90]}...); the line "
+                                     "search backs off")
+                        a = anchor[-1][1]
+                        return 10.0 * abs(a.J) / self.scale, a.grad / self.scale
                     cache[r.tobytes()] = ev
+                    if not anchor:
+                        anchor.append((r.copy(), ev))
                 if self.scale is None:
                     self.scale = max(ev.J, 1e-300)
                 return ev.J / self.scale, ev.grad / self.scale
 
-            def record(r, stage=stage, beta=beta, cache=cache, count=True):
+            def record(r, stage=stage, beta=beta, cache=cache, anchor=anchor, count=True):
                 nonlocal it_total, last
                 ev = cache.get(r.tobytes())
                 if ev is None:  # not evaluated at exactly r (should not happen): evaluate
@@ -158,11 +184,12 @@ class Design:
                     ev = cache[r.tobytes()]
                 it_total += int(count)
                 last = ev
+                anchor.append((r.copy(), ev))
                 pg = _projected_gradient(r, ev.grad)
                 row = {"iteration": it_total, "stage": stage, "beta": beta, "J": ev.J, "shape_error": ev.shape_error,
                        "grad_norm": pg, "evals": self.n_evals, "time_s": time.perf_counter() - t_start,
                        "f_mean": float(np.mean(ev.f)), "gray": float(np.mean(4.0 * ev.f * (1.0 - ev.f))),
-                       **{f"J[{k}]": v for k, v in ev.terms.items()}}
+                       "refused": len(self.refused), **{f"J[{k}]": v for k, v in ev.terms.items()}}
                 self.history.append(row)
                 if self.log is not None:
                     se = "" if ev.shape_error is None else f"  shape {100 * ev.shape_error:6.3f} %"
@@ -172,16 +199,31 @@ class Design:
             if stage == 0:  # the start, as iteration 0
                 fun(rho)
                 record(rho, count=False)
+            else:
+                try:
+                    fun(rho)
+                except (NotDifferentiable, ForwardFailed) as e:
+                    self.refused.append(str(e))
+                    if self.log is not None:
+                        self.log(f"design: stage {stage} (beta {beta:g}) not started: its start is refused "
+                                 f"({str(e).split(': ', 1)[-1][:90]}...); the design is stage {stage - 1}'s")
+                    break
             res = minimize(fun, rho, jac=True, method="L-BFGS-B", bounds=Bounds(0.0, 1.0), callback=record,
                            options={"maxiter": int(nit), "maxfun": 4 * int(nit) + 10, "ftol": 1e-14, "gtol": 1e-12,
                                     "maxcor": 20})
-            rho = np.clip(res.x, 0.0, 1.0)
-            if rho.tobytes() in cache:
-                last = cache[rho.tobytes()]
+            x = np.clip(res.x, 0.0, 1.0)
+            if x.tobytes() not in cache and x.tobytes() not in bad:
+                fun(x)  # (refused: x joins bad)
+            if x.tobytes() in cache:
+                rho, last = x, cache[x.tobytes()]
+            else:  # ended on a refused point: the last accepted one
+                rho, last = anchor[-1]
+            self.final_beta = beta
             if self.log is not None:
                 self.log(f"design: stage {stage} (beta {beta:g}) ends after {res.nit} iterations: {res.message}")
-        if last is None or not np.array_equal(last.f, self.physical(rho, betas[-1])):
-            last = self.evaluate(rho, betas[-1])
+        beta_end = self.final_beta if self.final_beta is not None else betas[0]
+        if last is None or not np.array_equal(last.f, self.physical(rho, beta_end)):
+            last = self.evaluate(rho, beta_end)
         return rho, last
 
 

@@ -191,7 +191,7 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
     from compare.registry import solve
 
     targets0 = dsg.targets[0]
-    rows = [{"design": "continuous (last beta)", "solver": spec.solver, "J": float(ev.J),
+    rows = [{"design": f"continuous (beta {dsg.final_beta:g})", "solver": spec.solver, "J": float(ev.J),
              "shape_error_%": _pct(ev.shape_error), "iterations": dsg.history[-1]["iteration"],
              "note": f"{dsg.n_evals} evaluations"}]
     solved = {}
@@ -214,6 +214,7 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
                      "initial": {"value": spec.initial_value, "noise": spec.initial_noise, "seed": spec.seed},
                      "robust_K": spec.robust_K, "solver_overrides": spec.settings},
         "table": rows, "history": dsg.history, "evaluations": dsg.n_evals, "optimise_s": t_opt,
+        "final_beta": dsg.final_beta, "refused": dsg.refused,
         "wall_s": time.perf_counter() - t0,
     }
     fs.add_npz(out / "fraction.npz", rho=rho, f=f_cont, f_binary=f_bin, x=ev.x[0],

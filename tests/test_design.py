@@ -373,3 +373,35 @@ def test_robust_objective_is_the_mean_over_K(tmp_path):
     assert single[0].J != pytest.approx(single[1].J, rel=1e-3)  # K matters at 27 C
     assert ev.J == pytest.approx(0.5 * (single[0].J + single[1].J), rel=1e-12)
     np.testing.assert_allclose(ev.grad, 0.5 * (single[0].grad + single[1].grad), rtol=1e-9, atol=1e-18)
+
+
+def test_refused_trial_points_are_backed_off_from():
+    """Trial points whose forward path crosses a fold are refused, not differentiated: on a
+    quadratic J = |rho - c|^2 whose forward model 'crosses a fold' for rho_0 > 0.6 (c_0 = 0.9
+    beyond), L-BFGS-B from rho = 0.2 meets refused points and backs off: the run ends (no error)
+    at an accepted point, at most 0.6 in rho_0, with J less than a third of the start's; a stage
+    whose start is refused (beta 4 'folds' for rho_0 > 0.4) ends the continuation with the previous
+    stage's design, evaluated at its beta."""
+    from design.optimize import Design, Evaluation
+
+    c = np.array([0.9, 0.3, 0.7])
+    cells = np.array([[0, 0, 0], [5, 0, 0], [10, 0, 0]])  # filter radius 1: W = identity
+
+    class Fake(Design):
+        def evaluate(self, rho, beta):
+            if rho[0] > 0.6 or (beta > 2.0 and rho[0] > 0.4):
+                raise NotDifferentiable("fake: the path from T_init crosses a fold (test)")
+            self.n_evals += 1
+            d = rho - c
+            return Evaluation(float(d @ d), {"beta": beta}, None, 2.0 * d, rho.copy(), [], [])
+
+    J0 = float(np.sum((0.2 - c) ** 2))
+    dsg = Fake([], [], cells, radius=1.0, log=None)
+    rho, ev = dsg.run(np.full(3, 0.2), [1.0], [15])
+    assert dsg.refused and all("fold" in r for r in dsg.refused)
+    assert rho[0] <= 0.6 and ev.J < J0 / 3, (rho, ev.J, J0)
+    assert np.array_equal(ev.f, rho) and dsg.final_beta == 1.0
+    dsg = Fake([], [], cells, radius=1.0, log=None)
+    rho2, ev2 = dsg.run(np.full(3, 0.2), [1.0, 4.0], [15, 5])
+    assert dsg.final_beta == 1.0 and 0.4 < rho2[0] <= 0.6 and ev2.terms["beta"] == 1.0, rho2
+    assert np.array_equal(ev2.f, rho2)
