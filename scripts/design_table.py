@@ -31,16 +31,18 @@ def rows(results: Path) -> list[str]:
         res = json.loads(f.read_text())
         runs.append((ORDER.index(res["design"]) if res["design"] in ORDER else len(ORDER), res["design"],
                      res["solver"] != "glsm", f.parent.name, res))
-    out = ["| target | designed with | iterations (evaluations) | start | continuous | binary, same solver | "
+    out = ["| target | designed with | iterations (evaluations), last beta | start | continuous | "
+           "binary, same solver | "
            "binary, check solver | loops | wall |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for _, name, _, folder, res in sorted(runs):
         t = res["table"]
         check = next((r for r in t[2:] if r["solver"] != res["solver"]), None)
         start = 100 * res["history"][0]["shape_error"]
+        beta = res.get("final_beta") or res["history"][-1]["beta"]
         out.append(
             f"| {name} ([{folder}](design_results/{folder}/design_scene.toml)) | {res['solver']} | "
-            f"{res['history'][-1]['iteration']} ({res['evaluations']}) | {_pct(start)} | "
+            f"{res['history'][-1]['iteration']} ({res['evaluations']}), {beta:g} | {_pct(start)} | "
             f"{_pct(t[0]['shape_error_%'])} | {_pct(t[1]['shape_error_%'])} | "
             f"{_pct(check['shape_error_%']) + ' (' + check['solver'] + ')' if check else '-'} | "
             f"{100 * res['loop_fraction_binary']:.0f} % | {res['wall_s'] / 60:.1f} min |")
