@@ -1,78 +1,316 @@
 """``loopgel study accuracy``: what accuracy costs in time, for every solver knob.
 
-Every setting is run on the same scene; its error is measured against a converged
-reference (FEM Q2 on the finest refinement of the study, tight Newton tolerance) at
-the lattice nodes (node RMS difference / sample size, and the relative error of
-Delta z), and its wall time is recorded.  Output: ``study.csv``, ``study.png`` (error
-against time, Pareto front marked) and ``study.json`` with the cheapest setting for
-each accuracy target.
+Every point (a solver and its settings: FEM degree, refinement, linear solver, Newton
+tolerance, quadrature, kernel, MPI ranks; gLSM mode, lattice refinement, tolerance, linear
+solver) is run ``repeats`` times on the same scene; its **solve time** (wall time minus the
+FFCx compile, which the FEM reports separately) is reported as min and median over the
+repeats, the compile time on its own.  Its errors are measured against a **reference
+extrapolated beyond every point** (:func:`reference`): Richardson extrapolation
+(compare/richardson.py) of Delta z = max z - min z and of the node positions at the lattice
+nodes from FEM Q1 (k = 1, 2, 3, fitted rate) and Q2 (k = 1, 2):
+
+* A = Q1 three-level extrapolation, rate p1 fitted;
+* B = Q2 two-level extrapolation with the rate in the bracket [3, 4] of Q2 (its midpoint; the
+  half-spread B(3) - B(4) is one part of its error);
+* reference = B; its error estimate = max(|A - B|, |B(3) - B(4)| / 2) (two independent
+  extrapolations that must agree within it).
+
+Errors: ``err_dz`` = |Delta z - Delta z_ref| / Delta z_ref, ``err_rms`` = node RMS distance to
+the reference positions / sample size.  An error below the reference's own error estimate is
+not resolved (marked in the tables).  The gLSM is refined as a finer lattice of the same
+sample (compare/study_scene.py) and its limit extrapolated the same way: does the published
+model converge to the continuum, i.e. to the FEM's reference?
+
+Points are run in-process (1 rank) or under ``mpirun -n R`` (``python -m compare.study point
+...``, the same code).  Every point's record is kept in ``OUT/runs/<key>.json`` and reused by a
+later run (``--resume``), so a study can be run in pieces.  Output: ``study.csv``,
+``study.json`` (reference, fits, rows, the cheapest setting per target), ``study.md`` (tables),
+``study.png`` (compare/study_plot.py).
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
+import hashlib
 import io
 import json
+import os
+import shutil
+import subprocess
+import sys
 import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from compare.metrics import compare_positions
 from compare.registry import check, solve
-from loopgel.errors import LoopgelError, SceneError
+from compare.richardson import richardson
+from compare.study_scene import coarse_nodes, refined_scene, with_increments
+from loopgel.errors import LoopgelError, SceneError, SettingError
 from loopgel.lattice import build_lattice
 from loopgel.results import FileSet, ensure_folder
 from loopgel.scene import Scene, load_scene
 
-TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 1e-4)
-
-FEM_SETTINGS = (
-    [{"refine": 1, "degree": 1, "quadrature": q} for q in (2, 3)]  # q = 1: hourglass modes, no convergence
-    + [{"refine": 2, "degree": 1, "quadrature": 2, "tol": r} for r in (1e-5, 1e-7, 1e-9)]
-    + [{"refine": 3, "degree": 1, "quadrature": 2, "linear": "gamg"}]
-    + [{"refine": 1, "degree": 2, "quadrature": 3}]
-)
-GLSM_SETTINGS = [{"mode": "average", "tol": t} for t in (1e-2, 1e-3, 1e-5, 1e-7, 1e-9)] + [
-    {"mode": "gauss", "tol": t} for t in (1e-3, 1e-5, 1e-8)
-]
-# Reference: Q2 on the lattice (k = 1, 3x3x3-exact quadrature 4), the highest-order setting
-# affordable in a study run here (Q2 at k = 2, 49k dofs, takes > 10 min with GAMG).
-REFERENCE = {"refine": 1, "degree": 2, "quadrature": 4}
+TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)  # relative errors (10 %, 3 %, 1 %, 0.3 %, 0.1 %)
+Q2_RATES = (3.0, 4.0)  # the bracket of Q2's nodal convergence rate
 
 
-def _finite(o):
-    """JSON has no inf: a failed setting's error becomes null."""
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_finite(v) for v in o]
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
+@dataclass(frozen=True)
+class Point:
+    """One setting of one solver on one scene: ``setting`` are the solver's overrides;
+    ``lattice`` refines the gLSM's lattice (the same sample, compare/study_scene.py);
+    ``increments`` the protocol's increments per step (0: the scene's own)."""
+
+    solver: str
+    setting: dict = field(default_factory=dict)
+    lattice: int = 1
+    ranks: int = 1
+    increments: int = 1
+    repeats: int = 3
+    role: str = "point"  # "point" (timed, judged) or "reference" (input of the reference only)
+
+    def key(self) -> str:
+        d = asdict(self)
+        d.pop("repeats")
+        d.pop("role")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
+
+    def label(self) -> str:
+        s = dict(self.setting)
+        if self.solver == "fem":
+            out = f"Q{s.pop('degree', 1)} k={s.pop('refine', 1)} {s.pop('linear', 'mumps')}"
+        else:
+            out = f"{s.pop('mode', 'average')} lattice x{self.lattice} {s.pop('linear', 'auto')}"
+        out += "".join(f" {k}={v:g}" if isinstance(v, float) else f" {k}={v}" for k, v in sorted(s.items()))
+        if self.ranks > 1:
+            out += f" -n {self.ranks}"
+        if self.increments != 1:
+            out += f" inc={self.increments or 'scene'}"
+        return out
+
+    def family(self) -> str:
+        """What the plot groups by: solver, FEM degree and linear solver, ranks."""
+        if self.solver == "glsm":
+            return f"gLSM {self.setting.get('mode', 'average')}"
+        f = f"FEM Q{self.setting.get('degree', 1)} {self.setting.get('linear', 'mumps').upper()}"
+        return f + (f" -n {self.ranks}" if self.ranks > 1 else "")
+
+    def level(self) -> int:
+        """The refinement (k or lattice multiple): the plot's marker."""
+        return int(self.setting.get("refine", 1)) if self.solver == "fem" else self.lattice
+
+    def est_dofs(self, scene: Scene) -> int:
+        m = self.level() * (int(self.setting.get("degree", 1)) if self.solver == "fem" else 1)
+        nx, ny, nz = scene.shape
+        return 3 * (m * nx + 1) * (m * ny + 1) * (m * nz + 1)
+
+
+def _fem(degree, refine, linear="mumps", **kw):
+    return {"degree": degree, "refine": refine, "linear": linear, **kw}
+
+
+def plan(name: str) -> list[Point]:
+    """The points of a study: "full" (every knob, the Fig. 5a study), "small" (a second scene:
+    the gLSM refined, FEM Q1 k = 1, 2, 3 and Q2 k = 1, 2), "tiny" (the tests)."""
+    if name == "tiny":
+        return [Point("fem", _fem(1, 1), repeats=1), Point("fem", _fem(1, 2), repeats=1),
+                Point("glsm", {"mode": "average"}, repeats=1), Point("glsm", {"mode": "average"}, lattice=2, repeats=1)]
+    pts: list[Point] = []
+    if name == "small":
+        pts += [Point("fem", _fem(1, k)) for k in (1, 2, 3)]
+        pts += [Point("fem", _fem(2, 1)), Point("fem", _fem(2, 2), repeats=1, role="reference")]
+        pts += [Point("glsm", {"mode": "average"}, lattice=m) for m in (1, 2, 3)]
+        pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
+        return pts
+    if name != "full":
+        raise SettingError("study plan", f"unknown plan {name!r} (full, small, tiny)")
+    # the reference's inputs first (Q1 k = 1, 2, 3 and Q2 k = 1 with MUMPS, Q2 k = 2 under mpirun),
+    # then the rest roughly by cost, so that a study cut short still has its reference
+    pts += [Point("fem", _fem(1, k)) for k in (1, 2, 3)] + [Point("fem", _fem(2, 1))]
+    pts += [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference")]
+    # gLSM: tolerance and linear solver at the published lattice, then the lattice refined
+    pts += [Point("glsm", {"mode": "average", "tol": t, "linear": "superlu"}) for t in (1e-3, 1e-5, 1e-7, 1e-9)]
+    pts += [Point("glsm", {"mode": "average", "linear": lin}) for lin in ("mumps", "gamg")]
+    pts += [Point("glsm", {"mode": "gauss", "tol": t, "linear": "superlu"}) for t in (1e-3, 1e-7)]
+    pts += [Point("glsm", {"mode": "gauss", "linear": "mumps"}), Point("glsm", {"mode": "average"}, increments=0)]
+    # FEM knobs at k = 1, every linear solver at every refinement, 2-rank points
+    pts += [Point("fem", _fem(1, 1, tol=t)) for t in (1e-5, 1e-7)]
+    pts += [Point("fem", _fem(1, 1, quadrature=3)), Point("fem", _fem(1, 1, kernel="ufl")),
+            Point("fem", _fem(1, 1), increments=0)]
+    pts += [Point("fem", _fem(1, k, "gamg")) for k in (1, 2)] + [Point("fem", _fem(2, 1, "gamg"))]
+    pts += [Point("glsm", {"mode": "average", "linear": lin}, lattice=2) for lin in ("superlu", "mumps", "gamg")]
+    pts += [Point("glsm", {"mode": "gauss", "linear": "mumps"}, lattice=2)]
+    pts += [Point("fem", _fem(1, 2, lin), ranks=2) for lin in ("mumps", "gamg")] + [Point("fem", _fem(2, 1), ranks=2)]
+    pts += [Point("fem", _fem(1, 3, "gamg"))]
+    pts += [Point("glsm", {"mode": "average", "linear": lin}, lattice=3) for lin in ("mumps", "gamg")]
+    pts += [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
+    return pts
 
 
 def refuse(scene: Scene) -> None:
     """What a study cannot measure, refused before its first solve: a scene the FEM (the
-    reference) cannot run (SettingError, e.g. loop kinetics, or no dolfinx), or one whose lattice
-    is not valid; a study compares end states at the same (T, F, t), so no ramp to rupture (its
-    end point, the rupture force, differs from setting to setting)."""
+    reference) cannot run (SettingError, e.g. no dolfinx), or one whose lattice is not valid; a
+    study compares end states at the same (T, F), so no ramp to rupture (its end point differs
+    from setting to setting), no dynamics and no loop kinetics (the reference runs the protocol
+    in one increment per step: the end state must not depend on the path)."""
     build_lattice(scene)
     check("fem", scene, scene.fem)
     check("glsm", scene, scene.glsm)
     if any(s.until == "rupture" for s in scene.steps):
         raise SceneError(scene.path, "protocol.step", "a study compares end states at the same (T, F): a ramp "
                          "to rupture ends at a different force in every setting")
+    if scene.effects.dynamics or scene.effects.kinetics:
+        raise SceneError(scene.path, "effects", "a study compares quasi-static end states: dynamics and loop "
+                         "kinetics make the end state depend on the path")
 
 
-def solve_glsm(scene, mode: str = "average", **kw):
-    s = solve("glsm", scene, mode=mode, **kw)
-    return s.lattice, s.x, s.pU, {"wall_time_s": s.wall_s}
+# --- running one point ---------------------------------------------------------------------------
+
+def run_point(scene: Scene, pt: Point, comm: Any = None, progress=None) -> dict:
+    """Run ``pt`` ``pt.repeats`` times; positions at ``scene``'s lattice nodes (rank 0)."""
+    sc = scene if pt.increments == 0 else with_increments(scene, pt.increments)
+    sc = refined_scene(sc, pt.lattice) if pt.solver == "glsm" else sc
+    coarse = build_lattice(scene)
+    times, x, info = [], None, {}
+    for r in range(pt.repeats):
+        load = os.getloadavg()[0]
+        s = solve(pt.solver, sc, comm=comm, **pt.setting)
+        comp = float(s.info.get("compile_s", 0.0))
+        times.append({"wall_s": s.wall_s, "compile_s": comp, "solve_s": s.wall_s - comp, "load1": load})
+        if s.x is not None:
+            xs = s.x if pt.lattice == 1 else s.x[coarse_nodes(coarse, s.lattice, pt.lattice)]
+            if x is not None and not np.allclose(xs, x, rtol=0, atol=1e-6 * scene.size):
+                raise LoopgelError(f"study: {pt.label()}: repeat {r + 1} differs from repeat 1")
+            x = xs
+            info = {k: v for k, v in s.info.items() if isinstance(v, (int, float, str))}
+        if progress is not None:
+            progress(r + 1)
+    if x is None:  # not rank 0
+        return {}
+    return {"point": asdict(pt), "key": pt.key(), "label": pt.label(), "family": pt.family(), "times": times,
+            "x": x.tolist(), "dz": float(np.ptp(x[:, 2])), "info": info,
+            "dofs": int(info.get("dofs", 3 * len(s.lattice.X)))}
 
 
-def solve_fem(scene, **kw):
-    s = solve("fem", scene, **kw)
-    return s.lattice, s.x, s.pU, {"wall_time_s": s.wall_s, "dofs": s.info["dofs"]}
+def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:
+    """``pt`` under ``mpirun -n pt.ranks`` (``python -m compare.study point``); its record."""
+    mpirun = shutil.which("mpirun") or shutil.which("mpiexec")
+    if mpirun is None:
+        raise SettingError("study", f"{pt.label()} needs mpirun, which is not on PATH")
+    env = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+           "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0")}
+    cmd = [mpirun, "-n", str(pt.ranks), sys.executable, "-m", "compare.study", "point", scene_path,
+           json.dumps(asdict(pt)), str(path)]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if p.returncode != 0 or not path.exists():
+        tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
+        raise LoopgelError(f"study: {pt.label()} under mpirun failed (exit {p.returncode}): {' / '.join(tail)}")
+    return json.loads(path.read_text())
+
+
+# --- the reference ---------------------------------------------------------------------------------
+
+def reference(q1: dict[int, Any], q2: dict[int, Any]) -> dict:
+    """The extrapolated reference of a quantity (a number or an array) from Q1 at refinements
+    ``q1`` {k: q} (>= 3) and Q2 at ``q2`` (>= 2); see the module docstring."""
+    k1 = sorted(q1)
+    k2 = sorted(q2)
+    if len(k1) < 3 or len(k2) < 2:
+        raise SettingError("study reference", f"needs Q1 at >= 3 refinements and Q2 at >= 2 (got {k1}, {k2})")
+    A = richardson([1.0 / k for k in k1], [q1[k] for k in k1])
+    B = [richardson([1.0 / k for k in k2], [q2[k] for k in k2], rate=p) for p in Q2_RATES]
+    Bp = richardson([1.0 / k for k in k2], [q2[k] for k in k2], rate=float(np.mean(Q2_RATES)))
+    return {"value": Bp.limit, "q1_limit": A.limit, "q1_rate": A.rate, "q1_residual": A.residual,
+            "q2_limits": [b.limit for b in B], "q2_rates": list(Q2_RATES),
+            "spread_q1_q2": np.abs(np.asarray(A.limit) - np.asarray(Bp.limit)),
+            "spread_q2_rate": np.abs(np.asarray(B[0].limit) - np.asarray(B[1].limit)) / 2}
+
+
+def _reference_of(records: list[dict], lat) -> dict:
+    q1, q2 = {}, {}
+    for r in records:
+        p = r["point"]
+        s = p["setting"]
+        if p["solver"] != "fem" or s.get("linear", "mumps") != "mumps" or set(s) - {"degree", "refine", "linear"} \
+                or p["increments"] != 1 or "failed" in r:
+            continue
+        d = q1 if s["degree"] == 1 else q2
+        if s["refine"] not in d or p["ranks"] == 1:
+            d[s["refine"]] = r
+    dz = reference({k: r["dz"] for k, r in q1.items()}, {k: r["dz"] for k, r in q2.items()})
+    xs = reference({k: np.array(r["x"]) for k, r in q1.items()}, {k: np.array(r["x"]) for k, r in q2.items()})
+    xref = xs["value"]
+    L = float(np.max(lat.extent(xref)))
+
+    def rms(d):
+        return float(np.sqrt(np.mean(np.sum(np.asarray(d) ** 2, axis=1))) / L)
+
+    dzv = float(dz["value"])
+    out = {
+        "from": {"Q1": sorted(q1), "Q2": sorted(q2)},
+        "dz": dzv,
+        "dz_q1_limit": float(dz["q1_limit"]),
+        "dz_q1_rate": float(dz["q1_rate"]),
+        "dz_q2_limits": [float(v) for v in dz["q2_limits"]],
+        "dz_q2_rates": dz["q2_rates"],
+        # the rate at which Q2 k = 1, 2 would meet the Q1 limit (a consistency check)
+        "dz_q2_rate_implied": _implied_rate(q2, dz["q1_limit"]),
+        "err_dz": max(float(dz["spread_q1_q2"]), float(dz["spread_q2_rate"])) / dzv,
+        "x_q1_rate": float(xs["q1_rate"]),
+        "x_q1_fit_residual_rel": float(xs["q1_residual"]) / L,
+        "err_rms": max(rms(xs["spread_q1_q2"]), rms(xs["spread_q2_rate"])),
+        "size": L,
+    }
+    return {**out, "x": xref}
+
+
+def _implied_rate(q2: dict, lim: float) -> float | None:
+    k = sorted(q2)[:2]
+    a, b = abs(q2[k[0]]["dz"] - lim), abs(q2[k[1]]["dz"] - lim)
+    if a <= 0 or b <= 0:
+        return None
+    return float(np.log(a / b) / np.log(k[1] / k[0]))
+
+
+def glsm_limit(rows: list[dict], mode: str = "average") -> dict | None:
+    """Richardson of the gLSM's Delta z over its lattice refinements (default settings): the
+    published model's continuum limit and rate (None with fewer than 3 lattices)."""
+    by = {}
+    for r in rows:
+        p = r["point"]
+        if p["solver"] == "glsm" and p["setting"].get("mode", "average") == mode and p["increments"] == 1 \
+                and set(p["setting"]) <= {"mode", "linear"}:
+            by.setdefault(p["lattice"], r["dz"])
+    if len(by) < 3:
+        return None
+    ms = sorted(by)
+    e = richardson([1.0 / m for m in ms], [by[m] for m in ms])
+    e2 = richardson([1.0 / m for m in ms[-2:]], [by[m] for m in ms[-2:]], rate=2.0)
+    return {"lattices": ms, "dz": [by[m] for m in ms], "limit": float(e.limit), "rate": float(e.rate),
+            "limit_rate2_last_two": float(e2.limit)}
+
+
+# --- tables ----------------------------------------------------------------------------------------
+
+def solver_group(r: dict) -> str:
+    p = r["point"]
+    return "gLSM" if p["solver"] == "glsm" else ("FEM" if p["ranks"] == 1 else f"FEM -n {p['ranks']}")
+
+
+def cheapest(rows: list[dict], err_key: str, targets=TARGETS) -> dict[str, dict[str, dict | None]]:
+    """Per solver group and target: the point of least median solve time with error <= target."""
+    out: dict[str, dict[str, dict | None]] = {}
+    for g in sorted({solver_group(r) for r in rows}):
+        sel = [r for r in rows if solver_group(r) == g]
+        out[g] = {}
+        for t in targets:
+            ok = [r for r in sel if r[err_key] <= t]
+            out[g][f"{t:g}"] = min(ok, key=lambda r: r["solve_median_s"]) if ok else None
+    return out
 
 
 def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
@@ -86,114 +324,190 @@ def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
     return np.array(front, dtype=int)
 
 
-def accuracy_study(
-    path: str,
-    out: str | Path,
-    fem_settings=FEM_SETTINGS,
-    glsm_settings=GLSM_SETTINGS,
-    reference=REFERENCE,
-    progress: bool = True,
-) -> dict:
+def _finite(o):
+    """JSON has no inf: a failed setting's error becomes null."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_finite(v) for v in o]
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
+def summarise(scene: Scene, records: list[dict]) -> dict:
+    """Rows (errors against the extrapolated reference, times), reference, fits, cheapest tables."""
+    lat = build_lattice(scene)
+    ref = _reference_of(records, lat)
+    xref = ref.pop("x")
+    rows = []
+    for rec in records:
+        if "failed" in rec:
+            continue
+        x = np.array(rec["x"])
+        ts = [t["solve_s"] for t in rec["times"]]
+        rows.append({
+            "point": rec["point"], "label": rec["label"], "family": rec["family"], "role": rec["point"]["role"],
+            "solver": rec["point"]["solver"], "ranks": rec["point"]["ranks"], "dofs": rec["dofs"],
+            "repeats": len(ts), "solve_min_s": float(np.min(ts)), "solve_median_s": float(np.median(ts)),
+            "compile_s": float(max(t["compile_s"] for t in rec["times"])),
+            "wall_median_s": float(np.median([t["wall_s"] for t in rec["times"]])),
+            "load1": float(np.mean([t["load1"] for t in rec["times"]])),
+            "dz": rec["dz"], "err_dz": abs(rec["dz"] - ref["dz"]) / ref["dz"],
+            "err_rms": compare_positions(lat, x, xref)["rms_rel"],
+        })
+    judged = [r for r in rows if r["role"] == "point"]
+    for key in ("err_dz", "err_rms"):
+        t, e = np.array([r["solve_median_s"] for r in judged]), np.array([r[key] for r in judged])
+        front = set(pareto(t, e).tolist())
+        for i, r in enumerate(judged):
+            r[f"pareto_{key[4:]}"] = i in front
+    failed = [{"label": r["label"], "error": r["failed"]} for r in records if "failed" in r]
+    return {"scene": scene.name, "reference": ref, "rows": rows, "failed": failed,
+            "glsm_limit": {m: glsm_limit(rows, m) for m in ("average", "gauss")},
+            "cheapest_dz": cheapest(judged, "err_dz"), "cheapest_rms": cheapest(judged, "err_rms")}
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.3g} %"
+
+
+def markdown(summary: dict) -> str:
+    """study.md: the reference, the cheapest-setting tables and every row."""
+    ref = summary["reference"]
+    L = [f"# {summary['scene']}: accuracy against solve time (generated by compare/study.py)", "",
+         f"Reference: Delta z = {ref['dz']:.6g} (Q2 k = {', '.join(map(str, ref['from']['Q2']))} extrapolated at "
+         f"rate 3.5; Q1 k = {', '.join(map(str, ref['from']['Q1']))} extrapolate to {ref['dz_q1_limit']:.6g} at "
+         f"fitted rate {ref['dz_q1_rate']:.3g}); estimated error {_pct(ref['err_dz'])} in Delta z, "
+         f"{ref['err_rms']:.2g} in node RMS / size. Errors below these are not resolved (marked *).", ""]
+    for key, title in (("err_dz", "relative error of Delta z"), ("err_rms", "node RMS error / size")):
+        tab = summary[f"cheapest_{key[4:]}"]
+        L += [f"## Cheapest setting for each target ({title}; median solve time, compile excluded)", ""]
+        L += ["| solver | " + " | ".join(f"<= {_pct(float(t))}" for t in TARGETS) + " |",
+              "| --- |" + " --- |" * len(TARGETS)]
+        for g, row in tab.items():
+            cells = []
+            for t in TARGETS:
+                r = row[f"{t:g}"]
+                if r is None:
+                    cells.append("none")
+                else:
+                    star = "*" if t < ref[key] else ""
+                    cells.append(f"{r['label']}{star} ({r['solve_median_s']:.3g} s)")
+            L.append(f"| {g} | " + " | ".join(cells) + " |")
+        L.append("")
+    L += ["## Every point (solve time min / median over the repeats; compile separate)", "",
+          "| setting | dofs | repeats | solve min [s] | median [s] | compile [s] | Delta z | err Delta z | err RMS |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted(summary["rows"], key=lambda r: (r["solver"], r["family"], r["dofs"], r["solve_median_s"])):
+        role = " (reference input)" if r["role"] == "reference" else ""
+        L.append(f"| {r['label']}{role} | {r['dofs']} | {r['repeats']} | {r['solve_min_s']:.3g} | "
+                 f"{r['solve_median_s']:.3g} | {r['compile_s']:.3g} | {r['dz']:.6g} | {r['err_dz']:.2e} | "
+                 f"{r['err_rms']:.2e} |")
+    for f in summary["failed"]:
+        L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | |")
+    for mode, g in summary["glsm_limit"].items():
+        if g:
+            L += ["", f"gLSM {mode}, lattices x{g['lattices']}: Delta z {', '.join(f'{v:.6g}' for v in g['dz'])} "
+                  f"extrapolates to {g['limit']:.6g} (fitted rate {g['rate']:.3g}; the last two at rate 2: "
+                  f"{g['limit_rate2_last_two']:.6g}); the FEM reference is {ref['dz']:.6g}."]
+    return "\n".join(L) + "\n"
+
+
+def _csv(rows: list[dict]) -> str:
+    keys = ["label", "family", "role", "ranks", "dofs", "repeats", "solve_min_s", "solve_median_s", "compile_s",
+            "wall_median_s", "load1", "dz", "err_dz", "err_rms", "pareto_dz", "pareto_rms"]
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+# --- the study -------------------------------------------------------------------------------------
+
+def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: bool = True,
+                   progress: bool = True, points: list[Point] | None = None) -> dict:
+    """Run every point of ``plan_name`` (or ``points``) on scene ``path``; write OUT/study.*."""
+    from loopgel_cli.progress import Progress
+
     scene = load_scene(path)
     refuse(scene)
     out = ensure_folder(out)
-    ref = dict(reference)
-    lat, xr, _, recr = solve_fem(scene, **ref)
-    dz_ref = float(np.ptp(xr[:, 2]))  # > 0: at least the sample's thickness
-    rows = []
-    runs = [("fem", s) for s in fem_settings] + [("glsm", s) for s in glsm_settings]
-    for q, (solver, s) in enumerate(runs):
-        if progress:
-            print(f"study [{q + 1}/{len(runs)}] {solver} {s}", flush=True)
-        s = dict(s)
-        t0 = time.perf_counter()
+    runs = out / "runs"
+    runs.mkdir(exist_ok=True)
+    pts = points if points is not None else plan(plan_name)
+    cost = [pt.repeats * (pt.est_dofs(scene) / 1e3) ** 1.4 * (1.0 if pt.increments else 2.5) for pt in pts]
+    total, done = float(sum(cost)), 0.0
+    bar = Progress(f"study {scene.name}", enabled=progress)
+    loads = [os.getloadavg()]
+    t0 = time.perf_counter()
+    records = []
+    for q, (pt, c) in enumerate(zip(pts, cost)):
+        f = runs / f"{pt.key()}.json"
+        if resume and f.exists():
+            rec = json.loads(f.read_text())
+            if len(rec.get("times", [])) >= pt.repeats or "failed" in rec:
+                records.append(rec)
+                done += c
+                continue
+        bar.note(f"[{q + 1}/{len(pts)}] {pt.label()}")
+
+        def tick(r, c=c, q=q, pt=pt, before=done):
+            bar.update((before + c * r / pt.repeats) / total, f"[{q + 1}/{len(pts)}] {pt.label()} repeat {r}")
+
         try:
-            if solver == "fem":
-                _, x, _, rec = solve_fem(scene, **s)
+            if pt.ranks > 1:
+                rec = _run_mpi(str(path), pt, f)
             else:
-                mode = s.pop("mode")
-                _, x, _, rec = solve_glsm(scene, mode, **s)
-                s["mode"] = mode
+                rec = run_point(scene, pt, progress=tick)
         except LoopgelError as e:  # a setting that does not converge is a result too
-            print(f"  failed: {e}", flush=True)
-            rows.append(
-                {
-                    "solver": solver,
-                    "setting": json.dumps(s, sort_keys=True),
-                    "wall_s": time.perf_counter() - t0,
-                    "err_rms": float("inf"),
-                    "err_max": float("inf"),
-                    "err_dz": float("inf"),
-                    "dofs": "",
-                }
-            )
-            continue
-        m = compare_positions(lat, x, xr)
-        rows.append(
-            {
-                "solver": solver,
-                "setting": json.dumps(s, sort_keys=True),
-                "wall_s": rec["wall_time_s"],
-                "err_rms": m["rms_rel"],
-                "err_max": m["max_rel"],
-                "err_dz": abs(float(np.ptp(x[:, 2])) - dz_ref) / dz_ref,
-                "dofs": rec.get("dofs", ""),
-            }
-        )
-    # a setting the solver maps onto the reference itself (Q2 raises quadrature 3 to 4) says nothing
-    rows = [r for r in rows if r["err_rms"] > 0.0]
-    times = np.array([r["wall_s"] for r in rows])
-    errs = np.array([r["err_rms"] for r in rows])
-    front = pareto(times, errs)
-    for i, r in enumerate(rows):
-        r["pareto"] = bool(i in set(front.tolist()))
-    buf = io.StringIO(newline="")
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
-    cheapest = {}
-    for t in TARGETS:
-        ok = [r for r in rows if r["err_rms"] <= t]
-        cheapest[f"{t:g}"] = min(ok, key=lambda r: r["wall_s"]) if ok else None
-    summary = {
-        "scene": scene.name,
-        "reference": ref,
-        "reference_wall_s": recr["wall_time_s"],
-        "rows": rows,
-        "cheapest_for_rms_error": cheapest,
-    }
-    with FileSet() as fs:  # study.csv, study.json and study.png together
-        fs.add_text(out / "study.csv", buf.getvalue())
+            rec = {"point": asdict(pt), "key": pt.key(), "label": pt.label(), "failed": str(e)}
+            bar.note(f"  failed: {e}")
+        f.write_text(json.dumps(rec))
+        records.append(rec)
+        done += c
+        bar.update(done / total, f"[{q + 1}/{len(pts)}] done")
+        loads.append(os.getloadavg())
+    bar.close()
+    summary = summarise(scene, records)
+    summary["plan"] = plan_name
+    summary["load_avg"] = {"min1": float(min(x[0] for x in loads)), "max1": float(max(x[0] for x in loads)),
+                           "mean1": float(np.mean([x[0] for x in loads])), "cores": os.cpu_count()}
+    summary["study_wall_s"] = time.perf_counter() - t0
+    from compare.study_plot import plot
+
+    with FileSet() as fs:  # study.csv, study.json, study.md and study.png together
+        fs.add_text(out / "study.csv", _csv(summary["rows"]))
         fs.add_json(out / "study.json", _finite(summary))
-        _plot(rows, front, fs, out / "study.png", scene.name)
-    print(f"study: wrote {out / 'study.csv'}, {out / 'study.png'}")
-    for t, r in cheapest.items():
-        print(f"  rms error <= {t}: " + (f"{r['solver']} {r['setting']} ({r['wall_s']:.2f} s)" if r else "none"))
+        fs.add_text(out / "study.md", markdown(summary))
+        plot(summary, fs, out / "study.png")
+    print(f"study: wrote {out / 'study.md'}, study.csv, study.json, study.png", flush=True)
+    ref = summary["reference"]
+    print(f"  reference Delta z = {ref['dz']:.6g} +- {_pct(ref['err_dz'])}, node RMS error {ref['err_rms']:.2g}")
+    for g, row in summary["cheapest_dz"].items():
+        print(f"  {g}: " + "; ".join(f"<= {_pct(float(t))}: " + (f"{r['label']} ({r['solve_median_s']:.3g} s)"
+                                                                  if r else "none") for t, r in row.items()))
     return summary
 
 
-def _plot(rows, front, fs: FileSet, path: Path, name: str) -> None:
-    import matplotlib
+def _point_main(argv: list[str]) -> int:
+    """``python -m compare.study point SCENE POINT_JSON OUT_JSON``: one point (under mpirun)."""
+    from mpi4py import MPI
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    ap = argparse.ArgumentParser(prog="python -m compare.study point")
+    ap.add_argument("scene")
+    ap.add_argument("point")
+    ap.add_argument("out")
+    a = ap.parse_args(argv)
+    pt = Point(**json.loads(a.point))
+    rec = run_point(load_scene(a.scene), pt, comm=MPI.COMM_WORLD)
+    if MPI.COMM_WORLD.rank == 0:
+        Path(a.out).write_text(json.dumps(rec))
+    return 0
 
-    fig, ax = plt.subplots(figsize=(7, 4.8), dpi=110)
-    for solver, mk in (("fem", "o"), ("glsm", "s")):
-        sel = [r for r in rows if r["solver"] == solver]
-        ax.loglog([r["wall_s"] for r in sel], [max(r["err_rms"], 1e-16) for r in sel], mk, label=solver, alpha=0.8)
-        for r in sel:
-            lab = ",".join(f"{k}={v}" for k, v in json.loads(r["setting"]).items())
-            ax.annotate(lab, (r["wall_s"], max(r["err_rms"], 1e-16)), fontsize=5, alpha=0.7)
-    fr = sorted((rows[i] for i in front), key=lambda r: r["wall_s"])
-    ax.loglog([r["wall_s"] for r in fr], [max(r["err_rms"], 1e-16) for r in fr], "r-", lw=1.5, label="Pareto front")
-    ax.set_xlabel("wall time [s]")
-    ax.set_ylabel("node RMS error / size (vs FEM Q2 reference)")
-    ax.set_title(f"accuracy against time: {name}")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend()
-    fig.tight_layout()
-    try:
-        fs.add_figure(path, fig)
-    finally:
-        plt.close(fig)
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "point":
+        sys.exit(_point_main(sys.argv[2:]))
+    sys.exit("usage: python -m compare.study point SCENE POINT_JSON OUT_JSON (or: loopgel study accuracy)")

@@ -103,6 +103,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("what", choices=["accuracy"], help="which study")
     s.add_argument("scene", help="scene file")
     s.add_argument("--out", default="out/study", help="output folder (default: %(default)s)")
+    s.add_argument("--plan", default="full", choices=["full", "small", "tiny"],
+                   help="which points: full (every knob), small (a second scene: gLSM refined, FEM Q1 k = 1-3, "
+                        "Q2 k = 1, 2), tiny (a check) (default: %(default)s)")
+    s.add_argument("--fresh", action="store_true", help="rerun every point (default: reuse OUT/runs/*.json)")
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
     g.add_argument("--quick", action="store_true",
@@ -275,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "study":
             from compare.study import accuracy_study
 
-            accuracy_study(args.scene, args.out)
+            accuracy_study(args.scene, args.out, plan_name=args.plan, resume=not args.fresh)
             return 0
         if args.cmd == "design":
             from design.run import run_design

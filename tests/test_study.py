@@ -1,0 +1,184 @@
+"""The accuracy study's machinery (compare/study.py, richardson.py, study_scene.py) on
+synthetic data and a tiny scene.  Nothing here times anything: the study's times are data."""
+
+import json
+
+import numpy as np
+import pytest
+
+from compare.richardson import ExtrapolationError, richardson
+from compare.study import TARGETS, Point, cheapest, markdown, reference
+from compare.study_scene import coarse_nodes, refined_scene, with_increments
+from loopgel.errors import LoopgelError
+from loopgel.lattice import build_lattice
+from loopgel.scene import load_scene
+
+TINY = """
+name = "tiny_bilayer"
+[grid]
+elements = [4, 2, 2]
+[materials.plain]
+l = 0
+[materials.loops]
+l = 5
+[layout]
+default = "plain"
+[[layout.region]]
+k = 0
+material = "loops"
+[protocol]
+T_init = 30.0
+[[protocol.step]]
+T = 20.0
+increments = 4
+[[boundary.fix]]
+nodes = { i = 2 }
+dofs = ["x"]
+[[boundary.fix]]
+nodes = { i = 2, j = 0, k = 0 }
+dofs = ["y", "z"]
+[[boundary.fix]]
+nodes = { i = 2, j = 2, k = 0 }
+dofs = ["z"]
+"""
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+@pytest.mark.parametrize("limit,C,p", [(3.0, 0.5, 2.0), (-1.0, 2.0, 1.3), (6.33, -0.4, 3.7)])
+def test_richardson_recovers_limit_and_rate(limit, C, p):
+    h = 1.0 / np.array([1.0, 2.0, 3.0, 4.0])
+    e = richardson(h, limit + C * h**p)
+    assert e.limit == pytest.approx(limit, abs=1e-8)
+    assert e.rate == pytest.approx(p, abs=1e-6)
+    assert e.residual < 1e-9
+    # three sizes, exact fit; two sizes with the rate given
+    assert richardson(h[:3], limit + C * h[:3] ** p).limit == pytest.approx(limit, abs=1e-7)
+    assert richardson(h[:2], limit + C * h[:2] ** p, rate=p).limit == pytest.approx(limit, abs=1e-12)
+
+
+def test_richardson_vectors_share_one_rate():
+    h = 1.0 / np.array([1.0, 2.0, 3.0])
+    lim = np.array([[1.0, 2.0], [3.0, -4.0]])
+    C = np.array([[0.3, -0.2], [1.0, 0.1]])
+    e = richardson(h, lim[None] + C[None] * h[:, None, None] ** 2)
+    assert np.allclose(e.limit, lim, atol=1e-8) and e.rate == pytest.approx(2.0, abs=1e-6)
+    # components with different rates cannot share one: the residual says so
+    q = lim[None] + C[None] * h[:, None, None] ** np.array([[1.0, 2.0], [3.0, 2.0]])[None]
+    assert richardson(h, q).residual > 1e-3
+
+
+def test_richardson_refuses_what_it_cannot_fit():
+    with pytest.raises(ExtrapolationError, match="rate"):
+        richardson([1.0, 0.5], [1.0, 2.0])
+    with pytest.raises(ExtrapolationError, match="distinct"):
+        richardson([1.0, 1.0, 0.5], [1.0, 2.0, 3.0])
+    assert issubclass(ExtrapolationError, LoopgelError)
+
+
+def test_reference_and_its_error_estimate():
+    L = 6.3
+    q1 = {k: L - 0.9 / k**2 for k in (1, 2, 3)}
+    q2 = {k: L + 0.05 / k**3.5 for k in (1, 2)}
+    r = reference(q1, q2)
+    assert r["value"] == pytest.approx(L, abs=1e-12) and r["q1_limit"] == pytest.approx(L, abs=1e-8)
+    assert r["q1_rate"] == pytest.approx(2.0, abs=1e-6)
+    assert r["spread_q1_q2"] < 1e-8
+    # the rate bracket [3, 4] of Q2 spreads its two-level extrapolation: a real error estimate
+    b3, b4 = r["q2_limits"]
+    assert b3 < L < b4 and r["spread_q2_rate"] == pytest.approx((b4 - b3) / 2)
+    # a Q1 limit that disagrees with Q2's shows up as the spread
+    r2 = reference({k: v + 0.01 for k, v in q1.items()}, q2)
+    assert r2["spread_q1_q2"] == pytest.approx(0.01, abs=1e-6)
+
+
+def _row(solver, label, t, e, ranks=1):
+    return {"point": {"solver": solver, "ranks": ranks}, "label": label, "solve_median_s": t, "err_dz": e,
+            "err_rms": e / 5}
+
+
+def test_cheapest_per_solver_and_target():
+    rows = [_row("glsm", "a", 1.0, 0.2), _row("glsm", "b", 2.0, 0.05), _row("fem", "c", 3.0, 0.02),
+            _row("fem", "d", 30.0, 0.002), _row("fem", "e", 10.0, 0.002), _row("fem", "f", 5.0, 0.02, ranks=2)]
+    tab = cheapest(rows, "err_dz")
+    assert set(tab) == {"gLSM", "FEM", "FEM -n 2"}
+    assert tab["gLSM"]["0.1"]["label"] == "b" and tab["gLSM"]["0.03"] is None
+    assert tab["FEM"]["0.03"]["label"] == "c" and tab["FEM"]["0.003"]["label"] == "e"
+    assert tab["FEM"]["0.001"] is None and tab["FEM -n 2"]["0.03"]["label"] == "f"
+
+
+def test_point_keys_and_labels():
+    a = Point("fem", {"degree": 1, "refine": 2, "linear": "gamg"}, ranks=2)
+    assert a.key() == Point("fem", {"refine": 2, "linear": "gamg", "degree": 1}, ranks=2, repeats=5).key()
+    assert a.key() != Point("fem", {"degree": 1, "refine": 2, "linear": "mumps"}, ranks=2).key()
+    assert a.label() == "Q1 k=2 gamg -n 2" and a.family() == "FEM Q1 GAMG -n 2"
+    assert Point("glsm", {"mode": "gauss"}, lattice=3).label() == "gauss lattice x3 auto"
+
+
+def test_refined_scene_is_the_same_sample(tiny):
+    sc = load_scene(str(tiny))
+    f = refined_scene(sc, 2)
+    assert f.shape == (8, 4, 4) and f.size == pytest.approx(sc.size / 2)
+    # the loop layer k = 0 becomes the two bottom fine layers
+    assert np.array_equal(f.element_material[:, :, :2], np.repeat(np.repeat(np.repeat(
+        sc.element_material[:, :, :1], 2, 0), 2, 1), 2, 2))
+    lc, lf = build_lattice(sc), build_lattice(f)
+    # the same sample: same extent; coarse nodes found at the same places
+    assert np.allclose(lc.extent(lc.X), lf.extent(lf.X))
+    idx = coarse_nodes(lc, lf, 2)
+    assert np.allclose(lf.X[idx] - lf.X.min(0), lc.X - lc.X.min(0))
+    # fixed sets: the plane i = 2 stays the whole plane I = 4 (5 x 5 nodes), the pinned nodes stay nodes
+    ijk = [f.node_ijk(fx.nodes) for fx in f.fixes]
+    assert len(f.fixes[0].nodes) == 5 * 5 and np.all(ijk[0][:, 0] == 4)
+    assert ijk[1].tolist() == [[4, 0, 0]] and ijk[2].tolist() == [[4, 4, 0]]
+    assert [fx.dofs for fx in f.fixes] == [fx.dofs for fx in sc.fixes]
+    assert [s.increments for s in with_increments(sc, 1).steps] == [1] and sc.steps[0].increments == 4
+
+
+def test_markdown_marks_targets_below_the_reference_error():
+    ref = {"dz": 6.3, "dz_q1_limit": 6.31, "dz_q1_rate": 2.0, "err_dz": 2e-3, "err_rms": 1e-3,
+           "from": {"Q1": [1, 2, 3], "Q2": [1, 2]}}
+    rows = [dict(_row("fem", "d", 30.0, 0.0008), family="FEM Q1 MUMPS", role="point", dofs=10, repeats=3,
+                 solve_min_s=29.0, compile_s=0.1, dz=6.29, solver="fem")]
+    s = {"scene": "x", "reference": ref, "rows": rows, "failed": [], "glsm_limit": {},
+         "cheapest_dz": cheapest(rows, "err_dz"), "cheapest_rms": cheapest(rows, "err_rms")}
+    md = markdown(s)
+    assert "| FEM | " in md and "d* (30 s)" in md  # target 0.1 % < the reference error 0.2 %: not resolved
+    assert "| FEM | d (30 s) |" in md  # the 10 % target is resolved: no mark
+    assert md.count("<= ") >= 2 * len(TARGETS)
+    json.dumps(s)
+
+
+@pytest.mark.fem
+@pytest.mark.slow
+def test_tiny_study_end_to_end(tiny, tmp_path):
+    """gLSM Gauss on the lattice refined twice is the Q1 FEM with refine 2 (the same discrete
+    energy); the study writes its table; the gLSM's error falls with the lattice."""
+    from compare.study import accuracy_study, plan
+
+    pts = [Point("fem", {"degree": d, "refine": k, "linear": "mumps"}, repeats=1)
+           for d, ks in ((1, (1, 2, 3)), (2, (1, 2))) for k in ks]
+    pts += [Point("glsm", {"mode": "gauss", "linear": "superlu"}, lattice=2, repeats=1)]
+    pts += [Point("glsm", {"mode": "average"}, lattice=m, repeats=2) for m in (1, 2, 3)]
+    assert [p.solver for p in plan("tiny")]
+    s = accuracy_study(str(tiny), tmp_path / "study", points=pts, progress=False)
+    rows = {r["label"]: r for r in s["rows"]}
+    q1k2, gauss2 = rows["Q1 k=2 mumps"], rows["gauss lattice x2 superlu"]
+    assert gauss2["dz"] == pytest.approx(q1k2["dz"], rel=1e-6)
+    assert rows["average lattice x3 auto"]["err_dz"] < rows["average lattice x1 auto"]["err_dz"]
+    ref = s["reference"]
+    # Q1 converges at about rate 2; the reference is closer to Q2 k = 2 than Q1 k = 3 is
+    assert 1.5 < ref["dz_q1_rate"] < 2.6
+    assert rows["Q2 k=2 mumps"]["err_dz"] < rows["Q1 k=3 mumps"]["err_dz"]
+    assert rows["average lattice x1 auto"]["repeats"] == 2
+    assert (tmp_path / "study" / "study.png").exists()
+    md = (tmp_path / "study" / "study.md").read_text()
+    assert "| gLSM |" in md and "| FEM |" in md
+    # a second run reuses every point's record
+    s2 = accuracy_study(str(tiny), tmp_path / "study", points=pts, progress=False)
+    assert s2["reference"]["dz"] == ref["dz"]
