@@ -103,9 +103,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("what", choices=["accuracy"], help="which study")
     s.add_argument("scene", help="scene file")
     s.add_argument("--out", default="out/study", help="output folder (default: %(default)s)")
-    s.add_argument("--plan", default="full", choices=["full", "small", "tiny"],
+    s.add_argument("--plan", default="full",
                    help="which points: full (every knob), small (a second scene: gLSM refined, FEM Q1 k = 1-3, "
-                        "Q2 k = 1, 2), tiny (a check) (default: %(default)s)")
+                        "Q2 k = 1, 2), extra (slow points, with full: full+extra), tiny (default: %(default)s)")
     s.add_argument("--fresh", action="store_true", help="rerun every point (default: reuse OUT/runs/*.json)")
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")

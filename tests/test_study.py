@@ -95,6 +95,9 @@ def test_reference_and_its_error_estimate():
     # a Q1 limit that disagrees with Q2's shows up as the spread
     r2 = reference({k: v + 0.01 for k, v in q1.items()}, q2)
     assert r2["spread_q1_q2"] == pytest.approx(0.01, abs=1e-6)
+    # one Q2 level: the Q1 limit, its error bounded by the distance to that Q2 point
+    r3 = reference(q1, {1: q2[1]})
+    assert r3["value"] == pytest.approx(L, abs=1e-8) and r3["spread_q1_q2"] == pytest.approx(0.05, abs=1e-8)
 
 
 def _row(solver, label, t, e, ranks=1):
@@ -142,7 +145,7 @@ def test_refined_scene_is_the_same_sample(tiny):
 
 def test_markdown_marks_targets_below_the_reference_error():
     ref = {"dz": 6.3, "dz_q1_limit": 6.31, "dz_q1_rate": 2.0, "err_dz": 2e-3, "err_rms": 1e-3,
-           "from": {"Q1": [1, 2, 3], "Q2": [1, 2]}}
+           "dz_q2_limits": [6.29, 6.31], "from": {"Q1": [1, 2, 3], "Q2": [1, 2]}}
     rows = [dict(_row("fem", "d", 30.0, 0.0008), family="FEM Q1 MUMPS", role="point", dofs=10, repeats=3,
                  solve_min_s=29.0, compile_s=0.1, dz=6.29, solver="fem")]
     s = {"scene": "x", "reference": ref, "rows": rows, "failed": [], "glsm_limit": {},
