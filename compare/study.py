@@ -123,20 +123,23 @@ def plan(name: str) -> list[Point]:
                 Point("glsm", {"mode": "average"}, repeats=1), Point("glsm", {"mode": "average"}, lattice=2, repeats=1)]
     pts: list[Point] = []
     if name == "small":
-        pts += [Point("fem", _fem(1, k)) for k in (1, 2, 3)]
-        pts += [Point("fem", _fem(2, 1)), Point("fem", _fem(2, 2), repeats=1, role="reference")]
+        pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(1, 3), repeats=1)]
+        pts += [Point("fem", _fem(2, 1))]
         pts += [Point("glsm", {"mode": "average"}, lattice=m) for m in (1, 2, 3)]
         pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
         return pts
+    if name == "q2ref":  # Q2 k = 2 for the reference (> 30 min at 2 ranks on a loaded 2-core machine)
+        return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference")]
     if name == "extra":
         return [Point("glsm", {"mode": "average", "linear": "mumps"}, lattice=3)] + \
             [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
     if name != "full":
-        raise SettingError("study plan", f"unknown plan {name!r} (full, small, extra, tiny)")
-    # the reference's inputs first (Q1 k = 1, 2, 3 and Q2 k = 1 with MUMPS, Q2 k = 2 under mpirun),
+        raise SettingError("study plan", f"unknown plan {name!r} (full, small, extra, q2ref, tiny; joined by +)")
+    # the reference's inputs first (Q1 k = 1, 2, 3 and Q2 k = 1 with MUMPS; Q2 k = 2: plan q2ref),
     # then the rest roughly by cost, so that a study cut short still has its reference
-    pts += [Point("fem", _fem(1, k)) for k in (1, 2, 3)] + [Point("fem", _fem(2, 1))]
-    pts += [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference")]
+    # (k = 3: one run each, > 5 min apiece on the loaded machine of docs/study/)
+    pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(1, 3), repeats=1)]
+    pts += [Point("fem", _fem(2, 1))]
     # gLSM: tolerance and linear solver at the published lattice, then the lattice refined
     pts += [Point("glsm", {"mode": "average", "tol": t, "linear": "superlu"}) for t in (1e-3, 1e-5, 1e-7, 1e-9)]
     pts += [Point("glsm", {"mode": "average", "linear": lin}) for lin in ("mumps", "gamg")]
@@ -150,8 +153,8 @@ def plan(name: str) -> list[Point]:
     pts += [Point("glsm", {"mode": "average", "linear": lin}, lattice=2) for lin in ("superlu", "mumps", "gamg")]
     pts += [Point("glsm", {"mode": "gauss", "linear": "mumps"}, lattice=2)]
     pts += [Point("fem", _fem(1, 2, lin), ranks=2) for lin in ("mumps", "gamg")] + [Point("fem", _fem(2, 1), ranks=2)]
-    pts += [Point("fem", _fem(1, 3, "gamg"))]
     pts += [Point("glsm", {"mode": "average", "linear": "gamg"}, lattice=3)]
+    pts += [Point("fem", _fem(1, 3, "gamg"), repeats=1)]
     # (k = 3 under mpirun, the gLSM x3 with MUMPS: left out of the run of docs/study/, too slow on a
     # loaded 2-core machine; ``extra`` plans them)
     return pts
@@ -421,6 +424,8 @@ def markdown(summary: dict) -> str:
                  f"{r['err_rms']:.2e} |")
     for f in summary["failed"]:
         L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | |")
+    if summary.get("not_run"):
+        L += ["", "Planned but not run (no record): " + "; ".join(summary["not_run"]) + "."]
     for mode, g in summary["glsm_limit"].items():
         if g:
             L += ["", f"gLSM {mode}, lattices x{g['lattices']}: Delta z {', '.join(f'{v:.6g}' for v in g['dz'])} "
@@ -442,8 +447,9 @@ def _csv(rows: list[dict]) -> str:
 # --- the study -------------------------------------------------------------------------------------
 
 def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: bool = True,
-                   progress: bool = True, points: list[Point] | None = None) -> dict:
-    """Run every point of ``plan_name`` (or ``points``) on scene ``path``; write OUT/study.*."""
+                   progress: bool = True, points: list[Point] | None = None, run: bool = True) -> dict:
+    """Run every point of ``plan_name`` (or ``points``) on scene ``path``; write OUT/study.*.
+    ``run`` False: only the points already recorded in OUT/runs (the tables of a study cut short)."""
     from loopgel_cli.progress import Progress
 
     scene = load_scene(path)
@@ -466,6 +472,9 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
                 records.append(rec)
                 done += c
                 continue
+        if not run:
+            bar.note(f"[{q + 1}/{len(pts)}] {pt.label()}: not run (no record)")
+            continue
         bar.note(f"[{q + 1}/{len(pts)}] {pt.label()}")
 
         def tick(r, c=c, q=q, pt=pt, before=done):
@@ -486,6 +495,7 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
         loads.append(os.getloadavg())
     bar.close()
     summary = summarise(scene, records)
+    summary["not_run"] = [pt.label() for pt in pts if pt.key() not in {r["key"] for r in records}]
     summary["plan"] = plan_name
     summary["load_avg"] = {"min1": float(min(x[0] for x in loads)), "max1": float(max(x[0] for x in loads)),
                            "mean1": float(np.mean([x[0] for x in loads])), "cores": os.cpu_count()}

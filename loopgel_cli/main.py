@@ -107,6 +107,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="which points: full (every knob), small (a second scene: gLSM refined, FEM Q1 k = 1-3, "
                         "Q2 k = 1, 2), extra (slow points, with full: full+extra), tiny (default: %(default)s)")
     s.add_argument("--fresh", action="store_true", help="rerun every point (default: reuse OUT/runs/*.json)")
+    s.add_argument("--tables-only", action="store_true",
+                   help="run nothing: the tables and plot from the points recorded in OUT/runs")
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
     g.add_argument("--quick", action="store_true",
@@ -279,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "study":
             from compare.study import accuracy_study
 
-            accuracy_study(args.scene, args.out, plan_name=args.plan, resume=not args.fresh)
+            accuracy_study(args.scene, args.out, plan_name=args.plan, resume=not args.fresh,
+                           run=not args.tables_only)
             return 0
         if args.cmd == "design":
             from design.run import run_design
