@@ -184,7 +184,7 @@ def run_point(scene: Scene, pt: Point, comm: Any = None, progress=None) -> dict:
     sc = scene if pt.increments == 0 else with_increments(scene, pt.increments)
     sc = refined_scene(sc, pt.lattice) if pt.solver == "glsm" else sc
     coarse = build_lattice(scene)
-    times, x, info = [], None, {}
+    times, x, info, spread = [], None, {}, 0.0
     for r in range(pt.repeats):
         load = os.getloadavg()[0]
         s = solve(pt.solver, sc, comm=comm, **pt.setting)
@@ -192,16 +192,19 @@ def run_point(scene: Scene, pt: Point, comm: Any = None, progress=None) -> dict:
         times.append({"wall_s": s.wall_s, "compile_s": comp, "solve_s": s.wall_s - comp, "load1": load})
         if s.x is not None:
             xs = s.x if pt.lattice == 1 else s.x[coarse_nodes(coarse, s.lattice, pt.lattice)]
-            if x is not None and not np.allclose(xs, x, rtol=0, atol=1e-6 * scene.size):
-                raise LoopgelError(f"study: {pt.label()}: repeat {r + 1} differs from repeat 1")
-            x = xs
+            # repeats need not agree to round-off (a loose tolerance stops at a different iterate
+            # when the linear solves differ in the last bits): their spread is recorded
+            if x is not None:
+                spread = max(spread, float(np.max(np.linalg.norm(xs - x, axis=1))) / scene.size)
+            else:
+                x = xs
             info = {k: v for k, v in s.info.items() if isinstance(v, (int, float, str))}
         if progress is not None:
             progress(r + 1)
     if x is None:  # not rank 0
         return {}
     return {"point": asdict(pt), "key": pt.key(), "label": pt.label(), "family": pt.family(), "times": times,
-            "x": x.tolist(), "dz": float(np.ptp(x[:, 2])), "info": info,
+            "x": x.tolist(), "dz": float(np.ptp(x[:, 2])), "info": info, "repeat_spread": spread,
             "dofs": int(info.get("dofs", 3 * len(s.lattice.X)))}
 
 
@@ -367,6 +370,7 @@ def summarise(scene: Scene, records: list[dict]) -> dict:
             "wall_median_s": float(np.median([t["wall_s"] for t in rec["times"]])),
             "load1": float(np.mean([t["load1"] for t in rec["times"]])),
             "dz": rec["dz"], "err_dz": abs(rec["dz"] - ref["dz"]) / ref["dz"],
+            "repeat_spread": float(rec.get("repeat_spread", 0.0)),
             "err_rms": compare_positions(lat, x, xref)["rms_rel"],
         })
     judged = [r for r in rows if r["role"] == "point"]
@@ -415,15 +419,15 @@ def markdown(summary: dict) -> str:
             L.append(f"| {g} | " + " | ".join(cells) + " |")
         L.append("")
     L += ["## Every point (solve time min / median over the repeats; compile separate)", "",
-          "| setting | dofs | repeats | solve min [s] | median [s] | compile [s] | Delta z | err Delta z | err RMS |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+          "| setting | dofs | repeats | solve min [s] | median [s] | compile [s] | Delta z | err Delta z | err RMS | "
+          "repeat spread |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in sorted(summary["rows"], key=lambda r: (r["solver"], r["family"], r["dofs"], r["solve_median_s"])):
         role = " (reference input)" if r["role"] == "reference" else ""
         L.append(f"| {r['label']}{role} | {r['dofs']} | {r['repeats']} | {r['solve_min_s']:.3g} | "
                  f"{r['solve_median_s']:.3g} | {r['compile_s']:.3g} | {r['dz']:.6g} | {r['err_dz']:.2e} | "
-                 f"{r['err_rms']:.2e} |")
+                 f"{r['err_rms']:.2e} | {r.get('repeat_spread', 0.0):.1e} |")
     for f in summary["failed"]:
-        L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | |")
+        L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | | |")
     if summary.get("not_run"):
         L += ["", "Planned but not run (no record): " + "; ".join(summary["not_run"]) + "."]
     for mode, g in summary["glsm_limit"].items():
@@ -436,7 +440,7 @@ def markdown(summary: dict) -> str:
 
 def _csv(rows: list[dict]) -> str:
     keys = ["label", "family", "role", "ranks", "dofs", "repeats", "solve_min_s", "solve_median_s", "compile_s",
-            "wall_median_s", "load1", "dz", "err_dz", "err_rms", "pareto_dz", "pareto_rms"]
+            "wall_median_s", "load1", "dz", "err_dz", "err_rms", "repeat_spread", "pareto_dz", "pareto_rms"]
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore")
     w.writeheader()
