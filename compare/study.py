@@ -123,21 +123,21 @@ def plan(name: str) -> list[Point]:
                 Point("glsm", {"mode": "average"}, repeats=1), Point("glsm", {"mode": "average"}, lattice=2, repeats=1)]
     pts: list[Point] = []
     if name == "small":
-        pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(1, 3), repeats=1)]
-        pts += [Point("fem", _fem(2, 1))]
-        pts += [Point("glsm", {"mode": "average"}, lattice=m) for m in (1, 2, 3)]
+        pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(2, 1))]
+        pts += [Point("glsm", {"mode": "average"}, lattice=m) for m in (1, 2)]
         pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
+        pts += [Point("fem", _fem(1, 3), repeats=1), Point("glsm", {"mode": "average"}, lattice=3)]
         return pts
     if name == "q2ref":  # Q2 k = 2 for the reference (> 30 min at 2 ranks on a loaded 2-core machine)
         return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference")]
     if name == "extra":
-        return [Point("glsm", {"mode": "average", "linear": "mumps"}, lattice=3)] + \
-            [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
+        return [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
     if name != "full":
         raise SettingError("study plan", f"unknown plan {name!r} (full, small, extra, q2ref, tiny; joined by +)")
     # the reference's inputs first (Q1 k = 1, 2, 3 and Q2 k = 1 with MUMPS; Q2 k = 2: plan q2ref),
     # then the rest roughly by cost, so that a study cut short still has its reference
-    # (k = 3: one run each, > 5 min apiece on the loaded machine of docs/study/)
+    # (k = 3 and the gLSM on finer lattices: one run each, 4-13 min apiece on the loaded machine of
+    # docs/study/)
     pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(1, 3), repeats=1)]
     pts += [Point("fem", _fem(2, 1))]
     # gLSM: tolerance and linear solver at the published lattice, then the lattice refined
@@ -149,13 +149,15 @@ def plan(name: str) -> list[Point]:
     pts += [Point("fem", _fem(1, 1, tol=t)) for t in (1e-5, 1e-7)]
     pts += [Point("fem", _fem(1, 1, quadrature=3)), Point("fem", _fem(1, 1, kernel="ufl")),
             Point("fem", _fem(1, 1), increments=0)]
-    pts += [Point("fem", _fem(1, k, "gamg")) for k in (1, 2)] + [Point("fem", _fem(2, 1, "gamg"))]
-    pts += [Point("glsm", {"mode": "average", "linear": lin}, lattice=2) for lin in ("superlu", "mumps", "gamg")]
+    pts += [Point("fem", _fem(1, k, "gamg")) for k in (1, 2)]
+    pts += [Point("glsm", {"mode": "average", "linear": "mumps"}, lattice=m, repeats=1) for m in (2, 3)]
+    pts += [Point("fem", _fem(2, 1, "gamg"))]
+    pts += [Point("glsm", {"mode": "average", "linear": lin}, lattice=2) for lin in ("superlu", "gamg")]
     pts += [Point("glsm", {"mode": "gauss", "linear": "mumps"}, lattice=2)]
     pts += [Point("fem", _fem(1, 2, lin), ranks=2) for lin in ("mumps", "gamg")] + [Point("fem", _fem(2, 1), ranks=2)]
     pts += [Point("glsm", {"mode": "average", "linear": "gamg"}, lattice=3)]
     pts += [Point("fem", _fem(1, 3, "gamg"), repeats=1)]
-    # (k = 3 under mpirun, the gLSM x3 with MUMPS: left out of the run of docs/study/, too slow on a
+    # (k = 3 under mpirun: left out of the run of docs/study/, too slow on a
     # loaded 2-core machine; ``extra`` plans them)
     return pts
 
@@ -301,13 +303,13 @@ def glsm_limit(rows: list[dict], mode: str = "average") -> dict | None:
         if p["solver"] == "glsm" and p["setting"].get("mode", "average") == mode and p["increments"] == 1 \
                 and set(p["setting"]) <= {"mode", "linear"}:
             by.setdefault(p["lattice"], r["dz"])
-    if len(by) < 3:
+    if len(by) < 2:
         return None
     ms = sorted(by)
-    e = richardson([1.0 / m for m in ms], [by[m] for m in ms])
+    e = richardson([1.0 / m for m in ms], [by[m] for m in ms]) if len(ms) >= 3 else None
     e2 = richardson([1.0 / m for m in ms[-2:]], [by[m] for m in ms[-2:]], rate=2.0)
-    return {"lattices": ms, "dz": [by[m] for m in ms], "limit": float(e.limit), "rate": float(e.rate),
-            "limit_rate2_last_two": float(e2.limit)}
+    return {"lattices": ms, "dz": [by[m] for m in ms], "limit": None if e is None else float(e.limit),
+            "rate": None if e is None else float(e.rate), "limit_rate2_last_two": float(e2.limit)}
 
 
 # --- tables ----------------------------------------------------------------------------------------
@@ -432,9 +434,11 @@ def markdown(summary: dict) -> str:
         L += ["", "Planned but not run (no record): " + "; ".join(summary["not_run"]) + "."]
     for mode, g in summary["glsm_limit"].items():
         if g:
+            fit = (f"extrapolates to {g['limit']:.6g} (fitted rate {g['rate']:.3g}); " if g["rate"] is not None
+                   else "(two lattices: no rate fitted); ")
             L += ["", f"gLSM {mode}, lattices x{g['lattices']}: Delta z {', '.join(f'{v:.6g}' for v in g['dz'])} "
-                  f"extrapolates to {g['limit']:.6g} (fitted rate {g['rate']:.3g}; the last two at rate 2: "
-                  f"{g['limit_rate2_last_two']:.6g}); the FEM reference is {ref['dz']:.6g}."]
+                  f"{fit}the last two extrapolated at rate 2: {g['limit_rate2_last_two']:.6g}; the FEM reference is "
+                  f"{ref['dz']:.6g}."]
     return "\n".join(L) + "\n"
 
 
