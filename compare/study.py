@@ -126,7 +126,7 @@ def plan(name: str) -> list[Point]:
         pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(2, 1))]
         pts += [Point("glsm", {"mode": "average"}, lattice=m) for m in (1, 2)]
         pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
-        pts += [Point("fem", _fem(1, 3), repeats=1), Point("glsm", {"mode": "average"}, lattice=3)]
+        pts += [Point("fem", _fem(1, 3), repeats=1), Point("glsm", {"mode": "average"}, lattice=3, repeats=1)]
         return pts
     if name == "q2ref":  # Q2 k = 2 for the reference (> 30 min at 2 ranks on a loaded 2-core machine)
         return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference")]
