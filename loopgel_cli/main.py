@@ -109,7 +109,8 @@ def _parser() -> argparse.ArgumentParser:
                         "Q2 k = 1, 2), extra (slow points, with full: full+extra), tiny (default: %(default)s)")
     s.add_argument("--fresh", action="store_true", help="rerun every point (default: reuse OUT/runs/*.json)")
     s.add_argument("--tables-only", action="store_true",
-                   help="run nothing: the tables and plot from the points recorded in OUT/runs")
+                   help="run nothing: the tables and plot from the points recorded in OUT/runs "
+                        "(default: run the points not yet recorded)")
     g = cmd("gallery", "every sample of the paper with both solvers, one HTML page")
     g.add_argument("--out", default="out/gallery", help="output folder (default: %(default)s)")
     g.add_argument("--quick", action="store_true",
