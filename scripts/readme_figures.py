@@ -14,6 +14,7 @@ Blocks ``<!-- generated: NAME -->`` ... ``<!-- /generated -->`` and inline value
   scenes/fig5a_bilayer.toml`` (ladder steps 2 and 3 on the bilayer); ``step1_*``: the gallery's
   Fig. 4 analytic statement;
 * ``an_*``: the analytic solution (loopgel.analytic), computed here;
+* ``study``: the accuracy study's paragraph from docs/study/study.json (``loopgel study accuracy``);
 * ``demo``: `make demo`'s wall time on a cold FFCx cache from docs/demo_time.json (written by
   bench/demo_time.py).
 """
@@ -38,6 +39,7 @@ GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
 COMPARE = ROOT / "docs" / "compare" / "fig5a_metrics.json"
 BENCH = ROOT / "bench" / "results"
 DEMO = ROOT / "docs" / "demo_time.json"
+STUDY = ROOT / "docs" / "study" / "study.json"
 _LONG_FLOAT = re.compile(r"-?\d+\.\d{5,}")
 
 
@@ -232,8 +234,39 @@ def demo_block(d: dict) -> str:
             "compiles included); set-up (`scripts/setup.sh`: apt, venv, pip) comes on top on a fresh machine.")
 
 
+def study_block(d: dict) -> str:
+    """The accuracy study in one paragraph: the reference, the published gLSM (every tolerance and
+    linear solver at tol <= 1e-5, and the refined lattice), the FEM rungs."""
+    ref, rows = d["reference"], d["rows"]
+    q1 = ", ".join(str(k) for k in ref["from"]["Q1"])
+
+    def pc(v: float) -> str:
+        return f"{100 * v:.2g}" if v < 0.01 else f"{100 * v:.1f}"
+
+    pub = [r["err_dz"] for r in rows if r["family"] == "gLSM average" and r["point"]["lattice"] == 1
+           and "tol=0.001" not in r["label"]]
+    fine = [r for r in rows if r["family"] == "gLSM average" and r["point"]["lattice"] == 2]
+    fem = {(r["point"]["setting"]["degree"], r["point"]["setting"]["refine"]): r["err_dz"] for r in rows
+           if r["solver"] == "fem" and r["label"].endswith(" mumps")}
+    q1e = " / ".join(pc(fem[(1, k)]) for k in (1, 2, 3) if (1, k) in fem)
+    lim = d["glsm_limit"]["average"]["limit_rate2_last_two"]
+    loads = [r["load1"] for r in rows]
+    text = (f"Accuracy against time (`loopgel study accuracy`, committed in `docs/study/`): on the bilayer, "
+            f"against a Richardson-extrapolated reference (Q1 k = {q1}, fitted rate {ref['dz_q1_rate']:.2f}: "
+            f"Delta z = {ref['dz']:.4f}, estimated error {pc(ref['err_dz'])} %), the published gLSM's Delta z is "
+            f"{pc(min(pub))}-{pc(max(pub))} % too large whatever its tolerance (<= 1e-5) or linear solver")
+    if fine:
+        text += (f", and {pc(fine[0]['err_dz'])} % on a lattice twice as fine (extrapolated at rate 2: "
+                 f"{lim:.4g}, {pc(abs(lim / ref['dz'] - 1))} % from the reference)")
+    text += (f"; FEM Q1 k = 1 / 2 / 3 err {q1e} %, Q2 k = 1 {pc(fem[(2, 1)])} %. Solve times (compile "
+             "separate) are min / median of 3 repeats on a loaded machine (load "
+             f"{min(loads):.1f}-{max(loads):.1f}). Details, the cheapest setting per target "
+             "accuracy and the plot: `docs/study/README.md`.")
+    return textwrap.fill(text, 100, break_on_hyphens=False, break_long_words=False)
+
+
 BLOCKS = {"gallery": lambda: gallery_block(_json(GALLERY)), "performance": performance_block,
-          "demo": lambda: demo_block(_json(DEMO))}
+          "demo": lambda: demo_block(_json(DEMO)), "study": lambda: study_block(_json(STUDY))}
 _BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
 _VALUE = re.compile(r"(<!--v:(\w+)-->)(.*?)(<!--/v-->)")
 
