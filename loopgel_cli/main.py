@@ -118,6 +118,10 @@ def _parser() -> argparse.ArgumentParser:
                         "FEM refined too, long)")
     g.add_argument("--only", default=None, help="comma-separated figures (fig4,fig5a,fig5c,fig5e,fig6,fig7,fig8,fig9,"
                    "fig10,fig11; default: all)")
+    g.add_argument("--resume", action="store_true",
+                   help="reuse the solves stored in OUT/runs/ by an earlier run with the same settings and "
+                        "solver code (an interrupted gallery, or figures run apart with --only); default: "
+                        "solve afresh (every solve is stored all the same)")
     d = cmd("design", "inverse design: the loop pattern that turns the sample into a target shape "
             "(docs/design.md)")
     d.add_argument("design", metavar="DESIGN", help="design file (TOML): sample scene, target, optimiser")
@@ -295,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "gallery":
             from compare.gallery import gallery
 
-            gallery(args.out, quick=args.quick, only=_gallery_only(args.only))
+            gallery(args.out, quick=args.quick, only=_gallery_only(args.only), resume=args.resume)
             return 0
     except LoopgelError as e:
         if rank == 0:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from compare.gallery import bilayers, flower, force, homogeneous, slabs
 from compare.gallery.page import html_page, json_data, load_average
-from compare.gallery.runs import GAMG_DOFS, QUICK_DT_TOL, QUICK_FEM_TOL, QUICK_GLSM_TOL, Runner, _cpu
+from compare.gallery.runs import GAMG_DOFS, QUICK_DT_TOL, QUICK_FEM_TOL, QUICK_GLSM_TOL, Runner, RunStore, _cpu
 from compare.gallery.sample import Context, Sample, render_all
 from loopgel.results import FileSet, ensure_folder
 
@@ -64,9 +64,11 @@ def _settings(quick: bool) -> tuple[dict, str]:
 
 
 def run_samples(quick: bool, only: list[str] | None = None, variants: tuple[str, ...] | None = None,
-                log: Callable[[str], None] | None = print) -> tuple[list[Sample], Runner]:
-    """Solve and assess the samples ``only`` (keys of MAKERS; all if None)."""
-    runner = Runner(quick, variants, log)
+                log: Callable[[str], None] | None = print, store: RunStore | None = None,
+                resume: bool = False) -> tuple[list[Sample], Runner]:
+    """Solve and assess the samples ``only`` (keys of MAKERS; all if None); every solve kept in
+    ``store`` (reused with ``resume``)."""
+    runner = Runner(quick, variants, log, store=store, resume=resume)
     ctx = Context(runner)
     keys = list(MAKERS) if only is None else only
     samples = []
@@ -84,17 +86,23 @@ def run_samples(quick: bool, only: list[str] | None = None, variants: tuple[str,
 
 
 def gallery(out: str | Path, quick: bool = False, only: list[str] | None = None,
-            variants: tuple[str, ...] | None = None) -> list[Sample]:
+            variants: tuple[str, ...] | None = None, resume: bool = False) -> list[Sample]:
+    """Solve every sample (or ``only``), write OUT/index.html and OUT/gallery.json; every solve
+    is stored in OUT/runs/ and, with ``resume``, reused from there (an interrupted gallery, or
+    figures run apart with ``only``, then one run without ``only`` writes the whole page)."""
     out = ensure_folder(out)
     load0 = load_average()
     t, c = time.perf_counter(), _cpu()
-    samples, runner = run_samples(quick, only, variants)
+    store = RunStore(out / "runs")
+    samples, runner = run_samples(quick, only, variants, store=store, resume=resume)
     t_r = time.perf_counter()
     render_all(samples)
     print(f"gallery: pictures rendered in {time.perf_counter() - t_r:.1f} s", flush=True)
     settings, text = _settings(quick)
     meta = {"quick": quick, "solvers": runner.variants, "settings": settings, "settings_text": text,
-            "wall_s": time.perf_counter() - t, "cpu_s": _cpu() - c, "load_start": load0, "load_end": load_average()}
+            "wall_s": time.perf_counter() - t, "cpu_s": _cpu() - c, "load_start": load0, "load_end": load_average(),
+            "reused_runs": sum(r.reused for r in runner.runs), "solver_code": store.code,
+            "solve_wall_s": sum(r.wall_s for r in runner.runs if not r.cached)}
     with FileSet() as fs:
         fs.add_text(out / "index.html", html_page(samples, meta))
         fs.add_json(out / "gallery.json", json_data(samples, meta, runner.runs))

@@ -146,7 +146,9 @@ def html_page(samples: list[Sample], meta: dict[str, Any]) -> str:
         "Measurements: compare/measures.py; statements and margins: compare/gallery/.</p>",
         f"<p class='small'>{html.escape(meta['settings_text'])}</p>",
         f"<p class='small'>wall time {meta['wall_s']:.0f} s, cpu {meta['cpu_s']:.0f} s; load average at the start "
-        f"{meta['load_start']}, at the end {meta['load_end']}.</p>",
+        f"{meta['load_start']}, at the end {meta['load_end']}"
+        + (f"; {meta['reused_runs']} solves reused from OUT/runs/ (their own times in the table below; the "
+           f"solves took {meta['solve_wall_s']:.0f} s in all)" if meta.get("reused_runs") else "") + ".</p>",
         "<h2>Scenes and solvers</h2>",
         runs_table(samples, variants),
         "<h2>Summary</h2>",
@@ -196,6 +198,8 @@ def json_data(samples: list[Sample], meta: dict[str, Any], runs: list) -> dict[s
     return {"quick": meta["quick"], "solvers": list(meta["solvers"]), "labels": {v: LABELS[v] for v in meta["solvers"]},
             "settings": meta["settings"], "wall_s": meta["wall_s"], "cpu_s": meta["cpu_s"],
             "load_start": meta["load_start"], "load_end": meta["load_end"],
+            "reused_runs": meta.get("reused_runs", 0), "solver_code": meta.get("solver_code"),
+            "solve_wall_s": meta.get("solve_wall_s"),
             "scenes": scenes, "statements": statements,
             "samples": [s.to_dict() for s in samples]}
 

@@ -21,7 +21,10 @@ the same temperature for the time the forced run took).
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import os
+import pickle
 import time
 import tomllib
 from collections.abc import Callable
@@ -35,7 +38,9 @@ from compare import registry
 from loopgel.errors import LoopgelError, SettingError
 from loopgel.scene import Scene, parse_scene
 
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
+ROOT = Path(__file__).resolve().parents[2]
+SCENES = ROOT / "scenes"
+SOLVER_CODE = ("loopgel", "glsm", "fem")  # the sources a stored solve depends on
 GAMG_DOFS = 5000
 LABELS = {"glsm": "gLSM", "fem1": "FEM k=1", "fem2": "FEM refined (k=2)"}
 FULL = ("glsm", "fem1", "fem2")
@@ -62,6 +67,7 @@ class Run:
     settings: dict = field(default_factory=dict)
     cached: bool = False
     not_run: bool = False  # the solver refused the scene before solving (failure: its reason)
+    reused: bool = False  # loaded from the run store (solved by an earlier gallery run)
 
     @property
     def ok(self) -> bool:
@@ -160,16 +166,69 @@ def _cpu() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
+def code_hash() -> str:
+    """A hash of the solvers' sources (loopgel/, glsm/, fem/): a stored solve is reused only by
+    the code that made it (the gallery's own checks and page may change)."""
+    h = hashlib.sha256()
+    for pkg in SOLVER_CODE:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            h.update(str(f.relative_to(ROOT)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+class RunStore:
+    """Finished solves on disk, one pickle per (variant, scene, settings, solver code), so an
+    interrupted gallery resumes and figures run apart (``--only``) assemble into one page.
+
+    Written to a temporary name and renamed: a killed run never leaves a half-written entry."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self.code = code_hash()
+
+    def path(self, variant: str, scene: Scene, settings: dict) -> Path:
+        key = json.dumps({"settings": settings, "code": self.code}, sort_keys=True, default=str)
+        tag = hashlib.sha256(key.encode()).hexdigest()[:12]
+        return self.folder / f"{variant}-{scene.fingerprint()}-{tag}.pkl"
+
+    def get(self, variant: str, scene: Scene, settings: dict) -> Run | None:
+        p = self.path(variant, scene, settings)
+        if not p.is_file():
+            return None
+        try:
+            with p.open("rb") as fh:
+                r = pickle.load(fh)
+        except Exception:  # noqa: BLE001 - an unreadable entry is solved again
+            return None
+        return r if isinstance(r, Run) else None
+
+    def put(self, r: Run) -> None:
+        p = self.path(r.variant, r.scene, r.settings)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(f".tmp{os.getpid()}")
+        try:
+            with tmp.open("wb") as fh:
+                pickle.dump(r, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            tmp.replace(p)
+        except (OSError, pickle.PicklingError, TypeError, AttributeError):
+            tmp.unlink(missing_ok=True)  # not stored: the gallery still has the run in memory
+
+
 class Runner:
-    """Solves scenes by variant with the gallery's settings (``quick`` or full), cached."""
+    """Solves scenes by variant with the gallery's settings (``quick`` or full), cached in memory
+    and, with ``store``, on disk (``resume``: reuse what the store holds)."""
 
     def __init__(self, quick: bool, variants: tuple[str, ...] | None = None,
-                 log: Callable[[str], None] | None = print) -> None:
+                 log: Callable[[str], None] | None = print, store: RunStore | None = None,
+                 resume: bool = False) -> None:
         self.quick = quick
         self.variants = variants or (QUICK if quick else FULL)
         self.log = log or (lambda s: None)
         self._cache: dict[tuple[str, str], Run] = {}
         self.runs: list[Run] = []
+        self.store = store
+        self.resume = resume
 
     def settings(self, variant: str, scene: Scene) -> tuple[str, dict, dict]:
         """(solver, overrides, stepping overrides) of ``variant`` on ``scene``."""
@@ -198,8 +257,17 @@ class Runner:
             self.runs.append(r)
             return r
         solver, kw, stepping = self.settings(variant, scene)
+        settings = {**kw, **({"stepping": stepping} if stepping else {})}
+        stored = self.store.get(variant, scene, settings) if self.store and self.resume else None
+        if stored is not None:
+            stored.scene, stored.cached, stored.reused = scene, False, True
+            self._cache[key] = stored
+            self.runs.append(stored)
+            self.log(f"  {LABELS[variant]:18s} {scene.name}: stored run reused "
+                     f"({stored.wall_s:.1f} s when solved)")
+            return stored
         t, c = time.perf_counter(), _cpu()
-        r = Run(variant, scene, settings={**kw, **({"stepping": stepping} if stepping else {})})
+        r = Run(variant, scene, settings=settings)
         try:
             registry.check(solver, scene, registry.settings_of(solver, scene, **kw))
         except SettingError as e:  # refused up front: "not run", with the solver's reason
@@ -213,6 +281,8 @@ class Runner:
             r.failure = f"{type(e).__name__}: {e}"
         r.wall_s, r.cpu_s = time.perf_counter() - t, _cpu() - c
         self._cache[key] = r
+        if self.store is not None:
+            self.store.put(r)
         self.runs.append(r)
         status = "ok" if r.ok else ("NOT RUN" if r.not_run else "FAILED")
         self.log(f"  {LABELS[variant]:18s} {scene.name}: {status} "
