@@ -268,8 +268,10 @@ class _Writer:
         else:
             T = [s.T for s in snaps]
             d = np.diff(T)
-            if len(T) > 1 and (np.all(d > 0) or np.all(d < 0)):
+            if len(T) > 1 and np.all(d > 0):
                 var, vals = "temperature [C]", T
+            elif len(T) > 1 and np.all(d < 0):  # cooling: ParaView plays increasing timesteps
+                var, vals = f"cooling below T0 = {T[0]:g} C [C] (T = {T[0]:g} - timestep)", [T[0] - t for t in T]
             else:
                 var, vals = "protocol step (T not monotonic)", [float(s.step) for s in snaps]
         return pvd_text(sorted(zip(vals, [n for _, n in series])), var)

@@ -4,6 +4,7 @@ bilayer bending, loop kinetics, result files."""
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -180,6 +181,12 @@ def test_bilayer_bends_towards_the_plain_layer(tmp_path):
     data = json.loads((tmp_path / "result.json").read_text())
     assert data["solver"] == "glsm" and data["glsm"]["method"] == "newton"
     assert (tmp_path / "step_000.vtu").exists() and (tmp_path / "series.pvd").exists()
+    # the cooling plays forwards in ParaView: increasing timesteps = T0 - T, initial state first
+    pvd = (tmp_path / "series.pvd").read_text()
+    ts = [float(v) for v in re.findall(r'timestep="([^"]+)"', pvd)]
+    files = re.findall(r'file="([^"]+)"', pvd)
+    assert "cooling below T0 = 30 C" in pvd and files[0] == "initial.vtu"
+    assert ts[0] == 0.0 and np.all(np.diff(ts) > 0) and ts[-1] == pytest.approx(15.0)
     # resume: nothing left to do, the result stays as it is
     before = (tmp_path / "result.json").read_bytes()
     res2 = run(sc, "glsm", tmp_path, progress=False, resume=True)
