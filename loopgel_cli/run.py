@@ -4,7 +4,7 @@ Files in ``--out`` (all written atomically: a temporary name, then a rename):
 
 * ``result.json``: the schema of ``loopgel.results.result_dict`` (same keys for both solvers);
 * ``initial.vtu``, ``step_XXX.vtu`` (initial lattice points + ``displacement``, per-element
-  phi, p_U, lam_bar, material) and ``series.pvd`` (timestep = temperature, or time in dynamics);
+  phi, p_U, lam_bar, material) and ``series.pvd`` (timestep = temperature, cooling T0 - T, or time in dynamics);
 * ``state_XXX.npz`` after every completed protocol step (the solver's full state, the path so
   far and the run's fingerprint): ``--resume`` continues after the last one;
 * fem: ``fem_series.xdmf`` + ``.h5``, the FEM mesh with displacement and cell fields phi, p_U,
