@@ -106,6 +106,8 @@ def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed
         "newton_total": t.newton_its,
         "assembly_s": t.assembly_F + t.assembly_J,
         "linear_s": t.linear,
+        "linear_its": t.ksp_its,  # GMRES iterations (GAMG; 1 per solve with LU)
+        "pc_builds": t.pc_builds,  # GAMG preconditioners built (solver.fem.pc_reuse)
         "relaxations": sum(1 for r in records if r.kind == "relaxation"),
     }
     return Solution(NAME, scene, pb.fm.lattice, {"stepping": stepping.to_dict(), NAME: settings.to_dict()},

@@ -51,6 +51,14 @@ KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/f
 GAMG_MIN_DOFS = {1: 6000, 2: 20000}
 MUMPS_WORKSPACE = 100  # ICNTL(14): +100 % workspace (delayed pivots near instabilities)
 GUARD_HALVINGS = 40  # the step guard halves a Newton step at most this often
+# inexact Newton on the GAMG path (solver.fem.inexact, docs/fem.md "Linear solvers"): the GMRES relative
+# tolerance of Newton step k is eta_k = min(FORCING_MAX, max(FORCING_GAMMA (|R_k|/|R_k-1|)^FORCING_ALPHA,
+# 0.1 target/|R_k|, KSP_RTOL)), FORCING_FIRST on a solve's first step (bench/fem_linear_bench.py: the
+# Newton iterations of the bilayer at k = 2, 3 unchanged; gamma 0.1 or exponent 1 add 2-4 of them)
+FORCING_GAMMA = 0.01
+FORCING_ALPHA = 2.0
+FORCING_MAX = 1e-2
+FORCING_FIRST = 1e-3
 
 
 def linear_solver(choice: str, dofs: int, degree: int = 1) -> str:
@@ -64,15 +72,15 @@ def linear_solver(choice: str, dofs: int, degree: int = 1) -> str:
 
 def linear_options(linear: str) -> dict[str, Any]:
     """PETSc options (without prefix) of a resolved linear solver: "mumps"/"lu" preonly + LU
-    (MUMPS, ICNTL(14) workspace), "gamg" GMRES(100) + GAMG (agg, Chebyshev/Jacobi smoothing; the
-    rigid-body near-nullspace is set on the matrix apart)."""
+    (MUMPS, ICNTL(14) workspace), "gamg" GMRES(100) + GAMG (agg, one SOR sweep (Richardson) before
+    and after each coarse correction; the rigid-body near-nullspace is set on the matrix apart)."""
     if linear in ("mumps", "lu"):
         return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                 "mat_mumps_icntl_14": MUMPS_WORKSPACE}
     if linear == "gamg":
         return {"ksp_type": "gmres", "ksp_rtol": KSP_RTOL, "ksp_gmres_restart": 100, "ksp_max_it": 1000,
                 "pc_type": "gamg", "pc_gamg_type": "agg", "pc_gamg_threshold": 0.01,
-                "mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi"}
+                "mg_levels_ksp_type": "richardson", "mg_levels_pc_type": "sor", "mg_levels_ksp_max_it": 1}
     raise ValueError(f"unknown linear solver {linear!r}")
 
 
@@ -91,6 +99,7 @@ class Timers:
     n_J: int = 0
     newton_its: int = 0
     ksp_its: int = 0
+    pc_builds: int = 0  # GAMG hierarchies built (GMRES + GAMG)
 
     @property
     def linear(self) -> float:
@@ -114,6 +123,10 @@ class _DefaultOptions:
             return
         self.opts[key] = value
         self.ours.add(key)
+
+    def users(self, key: str) -> bool:
+        """Whether the user has set ``key`` (not this code)."""
+        return bool(self.opts.hasName(key)) and key not in self.ours
 
 
 class GelProblem:
@@ -323,8 +336,20 @@ class GelProblem:
         o[f"{prefix}snes_max_it"] = self.opts.max_it
         for key, value in linear_options(self.linear).items():
             o[f"{prefix}{key}"] = value
+        # GMRES + GAMG (solver.fem.pc_reuse): GAMG's hierarchy is built from P, a copy of the Jacobian taken
+        # when the preconditioner is stale; GMRES always runs on the current Jacobian A
+        self.P = None  # (made at the first Jacobian: A has its nonzero pattern only once assembled)
+        self.pc_growth = 0.0  # rebuild when GMRES needs > this x its fewest iterations per decade (0: always)
+        self.forcing: tuple[float, float, float, float] | None = None  # inexact Newton: gamma, alpha, eta_max, first
+        self._pc_stale = True  # rebuild the preconditioner at the next Jacobian
+        self._pc_base = 0.0  # the fewest GMRES iterations per decade since the last build (0: none yet)
+        self._fnorm_prev = 0.0
         if self.linear == "gamg":
-            self.A.setNearNullSpace(self._rigid_body_modes())
+            self.pc_growth = self.opts.pc_reuse
+            if self.opts.inexact and not o.users(f"{prefix}ksp_rtol") and not o.users(f"{prefix}snes_ksp_ew"):
+                self.forcing = (FORCING_GAMMA, FORCING_ALPHA, FORCING_MAX, FORCING_FIRST)
+            self._nullspace = self._rigid_body_modes()
+            self.A.setNearNullSpace(self._nullspace)
         snes.setFunction(self._F, self.b)
         snes.setJacobian(self._J, self.A)
         snes.setFromOptions()
@@ -341,11 +366,33 @@ class GelProblem:
             return -4  # SNES_DIVERGED_FNORM_NAN
         r = float(snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)) / self.force_scale
         self.history.append(r)
+        if it > 0 and self.P is not None:  # the GMRES iterations of this step judge the kept preconditioner
+            rate = max(snes.getKSP().getIterationNumber(), 1) / self._decades()
+            if self._pc_base > 0.0 and rate > self.pc_growth * self._pc_base:
+                self._pc_stale = True
+            self._pc_base = rate if self._pc_base == 0.0 else min(self._pc_base, rate)
         if r < max(self.opts.tol, self._tol_floor):
             return 3  # SNES_CONVERGED_FNORM_ABS
         if it >= self.opts.max_it:
             return -5  # SNES_DIVERGED_MAX_IT
+        if self.forcing is not None:
+            snes.getKSP().setTolerances(rtol=self._forcing_term(it, fnorm))
         return 0
+
+    def _decades(self) -> float:
+        """Decades of residual reduction GMRES was asked for in its last solve (>= 1)."""
+        return max(-math.log10(self.snes.getKSP().getTolerances()[0]), 1.0)
+
+    def _forcing_term(self, it: int, fnorm: float) -> float:
+        """GMRES relative tolerance of the next Newton step (inexact Newton, Eisenstat-Walker's choice 2,
+        gamma (|R_k|/|R_k-1|)^alpha with alpha = 2: the linear error a small part of the next residual
+        of a quadratic rate), not below 0.1 target/|R_k| (the last step is not solved beyond the Newton
+        test; |R|_inf <= |R|_2) nor KSP_RTOL, at most eta_max; eta_first on a solve's first step."""
+        gamma, alpha, eta_max, eta_first = self.forcing
+        target = max(self.opts.tol, self._tol_floor) * self.force_scale
+        eta_q = eta_first if it == 0 or self._fnorm_prev <= 0.0 else gamma * (fnorm / self._fnorm_prev) ** alpha
+        self._fnorm_prev = fnorm
+        return float(min(eta_max, max(eta_q, 0.1 * target / max(fnorm, 1e-300), KSP_RTOL)))
 
     def _rigid_body_modes(self) -> Any:
         """The six rigid-body modes on the dof coordinates (GAMG near-nullspace)."""
@@ -403,8 +450,28 @@ class GelProblem:
             m.copy(work)
             work.scale(c)
             A.setDiagonal(work, addv=PETSc.InsertMode.ADD_VALUES)
+        if snes is not None and self.linear == "gamg":
+            self._pc_update(A)
         self.timers.assembly_J += time.perf_counter() - t0
         self.timers.n_J += 1
+
+    def _pc_update(self, A: Any) -> None:
+        """GAMG's matrix: a copy of this Jacobian when the preconditioner is stale (a new hierarchy),
+        else left alone (PETSc keeps the hierarchy of an unchanged preconditioning matrix)."""
+        if self.pc_growth <= 0.0:  # GAMG on the Jacobian itself: a new hierarchy per Jacobian
+            self.timers.pc_builds += 1
+            return
+        if not self._pc_stale:
+            return
+        if self.P is None:
+            self.P = A.duplicate(copy=True)
+            self.P.setNearNullSpace(self._nullspace)
+            self.snes.setJacobian(self._J, self.A, self.P)  # SNES hands (A, P) to the KSP after this call
+        else:
+            A.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            self.P.assemble()  # (MatCopy keeps the cached (block) diagonal inverse SOR uses: refresh it)
+        self._pc_stale, self._pc_base = False, 0.0
+        self.timers.pc_builds += 1
 
     # --- the step guard -------------------------------------------------------------------------
     def kinematics_at_qp(self, xvec: Any | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -445,6 +512,7 @@ class GelProblem:
         self.params.value[0] = T
         self.force = force
         self.history = []
+        self._fnorm_prev = 0.0
         self.jacobian_finite = True
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
@@ -464,7 +532,9 @@ class GelProblem:
             if self.kinetic and self.qkernel.kinetic is not None:  # p_U at t_{n+1}: eq. (1) at the new state
                 self.qkernel.update(float(T))
                 self.qkernel.pU_internal = self.qkernel.pU.copy()
-        elif self.linear in ("mumps", "lu"):
+        else:  # a failed step: its retry starts from a new preconditioner
+            self._pc_stale = True
+        if not ok and self.linear in ("mumps", "lu"):
             # a failed factorization (e.g. MUMPS workspace, FACTOR_OUTMEMORY) would otherwise be
             # reused through the kept symbolic analysis: start the next solve from a fresh PC
             self.snes.getKSP().getPC().reset()

@@ -162,6 +162,14 @@ class FemSettings(Settings):
     linear: str = setting("auto", "linear solver: LU (MUMPS) or GMRES + GAMG with rigid-body modes; auto: MUMPS "
                           "below 6000 dofs (Q2: 20000), GAMG from there on (fem.problem.GAMG_MIN_DOFS, docs/fem.md)",
                           choices=("auto", "mumps", "gamg", "lu"))
+    pc_reuse: float = setting(1.5, "GMRES + GAMG: keep the GAMG preconditioner over Newton iterations and increments "
+                              "until GMRES needs more than this x its fewest iterations per decade of residual "
+                              "reduction since it was built; 0: a new one for every Jacobian (default 1.5, "
+                              "docs/fem.md)",
+                              lo=0.0, hi=1000.0)
+    inexact: bool = setting(True, "GMRES + GAMG: inexact Newton, each step's GMRES tolerance from the residual "
+                            "history (fem.problem.FORCING_*); false: ksp_rtol 1e-8 every step (default true, "
+                            "docs/fem.md)")
     tol: float = setting(1e-9, "equilibrium: max nodal residual / (c0v0 h^2), h = size / (refine degree)",
                          lo=0.0, hi=1.0, lo_open=True)
     max_it: int = setting(30, "Newton iterations per solve", lo=1, hi=10000)
