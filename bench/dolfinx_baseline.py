@@ -34,8 +34,9 @@ def short_protocol(T_end: float = 29.0, increments: int = 2):
     return sc
 
 
-def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps") -> dict:
-    """Solve the short protocol with dolfinx's NewtonSolver; per-iteration and per-assembly times."""
+def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps", options: dict | None = None) -> dict:
+    """Solve the short protocol with dolfinx's NewtonSolver; per-iteration and per-assembly times.
+    ``options``: PETSc options (without prefix) over the project's ``linear_options(linear)``."""
     import dolfinx.fem.petsc as fpetsc
     import dolfinx.nls.petsc as nls
 
@@ -68,7 +69,7 @@ def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps") -> di
     from petsc4py import PETSc
 
     o = PETSc.Options()
-    for key, value in linear_options(linear).items():  # as the project
+    for key, value in {**linear_options(linear), **(options or {})}.items():  # as the project
         o[f"baseline_{key}"] = value
     ksp.setFromOptions()
     if linear == "gamg":
@@ -94,6 +95,7 @@ def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps") -> di
         "jacobian_asm_s": t["J"] / max(t["nJ"], 1),
         "residual_asm_s": t["F"] / max(t["nF"], 1),
         "solve_s": solve,
+        "assembly_per_it_s": (t["F"] + t["J"]) / its_total,
         "linear_per_it_s": max(solve - t["F"] - t["J"], 0.0) / its_total,  # linear solves and vector ops
         "u": gp.u.x.array.copy(),
     }

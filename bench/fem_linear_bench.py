@@ -6,17 +6,21 @@
    the split into linear solve and the rest; the power law of each solver's per-iteration time
    in dofs (np.polyfit in log-log over the sizes) and the dof count where the fits cross;
 2. the plain dolfinx baseline (bench/dolfinx_baseline.py, the UFL energy) against the project at
-   Q1 k = ``--baseline-k``, both with the linear solver ``solver.fem.linear = "auto"`` takes at
-   that size: per Newton iteration and its split (assembly vs linear solve);
-3. inexact Newton on the GAMG path (Q1 k = ``--inexact-k``): GMRES rtol 1e-8 (the default)
-   against fixed forcing terms and Eisenstat-Walker (``-snes_ksp_ew``), each to the same Newton
-   test (max |R_free| / (c0v0 h^2) < solver.fem.tol): wall time of the solve, Newton and GMRES
-   iterations, and max |u - u_rtol1e-8| (equal accuracy).
+   Q1 k = ``--baseline-ks``, both with the linear solver ``solver.fem.linear = "auto"`` takes at
+   that size and the same PETSc options (fem.problem.linear_options): per Newton iteration and
+   its split (assembly vs linear solve), min / median of the repeats, the ratio, the whole solve;
+3. the GAMG path's ideas one by one (Q1 k = ``--ideas-k``), each against the same baseline run in
+   the same loop: the previous setting (Chebyshev/Jacobi smoothing, a new GAMG hierarchy per
+   Jacobian, GMRES rtol 1e-8 every step), the SOR smoother, the kept preconditioner
+   (solver.fem.pc_reuse), inexact Newton (solver.fem.inexact), all together (the default); the
+   baseline with the previous and with the new smoother; every variant to the same Newton test
+   (max |R_free| / (c0v0 h^2) < solver.fem.tol), max |u - u_previous| / max |u| (equal accuracy).
 
-Every case runs in its own process (PETSc options do not leak between cases).
+Every case runs in its own process (PETSc options do not leak between cases); the machine load
+(os.getloadavg) is printed with every table.
 
     .venv/bin/python bench/fem_linear_bench.py [--ks 1 2 3] [--repeats 3] [--q2]
-        [--baseline-k 2] [--inexact-k 3] [--skip crossover baseline inexact]
+        [--baseline-ks 1 2 3] [--ideas-k 2] [--skip crossover baseline ideas]
 """
 
 from __future__ import annotations
@@ -36,12 +40,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-INEXACT = {  # name -> PETSc options (prefix gel_) on top of the GAMG defaults
-    "rtol 1e-8 (default)": {},
-    "rtol 1e-6": {"gel_ksp_rtol": "1e-6"},
-    "rtol 1e-4": {"gel_ksp_rtol": "1e-4"},
-    "rtol 1e-2": {"gel_ksp_rtol": "1e-2"},
-    "Eisenstat-Walker": {"gel_snes_ksp_ew": ""},
+CHEBYSHEV = {"mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi", "mg_levels_ksp_max_it": "2"}
+PREVIOUS = {"pc_reuse": 0.0, "inexact": False}  # the GAMG path before: a hierarchy per Jacobian, rtol 1e-8
+IDEAS = {  # name -> (kind, settings over solver.fem, PETSc options (project: prefix gel_, baseline: none))
+    "previous (Chebyshev, rebuild, 1e-8)": ("project", PREVIOUS, {f"gel_{k}": v for k, v in CHEBYSHEV.items()}),
+    "+ SOR smoother": ("project", PREVIOUS, {}),
+    "+ SOR + kept preconditioner": ("project", {"inexact": False}, {}),
+    "+ SOR + inexact Newton": ("project", {"pc_reuse": 0.0}, {}),
+    "default (all three)": ("project", {}, {}),
+    "baseline, Chebyshev (previous)": ("baseline", {}, CHEBYSHEV),
+    "baseline, SOR (as the default)": ("baseline", {}, {}),
 }
 
 
@@ -49,17 +57,16 @@ def _load() -> str:
     return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
-def one_case(kind: str, refine: int, degree: int, linear: str, petsc: dict, save_u: str | None) -> dict:
-    """One solve of the short protocol in this process (the child side)."""
+def one_case(kind: str, refine: int, degree: int, linear: str, petsc: dict, save_u: str | None,
+             settings: dict | None = None) -> dict:
+    """One solve of the short protocol in this process (the child side); ``petsc``: PETSc options,
+    for the baseline over its linear_options (no prefix); ``settings``: over solver.fem (project)."""
     from petsc4py import PETSc
 
-    o = PETSc.Options()
-    for k, v in petsc.items():
-        o[k] = v
     if kind == "baseline":
         from dolfinx_baseline import baseline_case
 
-        r = baseline_case(refine, degree, linear=linear)
+        r = baseline_case(refine, degree, linear=linear, options=petsc)
         u = r.pop("u")
         r["rest_per_it_s"] = r["per_it_s"] - r["linear_per_it_s"]
         r["wall_s"] = r["solve_s"]
@@ -68,8 +75,11 @@ def one_case(kind: str, refine: int, degree: int, linear: str, petsc: dict, save
 
         from fem.api import make_problem, walk_problem
 
+        o = PETSc.Options()
+        for k, v in petsc.items():
+            o[k] = v
         sc = short_protocol()
-        pb = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear=linear))
+        pb = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear=linear, **(settings or {})))
         t0 = time.perf_counter()
         walk_problem(pb, sc)
         wall = time.perf_counter() - t0
@@ -79,7 +89,7 @@ def one_case(kind: str, refine: int, degree: int, linear: str, petsc: dict, save
              "per_it_s": t.solve_total / its, "linear_per_it_s": t.linear / its,
              "rest_per_it_s": (t.solve_total - t.linear) / its,
              "assembly_per_it_s": (t.assembly_F + t.assembly_J) / its,
-             "ksp_per_newton": t.ksp_its / its, "wall_s": wall}
+             "ksp_per_newton": t.ksp_its / its, "pc_builds": t.pc_builds, "wall_s": wall}
         u = pb.u.x.array
     if save_u:
         np.save(save_u, u)
@@ -87,10 +97,10 @@ def one_case(kind: str, refine: int, degree: int, linear: str, petsc: dict, save
 
 
 def case(kind: str, refine: int, degree: int, linear: str, petsc: dict | None = None,
-         save_u: str | None = None) -> dict:
+         save_u: str | None = None, settings: dict | None = None) -> dict:
     """One case in a fresh process."""
     arg = json.dumps({"kind": kind, "refine": refine, "degree": degree, "linear": linear, "petsc": petsc or {},
-                      "save_u": save_u})
+                      "save_u": save_u, "settings": settings or {}})
     env = dict(os.environ, PYTHONHASHSEED="0")
     p = subprocess.run([sys.executable, __file__, "--one", arg], capture_output=True, text=True, env=env)
     if p.returncode != 0:
@@ -141,47 +151,68 @@ def crossover(ks: list[int], q2: bool, repeats: int) -> dict:
     return {"rows": rows}
 
 
-def baseline(k: int, repeats: int) -> None:
+def baseline(ks: list[int], repeats: int) -> list[dict]:
+    """Project against the plain dolfinx baseline at each Q1 k, both with what auto takes there."""
     from fem.problem import linear_solver
 
-    probe = case("project", k, 1, "auto")
-    lin = probe["linear"]
-    assert lin == linear_solver("auto", probe["dofs"], 1)
-    print(f"-- 2. plain dolfinx baseline vs project, Q1 k={k} ({probe['dofs']} dofs), both with {lin} "
-          f"(what auto takes); min/median of {repeats} (ms); {_load()}", flush=True)
-    b, p = [], []
-    for _ in range(repeats):
-        b.append(case("baseline", k, 1, lin))
-        p.append(case("project", k, 1, lin))
-    for name, rs in (("baseline", b), ("project", p)):
-        print(f"   {name:>8}: {rs[0]['newton']} Newton its, per it {_ms([r['per_it_s'] for r in rs])}: linear "
-              f"{_ms([r['linear_per_it_s'] for r in rs])} + rest (assembly, law, guard) "
-              f"{_ms([r['rest_per_it_s'] for r in rs])}", flush=True)
-    r = _mm([r["per_it_s"] for r in b])[0] / _mm([r["per_it_s"] for r in p])[0]
-    rw = _mm([r["wall_s"] for r in b])[0] / _mm([r["wall_s"] for r in p])[0]
-    print(f"   ratio baseline/project per Newton iteration (min): {r:.2f}; whole solve (min): {rw:.2f}; "
-          f"{_load()}", flush=True)
+    print(f"-- 2. plain dolfinx baseline vs project per Newton iteration (ms), min/median of {repeats}, both with "
+          f"the linear solver auto takes and the same PETSc options; {_load()}", flush=True)
+    print(f"{'case':>8} {'dofs':>6} {'solver':>6} {'its':>5} | {'baseline':^15} {'project':^15} | ratio | "
+          f"{'asm baseline':^15} {'asm project':^15} | ratio | {'lin baseline':^15} {'lin project':^15} | "
+          f"whole solve | load")
+    rows = []
+    for k in ks:
+        probe = case("project", k, 1, "auto")
+        lin = probe["linear"]
+        assert lin == linear_solver("auto", probe["dofs"], 1)
+        b, p = [], []
+        for _ in range(repeats):  # interleaved
+            b.append(case("baseline", k, 1, lin))
+            p.append(case("project", k, 1, lin))
+        key = "per_it_s"
+        r = _mm([x[key] for x in b])[0] / _mm([x[key] for x in p])[0]
+        ra = _mm([x["assembly_per_it_s"] for x in b])[0] / _mm([x["assembly_per_it_s"] for x in p])[0]
+        rw = _mm([x["wall_s"] for x in b])[0] / _mm([x["wall_s"] for x in p])[0]
+        print(f"{f'Q1 k={k}':>8} {probe['dofs']:>6} {lin:>6} {b[0]['newton']:>2}/{p[0]['newton']:<2} | "
+              f"{_ms([x[key] for x in b])} {_ms([x[key] for x in p])} | {r:5.2f} | "
+              f"{_ms([x['assembly_per_it_s'] for x in b])} {_ms([x['assembly_per_it_s'] for x in p])} | {ra:5.2f} | "
+              f"{_ms([x['linear_per_it_s'] for x in b])} {_ms([x['linear_per_it_s'] for x in p])} | {rw:11.2f} | "
+              f"{os.getloadavg()[0]:.1f}", flush=True)
+        rows.append({"refine": k, "dofs": probe["dofs"], "linear": lin, "ratio_per_it": r, "ratio_assembly": ra,
+                     "ratio_whole": rw, "baseline_per_it_s": _mm([x[key] for x in b]),
+                     "project_per_it_s": _mm([x[key] for x in p])})
+    print("   (its: baseline/project Newton iterations; ratio = baseline/project of the minima; whole solve = the "
+          "ratio of the solve's wall time)", flush=True)
+    return rows
 
 
-def inexact(k: int, repeats: int) -> None:
-    print(f"-- 3. inexact Newton, GAMG, Q1 k={k}, same Newton test; wall of the solve (s), min/median of {repeats}; "
+def ideas(k: int, repeats: int) -> None:
+    """Each idea on the GAMG path against the baseline, interleaved in one loop."""
+    print(f"-- 3. the GAMG path's ideas at Q1 k={k}, per Newton iteration (ms), min/median of {repeats}; "
           f"{_load()}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         ref = f"{tmp}/ref.npy"
-        res: dict[str, list[dict]] = {n: [] for n in INEXACT}
+        res: dict[str, list[dict]] = {n: [] for n in IDEAS}
         for i in range(repeats):
-            for j, (n, opts) in enumerate(INEXACT.items()):
-                save = ref if (i == 0 and not opts) else f"{tmp}/{i}_{j}.npy"
-                r = case("project", k, 1, "gamg", opts, save_u=save)
-                r["du"] = float(np.max(np.abs(np.load(save) - np.load(ref))))
+            for j, (n, (kind, settings, petsc)) in enumerate(IDEAS.items()):
+                save = ref if (i == 0 and j == 0) else f"{tmp}/{i}_{j}.npy"
+                r = case(kind, k, 1, "gamg", petsc, save_u=save, settings=settings)
+                u, u0 = np.load(save), np.load(ref)
+                r["du"] = float(np.max(np.abs(u - u0)) / np.max(np.abs(u0)))
                 res[n].append(r)
-        t0 = _mm([r["wall_s"] for r in res["rtol 1e-8 (default)"]])[0]
+        base = _mm([r["per_it_s"] for r in res["baseline, Chebyshev (previous)"]])[0]
+        base_sor = _mm([r["per_it_s"] for r in res["baseline, SOR (as the default)"]])[0]
+        print(f"{'variant':>36} | {'per Newton it':^15} | {'linear':^15} | {'assembly':^15} | Newton | GMRES/it | "
+              f"builds | x prev. baseline | x SOR baseline | du/|u|")
         for n, rs in res.items():
-            a, m = _mm([r["wall_s"] for r in rs])
-            print(f"   {n:>20}: {a:6.2f}/{m:<6.2f} s, x{t0 / a:.2f}; Newton its {rs[0]['newton']}, GMRES its/Newton it "
-                  f"{rs[0]['ksp_per_newton']:.1f}; max |u - u_default| {max(r['du'] for r in rs):.1e}",
-                  flush=True)
-    print("  ", _load(), flush=True)
+            m = _mm([r["per_it_s"] for r in rs])[0]
+            asm = [r.get("assembly_per_it_s", 0.0) for r in rs]
+            print(f"{n:>36} | {_ms([r['per_it_s'] for r in rs])} | {_ms([r['linear_per_it_s'] for r in rs])} | "
+                  f"{_ms(asm)} | {rs[0]['newton']:>6} | {rs[0].get('ksp_per_newton', float('nan')):8.1f} | "
+                  f"{rs[0].get('pc_builds', -1):>6} | {base / m:16.2f} | {base_sor / m:14.2f} | "
+                  f"{max(r['du'] for r in rs):.1e}", flush=True)
+    print("   (builds: GAMG hierarchies built in the project, -1 for the baseline: one per Jacobian); ", _load(),
+          flush=True)
 
 
 def main() -> int:
@@ -189,23 +220,25 @@ def main() -> int:
     ap.add_argument("--ks", type=int, nargs="+", default=[1, 2, 3], help="Q1 refinements (default: %(default)s)")
     ap.add_argument("--q2", action="store_true", help="also Q2 k = 1 in the crossover table")
     ap.add_argument("--repeats", type=int, default=3, help="repeats per case (default: %(default)s)")
-    ap.add_argument("--baseline-k", type=int, default=2, help="refinement of the baseline ratio (default: %(default)s)")
-    ap.add_argument("--inexact-k", type=int, default=3, help="refinement of the inexact Newton study "
-                    "(default: %(default)s)")
-    ap.add_argument("--skip", nargs="*", default=[], choices=["crossover", "baseline", "inexact"])
+    ap.add_argument("--baseline-ks", type=int, nargs="+", default=[1, 2, 3],
+                    help="refinements of the baseline ratio (default: %(default)s)")
+    ap.add_argument("--ideas-k", type=int, default=2, help="refinement of the GAMG ideas table (default: %(default)s)")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["crossover", "baseline", "ideas"],
+                    help="sections left out (default: none)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
         c = json.loads(a.one)
-        print(json.dumps(one_case(c["kind"], c["refine"], c["degree"], c["linear"], c["petsc"], c["save_u"])))
+        print(json.dumps(one_case(c["kind"], c["refine"], c["degree"], c["linear"], c["petsc"], c["save_u"],
+                                  c["settings"])))
         return 0
     print(f"fem_linear_bench: {os.cpu_count()} cpus, {_load()}")
     if "crossover" not in a.skip:
         crossover(a.ks, a.q2, a.repeats)
     if "baseline" not in a.skip:
-        baseline(a.baseline_k, a.repeats)
-    if "inexact" not in a.skip:
-        inexact(a.inexact_k, a.repeats)
+        baseline(a.baseline_ks, a.repeats)
+    if "ideas" not in a.skip:
+        ideas(a.ideas_k, a.repeats)
     return 0
 
 
