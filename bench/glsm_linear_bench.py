@@ -168,10 +168,20 @@ def case(shape_s: str, strategy: str, repeats: int) -> dict:
     return out
 
 
-def equilibrium(shape_s: str, strategy: str, increments: int = 15) -> dict:
-    """30 C -> 15 C in ``increments`` equal increments: wall time and where it goes."""
+VARIANTS = ("baseline", "tangent", "new")  # numpy tangent, no predictor / compiled tangent / + secant predictor
+
+
+def equilibrium(shape_s: str, strategy: str, increments: int = 15, variant: str = "new") -> dict:
+    """30 C -> 15 C in ``increments`` equal increments: wall time and where it goes.  ``variant``:
+    ``baseline`` the numpy tangent and Newton from the previous equilibrium (as before issue 14's
+    compiled tangent), ``tangent`` the compiled tangent (glsm/fastkernel.py), ``new`` that plus the
+    secant predictor of the increments' starts (glsm/predictor.py, as GlsmBackend.reach)."""
+    from glsm.predictor import SecantPredictor
+
     shape = parse_shape(shape_s)
     pb = problem(shape, strategy)
+    pb.model.fast_tangent = variant != "baseline"
+    pred = SecantPredictor() if variant == "new" else None
     t_tan = [0.0]
     tan = pb.tangent_free
 
@@ -185,14 +195,24 @@ def equilibrium(shape_s: str, strategy: str, increments: int = 15) -> dict:
     x = pb.lat.X.copy()
     t0 = time.perf_counter()
     its, fallbacks = 0, 0
+    n_pred = 0
+    if pred is not None:
+        pred.accept(pb.T, pb.force, x)
     for i in range(1, increments + 1):
         pb.T = 30.0 - 15.0 * i / increments
-        x, rec = pb.equilibrate(x, "newton", 1e-7)
+        x0 = x
+        if pred is not None:
+            x0 = pb.better_start(x, pred.guess(pb.T, pb.force, x))
+            n_pred += x0 is not x
+        x, rec = pb.equilibrate(x0, "newton", 1e-7)
+        if pred is not None:
+            pred.accept(pb.T, pb.force, x)
         its += rec.iterations
         fallbacks += rec.fallbacks
     wall = time.perf_counter() - t0
     st = pb.linear.stats
-    return {"shape": shape_s, "strategy": strategy, "chosen": pb.linear.chosen, "wall_s": wall, "newton_its": its,
+    return {"shape": shape_s, "strategy": strategy, "variant": variant, "backend": pb.model.backend,
+            "predicted": n_pred, "chosen": pb.linear.chosen, "wall_s": wall, "newton_its": its,
             "fallbacks": fallbacks, "tangent_s": t_tan[0], "linear_s": st["setup_s"] + st["solve_s"],
             "linear_setup_s": st["setup_s"], "krylov_its": st["krylov_its"], "peak_rss_mb": rss_mb(),
             "delta_z": float(np.ptp(x[:, 2]))}
@@ -224,6 +244,41 @@ def mm(v: list[float]) -> str:
     return f"{min(v):.3g} / {float(np.median(v)):.3g}" if len(v) > 1 else f"{v[0]:.3g}"
 
 
+def compare_equilibrium(shape_s: str, increments: int, json_path: str | None) -> None:
+    """The equilibrium of ``shape_s`` by every variant (VARIANTS), one process each, one after the
+    other (never two heavy runs at once), the load average before and after each."""
+    print(f"{shape_s}, 30 -> 15 C in {increments} increments, Newton tol 1e-7, linear = auto; variants run one "
+          f"after the other, each in its own process; load average at start {os.getloadavg()}")
+    rows = []
+    for v in VARIANTS:
+        l0 = os.getloadavg()
+        r = sub("--equilibrium-case", shape_s, "auto", "--equilibrium-increments", str(increments),
+                "--equilibrium-variant", v)
+        r["load_before"], r["load_after"] = list(l0), list(os.getloadavg())
+        rows.append(r)
+        if "error" in r:
+            print(f"   {v:9s} failed: {r['error']}", flush=True)
+            continue
+        print(f"   {v:9s} ({r['backend']} forces, linear {r['chosen']}): {r['wall_s']:6.1f} s wall, "
+              f"{r['newton_its']:4d} Newton its ({r['predicted']} predicted starts, {r['fallbacks']} FIRE bursts), "
+              f"tangent {r['tangent_s']:6.1f} s ({r['tangent_s'] / r['newton_its']:.3f} s/it), linear "
+              f"{r['linear_s']:6.1f} s ({r['linear_s'] / r['newton_its']:.3f} s/it, {r['krylov_its']} GMRES its), "
+              f"other {r['wall_s'] - r['tangent_s'] - r['linear_s']:5.1f} s; peak RSS {r['peak_rss_mb']:.0f} MB; "
+              f"delta_z {r['delta_z']:.9g}; load {l0[0]:.2f} -> {r['load_after'][0]:.2f}", flush=True)
+    ok = {r["variant"]: r for r in rows if "error" not in r}
+    if "baseline" in ok:
+        b = ok["baseline"]
+        for v, r in ok.items():
+            if v != "baseline":
+                print(f"   {v} / baseline: wall {b['wall_s'] / r['wall_s']:.2f}x faster, tangent "
+                      f"{b['tangent_s'] / r['tangent_s']:.1f}x, Newton its {b['newton_its']} -> {r['newton_its']}, "
+                      f"delta_z relative difference {abs(r['delta_z'] - b['delta_z']) / abs(b['delta_z']):.1e}")
+    if json_path:
+        from bench import record
+
+        record.write(json_path, "bench/glsm_linear_bench.py", shape=shape_s, increments=increments, rows=rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", nargs=2, metavar=("SHAPE", "STRATEGY"))
@@ -238,12 +293,24 @@ def main() -> None:
                     help="strategies to run (default: all, %(choices)s; the baseline always first)")
     ap.add_argument("--equilibrium-increments", type=int, default=15,
                     help="equal increments of the 40x40x8 equilibrium, 30 -> 15 C (default: %(default)s)")
+    ap.add_argument("--equilibrium-variant", choices=VARIANTS, default="new",
+                    help="with --equilibrium-case: baseline (numpy tangent, no predictor), tangent (compiled "
+                         "tangent), new (compiled tangent + secant predictor; default)")
+    ap.add_argument("--baseline", action="store_true",
+                    help=f"only the 40x40x8 equilibrium, every variant side by side ({', '.join(VARIANTS)})")
+    ap.add_argument("--equilibrium-shape", default="40x40x8", help="sample of --baseline (default: %(default)s)")
+    ap.add_argument("--json", help="with --baseline: write its figures to this file "
+                                   "(bench/results/glsm_linear_bench.json)")
     args = ap.parse_args()
     if args.case:
         print(json.dumps(case(args.case[0], args.case[1], args.repeats)))
         return
     if args.equilibrium_case:
-        print(json.dumps(equilibrium(*args.equilibrium_case, increments=args.equilibrium_increments)))
+        print(json.dumps(equilibrium(*args.equilibrium_case, increments=args.equilibrium_increments,
+                                     variant=args.equilibrium_variant)))
+        return
+    if args.baseline:
+        compare_equilibrium(args.equilibrium_shape, args.equilibrium_increments, args.json)
         return
     if args.rtol_case:
         print(json.dumps(rtol_case(args.rtol_case[0], float(args.rtol_case[1]))))

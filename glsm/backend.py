@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from glsm.model import InvalidState
+from glsm.predictor import SecantPredictor
 from glsm.solver import GLSMProblem
 from loopgel.contract import Attempt, Snapshot
 from loopgel.errors import ChainRupture, CheckpointError, SolverError
@@ -56,6 +57,7 @@ class GlsmBackend:
         self.max_iter = settings.max_iter or None
         self._dt_stable: float | None = None
         self._dt_age = 0
+        self.predictor = SecantPredictor()  # starts of static increments (glsm/predictor.py)
 
     # --- state -----------------------------------------------------------------------------
     def state(self) -> Any:
@@ -84,7 +86,9 @@ class GlsmBackend:
         pb.T, pb.force = float(T), float(force)
         try:
             if dt is None:
-                x, rec = pb.equilibrate(self.x, self.set.method, self.set.tol, max_iter=self.max_iter)
+                x0 = pb.better_start(self.x, self.predictor.guess(T, force, self.x))
+                x, rec = pb.equilibrate(x0, self.set.method, self.set.tol, max_iter=self.max_iter)
+                self.predictor.accept(T, force, x)
             elif self.set.integrator == "implicit":
                 x, rec = pb.implicit_step(self.x, float(dt), self.set.tol, max_iter=self.max_iter)
             else:
@@ -117,7 +121,7 @@ class GlsmBackend:
         """1 / median over free dofs of diag(K) M: the relaxation time of a typical mode."""
         pb = self.pb
         _, pU, _ = pb._eval(self.x)
-        K = pb.model.tangent(pb.model.geometry(self.x, check=False), pb.T, pU, None, pb.fdofs)
+        K = pb.model.tangent_at(self.x, pb.T, pU, None, pb.fdofs)
         M = np.repeat(pb.mobility(self.x), 3)[pb.fdofs]
         d = np.abs(K.diagonal()) * M
         d = d[d > 0]

@@ -33,6 +33,8 @@ import numpy as np
 
 from loopgel import energy as _energy
 from loopgel import kernel as _lk
+from loopgel.energy import PRM_C0V0, PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N, PRM_Z0, PRM_Z0L
+from loopgel.langevin import linv_k, zeta_of_k
 
 __all__ = ["available", "compiled", "warm", "FastKernel"]
 
@@ -120,6 +122,16 @@ def _gauss_kin(xe, dN, q, g, c):
     return tr, det
 
 
+def _diff(fp, f0, fm, dx):
+    """df/dx from f(x + dx), f(x), f(x - dx): central, one-sided where a side is not finite
+    (:func:`glsm.model._difference` on scalars)."""
+    if np.isfinite(fm):
+        if np.isfinite(fp):
+            return (fp - fm) / (2.0 * dx)
+        return (f0 - fm) / dx
+    return (fp - f0) / dx
+
+
 def _build(key: str) -> dict:
     """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
     import numba
@@ -140,6 +152,7 @@ def _build(key: str) -> dict:
     register_jitable(_avg_block)
     register_jitable(_prm_row)
     register_jitable(_gauss_kin)
+    register_jitable(_diff)
     lattice_derivs_k = _energy.lattice_derivs_k
     lattice_energy_k = _energy.lattice_energy_k
     pU_steady_k = _energy.pU_steady_k
@@ -370,7 +383,204 @@ def _build(key: str) -> dict:
             else:
                 out[e] = 0.0
 
-    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady)}
+    @register_jitable
+    def law2(I1, J, pU, p, prm, h):
+        """(u_I1, u_J, u_I1I1, u_JJ) at one point: the second derivatives by central differences
+        of the first (relative step h), one-sided where a side is not finite, as
+        :meth:`glsm.model.GelEnergy.derivs` (``_difference``)."""
+        a, b = lattice_derivs_k(I1, J, pU, p, prm)
+        ap, _ = lattice_derivs_k(I1 * (1.0 + h), J, pU, p, prm)
+        am, _ = lattice_derivs_k(I1 * (1.0 - h), J, pU, p, prm)
+        _, bp = lattice_derivs_k(I1, J * (1.0 + h), pU, p, prm)
+        _, bm = lattice_derivs_k(I1, J * (1.0 - h), pU, p, prm)
+        return a, b, _diff(ap, a, am, h * I1), _diff(bp, b, bm, h * J)
+
+    @register_jitable
+    def dpU_point(I1, J, p, prm, h, dpmode, dpg):
+        """(d u_I1/d p_U, d u_J/d p_U, d p_U/d I1) at one point (:meth:`loopgel.energy.GelLaw.lattice_dpU`;
+        dp_U/dI1 of eq. (6) by central differences as :meth:`glsm.model.GelEnergy.dpU_dI1_steady`
+        when dpmode == 2, else ``dpg``)."""
+        if prm[PRM_FINITE] == 0.0 or prm[PRM_LOOPS] == 0.0:
+            return 0.0, 0.0, 0.0
+        I1r = p * p * I1
+        xn = np.sqrt(I1r / (3.0 * prm[PRM_N]))
+        xl = np.sqrt(I1r / (3.0 * (prm[PRM_N] + prm[PRM_L])))
+        da = 0.5 * prm[PRM_C0V0] * (zeta_of_k(xl, linv_k(xl)) - zeta_of_k(xn, linv_k(xn))) / p
+        db = -0.5 * prm[PRM_C0V0] * (prm[PRM_Z0L] - prm[PRM_Z0]) / (p**3 * J)
+        if not np.isfinite(da):
+            return 0.0, 0.0, 0.0
+        if dpmode == 2:
+            pp = pU_steady_k(p**2 * (I1 * (1.0 + h)), prm)
+            dp = (pp - pU_steady_k(p**2 * (I1 * (1.0 - h)), prm)) / (2.0 * h * I1)
+        else:
+            dp = dpg
+        return da, db, dp
+
+    def tangent(x, cells, mat, prm, pre, pU2, dp2, dpmode, lg, dN, Gq, A, w, size, gauss, slot, data, I1max):
+        """The Newton tangent of :meth:`glsm.model.GelEnergy.tangent`, summed straight into the CSC
+        values ``data`` (zeroed here) through ``slot`` (E*576: the CSC slot of element entry
+        (e, a*3+i, b*3+j), -1 where a dof is not kept).  dpmode 0: p_U fixed; 1: plus the p_U term
+        with d p_U/d I1 = dp2 (E, P); 2: the same with the steady d p_U/d I1 of eq. (6).  ``lg``: the
+        loop groups (materials with the p_U term).  Returns the number of points with non-finite
+        law derivatives."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        P = pU2.shape[1]
+        PD = dp2.shape[1]
+        xe = np.empty((8, 3))
+        g = np.empty((3, 3))
+        c = np.empty((3, 3))
+        gs = np.empty((8, 3, 3))
+        gI = np.empty((8, 24))
+        gJ = np.empty((8, 24))
+        I1q = np.empty(8)
+        Jq = np.empty(8)
+        cI = np.empty(8)
+        cJ = np.empty(8)
+        ga = np.empty(24)
+        gb = np.empty(24)
+        dg = np.empty(24)
+        T = np.empty((3, 64))
+        gw = np.empty((3, 24))
+        Ke = np.empty((24, 24))
+        s2 = size**2
+        s3 = size**3
+        h = 1e-6
+        data[:] = 0.0
+        nonfinite = 0
+        for e in range(E):
+            m = mat[e]
+            p = pre[m]
+            prow = _prm_row(prm, m)
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    xe[a, i] = x[n, i]
+            for q in range(8):
+                tr, det = _gauss_kin(xe, dN, q, g, c)
+                I1q[q] = tr / s2
+                Jq[q] = det / s3
+                for i in range(3):
+                    for d in range(3):
+                        gs[q, i, d] = g[i, d]
+                for a in range(8):
+                    for i in range(3):
+                        gI[q, a * 3 + i] = (2.0 / s2) * (g[i, 0] * dN[q, a, 0] + g[i, 1] * dN[q, a, 1]
+                                                        + g[i, 2] * dN[q, a, 2])
+                        gJ[q, a * 3 + i] = (c[i, 0] * dN[q, a, 0] + c[i, 1] * dN[q, a, 1] + c[i, 2] * dN[q, a, 2]) / s3
+            for r in range(24):
+                for k in range(24):
+                    Ke[r, k] = 0.0
+            if gauss:
+                for q in range(8):
+                    I1 = I1q[q]
+                    J = Jq[q]
+                    wq = w[q]
+                    if p * p * (I1 * (1.0 + h)) > I1max[m]:
+                        I1max[m] = p * p * (I1 * (1.0 + h))
+                    ua, ub, a2, b2 = law2(I1, J, pU2[e, q % P], p, prow, h)
+                    if not (np.isfinite(ua) and np.isfinite(ub)):
+                        nonfinite += 1
+                    cI[q] = s3 * wq * ua
+                    cJ[q] = s3 * wq * ub
+                    al = s3 * wq * a2
+                    be = s3 * wq * b2
+                    ga_c = 0.0
+                    if dpmode > 0 and lg[m]:
+                        da, db, dp = dpU_point(I1, J, p, prow, h, dpmode, dp2[e, q % PD])
+                        ga_c = s3 * wq * dp
+                        for r in range(24):
+                            dg[r] = da * gI[q, r] + db * gJ[q, r]
+                    for r in range(24):
+                        ar = al * gI[q, r]
+                        br = be * gJ[q, r]
+                        for k in range(24):
+                            Ke[r, k] += ar * gI[q, k] + br * gJ[q, k]
+                    if ga_c != 0.0:
+                        for r in range(24):
+                            dr = ga_c * dg[r]
+                            for k in range(24):
+                                Ke[r, k] += dr * gI[q, k]
+            else:
+                I1 = 0.0
+                J = 0.0
+                for q in range(8):
+                    I1 += I1q[q] * w[q]
+                    J += Jq[q] * w[q]
+                if p * p * (I1 * (1.0 + h)) > I1max[m]:
+                    I1max[m] = p * p * (I1 * (1.0 + h))
+                ua, ub, a2, b2 = law2(I1, J, pU2[e, 0], p, prow, h)
+                if not (np.isfinite(ua) and np.isfinite(ub)):
+                    nonfinite += 1
+                for q in range(8):
+                    cI[q] = s3 * ua * w[q]
+                    cJ[q] = s3 * ub * w[q]
+                for r in range(24):
+                    sa = 0.0
+                    sb = 0.0
+                    for q in range(8):
+                        sa += w[q] * gI[q, r]
+                        sb += w[q] * gJ[q, r]
+                    ga[r] = sa
+                    gb[r] = sb
+                al = s3 * a2
+                be = s3 * b2
+                for r in range(24):
+                    ar = al * ga[r]
+                    br = be * gb[r]
+                    for k in range(24):
+                        Ke[r, k] += ar * ga[k] + br * gb[k]
+                if dpmode > 0 and lg[m]:
+                    da, db, dp = dpU_point(I1, J, p, prow, h, dpmode, dp2[e, 0])
+                    if dp != 0.0:
+                        for r in range(24):
+                            dr = s3 * (da * ga[r] + db * gb[r])
+                            for k in range(24):
+                                Ke[r, k] += dr * (dp * ga[k])
+            # sum_q (cI_q d2 I1_q/dx2 + cJ_q d2 J_q/dx2) (HexKernel.hess_linear)
+            for a in range(8):
+                for b in range(8):
+                    s = 0.0
+                    for q in range(8):
+                        s += cI[q] * Gq[q, a, b]
+                    s *= 2.0
+                    Ke[a * 3, b * 3] += s
+                    Ke[a * 3 + 1, b * 3 + 1] += s
+                    Ke[a * 3 + 2, b * 3 + 2] += s
+            for q in range(8):
+                f = cJ[q] / s3
+                for l in range(3):
+                    for k in range(3):
+                        gw[l, q * 3 + k] = gs[q, l, k] * f
+            for l in range(3):
+                for ab in range(64):
+                    T[l, ab] = 0.0
+                for qk in range(24):
+                    f = gw[l, qk]
+                    for ab in range(64):
+                        T[l, ab] += f * A[qk, ab]
+            for a in range(8):
+                for b in range(8):
+                    ab = a * 8 + b
+                    t0 = T[0, ab]
+                    t1 = T[1, ab]
+                    t2 = T[2, ab]
+                    # H[a i, b j] += eps_ijl T[l, a, b]
+                    Ke[a * 3 + 0, b * 3 + 1] += t2
+                    Ke[a * 3 + 1, b * 3 + 2] += t0
+                    Ke[a * 3 + 2, b * 3 + 0] += t1
+                    Ke[a * 3 + 0, b * 3 + 2] -= t1
+                    Ke[a * 3 + 2, b * 3 + 1] -= t0
+                    Ke[a * 3 + 1, b * 3 + 0] -= t2
+            base = e * 576
+            for r in range(24):
+                for k in range(24):
+                    sl = slot[base + r * 24 + k]
+                    if sl >= 0:
+                        data[sl] += Ke[r, k]
+        return nonfinite
+
+    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady, tangent)}
     return funcs
 
 
@@ -441,6 +651,12 @@ class FastKernel:
         self._prm = np.ascontiguousarray(np.stack([law.params(0.0) for law in lat.laws]))
         self._I1max = np.zeros(len(lat.laws))
         self._F = np.empty((model.N, 3))
+        # the tangent: Gauss-point tables, loop groups (materials with the p_U term), slot maps per dofs
+        self.Gq = np.ascontiguousarray(k.Gq)
+        self.A = np.ascontiguousarray(k.A)
+        self.loop_groups = np.array([law.loops for law in lat.laws], dtype=np.bool_)
+        self._dp0 = np.zeros((model.E, 1))
+        self._slots: dict = {}
 
     def prm(self, T: float) -> np.ndarray:
         """Law parameter rows (n_mat, N_PRM) at T (cached for the last T)."""
@@ -511,6 +727,47 @@ class FastKernel:
         _geometry_errors(nan_x, inv, bad)
         self._rupture()
         return out
+
+    def tangent(self, x: np.ndarray, T: float, pU: np.ndarray, dpU, dofs: np.ndarray | None, mode: str):
+        """The Newton tangent (:meth:`glsm.model.GelEnergy.tangent`) at positions x, compiled and summed
+        straight into the CSC values (no (E, 24, 24) element matrices): ``dpU`` None (p_U fixed),
+        ``"steady"`` (d p_U/d I1 of eq. 6, computed here) or d p_U/d I1 at the evaluation points."""
+        import scipy.sparse as sp
+
+        from glsm.model import InvalidState
+
+        model = self.model
+        E = self.cells.shape[0]
+        key = None if dofs is None else dofs.tobytes()
+        pat = self._slots.get(key)
+        if pat is None:  # the slot of every element entry (-1: not kept), from the numpy pattern
+            keep, slot, indices, indptr, m, nnz = model._pattern(dofs)
+            if nnz >= 2**31:
+                raise ValueError("tangent with more than 2^31 entries")
+            full = np.full(E * 576, -1, dtype=np.int32)
+            full[keep] = slot
+            model._patterns.pop(key, None)  # (its int64 arrays are 16 bytes per element entry)
+            pat = self._slots[key] = (full, indices, indptr, m, nnz)
+        full, indices, indptr, m, nnz = pat
+        x = _arr(x)
+        pU2 = _arr(pU).reshape(E, -1)
+        lg = self.loop_groups
+        if dpU is None or not np.any(lg):
+            dpmode, dp2 = 0, self._dp0
+        elif isinstance(dpU, str):
+            if dpU != "steady":
+                raise ValueError(f"dpU: an array, None or 'steady', not {dpU!r}")
+            dpmode, dp2 = 2, self._dp0
+        else:
+            dpmode, dp2 = 1, _arr(dpU).reshape(E, -1)
+        data = np.empty(nnz)
+        self._I1max[:] = 0.0
+        nonfinite = self.f["tangent"](x, self.cells, self.mat, self.prm(T), self.pre, pU2, dp2, dpmode, lg, self.dN,
+                                      self.Gq, self.A, self.w, self.size, mode == "gauss", full, data, self._I1max)
+        self._rupture()
+        if nonfinite:
+            raise InvalidState("a folded strand is past full extension (infinite chain force)")
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
 
     def pU_steady(self, I1: np.ndarray) -> np.ndarray:
         """Steady-state p_U per element (eq. 6) at pre^2 I1 (I1 the element average)."""

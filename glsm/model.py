@@ -128,6 +128,7 @@ class GelEnergy:
         fast = kernel != "numpy" and lat.frac is None and fastkernel.available()
         self.backend = "numba" if fast else "numpy"
         self._fast = fastkernel.FastKernel(self) if self.backend == "numba" else None
+        self.fast_tangent = True  # tangent_at: the compiled tangent with the numba kernels (False: numpy)
 
     def law_of(self, m: int) -> GelLaw:
         """The law of group m (a material, or -1: the loop fraction of every element)."""
@@ -329,6 +330,19 @@ class GelEnergy:
         N = N[:, None] if I1.ndim == 2 else N
         return float(np.max(np.sqrt(lam2 / N)))
 
+    def tangent_at(
+        self, x: np.ndarray, T: float, pU: np.ndarray, dpU=None, dofs: np.ndarray | None = None
+    ) -> sp.csc_matrix:
+        """:meth:`tangent` at node positions x: compiled (:meth:`glsm.fastkernel.FastKernel.tangent`)
+        with the numba kernels unless ``fast_tangent`` is off, else numpy.  ``dpU``: None (p_U
+        fixed), ``"steady"`` (d p_U/d I1 of eq. 6) or d p_U/d I1 at the evaluation points."""
+        if self._fast is not None and self.fast_tangent:
+            return self._fast.tangent(x, T, pU, dpU, dofs, self.mode)
+        geo = self.geometry(x, check=False)
+        if isinstance(dpU, str):
+            dpU = self.dpU_dI1_steady(geo) if self.loop_groups else None
+        return self.tangent(geo, T, pU, dpU, dofs)
+
     def tangent(
         self, geo: Geometry, T: float, pU: np.ndarray, dpU: np.ndarray | None, dofs: np.ndarray | None = None
     ) -> sp.csc_matrix:
@@ -355,12 +369,20 @@ class GelEnergy:
     def _assemble(self, Ke: np.ndarray, dofs: np.ndarray | None) -> sp.csc_matrix:
         """Sum element matrices (E, 24, 24) into a CSC matrix on ``dofs`` (all if None), with
         the sparsity pattern and the slot of every element entry computed once."""
+        keep, slot, indices, indptr, m, nnz = self._pattern(dofs)
+        data = np.bincount(slot, weights=Ke.ravel()[keep], minlength=nnz)
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+
+    def _pattern(self, dofs: np.ndarray | None) -> tuple:
+        """(keep, slot, indices, indptr, m, nnz) of the tangent on ``dofs``: the kept entries of the
+        flattened (E, 24, 24) element matrices, the CSC slot of each, the CSC pattern; cached."""
         key = None if dofs is None else dofs.tobytes()
         pat = self._patterns.get(key)
         if pat is None:
             n = 3 * self.N
-            rows = np.broadcast_to(self._dof[:, :, None], Ke.shape).ravel()
-            cols = np.broadcast_to(self._dof[:, None, :], Ke.shape).ravel()
+            shape = (self.E, 24, 24)
+            rows = np.broadcast_to(self._dof[:, :, None], shape).ravel()
+            cols = np.broadcast_to(self._dof[:, None, :], shape).ravel()
             new = np.arange(n) if dofs is None else np.full(n, -1)
             m = n if dofs is None else dofs.size
             if dofs is not None:
@@ -373,9 +395,7 @@ class GelEnergy:
             indptr = np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32)
             pat = (keep, slot, indices, indptr, m, uniq.size)
             self._patterns[key] = pat
-        keep, slot, indices, indptr, m, nnz = pat
-        data = np.bincount(slot, weights=Ke.ravel()[keep], minlength=nnz)
-        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+        return pat
 
     def _pU_term(self, geo: Geometry, T: float, pU: np.ndarray, dp: np.ndarray, gI: np.ndarray,
                  gJ: np.ndarray) -> np.ndarray:

@@ -203,8 +203,13 @@ class GLSMProblem:
     def tangent_free(self, x: np.ndarray, pU) -> sp.csc_matrix:
         """Jacobian of the (negative) residual on the free dofs, with the p_U dependence and,
         in an implicit step, the friction term diag(1/(dt M_n))."""
-        geo = self.model.geometry(x, check=False)
-        K = self.model.tangent(geo, self.T, pU, self.dpU_dI1(geo), self.fdofs)
+        if not self.state_dependent_pU or not self.model.loop_groups:
+            dp = None
+        elif self.steady:
+            dp = "steady"
+        else:
+            dp = self.dpU_dI1(self.model.geometry(x, check=False))
+        K = self.model.tangent_at(x, self.T, pU, dp, self.fdofs)
         if self.dyn is not None:
             K = K + sp.diags(self.dyn[1].ravel()[self.fdofs], format="csc")
         return K
@@ -213,7 +218,7 @@ class GLSMProblem:
         """Largest eigenvalue of W^1/2 K W^1/2 on the free dofs (W per dof, default 1),
         K the symmetric tangent with p_U fixed (Lanczos warm-started from the last call)."""
         _, pU, _ = self._eval(x)
-        K = self.model.tangent(self.model.geometry(x, check=False), self.T, pU, None, self.fdofs)
+        K = self.model.tangent_at(x, self.T, pU, None, self.fdofs)
         K = 0.5 * (K + K.T)
         if weight is not None:
             w = np.sqrt(weight)
@@ -256,6 +261,21 @@ class GLSMProblem:
         if self.state_dependent_pU:
             self.pU = self.pU_of(self.model.state(x))
         return x, rec
+
+    def better_start(self, x: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
+        """``guess`` (a predicted start, :mod:`glsm.predictor`) if it is admissible and its residual at the
+        current (T, force) is below that of x, else x."""
+        if guess is None:
+            return x
+        try:
+            rg = self.residual(self._eval(guess)[2].ravel()[self.fdofs])
+        except BAD:
+            return x
+        try:
+            r0 = self.residual(self._eval(x)[2].ravel()[self.fdofs])
+        except BAD:
+            return guess
+        return guess if rg < r0 else x
 
     def _start(self, x):
         try:

@@ -133,3 +133,40 @@ def test_kernel_selection_and_numpy_fallback(monkeypatch):
         GelEnergy(lat, "average", "numba")
     with pytest.raises(SceneError, match="solver.glsm.kernel"):
         _lattice(kernel="cuda")
+
+
+# the tangent's second derivatives are central differences (relative step H) of first derivatives
+# that the two backends compute to a few ulp apart (numba's libm against numpy's; u_J has a
+# cancellation): the tangents then differ by ~eps / H relative, not 1e-12
+H = 1e-6
+RTOL_TANGENT = 20.0 * np.finfo(float).eps / H
+
+
+@needs_numba
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_compiled_tangent_matches_numpy(mode):
+    """The compiled tangent (glsm.fastkernel, summed straight into the CSC values) against the numpy
+    one (element matrices, then the sparse sum) on a bilayer with loops partly open (steady p_U of a
+    distorted state between 0 and 1): p_U fixed, with the steady d p_U/d I1 term (computed inside)
+    and with d p_U/d I1 given (the kinetic implicit step's route), on all dofs and on a subset."""
+    lat = _lattice()
+    nb = GelEnergy(lat, mode, "numba")
+    x = _distorted(lat)
+    geo = nb.geometry(x, check=False)
+    pU = nb.pU_steady(geo)
+    loops = pU[lat.cell_mat == 1]
+    assert np.any((loops > 0.05) & (loops < 0.95))  # partly open
+    dp = nb.dpU_dI1_steady(geo)
+    dofs = np.flatnonzero(np.arange(3 * nb.N) % 7 != 3)
+    T = 25.0
+    K0 = nb.tangent(geo, T, pU, None, None).toarray()
+    for d_np, d_fast, sub in ((None, None, None), (dp, "steady", None), (dp, dp, None), (dp, "steady", dofs)):
+        Kn = nb.tangent(geo, T, pU, d_np, sub)
+        Kf = nb.tangent_at(x, T, pU, d_fast, sub)
+        assert Kf.shape == Kn.shape and np.array_equal(Kf.indptr, Kn.indptr) and np.array_equal(Kf.indices, Kn.indices)
+        assert _rel(Kf.toarray(), Kn.toarray()) < RTOL_TANGENT
+    # the p_U term is there (non-symmetric, far above the tolerance)
+    Ks = nb.tangent(geo, T, pU, dp, None).toarray()
+    assert _rel(Ks, K0) > 1e3 * RTOL_TANGENT and _rel(Ks, Ks.T) > 1e3 * RTOL_TANGENT
+    nb.fast_tangent = False  # the numpy fallback of tangent_at
+    assert _rel(nb.tangent_at(x, T, pU, "steady", None).toarray(), Ks) == 0.0
