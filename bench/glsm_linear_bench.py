@@ -201,9 +201,10 @@ def equilibrium(shape_s: str, strategy: str, increments: int = 15, variant: str 
     for i in range(1, increments + 1):
         pb.T = 30.0 - 15.0 * i / increments
         x0 = x
-        if pred is not None:
-            x0 = pb.better_start(x, pred.guess(pb.T, pb.force, x))
-            n_pred += x0 is not x
+        if pred is not None:  # as GlsmBackend._equilibrium (no failure here to fall back from)
+            guess = pb.admissible(pred.guess(pb.T, pb.force, x))
+            x0 = x if guess is None else guess
+            n_pred += guess is not None
         x, rec = pb.equilibrate(x0, "newton", 1e-7)
         if pred is not None:
             pred.accept(pb.T, pb.force, x)

@@ -57,7 +57,8 @@ class GlsmBackend:
         self.max_iter = settings.max_iter or None
         self._dt_stable: float | None = None
         self._dt_age = 0
-        self.predictor = SecantPredictor()  # starts of static increments (glsm/predictor.py)
+        self.predictor = SecantPredictor()  # starts of static increments (glsm/predictor.py) ...
+        self.predict = True  # ... used (False: Newton from the last state, as before)
 
     # --- state -----------------------------------------------------------------------------
     def state(self) -> Any:
@@ -86,9 +87,7 @@ class GlsmBackend:
         pb.T, pb.force = float(T), float(force)
         try:
             if dt is None:
-                x0 = pb.better_start(self.x, self.predictor.guess(T, force, self.x))
-                x, rec = pb.equilibrate(x0, self.set.method, self.set.tol, max_iter=self.max_iter)
-                self.predictor.accept(T, force, x)
+                x, rec = self._equilibrium(T, force)
             elif self.set.integrator == "implicit":
                 x, rec = pb.implicit_step(self.x, float(dt), self.set.tol, max_iter=self.max_iter)
             else:
@@ -104,6 +103,22 @@ class GlsmBackend:
         return Attempt(True, rec.iterations, rec.residual, method=rec.method if dt is None else "implicit",
                        history=list(rec.history), extra={"cuts": rec.cuts, "fallbacks": rec.fallbacks,
                                                          "force_evals": rec.force_evals})
+
+    def _equilibrium(self, T: float, force: float):
+        """Equilibrium at (T, force) from the secant predictor's start (glsm/predictor.py) when it is
+        admissible; if that solve fails, from the current state (as without the predictor)."""
+        pb = self.pb
+        guess = pb.admissible(self.predictor.guess(T, force, self.x)) if self.predict else None
+        x = rec = None
+        if guess is not None:
+            try:
+                x, rec = pb.equilibrate(guess, self.set.method, self.set.tol, max_iter=self.max_iter)
+            except (SolverError, ChainRupture):
+                x = None
+        if x is None:
+            x, rec = pb.equilibrate(self.x, self.set.method, self.set.tol, max_iter=self.max_iter)
+        self.predictor.accept(T, force, x)
+        return x, rec
 
     def residual(self, T: float, force: float) -> float:
         pb = self.pb

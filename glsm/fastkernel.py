@@ -580,7 +580,67 @@ def _build(key: str) -> dict:
                         data[sl] += Ke[r, k]
         return nonfinite
 
-    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady, tangent)}
+    def tangent_pattern(cells, nb_ptr, nb_idx, new, indptr, indices, slot):
+        """The CSC pattern of the tangent on the kept dofs (``new``: the new number of dof n*3 + i,
+        -1 if dropped) and the slot of every element entry, from the node graph (``nb_ptr``,
+        ``nb_idx``: the sorted neighbours of every node, itself included): column dof n*3 + j holds
+        the kept dofs of n's neighbours in ascending order.  Fills indptr (m + 1), indices (nnz),
+        slot (E*576, -1 where a dof is dropped); the same pattern as the numpy ``GelEnergy._pattern``."""
+        key  # noqa: B018
+        N = nb_ptr.shape[0] - 1
+        E = cells.shape[0]
+        pos = np.zeros(nb_idx.shape[0], dtype=np.int64)  # offset of neighbour k's rows in n's columns
+        cnt = np.zeros(N, dtype=np.int64)
+        for n in range(N):
+            c = 0
+            for k in range(nb_ptr[n], nb_ptr[n + 1]):
+                pos[k] = c
+                r = nb_idx[k]
+                for i in range(3):
+                    if new[r * 3 + i] >= 0:
+                        c += 1
+            cnt[n] = c
+        indptr[0] = 0
+        for d in range(3 * N):
+            if new[d] >= 0:
+                indptr[new[d] + 1] = cnt[d // 3]
+        for j in range(indptr.shape[0] - 1):
+            indptr[j + 1] += indptr[j]
+        for d in range(3 * N):
+            cd = new[d]
+            if cd < 0:
+                continue
+            t = indptr[cd]
+            n = d // 3
+            for k in range(nb_ptr[n], nb_ptr[n + 1]):
+                r = nb_idx[k]
+                for i in range(3):
+                    if new[r * 3 + i] >= 0:
+                        indices[t] = new[r * 3 + i]
+                        t += 1
+        for e in range(E):
+            for b in range(8):
+                nbn = cells[e, b]
+                for a in range(8):
+                    na = cells[e, a]
+                    k = nb_ptr[nbn]
+                    while nb_idx[k] != na:
+                        k += 1
+                    for j in range(3):
+                        cd = new[nbn * 3 + j]
+                        for i in range(3):
+                            rd = new[na * 3 + i]
+                            sl = -1
+                            if cd >= 0 and rd >= 0:
+                                o = 0
+                                for ii in range(i):
+                                    if new[na * 3 + ii] >= 0:
+                                        o += 1
+                                sl = indptr[cd] + pos[k] + o
+                            slot[e * 576 + (a * 3 + i) * 24 + b * 3 + j] = sl
+
+    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady, tangent,
+                                          tangent_pattern)}
     return funcs
 
 
@@ -736,18 +796,11 @@ class FastKernel:
 
         from glsm.model import InvalidState
 
-        model = self.model
         E = self.cells.shape[0]
         key = None if dofs is None else dofs.tobytes()
         pat = self._slots.get(key)
-        if pat is None:  # the slot of every element entry (-1: not kept), from the numpy pattern
-            keep, slot, indices, indptr, m, nnz = model._pattern(dofs)
-            if nnz >= 2**31:
-                raise ValueError("tangent with more than 2^31 entries")
-            full = np.full(E * 576, -1, dtype=np.int32)
-            full[keep] = slot
-            model._patterns.pop(key, None)  # (its int64 arrays are 16 bytes per element entry)
-            pat = self._slots[key] = (full, indices, indptr, m, nnz)
+        if pat is None:
+            pat = self._slots[key] = self._pattern(dofs)
         full, indices, indptr, m, nnz = pat
         x = _arr(x)
         pU2 = _arr(pU).reshape(E, -1)
@@ -768,6 +821,30 @@ class FastKernel:
         if nonfinite:
             raise InvalidState("a folded strand is past full extension (infinite chain force)")
         return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+
+    def _pattern(self, dofs: np.ndarray | None) -> tuple:
+        """(slot per element entry (E*576, -1: a dropped dof), indices, indptr, m, nnz) of the tangent on
+        ``dofs`` (all if None), built from the node graph (``tangent_pattern``)."""
+        import scipy.sparse as sp
+
+        E, N = self.cells.shape[0], self.model.N
+        inc = sp.csr_matrix((np.ones(8 * E), self.cells.ravel(), np.arange(0, 8 * E + 1, 8)), shape=(E, N))
+        graph = (inc.T @ inc).tocsr()  # nodes sharing an element (symmetric)
+        graph.sort_indices()
+        new = np.full(3 * N, -1, dtype=np.int64)
+        kept = np.arange(3 * N) if dofs is None else np.asarray(dofs, dtype=np.int64)
+        new[kept] = np.arange(kept.size)
+        m = kept.size
+        keptn = (new.reshape(N, 3) >= 0).sum(axis=1)
+        nnz = int(np.sum(keptn[graph.indices] * np.repeat(keptn, np.diff(graph.indptr))))
+        if nnz >= 2**31:
+            raise ValueError("a tangent with 2^31 entries or more")
+        indptr = np.empty(m + 1, dtype=np.int64)
+        indices = np.empty(nnz, dtype=np.int64)
+        slot = np.empty(E * 576, dtype=np.int64)
+        self.f["tangent_pattern"](self.cells, graph.indptr.astype(np.int64), graph.indices.astype(np.int64), new,
+                                  indptr, indices, slot)
+        return slot.astype(np.int32), indices.astype(np.int32), indptr.astype(np.int32), m, nnz
 
     def pU_steady(self, I1: np.ndarray) -> np.ndarray:
         """Steady-state p_U per element (eq. 6) at pre^2 I1 (I1 the element average)."""

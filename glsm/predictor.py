@@ -6,12 +6,15 @@ next point p3 = p2 + theta (p2 - p1) (same direction, theta > 0) is the linear e
 
     x3_0 = x2 + theta (x2 - x1),
 
-taken only when it is admissible (phi < 1, no inverted element) and its residual (p_U of the
-state inside it) is below that of x2 at p3; otherwise Newton starts from x2 as before.  Newton
-then converges to the same tolerance, so the equilibrium is the same to that tolerance; the
-predictor only removes the first, capped Newton steps of every increment (40x40x8, 1 C
-increments: 149 -> see docs/glsm.md).  Off the secant (a new direction, a relaxation or a
-time step in between, a restored state) it forgets the history.
+taken when it is admissible (phi < 1, no inverted element; :meth:`glsm.solver.GLSMProblem.admissible`);
+otherwise, and when the solve from it fails, Newton starts from x2 as before
+(:meth:`glsm.backend.GlsmBackend.reach`).  Newton converges to the same tolerance, so the
+equilibrium is the same to that tolerance; the predictor removes most of the first, capped
+Newton steps of every increment (docs/glsm.md: 40x40x8 in 1 C increments).  Off the secant (a
+new direction, a relaxation or a time step in between, a restored state that is not the last
+equilibrium) there is no prediction.  (A guard on the residual, max |F|, of the prediction
+against that of x2 was measured and dropped: it refused the predictions of the increments where
+the bilayer's shape changes fastest, where they save the most Newton iterations.)
 """
 
 from __future__ import annotations
@@ -29,10 +32,6 @@ class SecantPredictor:
 
     def __init__(self) -> None:
         self._hist: list[tuple[np.ndarray, np.ndarray]] = []
-        self.used = 0  # how many starts were predicted (the rest: the previous state)
-
-    def reset(self) -> None:
-        self._hist.clear()
 
     def accept(self, T: float, force: float, x: np.ndarray) -> None:
         """Record the converged equilibrium x at (T, force)."""

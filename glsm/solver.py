@@ -262,20 +262,16 @@ class GLSMProblem:
             self.pU = self.pU_of(self.model.state(x))
         return x, rec
 
-    def better_start(self, x: np.ndarray, guess: np.ndarray | None) -> np.ndarray:
-        """``guess`` (a predicted start, :mod:`glsm.predictor`) if it is admissible and its residual at the
-        current (T, force) is below that of x, else x."""
-        if guess is None:
-            return x
+    def admissible(self, x: np.ndarray | None) -> np.ndarray | None:
+        """x if it is an admissible state (phi < 1, no inverted element, finite forces), else None
+        (a predicted start, :mod:`glsm.predictor`)."""
+        if x is None:
+            return None
         try:
-            rg = self.residual(self._eval(guess)[2].ravel()[self.fdofs])
+            self._eval(x)
         except BAD:
-            return x
-        try:
-            r0 = self.residual(self._eval(x)[2].ravel()[self.fdofs])
-        except BAD:
-            return guess
-        return guess if rg < r0 else x
+            return None
+        return x
 
     def _start(self, x):
         try:
