@@ -680,6 +680,13 @@ def warm() -> float:
     funcs["gauss_forces"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, F, I1max)
     funcs["element_energy"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, True, out, I1max)
     funcs["pU_steady"](out, mat, prm, pre, np.ones(1, dtype=np.bool_), out.copy())
+    ptr, idx, new = np.arange(0, 65, 8, dtype=np.int64), np.tile(np.arange(8, dtype=np.int64), 8), np.arange(24)
+    indptr, indices, slot = np.empty(25, dtype=np.int64), np.empty(576, dtype=np.int64), np.empty(576, dtype=np.int64)
+    funcs["tangent_pattern"](cells, ptr, idx, new, indptr, indices, slot)
+    loops = np.ones(1, dtype=np.bool_)
+    for dpmode in (0, 2):
+        funcs["tangent"](X, cells, mat, prm, pre, pU[:, None], pU[:, None], dpmode, loops, k.dN, k.Gq, k.A, k.w, 1.0,
+                         False, slot.astype(np.int32), np.empty(576), I1max)
     return time.perf_counter() - t0
 
 
