@@ -29,15 +29,20 @@ EXPLICIT_SAFETY = 0.8  # explicit dynamics: dt <= 0.8 * 2 / lam_max(M K)
 EXPLICIT_EVERY = 10  # ... re-estimated every 10 time steps
 
 
+NEWTON_NUMBA_FROM = 200  # elements: auto takes the compiled kernels for Newton runs from this size
+
+
 def kernel_for(scene, settings: GlsmSettings) -> str:
-    """The element kernels of a run: ``"auto"`` means the compiled ones where force evaluations
-    are the work (explicit dynamics, ``fire``, ``explicit``: 4-10x faster whole runs,
-    docs/glsm.md) and numpy where Newton's tangent and linear solves are (its import and JIT
-    would cost more than they save)."""
+    """The element kernels of a run: ``"auto"`` means the compiled ones (numba, when importable)
+    where force evaluations are the work (explicit dynamics, ``fire``, ``explicit``: 4-10x faster
+    whole runs, docs/glsm.md) and, since the tangent is compiled too, for Newton on lattices of
+    NEWTON_NUMBA_FROM elements or more (the 18x6x2 bilayer, 216 elements: 3.2x faster whole runs
+    with the kernels loaded, which costs 1-2 s per process); numpy for smaller Newton runs."""
     if settings.kernel != "auto":
         return settings.kernel
     explicit_dyn = scene.effects.dynamics and settings.integrator == "explicit"
-    return "auto" if explicit_dyn or settings.method in ("fire", "explicit") else "numpy"
+    big = int(np.prod(scene.shape)) >= NEWTON_NUMBA_FROM
+    return "auto" if explicit_dyn or settings.method in ("fire", "explicit") or big else "numpy"
 
 
 def _failed(e: Exception, what: str) -> Attempt:
@@ -162,7 +167,7 @@ class GlsmBackend:
         return element_fields(self.lat, geo.J, geo.I1, pU_el)
 
     def snapshot(self, step: int, T: float, force: float, time: float, checkpoint: bool) -> Snapshot:
-        ck = {"x": self.x.copy(), "pU": self.pb.pU.copy()} if checkpoint else None
+        ck = {"x": self.x.copy(), "pU": self.pb.pU.copy(), **self.predictor.export(self.x)} if checkpoint else None
         return Snapshot(step, T, force, time, self.x.copy(), self.fields(), ck)
 
     def load(self, checkpoint: dict[str, np.ndarray]) -> None:
@@ -181,4 +186,8 @@ class GlsmBackend:
             raise CheckpointError(f"glsm: the checkpoint's state is not admissible ({e})") from None
         if np.any(pU < 0.0) or np.any(pU > 1.0):
             raise CheckpointError("glsm: the checkpoint's p_U lies outside [0, 1]")
+        pp, xp = checkpoint.get("predictor_p"), checkpoint.get("predictor_x_prev")
+        if (pp is None) != (xp is None) or (pp is not None and (np.shape(pp) != (2, 2) or np.shape(xp) != x.shape)):
+            raise CheckpointError("glsm: the checkpoint's predictor history does not fit this lattice")
         self.x, self.pb.pU = x.copy(), pU.copy()
+        self.predictor.restore(checkpoint, self.x)

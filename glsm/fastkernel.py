@@ -39,6 +39,7 @@ from loopgel.langevin import linv_k, zeta_of_k
 __all__ = ["available", "compiled", "warm", "FastKernel"]
 
 _FUNCS: dict | None = None
+_WARM = False  # every kernel compiled or loaded in this process (FastKernel: warm() once)
 
 
 def available() -> bool:
@@ -685,8 +686,9 @@ def warm() -> float:
     funcs["tangent_pattern"](cells, ptr, idx, new, indptr, indices, slot)
     loops = np.ones(1, dtype=np.bool_)
     for dpmode in (0, 2):
-        funcs["tangent"](X, cells, mat, prm, pre, pU[:, None], pU[:, None], dpmode, loops, k.dN, k.Gq, k.A, k.w, 1.0,
-                         False, slot.astype(np.int32), np.empty(576), I1max)
+        funcs["tangent"](X, cells, mat, prm, pre, pU[:, None], pU[:, None], dpmode, loops, np.ascontiguousarray(k.dN),
+                         np.ascontiguousarray(k.Gq), np.ascontiguousarray(k.A), k.w, 1.0, False, slot.astype(np.int32),
+                         np.empty(576), I1max)
     return time.perf_counter() - t0
 
 
@@ -695,6 +697,12 @@ class FastKernel:
     element tables); the same checks and exceptions as the numpy path."""
 
     def __init__(self, model) -> None:
+        global _WARM
+        if not _WARM:  # load every kernel now, in a worker thread: a signal during the (uninterruptible)
+            from glsm.linear import _released  # LLVM calls still ends the run at once (glsm/linear.py)
+
+            _released(warm)
+            _WARM = True
         self.f = compiled()
         lat = model.lat
         k = model.kernel

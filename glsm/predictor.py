@@ -37,6 +37,23 @@ class SecantPredictor:
         """Record the converged equilibrium x at (T, force)."""
         self._hist = self._hist[-1:] + [(np.array([T, force], dtype=float), np.array(x, dtype=float))]
 
+    def export(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """The history as checkpoint arrays (a resumed run then starts its next increment as the
+        uninterrupted one would): the two load points and the older equilibrium, when the newer is
+        the current state x; else nothing."""
+        if len(self._hist) < 2 or not np.array_equal(self._hist[-1][1], x):
+            return {}
+        (p1, x1), (p2, _) = self._hist
+        return {"predictor_p": np.stack([p1, p2]), "predictor_x_prev": x1.copy()}
+
+    def restore(self, ck: dict, x: np.ndarray) -> None:
+        """The history from :meth:`export`'s arrays in checkpoint ``ck`` with the current state x
+        (none in ``ck``: an empty history)."""
+        self._hist = []
+        if "predictor_p" in ck and "predictor_x_prev" in ck:
+            p = np.asarray(ck["predictor_p"], dtype=float)
+            self._hist = [(p[0].copy(), np.array(ck["predictor_x_prev"], dtype=float)), (p[1].copy(), np.array(x))]
+
     def guess(self, T: float, force: float, x: np.ndarray) -> np.ndarray | None:
         """The extrapolated start for (T, force) from the current state x, or None (no secant:
         fewer than two equilibria recorded, x not the last of them, a change of direction)."""

@@ -1,5 +1,3 @@
-import sys
+from loopgel_cli.main import entry
 
-from loopgel_cli.main import main
-
-sys.exit(main())
+entry()

@@ -363,5 +363,21 @@ def _silence_stdout() -> None:
         pass
 
 
+def entry() -> None:
+    """The process entry (console script ``loopgel``, ``python -m loopgel_cli``): exit with main's code.
+    After an interrupt of a run that loaded the compiled gLSM kernels, at once (``os._exit``, streams
+    flushed): the completed steps are on disk, and tearing numba's LLVM down at interpreter exit costs
+    0.2-0.5 s of CPU, more than the signal's answer may take (tests/test_glsm_linear.py)."""
+    code = main()
+    if code in (130, 143) and "numba" in sys.modules:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

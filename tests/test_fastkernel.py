@@ -21,13 +21,17 @@ needs_numba = pytest.mark.skipif(not fastkernel.available(), reason="numba not i
 RTOL = 1e-12
 
 
-def _lattice(effects: dict | None = None, kernel: str | None = None):
-    raw = {
+def _raw() -> dict:
+    return {
         "grid": {"elements": [4, 3, 2], "size": 1.3},
         "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
         "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
         "protocol": {"T_init": 30.0, "step": [{"T": 25.0}]},
     }
+
+
+def _lattice(effects: dict | None = None, kernel: str | None = None):
+    raw = _raw()
     if effects:
         raw["effects"] = effects
     if kernel:
@@ -122,7 +126,9 @@ def test_kernel_selection_and_numpy_fallback(monkeypatch):
     assert GLSMProblem(lat).model.backend == "numpy"  # solver.glsm.kernel from the scene
     sc = lat.scene
     st = sc.glsm.replace(kernel="auto")
-    assert kernel_for(sc, st) == "numpy"  # auto: numpy for static Newton runs
+    assert kernel_for(sc, st) == "numpy"  # auto: numpy for static Newton runs on small lattices ...
+    big = parse_scene({**_raw(), "grid": {"elements": [12, 6, 3]}})
+    assert kernel_for(big, st) == "auto"  # ... compiled from NEWTON_NUMBA_FROM elements (the tangent too)
     assert (kernel_for(sc, st.replace(method="fire")), kernel_for(sc, st.replace(method="explicit"))) == ("auto", "auto")
     assert GelEnergy(lat, "average", "auto").backend == ("numba" if fastkernel.available() else "numpy")
     monkeypatch.setitem(sys.modules, "numba", None)  # numba missing

@@ -61,3 +61,19 @@ def test_predicted_starts_reach_the_same_equilibria_in_fewer_newton_iterations()
     assert np.max(np.abs(s1 - s0)) < 1e-5 * lat.size
     assert np.ptp(s1[-1][:, 2]) > 0.1 * lat.size  # it bends (the test has something to predict)
     assert its1 <= 0.8 * its0  # (measured: 38 -> 28)
+
+
+def test_history_through_a_checkpoint_gives_the_same_guess():
+    """export / restore (GlsmBackend.snapshot / load): a resumed run predicts as the uninterrupted
+    one; a history whose last equilibrium is not the state exports nothing."""
+    x1, x2 = np.zeros((4, 3)), np.arange(12.0).reshape(4, 3)
+    p = SecantPredictor()
+    p.accept(30.0, 0.0, x1)
+    p.accept(29.0, 0.5, x2)
+    ck = p.export(x2)
+    assert p.export(x1) == {} and set(ck) == {"predictor_p", "predictor_x_prev"}
+    q = SecantPredictor()
+    q.restore(ck, x2)
+    np.testing.assert_array_equal(q.guess(28.0, 1.0, x2), p.guess(28.0, 1.0, x2))
+    q.restore({}, x2)
+    assert q.guess(28.0, 1.0, x2) is None
