@@ -8,6 +8,8 @@
     .venv/bin/python bench/glsm_linear_bench.py --samples 72x24x8 --strategies baseline mumps gamg \
         --repeats 2 --no-equilibrium                           # the issue-14 size (~25 min loaded)
     .venv/bin/python bench/glsm_linear_bench.py --equilibrium-case 40x40x8 auto [--equilibrium-increments N]
+    .venv/bin/python bench/glsm_linear_bench.py --baseline --repeats 2 [--json bench/results/glsm_linear_bench.json]
+        # 40x40x8 to equilibrium: baseline (numpy tangent, no predictor) / tangent / new, side by side
 
 Samples: bilayer-like, loops (l = 5) in the bottom layer k = 0, plain gel above, the mid-plane
 x fixed in x and one node line pinned (as scenes/fig5a_bilayer.toml).  Every (sample, strategy)
@@ -26,6 +28,9 @@ runs in its own process (its peak RSS is its own), one BLAS thread.
   every strategy alike.
 * equilibrium: 40x40x8, 30 C -> 15 C in 15 increments of 1 C (Newton, tol 1e-7), the default
   strategy ("auto"): wall time, Newton iterations, time in tangent assembly / linear solves.
+  ``--baseline``: that equilibrium by three variants side by side (VARIANTS): the numpy tangent
+  from the previous equilibrium (the baseline), the compiled tangent, and the compiled tangent
+  with the secant predictor of every increment's start (what GlsmBackend runs).
 """
 
 from __future__ import annotations
@@ -245,13 +250,14 @@ def mm(v: list[float]) -> str:
     return f"{min(v):.3g} / {float(np.median(v)):.3g}" if len(v) > 1 else f"{v[0]:.3g}"
 
 
-def compare_equilibrium(shape_s: str, increments: int, json_path: str | None) -> None:
+def compare_equilibrium(shape_s: str, increments: int, json_path: str | None, repeats: int = 1) -> None:
     """The equilibrium of ``shape_s`` by every variant (VARIANTS), one process each, one after the
-    other (never two heavy runs at once), the load average before and after each."""
+    other (never two heavy runs at once; repeats interleaved: baseline, tangent, new, baseline, ...),
+    the load average before and after each; min and median of the repeats."""
     print(f"{shape_s}, 30 -> 15 C in {increments} increments, Newton tol 1e-7, linear = auto; variants run one "
-          f"after the other, each in its own process; load average at start {os.getloadavg()}")
+          f"after the other, each in its own process, {repeats} repeat(s); load average at start {os.getloadavg()}")
     rows = []
-    for v in VARIANTS:
+    for v in [v for _ in range(repeats) for v in VARIANTS]:
         l0 = os.getloadavg()
         r = sub("--equilibrium-case", shape_s, "auto", "--equilibrium-increments", str(increments),
                 "--equilibrium-variant", v)
@@ -266,14 +272,25 @@ def compare_equilibrium(shape_s: str, increments: int, json_path: str | None) ->
               f"{r['linear_s']:6.1f} s ({r['linear_s'] / r['newton_its']:.3f} s/it, {r['krylov_its']} GMRES its), "
               f"other {r['wall_s'] - r['tangent_s'] - r['linear_s']:5.1f} s; peak RSS {r['peak_rss_mb']:.0f} MB; "
               f"delta_z {r['delta_z']:.9g}; load {l0[0]:.2f} -> {r['load_after'][0]:.2f}", flush=True)
-    ok = {r["variant"]: r for r in rows if "error" not in r}
+    ok: dict[str, list[dict]] = {}
+    for r in rows:
+        if "error" not in r:
+            ok.setdefault(r["variant"], []).append(r)
+    for v, rs in ok.items():
+        w = [r["wall_s"] for r in rs]
+        print(f"   {v:9s} wall min / median {mm(w)} s, tangent {mm([r['tangent_s'] for r in rs])} s, linear "
+              f"{mm([r['linear_s'] for r in rs])} s")
     if "baseline" in ok:
         b = ok["baseline"]
-        for v, r in ok.items():
+        bw = float(np.median([r["wall_s"] for r in b]))
+        bt = float(np.median([r["tangent_s"] for r in b]))
+        for v, rs in ok.items():
             if v != "baseline":
-                print(f"   {v} / baseline: wall {b['wall_s'] / r['wall_s']:.2f}x faster, tangent "
-                      f"{b['tangent_s'] / r['tangent_s']:.1f}x, Newton its {b['newton_its']} -> {r['newton_its']}, "
-                      f"delta_z relative difference {abs(r['delta_z'] - b['delta_z']) / abs(b['delta_z']):.1e}")
+                r = rs[0]
+                dz = max(abs(q["delta_z"] - b[0]["delta_z"]) / abs(b[0]["delta_z"]) for q in rs)
+                print(f"   {v} / baseline (medians): wall {bw / float(np.median([q['wall_s'] for q in rs])):.2f}x "
+                      f"faster, tangent {bt / float(np.median([q['tangent_s'] for q in rs])):.1f}x, Newton its "
+                      f"{b[0]['newton_its']} -> {r['newton_its']}, delta_z relative difference {dz:.1e}")
     if json_path:
         from bench import record
 
@@ -311,7 +328,7 @@ def main() -> None:
                                      variant=args.equilibrium_variant)))
         return
     if args.baseline:
-        compare_equilibrium(args.equilibrium_shape, args.equilibrium_increments, args.json)
+        compare_equilibrium(args.equilibrium_shape, args.equilibrium_increments, args.json, args.repeats)
         return
     if args.rtol_case:
         print(json.dumps(rtol_case(args.rtol_case[0], float(args.rtol_case[1]))))
