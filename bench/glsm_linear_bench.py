@@ -54,6 +54,7 @@ import scipy.sparse.linalg as spla  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench import record  # noqa: E402 - the load average at the start, for --json
 from glsm import linear  # noqa: E402
 from glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver  # noqa: E402
 from glsm.solver import GLSMProblem  # noqa: E402
@@ -292,8 +293,6 @@ def compare_equilibrium(shape_s: str, increments: int, json_path: str | None, re
                       f"faster, tangent {bt / float(np.median([q['tangent_s'] for q in rs])):.1f}x, Newton its "
                       f"{b[0]['newton_its']} -> {r['newton_its']}, delta_z relative difference {dz:.1e}")
     if json_path:
-        from bench import record
-
         record.write(json_path, "bench/glsm_linear_bench.py", shape=shape_s, increments=increments, rows=rows)
 
 
