@@ -8,6 +8,8 @@
     .venv/bin/python bench/glsm_linear_bench.py --samples 72x24x8 --strategies baseline mumps gamg \
         --repeats 2 --no-equilibrium                           # the issue-14 size (~25 min loaded)
     .venv/bin/python bench/glsm_linear_bench.py --equilibrium-case 40x40x8 auto [--equilibrium-increments N]
+    .venv/bin/python bench/glsm_linear_bench.py --baseline --repeats 2 [--json bench/results/glsm_linear_bench.json]
+        # 40x40x8 to equilibrium: baseline (numpy tangent, no predictor) / tangent / new, side by side
 
 Samples: bilayer-like, loops (l = 5) in the bottom layer k = 0, plain gel above, the mid-plane
 x fixed in x and one node line pinned (as scenes/fig5a_bilayer.toml).  Every (sample, strategy)
@@ -26,6 +28,9 @@ runs in its own process (its peak RSS is its own), one BLAS thread.
   every strategy alike.
 * equilibrium: 40x40x8, 30 C -> 15 C in 15 increments of 1 C (Newton, tol 1e-7), the default
   strategy ("auto"): wall time, Newton iterations, time in tangent assembly / linear solves.
+  ``--baseline``: that equilibrium by three variants side by side (VARIANTS): the numpy tangent
+  from the previous equilibrium (the baseline), the compiled tangent, and the compiled tangent
+  with the secant predictor of every increment's start (what GlsmBackend runs).
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ import scipy.sparse.linalg as spla  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench import record  # noqa: E402 - the load average at the start, for --json
 from glsm import linear  # noqa: E402
 from glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver  # noqa: E402
 from glsm.solver import GLSMProblem  # noqa: E402
@@ -168,10 +174,20 @@ def case(shape_s: str, strategy: str, repeats: int) -> dict:
     return out
 
 
-def equilibrium(shape_s: str, strategy: str, increments: int = 15) -> dict:
-    """30 C -> 15 C in ``increments`` equal increments: wall time and where it goes."""
+VARIANTS = ("baseline", "tangent", "new")  # numpy tangent, no predictor / compiled tangent / + secant predictor
+
+
+def equilibrium(shape_s: str, strategy: str, increments: int = 15, variant: str = "new") -> dict:
+    """30 C -> 15 C in ``increments`` equal increments: wall time and where it goes.  ``variant``:
+    ``baseline`` the numpy tangent and Newton from the previous equilibrium (as before issue 14's
+    compiled tangent), ``tangent`` the compiled tangent (glsm/fastkernel.py), ``new`` that plus the
+    secant predictor of the increments' starts (glsm/predictor.py, as GlsmBackend.reach)."""
+    from glsm.predictor import SecantPredictor
+
     shape = parse_shape(shape_s)
     pb = problem(shape, strategy)
+    pb.model.fast_tangent = variant != "baseline"
+    pred = SecantPredictor() if variant == "new" else None
     t_tan = [0.0]
     tan = pb.tangent_free
 
@@ -185,14 +201,25 @@ def equilibrium(shape_s: str, strategy: str, increments: int = 15) -> dict:
     x = pb.lat.X.copy()
     t0 = time.perf_counter()
     its, fallbacks = 0, 0
+    n_pred = 0
+    if pred is not None:
+        pred.accept(pb.T, pb.force, x)
     for i in range(1, increments + 1):
         pb.T = 30.0 - 15.0 * i / increments
-        x, rec = pb.equilibrate(x, "newton", 1e-7)
+        x0 = x
+        if pred is not None:  # as GlsmBackend._equilibrium (no failure here to fall back from)
+            guess = pb.admissible(pred.guess(pb.T, pb.force, x))
+            x0 = x if guess is None else guess
+            n_pred += guess is not None
+        x, rec = pb.equilibrate(x0, "newton", 1e-7)
+        if pred is not None:
+            pred.accept(pb.T, pb.force, x)
         its += rec.iterations
         fallbacks += rec.fallbacks
     wall = time.perf_counter() - t0
     st = pb.linear.stats
-    return {"shape": shape_s, "strategy": strategy, "chosen": pb.linear.chosen, "wall_s": wall, "newton_its": its,
+    return {"shape": shape_s, "strategy": strategy, "variant": variant, "backend": pb.model.backend,
+            "predicted": n_pred, "chosen": pb.linear.chosen, "wall_s": wall, "newton_its": its,
             "fallbacks": fallbacks, "tangent_s": t_tan[0], "linear_s": st["setup_s"] + st["solve_s"],
             "linear_setup_s": st["setup_s"], "krylov_its": st["krylov_its"], "peak_rss_mb": rss_mb(),
             "delta_z": float(np.ptp(x[:, 2]))}
@@ -224,6 +251,51 @@ def mm(v: list[float]) -> str:
     return f"{min(v):.3g} / {float(np.median(v)):.3g}" if len(v) > 1 else f"{v[0]:.3g}"
 
 
+def compare_equilibrium(shape_s: str, increments: int, json_path: str | None, repeats: int = 1) -> None:
+    """The equilibrium of ``shape_s`` by every variant (VARIANTS), one process each, one after the
+    other (never two heavy runs at once; repeats interleaved: baseline, tangent, new, baseline, ...),
+    the load average before and after each; min and median of the repeats."""
+    print(f"{shape_s}, 30 -> 15 C in {increments} increments, Newton tol 1e-7, linear = auto; variants run one "
+          f"after the other, each in its own process, {repeats} repeat(s); load average at start {os.getloadavg()}")
+    rows = []
+    for v in [v for _ in range(repeats) for v in VARIANTS]:
+        l0 = os.getloadavg()
+        r = sub("--equilibrium-case", shape_s, "auto", "--equilibrium-increments", str(increments),
+                "--equilibrium-variant", v)
+        r["load_before"], r["load_after"] = list(l0), list(os.getloadavg())
+        rows.append(r)
+        if "error" in r:
+            print(f"   {v:9s} failed: {r['error']}", flush=True)
+            continue
+        print(f"   {v:9s} ({r['backend']} forces, linear {r['chosen']}): {r['wall_s']:6.1f} s wall, "
+              f"{r['newton_its']:4d} Newton its ({r['predicted']} predicted starts, {r['fallbacks']} FIRE bursts), "
+              f"tangent {r['tangent_s']:6.1f} s ({r['tangent_s'] / r['newton_its']:.3f} s/it), linear "
+              f"{r['linear_s']:6.1f} s ({r['linear_s'] / r['newton_its']:.3f} s/it, {r['krylov_its']} GMRES its), "
+              f"other {r['wall_s'] - r['tangent_s'] - r['linear_s']:5.1f} s; peak RSS {r['peak_rss_mb']:.0f} MB; "
+              f"delta_z {r['delta_z']:.9g}; load {l0[0]:.2f} -> {r['load_after'][0]:.2f}", flush=True)
+    ok: dict[str, list[dict]] = {}
+    for r in rows:
+        if "error" not in r:
+            ok.setdefault(r["variant"], []).append(r)
+    for v, rs in ok.items():
+        w = [r["wall_s"] for r in rs]
+        print(f"   {v:9s} wall min / median {mm(w)} s, tangent {mm([r['tangent_s'] for r in rs])} s, linear "
+              f"{mm([r['linear_s'] for r in rs])} s")
+    if "baseline" in ok:
+        b = ok["baseline"]
+        bw = float(np.median([r["wall_s"] for r in b]))
+        bt = float(np.median([r["tangent_s"] for r in b]))
+        for v, rs in ok.items():
+            if v != "baseline":
+                r = rs[0]
+                dz = max(abs(q["delta_z"] - b[0]["delta_z"]) / abs(b[0]["delta_z"]) for q in rs)
+                print(f"   {v} / baseline (medians): wall {bw / float(np.median([q['wall_s'] for q in rs])):.2f}x "
+                      f"faster, tangent {bt / float(np.median([q['tangent_s'] for q in rs])):.1f}x, Newton its "
+                      f"{b[0]['newton_its']} -> {r['newton_its']}, delta_z relative difference {dz:.1e}")
+    if json_path:
+        record.write(json_path, "bench/glsm_linear_bench.py", shape=shape_s, increments=increments, rows=rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", nargs=2, metavar=("SHAPE", "STRATEGY"))
@@ -238,12 +310,24 @@ def main() -> None:
                     help="strategies to run (default: all, %(choices)s; the baseline always first)")
     ap.add_argument("--equilibrium-increments", type=int, default=15,
                     help="equal increments of the 40x40x8 equilibrium, 30 -> 15 C (default: %(default)s)")
+    ap.add_argument("--equilibrium-variant", choices=VARIANTS, default="new",
+                    help="with --equilibrium-case: baseline (numpy tangent, no predictor), tangent (compiled "
+                         "tangent), new (compiled tangent + secant predictor; default)")
+    ap.add_argument("--baseline", action="store_true",
+                    help=f"only the 40x40x8 equilibrium, every variant side by side ({', '.join(VARIANTS)})")
+    ap.add_argument("--equilibrium-shape", default="40x40x8", help="sample of --baseline (default: %(default)s)")
+    ap.add_argument("--json", help="with --baseline: write its figures to this file "
+                                   "(bench/results/glsm_linear_bench.json)")
     args = ap.parse_args()
     if args.case:
         print(json.dumps(case(args.case[0], args.case[1], args.repeats)))
         return
     if args.equilibrium_case:
-        print(json.dumps(equilibrium(*args.equilibrium_case, increments=args.equilibrium_increments)))
+        print(json.dumps(equilibrium(*args.equilibrium_case, increments=args.equilibrium_increments,
+                                     variant=args.equilibrium_variant)))
+        return
+    if args.baseline:
+        compare_equilibrium(args.equilibrium_shape, args.equilibrium_increments, args.json, args.repeats)
         return
     if args.rtol_case:
         print(json.dumps(rtol_case(args.rtol_case[0], float(args.rtol_case[1]))))

@@ -33,10 +33,13 @@ import numpy as np
 
 from loopgel import energy as _energy
 from loopgel import kernel as _lk
+from loopgel.energy import PRM_C0V0, PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N, PRM_Z0, PRM_Z0L
+from loopgel.langevin import linv_k, zeta_of_k
 
 __all__ = ["available", "compiled", "warm", "FastKernel"]
 
 _FUNCS: dict | None = None
+_WARM = False  # every kernel compiled or loaded in this process (FastKernel: warm() once)
 
 
 def available() -> bool:
@@ -120,6 +123,16 @@ def _gauss_kin(xe, dN, q, g, c):
     return tr, det
 
 
+def _diff(fp, f0, fm, dx):
+    """df/dx from f(x + dx), f(x), f(x - dx): central, one-sided where a side is not finite
+    (:func:`glsm.model._difference` on scalars)."""
+    if np.isfinite(fm):
+        if np.isfinite(fp):
+            return (fp - fm) / (2.0 * dx)
+        return (f0 - fm) / dx
+    return (fp - f0) / dx
+
+
 def _build(key: str) -> dict:
     """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
     import numba
@@ -140,6 +153,7 @@ def _build(key: str) -> dict:
     register_jitable(_avg_block)
     register_jitable(_prm_row)
     register_jitable(_gauss_kin)
+    register_jitable(_diff)
     lattice_derivs_k = _energy.lattice_derivs_k
     lattice_energy_k = _energy.lattice_energy_k
     pU_steady_k = _energy.pU_steady_k
@@ -370,7 +384,264 @@ def _build(key: str) -> dict:
             else:
                 out[e] = 0.0
 
-    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady)}
+    @register_jitable
+    def law2(I1, J, pU, p, prm, h):
+        """(u_I1, u_J, u_I1I1, u_JJ) at one point: the second derivatives by central differences
+        of the first (relative step h), one-sided where a side is not finite, as
+        :meth:`glsm.model.GelEnergy.derivs` (``_difference``)."""
+        a, b = lattice_derivs_k(I1, J, pU, p, prm)
+        ap, _ = lattice_derivs_k(I1 * (1.0 + h), J, pU, p, prm)
+        am, _ = lattice_derivs_k(I1 * (1.0 - h), J, pU, p, prm)
+        _, bp = lattice_derivs_k(I1, J * (1.0 + h), pU, p, prm)
+        _, bm = lattice_derivs_k(I1, J * (1.0 - h), pU, p, prm)
+        return a, b, _diff(ap, a, am, h * I1), _diff(bp, b, bm, h * J)
+
+    @register_jitable
+    def dpU_point(I1, J, p, prm, h, dpmode, dpg):
+        """(d u_I1/d p_U, d u_J/d p_U, d p_U/d I1) at one point (:meth:`loopgel.energy.GelLaw.lattice_dpU`;
+        dp_U/dI1 of eq. (6) by central differences as :meth:`glsm.model.GelEnergy.dpU_dI1_steady`
+        when dpmode == 2, else ``dpg``)."""
+        if prm[PRM_FINITE] == 0.0 or prm[PRM_LOOPS] == 0.0:
+            return 0.0, 0.0, 0.0
+        I1r = p * p * I1
+        xn = np.sqrt(I1r / (3.0 * prm[PRM_N]))
+        xl = np.sqrt(I1r / (3.0 * (prm[PRM_N] + prm[PRM_L])))
+        da = 0.5 * prm[PRM_C0V0] * (zeta_of_k(xl, linv_k(xl)) - zeta_of_k(xn, linv_k(xn))) / p
+        db = -0.5 * prm[PRM_C0V0] * (prm[PRM_Z0L] - prm[PRM_Z0]) / (p**3 * J)
+        if not np.isfinite(da):
+            return 0.0, 0.0, 0.0
+        if dpmode == 2:
+            pp = pU_steady_k(p**2 * (I1 * (1.0 + h)), prm)
+            dp = (pp - pU_steady_k(p**2 * (I1 * (1.0 - h)), prm)) / (2.0 * h * I1)
+        else:
+            dp = dpg
+        return da, db, dp
+
+    def tangent(x, cells, mat, prm, pre, pU2, dp2, dpmode, lg, dN, Gq, A, w, size, gauss, slot, data, I1max):
+        """The Newton tangent of :meth:`glsm.model.GelEnergy.tangent`, summed straight into the CSC
+        values ``data`` (zeroed here) through ``slot`` (E*576: the CSC slot of element entry
+        (e, a*3+i, b*3+j), -1 where a dof is not kept).  dpmode 0: p_U fixed; 1: plus the p_U term
+        with d p_U/d I1 = dp2 (E, P); 2: the same with the steady d p_U/d I1 of eq. (6).  ``lg``: the
+        loop groups (materials with the p_U term).  Returns the number of points with non-finite
+        law derivatives."""
+        key  # noqa: B018
+        E = cells.shape[0]
+        P = pU2.shape[1]
+        PD = dp2.shape[1]
+        xe = np.empty((8, 3))
+        g = np.empty((3, 3))
+        c = np.empty((3, 3))
+        gs = np.empty((8, 3, 3))
+        gI = np.empty((8, 24))
+        gJ = np.empty((8, 24))
+        I1q = np.empty(8)
+        Jq = np.empty(8)
+        cI = np.empty(8)
+        cJ = np.empty(8)
+        ga = np.empty(24)
+        gb = np.empty(24)
+        dg = np.empty(24)
+        T = np.empty((3, 64))
+        gw = np.empty((3, 24))
+        Ke = np.empty((24, 24))
+        s2 = size**2
+        s3 = size**3
+        h = 1e-6
+        data[:] = 0.0
+        nonfinite = 0
+        for e in range(E):
+            m = mat[e]
+            p = pre[m]
+            prow = _prm_row(prm, m)
+            for a in range(8):
+                n = cells[e, a]
+                for i in range(3):
+                    xe[a, i] = x[n, i]
+            for q in range(8):
+                tr, det = _gauss_kin(xe, dN, q, g, c)
+                I1q[q] = tr / s2
+                Jq[q] = det / s3
+                for i in range(3):
+                    for d in range(3):
+                        gs[q, i, d] = g[i, d]
+                for a in range(8):
+                    for i in range(3):
+                        gI[q, a * 3 + i] = (2.0 / s2) * (g[i, 0] * dN[q, a, 0] + g[i, 1] * dN[q, a, 1]
+                                                        + g[i, 2] * dN[q, a, 2])
+                        gJ[q, a * 3 + i] = (c[i, 0] * dN[q, a, 0] + c[i, 1] * dN[q, a, 1] + c[i, 2] * dN[q, a, 2]) / s3
+            for r in range(24):
+                for k in range(24):
+                    Ke[r, k] = 0.0
+            if gauss:
+                for q in range(8):
+                    I1 = I1q[q]
+                    J = Jq[q]
+                    wq = w[q]
+                    if p * p * (I1 * (1.0 + h)) > I1max[m]:
+                        I1max[m] = p * p * (I1 * (1.0 + h))
+                    ua, ub, a2, b2 = law2(I1, J, pU2[e, q % P], p, prow, h)
+                    if not (np.isfinite(ua) and np.isfinite(ub)):
+                        nonfinite += 1
+                    cI[q] = s3 * wq * ua
+                    cJ[q] = s3 * wq * ub
+                    al = s3 * wq * a2
+                    be = s3 * wq * b2
+                    ga_c = 0.0
+                    if dpmode > 0 and lg[m]:
+                        da, db, dp = dpU_point(I1, J, p, prow, h, dpmode, dp2[e, q % PD])
+                        ga_c = s3 * wq * dp
+                        for r in range(24):
+                            dg[r] = da * gI[q, r] + db * gJ[q, r]
+                    for r in range(24):
+                        ar = al * gI[q, r]
+                        br = be * gJ[q, r]
+                        for k in range(24):
+                            Ke[r, k] += ar * gI[q, k] + br * gJ[q, k]
+                    if ga_c != 0.0:
+                        for r in range(24):
+                            dr = ga_c * dg[r]
+                            for k in range(24):
+                                Ke[r, k] += dr * gI[q, k]
+            else:
+                I1 = 0.0
+                J = 0.0
+                for q in range(8):
+                    I1 += I1q[q] * w[q]
+                    J += Jq[q] * w[q]
+                if p * p * (I1 * (1.0 + h)) > I1max[m]:
+                    I1max[m] = p * p * (I1 * (1.0 + h))
+                ua, ub, a2, b2 = law2(I1, J, pU2[e, 0], p, prow, h)
+                if not (np.isfinite(ua) and np.isfinite(ub)):
+                    nonfinite += 1
+                for q in range(8):
+                    cI[q] = s3 * ua * w[q]
+                    cJ[q] = s3 * ub * w[q]
+                for r in range(24):
+                    sa = 0.0
+                    sb = 0.0
+                    for q in range(8):
+                        sa += w[q] * gI[q, r]
+                        sb += w[q] * gJ[q, r]
+                    ga[r] = sa
+                    gb[r] = sb
+                al = s3 * a2
+                be = s3 * b2
+                for r in range(24):
+                    ar = al * ga[r]
+                    br = be * gb[r]
+                    for k in range(24):
+                        Ke[r, k] += ar * ga[k] + br * gb[k]
+                if dpmode > 0 and lg[m]:
+                    da, db, dp = dpU_point(I1, J, p, prow, h, dpmode, dp2[e, 0])
+                    if dp != 0.0:
+                        for r in range(24):
+                            dr = s3 * (da * ga[r] + db * gb[r])
+                            for k in range(24):
+                                Ke[r, k] += dr * (dp * ga[k])
+            # sum_q (cI_q d2 I1_q/dx2 + cJ_q d2 J_q/dx2) (HexKernel.hess_linear)
+            for a in range(8):
+                for b in range(8):
+                    s = 0.0
+                    for q in range(8):
+                        s += cI[q] * Gq[q, a, b]
+                    s *= 2.0
+                    Ke[a * 3, b * 3] += s
+                    Ke[a * 3 + 1, b * 3 + 1] += s
+                    Ke[a * 3 + 2, b * 3 + 2] += s
+            for q in range(8):
+                f = cJ[q] / s3
+                for l in range(3):
+                    for k in range(3):
+                        gw[l, q * 3 + k] = gs[q, l, k] * f
+            for l in range(3):
+                for ab in range(64):
+                    T[l, ab] = 0.0
+                for qk in range(24):
+                    f = gw[l, qk]
+                    for ab in range(64):
+                        T[l, ab] += f * A[qk, ab]
+            for a in range(8):
+                for b in range(8):
+                    ab = a * 8 + b
+                    t0 = T[0, ab]
+                    t1 = T[1, ab]
+                    t2 = T[2, ab]
+                    # H[a i, b j] += eps_ijl T[l, a, b]
+                    Ke[a * 3 + 0, b * 3 + 1] += t2
+                    Ke[a * 3 + 1, b * 3 + 2] += t0
+                    Ke[a * 3 + 2, b * 3 + 0] += t1
+                    Ke[a * 3 + 0, b * 3 + 2] -= t1
+                    Ke[a * 3 + 2, b * 3 + 1] -= t0
+                    Ke[a * 3 + 1, b * 3 + 0] -= t2
+            base = e * 576
+            for r in range(24):
+                for k in range(24):
+                    sl = slot[base + r * 24 + k]
+                    if sl >= 0:
+                        data[sl] += Ke[r, k]
+        return nonfinite
+
+    def tangent_pattern(cells, nb_ptr, nb_idx, new, indptr, indices, slot):
+        """The CSC pattern of the tangent on the kept dofs (``new``: the new number of dof n*3 + i,
+        -1 if dropped) and the slot of every element entry, from the node graph (``nb_ptr``,
+        ``nb_idx``: the sorted neighbours of every node, itself included): column dof n*3 + j holds
+        the kept dofs of n's neighbours in ascending order.  Fills indptr (m + 1), indices (nnz),
+        slot (E*576, -1 where a dof is dropped); the same pattern as the numpy ``GelEnergy._pattern``."""
+        key  # noqa: B018
+        N = nb_ptr.shape[0] - 1
+        E = cells.shape[0]
+        pos = np.zeros(nb_idx.shape[0], dtype=np.int64)  # offset of neighbour k's rows in n's columns
+        cnt = np.zeros(N, dtype=np.int64)
+        for n in range(N):
+            c = 0
+            for k in range(nb_ptr[n], nb_ptr[n + 1]):
+                pos[k] = c
+                r = nb_idx[k]
+                for i in range(3):
+                    if new[r * 3 + i] >= 0:
+                        c += 1
+            cnt[n] = c
+        indptr[0] = 0
+        for d in range(3 * N):
+            if new[d] >= 0:
+                indptr[new[d] + 1] = cnt[d // 3]
+        for j in range(indptr.shape[0] - 1):
+            indptr[j + 1] += indptr[j]
+        for d in range(3 * N):
+            cd = new[d]
+            if cd < 0:
+                continue
+            t = indptr[cd]
+            n = d // 3
+            for k in range(nb_ptr[n], nb_ptr[n + 1]):
+                r = nb_idx[k]
+                for i in range(3):
+                    if new[r * 3 + i] >= 0:
+                        indices[t] = new[r * 3 + i]
+                        t += 1
+        for e in range(E):
+            for b in range(8):
+                nbn = cells[e, b]
+                for a in range(8):
+                    na = cells[e, a]
+                    k = nb_ptr[nbn]
+                    while nb_idx[k] != na:
+                        k += 1
+                    for j in range(3):
+                        cd = new[nbn * 3 + j]
+                        for i in range(3):
+                            rd = new[na * 3 + i]
+                            sl = -1
+                            if cd >= 0 and rd >= 0:
+                                o = 0
+                                for ii in range(i):
+                                    if new[na * 3 + ii] >= 0:
+                                        o += 1
+                                sl = indptr[cd] + pos[k] + o
+                            slot[e * 576 + (a * 3 + i) * 24 + b * 3 + j] = sl
+
+    funcs = {f.__name__: jit(f) for f in (avg_state, avg_forces, gauss_forces, element_energy, pU_steady, tangent,
+                                          tangent_pattern)}
     return funcs
 
 
@@ -410,6 +681,14 @@ def warm() -> float:
     funcs["gauss_forces"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, F, I1max)
     funcs["element_energy"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, True, out, I1max)
     funcs["pU_steady"](out, mat, prm, pre, np.ones(1, dtype=np.bool_), out.copy())
+    ptr, idx, new = np.arange(0, 65, 8, dtype=np.int64), np.tile(np.arange(8, dtype=np.int64), 8), np.arange(24)
+    indptr, indices, slot = np.empty(25, dtype=np.int64), np.empty(576, dtype=np.int64), np.empty(576, dtype=np.int64)
+    funcs["tangent_pattern"](cells, ptr, idx, new, indptr, indices, slot)
+    loops = np.ones(1, dtype=np.bool_)
+    for dpmode in (0, 2):
+        funcs["tangent"](X, cells, mat, prm, pre, pU[:, None], pU[:, None], dpmode, loops, np.ascontiguousarray(k.dN),
+                         np.ascontiguousarray(k.Gq), np.ascontiguousarray(k.A), k.w, 1.0, False, slot.astype(np.int32),
+                         np.empty(576), I1max)
     return time.perf_counter() - t0
 
 
@@ -418,6 +697,12 @@ class FastKernel:
     element tables); the same checks and exceptions as the numpy path."""
 
     def __init__(self, model) -> None:
+        global _WARM
+        if not _WARM:  # load every kernel now, in a worker thread: a signal during the (uninterruptible)
+            from glsm.linear import _released  # LLVM calls still ends the run at once (glsm/linear.py)
+
+            _released(warm)
+            _WARM = True
         self.f = compiled()
         lat = model.lat
         k = model.kernel
@@ -441,6 +726,12 @@ class FastKernel:
         self._prm = np.ascontiguousarray(np.stack([law.params(0.0) for law in lat.laws]))
         self._I1max = np.zeros(len(lat.laws))
         self._F = np.empty((model.N, 3))
+        # the tangent: Gauss-point tables, loop groups (materials with the p_U term), slot maps per dofs
+        self.Gq = np.ascontiguousarray(k.Gq)
+        self.A = np.ascontiguousarray(k.A)
+        self.loop_groups = np.array([law.loops for law in lat.laws], dtype=np.bool_)
+        self._dp0 = np.zeros((model.E, 1))
+        self._slots: dict = {}
 
     def prm(self, T: float) -> np.ndarray:
         """Law parameter rows (n_mat, N_PRM) at T (cached for the last T)."""
@@ -511,6 +802,64 @@ class FastKernel:
         _geometry_errors(nan_x, inv, bad)
         self._rupture()
         return out
+
+    def tangent(self, x: np.ndarray, T: float, pU: np.ndarray, dpU, dofs: np.ndarray | None, mode: str):
+        """The Newton tangent (:meth:`glsm.model.GelEnergy.tangent`) at positions x, compiled and summed
+        straight into the CSC values (no (E, 24, 24) element matrices): ``dpU`` None (p_U fixed),
+        ``"steady"`` (d p_U/d I1 of eq. 6, computed here) or d p_U/d I1 at the evaluation points."""
+        import scipy.sparse as sp
+
+        from glsm.model import InvalidState
+
+        E = self.cells.shape[0]
+        key = None if dofs is None else dofs.tobytes()
+        pat = self._slots.get(key)
+        if pat is None:
+            pat = self._slots[key] = self._pattern(dofs)
+        full, indices, indptr, m, nnz = pat
+        x = _arr(x)
+        pU2 = _arr(pU).reshape(E, -1)
+        lg = self.loop_groups
+        if dpU is None or not np.any(lg):
+            dpmode, dp2 = 0, self._dp0
+        elif isinstance(dpU, str):
+            if dpU != "steady":
+                raise ValueError(f"dpU: an array, None or 'steady', not {dpU!r}")
+            dpmode, dp2 = 2, self._dp0
+        else:
+            dpmode, dp2 = 1, _arr(dpU).reshape(E, -1)
+        data = np.empty(nnz)
+        self._I1max[:] = 0.0
+        nonfinite = self.f["tangent"](x, self.cells, self.mat, self.prm(T), self.pre, pU2, dp2, dpmode, lg, self.dN,
+                                      self.Gq, self.A, self.w, self.size, mode == "gauss", full, data, self._I1max)
+        self._rupture()
+        if nonfinite:
+            raise InvalidState("a folded strand is past full extension (infinite chain force)")
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+
+    def _pattern(self, dofs: np.ndarray | None) -> tuple:
+        """(slot per element entry (E*576, -1: a dropped dof), indices, indptr, m, nnz) of the tangent on
+        ``dofs`` (all if None), built from the node graph (``tangent_pattern``)."""
+        import scipy.sparse as sp
+
+        E, N = self.cells.shape[0], self.model.N
+        inc = sp.csr_matrix((np.ones(8 * E), self.cells.ravel(), np.arange(0, 8 * E + 1, 8)), shape=(E, N))
+        graph = (inc.T @ inc).tocsr()  # nodes sharing an element (symmetric)
+        graph.sort_indices()
+        new = np.full(3 * N, -1, dtype=np.int64)
+        kept = np.arange(3 * N) if dofs is None else np.asarray(dofs, dtype=np.int64)
+        new[kept] = np.arange(kept.size)
+        m = kept.size
+        keptn = (new.reshape(N, 3) >= 0).sum(axis=1)
+        nnz = int(np.sum(keptn[graph.indices] * np.repeat(keptn, np.diff(graph.indptr))))
+        if nnz >= 2**31:
+            raise ValueError("a tangent with 2^31 entries or more")
+        indptr = np.empty(m + 1, dtype=np.int64)
+        indices = np.empty(nnz, dtype=np.int64)
+        slot = np.empty(E * 576, dtype=np.int64)
+        self.f["tangent_pattern"](self.cells, graph.indptr.astype(np.int64), graph.indices.astype(np.int64), new,
+                                  indptr, indices, slot)
+        return slot.astype(np.int32), indices.astype(np.int32), indptr.astype(np.int32), m, nnz
 
     def pU_steady(self, I1: np.ndarray) -> np.ndarray:
         """Steady-state p_U per element (eq. 6) at pre^2 I1 (I1 the element average)."""
