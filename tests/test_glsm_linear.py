@@ -327,7 +327,10 @@ def test_signal_inside_a_long_solve_ends_the_run_at_once(tmp_path, strategy, sig
     scene = write_scene(tmp_path / "s.toml", bilayer((32, 32, 4), T_end=15.0, linear=strategy))
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     cmd = [PY, "-m", "loopgel_cli", "run", str(scene), "--solver", "glsm", "--out", str(tmp_path / "out"), "--quiet"]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    # the child gets SIGINT's default disposition whatever the test's own (a shell's background job
+    # starts with SIGINT ignored, which Python then leaves ignored)
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         held = 0
         while held < 15:  # superlu: 15 samples in a row in the worker (not a passing page fault)

@@ -491,7 +491,10 @@ def test_signal_keeps_completed_steps_and_resume_matches(tmp_path, sig, code, ms
     assert r.returncode == 0, r.stderr
     out = tmp_path / "out"
     cmd = [LOOPGEL, "run", str(scene), "--solver", "glsm", "--out", str(out), "--quiet"]
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT's default disposition in the child whatever the test's own (a background job of a shell
+    # starts with SIGINT ignored, which Python leaves ignored)
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.time()
     while not (out / "state_000.npz").exists():
         assert p.poll() is None, p.communicate()
