@@ -6,9 +6,9 @@
 Blocks ``<!-- generated: NAME -->`` ... ``<!-- /generated -->`` and inline values
 ``<!--v:NAME-->`` ... ``<!--/v-->`` (HTML comments: invisible on the rendered page). Sources:
 
-* ``gallery``: the table of the paper's statements from docs/gallery_quick/gallery.json (figure,
+* ``gallery``: the table of the paper's statements from docs/gallery/gallery.json, the full gallery (figure,
   statement, test with its margin, verdict and effect per solver, ``compare.gallery.page.overall``);
-* ``performance`` and the ``glsm_*`` values: bench/results/{glsm,fem,scale}_bench.json, written by
+* ``performance`` and the ``glsm_*`` values: bench/results/{glsm,fem,scale,glsm_linear}_bench.json, written by
   ``bench/*.py --json`` (each file names its run in ``source``);
 * ``cmp_*``: docs/compare/fig5a_metrics.json, the metrics.json of ``loopgel compare
   scenes/fig5a_bilayer.toml`` (ladder steps 2 and 3 on the bilayer); ``step1_*``: the gallery's
@@ -35,7 +35,8 @@ if str(ROOT) not in sys.path:  # run as a script: this checkout's compare/, not 
 from compare.gallery.page import overall  # noqa: E402
 
 README = ROOT / "README.md"
-GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"
+GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"  # the quick set (step1_* values)
+FULL_GALLERY = ROOT / "docs" / "gallery" / "gallery.json"  # the full set (the statements' table)
 COMPARE = ROOT / "docs" / "compare" / "fig5a_metrics.json"
 BENCH = ROOT / "bench" / "results"
 DEMO = ROOT / "docs" / "demo_time.json"
@@ -142,6 +143,15 @@ def performance_block() -> str:
         f"equilibrium of the bilayer by Newton {newton_vs_explicit()} faster than plain explicit relaxation at the "
         "same tolerance.",
     ]
+    eq = _bench("glsm_linear_bench")
+    wall = {v: sorted(r["wall_s"] for r in eq["rows"] if r["variant"] == v) for v in ("baseline", "tangent", "new")}
+    its = {v: next(r["newton_its"] for r in eq["rows"] if r["variant"] == v) for v in wall}
+    lines.append(
+        f"* gLSM {eq['shape']} bilayer to equilibrium (30 -> 15 C, {eq['increments']} increments, Newton, GAMG; "
+        "`bench/glsm_linear_bench.py --baseline`, min of the repeats): numpy tangent "
+        f"{wall['baseline'][0]:.0f} s ({its['baseline']} Newton iterations), compiled tangent "
+        f"{wall['tangent'][0]:.0f} s, compiled tangent + secant predictor {wall['new'][0]:.0f} s "
+        f"({its['new']} iterations; {wall['baseline'][0] / wall['new'][0]:.1f}x).")
     parts = []
     for k in (1, 2, 3):
         m, a = _row(fem, refine=k, linear="mumps", ranks=1), _row(fem, refine=k, linear="gamg", ranks=1)
@@ -167,7 +177,8 @@ def performance_block() -> str:
     lines.append(text + " (`docs/scale.md`).")
     lines = [textwrap.fill(q, 100, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False)
              for q in lines]
-    sources = ", ".join(f"`bench/results/{n}.json`" for n in ("glsm_bench", "fem_bench", "scale_bench"))
+    sources = ", ".join(f"`bench/results/{n}.json`" for n in ("glsm_bench", "glsm_linear_bench", "fem_bench",
+                                                                     "scale_bench"))
     lines.append("")
     lines.append(textwrap.fill(f"Generated from {sources} (each names the run it holds; `python bench/NAME.py "
                                "--json bench/results/NAME.json` replaces it).", 100, break_on_hyphens=False))
@@ -266,7 +277,7 @@ def study_block(d: dict) -> str:
     return textwrap.fill(text, 100, break_on_hyphens=False, break_long_words=False)
 
 
-BLOCKS = {"gallery": lambda: gallery_block(_json(GALLERY)), "performance": performance_block,
+BLOCKS = {"gallery": lambda: gallery_block(_json(FULL_GALLERY)), "performance": performance_block,
           "demo": lambda: demo_block(_json(DEMO)), "study": lambda: study_block(_json(STUDY))}
 _BLOCK = re.compile(r"(<!-- generated: (\w+) -->\n)(.*?)(<!-- /generated -->)", re.S)
 _VALUE = re.compile(r"(<!--v:(\w+)-->)(.*?)(<!--/v-->)")

@@ -18,6 +18,7 @@ share (Fig. 8a is Fig. 7b) is solved once.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -30,7 +31,7 @@ pytestmark = [pytest.mark.fem, pytest.mark.skipif(not HAVE_DOLFINX, reason="dolf
 from compare.gallery import FIGURE_SCENES, MAKERS  # noqa: E402
 from compare.gallery.checks import FAILS, HOLDS, NA, NOT_RUN  # noqa: E402
 from compare.gallery.page import html_page, json_data, overall  # noqa: E402
-from compare.gallery.runs import QUICK, Runner, load, raw_scene, scene_from  # noqa: E402
+from compare.gallery.runs import FULL, QUICK, Runner, load, raw_scene, scene_from  # noqa: E402
 from compare.gallery.sample import Context  # noqa: E402
 
 H, F, N, X = HOLDS, FAILS, NA, NOT_RUN
@@ -136,3 +137,29 @@ def test_quick_gallery_verdicts(fig, variants, runners):
     page = html_page([s], meta)
     for st, _ in s.rows:
         assert st.key in page
+
+
+FULL_JSON = Path(__file__).resolve().parents[1] / "docs" / "gallery" / "gallery.json"
+FULL_EXPECTED: dict[str, tuple[str, str, str]] = {  # (gLSM, FEM k = 1, FEM k = 2) of docs/gallery/
+    k: v + (v[1],) for fig in EXPECTED.values() for k, v in fig.items()}
+
+
+def test_the_committed_full_gallery_lists_every_scene_by_every_solver():
+    """docs/gallery/ (the full gallery: scene-default tolerances, FEM refined too) lists every
+    scene of scenes/ by gLSM, FEM k = 1 and FEM k = 2, each ok."""
+    data = json.loads(FULL_JSON.read_text())
+    assert data["quick"] is False and data["solvers"] == list(FULL)
+    for name in (n for names in FIGURE_SCENES.values() for n in names):
+        runs = data["scenes"][load(name).name]
+        assert set(runs) == set(FULL), name
+        assert all(r["status"] == "ok" for r in runs.values()), (name, runs)
+        assert runs["fem2"]["settings"]["refine"] == 2 and runs["fem2"]["dofs"] > runs["fem1"]["dofs"]
+        assert "tol" not in runs["glsm"]["settings"]  # the scene's own (converged) tolerances
+
+
+def test_the_quick_verdicts_are_the_converged_ones():
+    """The quick gallery's claim (docs/gallery.md): at its looser tolerances every verdict equals
+    the full gallery's; and the refined FEM gives the FEM k = 1 verdict on every statement."""
+    data = json.loads(FULL_JSON.read_text())
+    got = {st["key"]: tuple(st["outcomes"][v]["verdict"] for v in FULL) for st in data["statements"]}
+    assert got == FULL_EXPECTED
