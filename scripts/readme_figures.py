@@ -267,11 +267,17 @@ def study_block(d: dict) -> str:
             f"against a Richardson-extrapolated reference (Q1 k = {q1}, fitted rate {ref['dz_q1_rate']:.2f}: "
             f"Delta z = {ref['dz']:.4f}, estimated error {pc(ref['err_dz'])} %), the published gLSM's Delta z is "
             f"{pc(min(pub))}-{pc(max(pub))} % too large whatever its tolerance (<= 1e-5) or linear solver")
-    if fine:
+    fit = d["glsm_limit"]["average"]
+    third = [r for r in rows if r["family"] == "gLSM average" and r["point"]["lattice"] == 3]
+    if fine and third and fit.get("rate"):  # three lattices: the published model's own convergence
+        text += (f", {pc(fine[0]['err_dz'])} % on a lattice twice as fine and {pc(third[0]['err_dz'])} % on one "
+                 f"three times as fine: the lattice converges at fitted rate {fit['rate']:.2f} to Delta z = "
+                 f"{fit['limit']:.4f}, {pc(abs(fit['limit'] / ref['dz'] - 1))} % from the continuum reference")
+    elif fine:
         text += (f", and {pc(fine[0]['err_dz'])} % on a lattice twice as fine (extrapolated at rate 2: "
                  f"{lim:.4g}, {pc(abs(lim / ref['dz'] - 1))} % from the reference)")
     text += (f"; FEM Q1 k = 1 / 2 / 3 err {q1e} %, Q2 k = 1 {pc(fem[(2, 1)])} %. Solve times (compile "
-             "separate) are min / median of 3 repeats on a loaded machine (load "
+             "separate) are min / median of 3 repeats (one for Q1 k = 3 and the finer lattices) on a loaded machine (load "
              f"{min(loads):.1f}-{max(loads):.1f}). Details, the cheapest setting per target "
              "accuracy and the plot: `docs/study/README.md`.")
     return textwrap.fill(text, 100, break_on_hyphens=False, break_long_words=False)
