@@ -277,7 +277,8 @@ def study_block(d: dict) -> str:
         text += (f", and {pc(fine[0]['err_dz'])} % on a lattice twice as fine (extrapolated at rate 2: "
                  f"{lim:.4g}, {pc(abs(lim / ref['dz'] - 1))} % from the reference)")
     text += (f"; FEM Q1 k = 1 / 2 / 3 err {q1e} %, Q2 k = 1 {pc(fem[(2, 1)])} %. Solve times (compile "
-             "separate) are min / median of 3 repeats (one for Q1 k = 3 and the finer lattices) on a loaded machine (load "
+             "separate) are min / median of 3 repeats (one for Q1 k = 3 and the finer lattices) on a loaded "
+             "machine (load "
              f"{min(loads):.1f}-{max(loads):.1f}). Details, the cheapest setting per target "
              "accuracy and the plot: `docs/study/README.md`.")
     return textwrap.fill(text, 100, break_on_hyphens=False, break_long_words=False)

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, bilayer_raw
 
 from design.filter import binarise, density_filter, project, project_deriv
 from design.forward import GlsmForward, NotDifferentiable, fold_on_path
@@ -26,14 +26,7 @@ from loopgel.params import Material
 from loopgel.scene import load_scene, parse_scene
 
 # a small bilayer (loops in the bottom layer), stopped at 27 C where loops are partly open
-SMALL = {
-    "grid": {"elements": [4, 2, 2]},
-    "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
-    "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-    "protocol": {"T_init": 30.0, "step": [{"T": 27.0, "increments": 3}]},
-    "boundary": {"fix": [{"nodes": {"i": 2}, "dofs": ["x"]}, {"nodes": {"i": 2, "j": 0, "k": 0}, "dofs": ["y", "z"]},
-                         {"nodes": {"i": 2, "j": 2, "k": 0}, "dofs": ["z"]}]},
-}
+SMALL = bilayer_raw((4, 2, 2), T_end=27.0, increments=3)
 
 
 def small_scene(**protocol):

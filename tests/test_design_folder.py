@@ -16,19 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, bilayer_raw
 
 from design.scene_out import dumps
 
 # an 4x2x2 bilayer cooled 30 -> 27 C, designed to a curvature in two short L-BFGS-B stages
-SHEET = {
-    "grid": {"elements": [4, 2, 2]},
-    "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
-    "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-    "protocol": {"T_init": 30.0, "step": [{"T": 27.0, "increments": 3}]},
-    "boundary": {"fix": [{"nodes": {"i": 2}, "dofs": ["x"]}, {"nodes": {"i": 2, "j": 0, "k": 0}, "dofs": ["y", "z"]},
-                         {"nodes": {"i": 2, "j": 2, "k": 0}, "dofs": ["z"]}]},
-}
+SHEET = bilayer_raw((4, 2, 2), T_end=27.0, increments=3)
 
 
 def _files(tmp_path: Path, iterations: list[int]) -> Path:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from conftest import bilayer_raw
 
 from glsm.backend import GlsmBackend
 from glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver
@@ -32,20 +33,8 @@ def bilayer(shape, T_end: float = 15.0, increments: int = 1, linear: str | None 
     """A bilayer-like sample: loops in the bottom layer, the mid-plane x fixed
     in x, one node line pinned (as scenes/fig5a_bilayer.toml)."""
     nx, ny, nz = shape
-    i = nx // 2
-    raw = {
-        "name": f"bilayer_{nx}x{ny}x{nz}",
-        "grid": {"elements": list(shape)},
-        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
-        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-        "protocol": {"T_init": 30.0, "step": [{"T": T_end, "increments": increments}]},
-        "boundary": {"fix": [
-            {"nodes": {"i": i}, "dofs": ["x"]},
-            {"nodes": {"i": i, "j": 0, "k": 0}, "dofs": ["y", "z"]},
-            {"nodes": {"i": i, "j": ny, "k": 0}, "dofs": ["z"]},
-        ]},
-        "solver": {"glsm": {"method": "newton"}},
-    }
+    raw = {"name": f"bilayer_{nx}x{ny}x{nz}", **bilayer_raw(shape, T_end, increments),
+           "solver": {"glsm": {"method": "newton"}}}
     if linear is not None:
         raw["solver"]["glsm"]["linear"] = linear
     return raw

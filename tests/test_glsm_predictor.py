@@ -5,6 +5,7 @@ fewer iterations (GlsmBackend.reach)."""
 from __future__ import annotations
 
 import numpy as np
+from conftest import bilayer_raw
 
 from glsm.backend import GlsmBackend
 from glsm.predictor import THETA_MAX, SecantPredictor
@@ -30,15 +31,7 @@ def test_secant_guess_only_along_the_last_increment():
 
 
 def _cooling(predict: bool):
-    raw = {
-        "grid": {"elements": [8, 4, 2]},
-        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
-        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-        "protocol": {"T_init": 30.0, "step": [{"T": 22.0, "increments": 8}]},
-        "boundary": {"fix": [{"nodes": {"i": 4}, "dofs": ["x"]}, {"nodes": {"i": 4, "j": 0, "k": 0}, "dofs": ["y", "z"]},
-                             {"nodes": {"i": 4, "j": 4, "k": 0}, "dofs": ["z"]}]},
-        "solver": {"glsm": {"linear": "superlu"}},
-    }
+    raw = bilayer_raw((8, 4, 2), T_end=22.0, increments=8) | {"solver": {"glsm": {"linear": "superlu"}}}
     lat = build_lattice(parse_scene(raw))
     b = GlsmBackend(lat, lat.scene.glsm)
     b.predict = predict
