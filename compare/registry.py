@@ -51,12 +51,13 @@ def settings_of(name: str, scene: Scene, **overrides: Any):
     return getattr(scene, name).replace(**overrides)
 
 
-def solve(name: str, scene: Scene, *, stepping: dict | None = None, observer=None, comm=None,
+def solve(name: str, scene: Scene, *, stepping: dict | None = None, observer=None, comm=None, resume=None,
           **overrides: Any) -> Solution:
     """Solve ``scene`` with solver ``name``; ``overrides`` replace the scene's
-    ``[solver.<name>]`` settings, ``stepping`` its ``[solver.stepping]`` ones."""
+    ``[solver.<name>]`` settings, ``stepping`` its ``[solver.stepping]`` ones; ``resume`` (a
+    :class:`loopgel.contract.Resume`) starts the protocol after its step from its state."""
     mod = solver(name)
     st = scene.stepping.replace(**(stepping or {}))
     settings = settings_of(name, scene, **overrides)
     check(name, scene, settings, comm)
-    return mod.solve(scene, settings, stepping=st, observer=observer, comm=comm)
+    return mod.solve(scene, settings, stepping=st, observer=observer, comm=comm, resume=resume)

@@ -49,7 +49,8 @@ import numpy as np
 from compare.metrics import compare_positions
 from compare.registry import check, solve
 from compare.richardson import richardson
-from compare.study_scene import coarse_nodes, refined_scene, with_increments
+from compare.study_scene import coarse_nodes, prolong_checkpoint, refined_scene, with_increments
+from loopgel.contract import Resume
 from loopgel.errors import LoopgelError, SceneError, SettingError
 from loopgel.lattice import build_lattice
 from loopgel.results import FileSet, ensure_folder
@@ -72,11 +73,14 @@ class Point:
     increments: int = 1
     repeats: int = 3
     role: str = "point"  # "point" (timed, judged) or "reference" (input of the reference only)
+    warm: int = 0  # FEM: start from the end state at this refinement, prolonged (0: from the scene's start)
 
     def key(self) -> str:
         d = asdict(self)
         d.pop("repeats")
         d.pop("role")
+        if not d["warm"]:  # (keys of the points before warm starts existed stay)
+            d.pop("warm")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:12]
 
     def label(self) -> str:
@@ -90,6 +94,8 @@ class Point:
             out += f" -n {self.ranks}"
         if self.increments != 1:
             out += f" inc={self.increments or 'scene'}"
+        if self.warm:
+            out += f" warm k={self.warm}"
         return out
 
     def family(self) -> str:
@@ -128,8 +134,8 @@ def plan(name: str) -> list[Point]:
         pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
         pts += [Point("fem", _fem(1, 3), repeats=1), Point("glsm", {"mode": "average"}, lattice=3, repeats=1)]
         return pts
-    if name == "q2ref":  # Q2 k = 2 for the reference (> 30 min at 2 ranks on a loaded 2-core machine)
-        return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference")]
+    if name == "q2ref":  # Q2 k = 2 for the reference, warm-started from Q2 k = 1 (cold: > 30 min at 2 ranks)
+        return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference", warm=1)]
     if name == "extra":
         return [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
     if name != "full":
@@ -189,9 +195,10 @@ def run_point(scene: Scene, pt: Point, comm: Any = None, progress=None) -> dict:
     times, x, info, spread = [], None, {}, 0.0
     for r in range(pt.repeats):
         load = os.getloadavg()[0]
-        s = solve(pt.solver, sc, comm=comm, **pt.setting)
+        resume, warm = warm_start(sc, pt, comm) if pt.warm else (None, {})
+        s = solve(pt.solver, sc, comm=comm, resume=resume, **pt.setting)
         comp = float(s.info.get("compile_s", 0.0))
-        times.append({"wall_s": s.wall_s, "compile_s": comp, "solve_s": s.wall_s - comp, "load1": load})
+        times.append({"wall_s": s.wall_s, "compile_s": comp, "solve_s": s.wall_s - comp, "load1": load, **warm})
         if s.x is not None:
             xs = s.x if pt.lattice == 1 else s.x[coarse_nodes(coarse, s.lattice, pt.lattice)]
             # repeats need not agree to round-off (a loose tolerance stops at a different iterate
@@ -208,6 +215,26 @@ def run_point(scene: Scene, pt: Point, comm: Any = None, progress=None) -> dict:
     return {"point": asdict(pt), "key": pt.key(), "label": pt.label(), "family": pt.family(), "times": times,
             "x": x.tolist(), "dz": float(np.ptp(x[:, 2])), "info": info, "repeat_spread": spread,
             "dofs": int(info.get("dofs", 3 * len(s.lattice.X)))}
+
+
+def warm_start(scene: Scene, pt: Point, comm: Any = None) -> tuple[Resume, dict]:
+    """Nested iteration for an expensive FEM point: the same FEM at refinement ``pt.warm`` walks
+    the protocol, its end state is prolonged onto ``pt``'s grid
+    (:func:`compare.study_scene.prolong_checkpoint`) and ``pt`` starts its protocol from there
+    (Newton at the end state from a guess a coarse discretisation's error away, instead of from
+    the flat sheet).  Only for end states that do not depend on the path (:func:`refuse`).
+    Returns the Resume and the coarse run's times (``warm_s``, ``warm_newton``)."""
+    if pt.solver != "fem" or not 0 < pt.warm < int(pt.setting.get("refine", 1)):
+        raise SettingError("study point", f"{pt.label()}: a warm start needs the FEM and a coarser refinement")
+    s = solve("fem", scene, comm=comm, **{**pt.setting, "refine": pt.warm})
+    deg = int(pt.setting.get("degree", 1))
+    ck = s.snapshots[-1].checkpoint
+    fine = None if ck is None else prolong_checkpoint(ck, scene.node_shape, pt.warm * deg,
+                                                      int(pt.setting["refine"]) * deg)
+    if comm is not None and comm.size > 1:  # the stepper reads the checkpoint on every rank
+        fine = comm.bcast(fine, root=0)
+    resume = Resume(step=-1, T=float(scene.T_init), force=0.0, time=0.0, checkpoint=fine)
+    return resume, {"warm_s": s.wall_s, "warm_newton": int(s.info.get("newton_total", 0))}
 
 
 def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:

@@ -73,3 +73,36 @@ def coarse_nodes(coarse: Lattice, fine: Lattice, m: int) -> np.ndarray:
     want = fine.scene.node_id(ijk[:, 0], ijk[:, 1], ijk[:, 2])
     pos = {int(v): q for q, v in enumerate(fine.lattice_node)}
     return np.array([pos[int(v)] for v in want])
+
+
+def prolong_checkpoint(ck: dict[str, np.ndarray], node_shape: tuple[int, int, int], m_from: int,
+                       m_to: int) -> dict[str, np.ndarray]:
+    """An FEM checkpoint (``fem.backend.FemBackend.checkpoint``: displacements keyed by their
+    point on the grid of spacing size / m, m = refine * degree) interpolated onto the grid of
+    spacing size / ``m_to``: the initial guess of a finer discretisation from a coarser one's
+    end state (nested iteration).  Tensor-product splines, cubic along every axis with at least 4
+    grid points (of degree points - 1 along shorter ones); grid points the coarse state lacks (holes) take their nearest
+    neighbour's displacement first.  The returned keys cover the whole fine grid (a mesh with
+    holes looks up only its own)."""
+    from scipy.interpolate import make_interp_spline
+    from scipy.ndimage import distance_transform_edt
+
+    keys, U = np.asarray(ck["keys"]), np.asarray(ck["u"])
+    nc = (np.asarray(node_shape, dtype=np.int64) - 1) * m_from + 1
+    nf = (np.asarray(node_shape, dtype=np.int64) - 1) * m_to + 1
+    grid = np.full((*nc, 3), np.nan)
+    ijk = np.stack(np.unravel_index(keys, tuple(nc)), axis=-1)
+    grid[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = U
+    hole = np.isnan(grid[..., 0])
+    if hole.all():
+        raise ValueError("prolong_checkpoint: the checkpoint has no displacements")
+    if hole.any():
+        idx = distance_transform_edt(hole, return_distances=False, return_indices=True)
+        grid = grid[idx[0], idx[1], idx[2]]
+    # tensor-product interpolation, one axis after the other (a spline of degree min(3, points - 1))
+    for a in range(3):
+        xa = np.arange(nc[a]) / m_from  # in lattice spacings
+        grid = make_interp_spline(xa, grid, k=int(min(3, nc[a] - 1)), axis=a)(np.arange(nf[a]) / m_to)
+    ii = np.stack(np.meshgrid(*[np.arange(n) for n in nf], indexing="ij"), axis=-1).reshape(-1, 3)
+    fine_keys = np.ravel_multi_index(tuple(ii.T), tuple(nf))
+    return {"keys": fine_keys, "u": grid.reshape(-1, 3)}

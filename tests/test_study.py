@@ -185,3 +185,48 @@ def test_tiny_study_end_to_end(tiny, tmp_path):
     # a second run reuses every point's record
     s2 = accuracy_study(str(tiny), tmp_path / "study", points=pts, progress=False)
     assert s2["reference"]["dz"] == ref["dz"]
+
+
+def test_prolong_checkpoint_is_exact_for_cubics_and_fills_holes():
+    """The nested-iteration guess (compare.study_scene.prolong_checkpoint): cubic splines along
+    every axis reproduce a cubic field exactly (4+ points per axis); a hole in the coarse state is
+    filled from its neighbours; the fine keys are the fine grid's (sorted, as the FEM loads them)."""
+    from compare.study_scene import prolong_checkpoint
+
+    shape, mc, mf = (4, 2, 2), 2, 6  # node shape; coarse grid 7x3x3 -> axis y, z linear
+    nc = (np.array(shape) - 1) * mc + 1
+    g = np.stack(np.meshgrid(*[np.arange(n) / mc for n in nc], indexing="ij"), -1).reshape(-1, 3)
+
+    def field(p):
+        return np.stack([p[:, 0] ** 3 - 2 * p[:, 0], 0.5 * p[:, 1] + p[:, 2], 0.1 * p[:, 0] ** 2 * (1 + p[:, 2])], -1)
+
+    keys = np.ravel_multi_index(tuple(np.rint(g * mc).astype(int).T), tuple(nc))
+    out = prolong_checkpoint({"keys": keys, "u": field(g)}, shape, mc, mf)
+    nf = (np.array(shape) - 1) * mf + 1
+    assert out["keys"].size == np.prod(nf) and np.all(np.diff(out["keys"]) > 0)
+    pf = np.stack(np.unravel_index(out["keys"], tuple(nf)), -1) / mf
+    # cubic along x (7 points), quadratic along y and z (3 points): exact for this field
+    assert np.allclose(out["u"], field(pf), atol=1e-12)
+    keep = np.ones(keys.size, bool)
+    keep[keys.size // 2] = False  # a hole
+    holed = prolong_checkpoint({"keys": keys[keep], "u": field(g)[keep]}, shape, mc, mf)
+    assert np.all(np.isfinite(holed["u"])) and np.max(np.abs(holed["u"] - out["u"])) < 1.0
+
+
+@pytest.mark.fem
+def test_warm_start_reaches_the_cold_end_state_in_fewer_newton_steps():
+    """A study point warm-started from the coarser refinement's end state (nested iteration)
+    converges to the same discrete solution as from the flat sheet (Delta z within the Newton
+    tolerance's effect) in fewer Newton iterations."""
+    pytest.importorskip("dolfinx")
+    from conftest import bilayer_raw, scene_of
+
+    from compare.study import Point, _fem, run_point
+
+    sc = scene_of(bilayer_raw((8, 4, 2), T_end=20.0))
+    cold = run_point(sc, Point("fem", _fem(1, 2), repeats=1))
+    warm = run_point(sc, Point("fem", _fem(1, 2), repeats=1, warm=1))
+    assert abs(warm["dz"] - cold["dz"]) < 1e-7 * cold["dz"]
+    assert np.max(np.abs(np.array(warm["x"]) - np.array(cold["x"]))) < 1e-7 * sc.size * 8
+    assert warm["info"]["newton_total"] < cold["info"]["newton_total"]
+    assert warm["times"][0]["warm_newton"] > 0 and warm["label"].endswith("warm k=1")
