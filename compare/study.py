@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from compare.gallery.runs import code_hash
 from compare.metrics import compare_positions
 from compare.registry import check, solve
 from compare.richardson import richardson
@@ -134,8 +135,10 @@ def plan(name: str) -> list[Point]:
         pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
         pts += [Point("fem", _fem(1, 3), repeats=1), Point("glsm", {"mode": "average"}, lattice=3, repeats=1)]
         return pts
-    if name == "q2ref":  # Q2 k = 2 for the reference, warm-started from Q2 k = 1 (cold: > 30 min at 2 ranks)
-        return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference", warm=1)]
+    if name == "q2ref":  # the reference's finest levels, warm-started level by level (cold Q2 k = 2: > 30 min)
+        return [Point("fem", _fem(2, 2), ranks=2, repeats=1, role="reference", warm=1),
+                Point("fem", _fem(1, 4), ranks=2, repeats=1, role="reference", warm=1),
+                Point("fem", _fem(2, 3), ranks=2, repeats=1, role="reference", warm=1)]
     if name == "extra":
         return [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
     if name != "full":
@@ -213,28 +216,35 @@ def run_point(scene: Scene, pt: Point, comm: Any = None, progress=None) -> dict:
     if x is None:  # not rank 0
         return {}
     return {"point": asdict(pt), "key": pt.key(), "label": pt.label(), "family": pt.family(), "times": times,
+            # which solver code measured it (a hash of loopgel/, glsm/, fem/) and when
+            "code": code_hash(), "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
             "x": x.tolist(), "dz": float(np.ptp(x[:, 2])), "info": info, "repeat_spread": spread,
             "dofs": int(info.get("dofs", 3 * len(s.lattice.X)))}
 
 
 def warm_start(scene: Scene, pt: Point, comm: Any = None) -> tuple[Resume, dict]:
-    """Nested iteration for an expensive FEM point: the same FEM at refinement ``pt.warm`` walks
-    the protocol, its end state is prolonged onto ``pt``'s grid
-    (:func:`compare.study_scene.prolong_checkpoint`) and ``pt`` starts its protocol from there
-    (Newton at the end state from a guess a coarse discretisation's error away, instead of from
-    the flat sheet).  Only for end states that do not depend on the path (:func:`refuse`).
-    Returns the Resume and the coarse run's times (``warm_s``, ``warm_newton``)."""
-    if pt.solver != "fem" or not 0 < pt.warm < int(pt.setting.get("refine", 1)):
+    """Nested iteration for an expensive FEM point: the same FEM walks the protocol at refinement
+    ``pt.warm``, its end state is prolonged onto the next refinement's grid
+    (:func:`compare.study_scene.prolong_checkpoint`), which starts its protocol from there, and
+    so on up to ``pt``'s refinement (Newton at the end state from a guess a coarser
+    discretisation's error away, instead of from the flat sheet).  Only for end states that do
+    not depend on the path (:func:`refuse`).  Returns ``pt``'s Resume and the coarse runs' times
+    (``warm_s``, ``warm_newton``: summed over the levels)."""
+    refine = int(pt.setting.get("refine", 1))
+    if pt.solver != "fem" or not 0 < pt.warm < refine:
         raise SettingError("study point", f"{pt.label()}: a warm start needs the FEM and a coarser refinement")
-    s = solve("fem", scene, comm=comm, **{**pt.setting, "refine": pt.warm})
     deg = int(pt.setting.get("degree", 1))
-    ck = s.snapshots[-1].checkpoint
-    fine = None if ck is None else prolong_checkpoint(ck, scene.node_shape, pt.warm * deg,
-                                                      int(pt.setting["refine"]) * deg)
-    if comm is not None and comm.size > 1:  # the stepper reads the checkpoint on every rank
-        fine = comm.bcast(fine, root=0)
-    resume = Resume(step=-1, T=float(scene.T_init), force=0.0, time=0.0, checkpoint=fine)
-    return resume, {"warm_s": s.wall_s, "warm_newton": int(s.info.get("newton_total", 0))}
+    resume, wall, its = None, 0.0, 0
+    for k in range(pt.warm, refine):
+        s = solve("fem", scene, comm=comm, resume=resume, **{**pt.setting, "refine": k})
+        wall += s.wall_s
+        its += int(s.info.get("newton_total", 0))
+        ck = s.snapshots[-1].checkpoint
+        fine = None if ck is None else prolong_checkpoint(ck, scene.node_shape, k * deg, (k + 1) * deg)
+        if comm is not None and comm.size > 1:  # the stepper reads the checkpoint on every rank
+            fine = comm.bcast(fine, root=0)
+        resume = Resume(step=-1, T=float(scene.T_init), force=0.0, time=0.0, checkpoint=fine)
+    return resume, {"warm_s": wall, "warm_newton": its}
 
 
 def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:
@@ -398,6 +408,7 @@ def summarise(scene: Scene, records: list[dict]) -> dict:
             "compile_s": float(max(t["compile_s"] for t in rec["times"])),
             "wall_median_s": float(np.median([t["wall_s"] for t in rec["times"]])),
             "load1": float(np.mean([t["load1"] for t in rec["times"]])),
+            "code": rec.get("code", "-"),
             "dz": rec["dz"], "err_dz": abs(rec["dz"] - ref["dz"]) / ref["dz"],
             "repeat_spread": float(rec.get("repeat_spread", 0.0)),
             "err_rms": compare_positions(lat, x, xref)["rms_rel"],
@@ -449,14 +460,16 @@ def markdown(summary: dict) -> str:
         L.append("")
     L += ["## Every point (solve time min / median over the repeats; compile separate)", "",
           "| setting | dofs | repeats | solve min [s] | median [s] | compile [s] | Delta z | err Delta z | err RMS | "
-          "repeat spread |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+          "repeat spread | load | code |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in sorted(summary["rows"], key=lambda r: (r["solver"], r["family"], r["dofs"], r["solve_median_s"])):
         role = " (reference input)" if r["role"] == "reference" else ""
         L.append(f"| {r['label']}{role} | {r['dofs']} | {r['repeats']} | {r['solve_min_s']:.3g} | "
                  f"{r['solve_median_s']:.3g} | {r['compile_s']:.3g} | {r['dz']:.6g} | {r['err_dz']:.2e} | "
-                 f"{r['err_rms']:.2e} | {r.get('repeat_spread', 0.0):.1e} |")
+                 f"{r['err_rms']:.2e} | {r.get('repeat_spread', 0.0):.1e} | {r['load1']:.1f} | {r.get('code', '-')} |")
     for f in summary["failed"]:
-        L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | | |")
+        L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | | | | |")
+    L += ["", "(load: the machine's 1-minute load average during the point, 2 cores; code: a hash of the solvers' "
+          "sources, loopgel/ glsm/ fem/, that measured it, - where not recorded)"]
     if summary.get("not_run"):
         L += ["", "Planned but not run (no record): " + "; ".join(summary["not_run"]) + "."]
     for mode, g in summary["glsm_limit"].items():
@@ -471,7 +484,7 @@ def markdown(summary: dict) -> str:
 
 def _csv(rows: list[dict]) -> str:
     keys = ["label", "family", "role", "ranks", "dofs", "repeats", "solve_min_s", "solve_median_s", "compile_s",
-            "wall_median_s", "load1", "dz", "err_dz", "err_rms", "repeat_spread", "pareto_dz", "pareto_rms"]
+            "wall_median_s", "load1", "code", "dz", "err_dz", "err_rms", "repeat_spread", "pareto_dz", "pareto_rms"]
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore")
     w.writeheader()

@@ -230,3 +230,8 @@ def test_warm_start_reaches_the_cold_end_state_in_fewer_newton_steps():
     assert np.max(np.abs(np.array(warm["x"]) - np.array(cold["x"]))) < 1e-7 * sc.size * 8
     assert warm["info"]["newton_total"] < cold["info"]["newton_total"]
     assert warm["times"][0]["warm_newton"] > 0 and warm["label"].endswith("warm k=1")
+    # a chain of levels (k = 1 -> 2 -> 3) and one level (k = 2 -> 3) end at the same state
+    chain = run_point(sc, Point("fem", _fem(1, 3), repeats=1, warm=1))
+    one = run_point(sc, Point("fem", _fem(1, 3), repeats=1, warm=2))
+    assert abs(chain["dz"] - one["dz"]) < 1e-7 * one["dz"] and chain["dz"] > cold["dz"]
+    assert chain["times"][0]["warm_newton"] > 0 and one["info"]["newton_total"] < cold["info"]["newton_total"]
