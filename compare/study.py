@@ -465,7 +465,8 @@ def markdown(summary: dict) -> str:
         role = " (reference input)" if r["role"] == "reference" else ""
         L.append(f"| {r['label']}{role} | {r['dofs']} | {r['repeats']} | {r['solve_min_s']:.3g} | "
                  f"{r['solve_median_s']:.3g} | {r['compile_s']:.3g} | {r['dz']:.6g} | {r['err_dz']:.2e} | "
-                 f"{r['err_rms']:.2e} | {r.get('repeat_spread', 0.0):.1e} | {r['load1']:.1f} | {r.get('code', '-')} |")
+                 f"{r['err_rms']:.2e} | {r.get('repeat_spread', 0.0):.1e} | {r.get('load1', float('nan')):.1f} | "
+                 f"{r.get('code', '-')} |")
     for f in summary["failed"]:
         L.append(f"| {f['label']} | failed: {f['error']} | | | | | | | | | | |")
     L += ["", "(load: the machine's 1-minute load average during the point, 2 cores; code: a hash of the solvers' "
