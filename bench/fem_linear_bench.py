@@ -20,7 +20,7 @@ Every case runs in its own process (PETSc options do not leak between cases); th
 (os.getloadavg) is printed with every table.
 
     .venv/bin/python bench/fem_linear_bench.py [--ks 1 2 3] [--repeats 3] [--q2]
-        [--baseline-ks 1 2 3] [--ideas-k 2] [--skip crossover baseline ideas]
+        [--baseline-ks 1 2 3] [--ideas-k 2] [--skip crossover baseline ideas] [--json PATH]
 """
 
 from __future__ import annotations
@@ -39,6 +39,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
+
+from bench import record  # noqa: E402 - the load average at the start, for --json
 
 CHEBYSHEV = {"mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi", "mg_levels_ksp_max_it": "2"}
 PREVIOUS = {"pc_reuse": 0.0, "inexact": False}  # the GAMG path before: a hierarchy per Jacobian, rtol 1e-8
@@ -225,6 +227,9 @@ def main() -> int:
     ap.add_argument("--ideas-k", type=int, default=2, help="refinement of the GAMG ideas table (default: %(default)s)")
     ap.add_argument("--skip", nargs="*", default=[], choices=["crossover", "baseline", "ideas"],
                     help="sections left out (default: none)")
+    ap.add_argument("--json", default=None,
+                    help="write the baseline ratios to this file (bench/results/fem_linear_bench.json: the README's; "
+                         "default: none)")
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
@@ -236,7 +241,9 @@ def main() -> int:
     if "crossover" not in a.skip:
         crossover(a.ks, a.q2, a.repeats)
     if "baseline" not in a.skip:
-        baseline(a.baseline_ks, a.repeats)
+        rows = baseline(a.baseline_ks, a.repeats)
+        if a.json:
+            record.write(a.json, "bench/fem_linear_bench.py", repeats=a.repeats, baseline=rows)
     if "ideas" not in a.skip:
         ideas(a.ideas_k, a.repeats)
     return 0

@@ -140,15 +140,15 @@ def plan(name: str) -> list[Point]:
                 Point("fem", _fem(1, 4), ranks=2, repeats=1, role="reference", warm=1),
                 Point("fem", _fem(2, 3), ranks=2, repeats=1, role="reference", warm=1)]
     if name == "extra":
-        return [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")]
+        return [Point("fem", _fem(1, 3, lin), ranks=2) for lin in ("gamg", "mumps")] + [
+            Point("glsm", {"mode": "average", "linear": "gamg"}, lattice=3)]
     if name != "full":
         raise SettingError("study plan", f"unknown plan {name!r} (full, small, extra, q2ref, tiny; joined by +)")
-    # the reference's inputs first (Q1 k = 1, 2, 3 and Q2 k = 1 with MUMPS; Q2 k = 2: plan q2ref),
-    # then the rest roughly by cost, so that a study cut short still has its reference
-    # (k = 3 and the gLSM on finer lattices: one run each, 4-13 min apiece on the loaded machine of
-    # docs/study/)
-    pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(1, 3), repeats=1)]
-    pts += [Point("fem", _fem(2, 1))]
+    # the reference's inputs first (Q1 k = 1, 2, 3 and Q2 k = 1 with MUMPS, then the finest levels
+    # of plan q2ref), then the rest roughly by cost, so that a study cut short still has its
+    # reference (the gLSM on the lattice x3: one run, 30 min on the machine of docs/study/)
+    pts += [Point("fem", _fem(1, k)) for k in (1, 2, 3)]
+    pts += [Point("fem", _fem(2, 1))] + plan("q2ref")
     # gLSM: tolerance and linear solver at the published lattice, then the lattice refined
     pts += [Point("glsm", {"mode": "average", "tol": t, "linear": "superlu"}) for t in (1e-3, 1e-5, 1e-7, 1e-9)]
     pts += [Point("glsm", {"mode": "average", "linear": lin}) for lin in ("mumps", "gamg")]
@@ -159,15 +159,15 @@ def plan(name: str) -> list[Point]:
     pts += [Point("fem", _fem(1, 1, quadrature=3)), Point("fem", _fem(1, 1, kernel="ufl")),
             Point("fem", _fem(1, 1), increments=0)]
     pts += [Point("fem", _fem(1, k, "gamg")) for k in (1, 2)]
-    pts += [Point("glsm", {"mode": "average", "linear": "mumps"}, lattice=m, repeats=1) for m in (2, 3)]
+    pts += [Point("glsm", {"mode": "average", "linear": "mumps"}, lattice=2)]
+    pts += [Point("glsm", {"mode": "average", "linear": "mumps"}, lattice=3, repeats=1)]
     pts += [Point("fem", _fem(2, 1, "gamg"))]
     pts += [Point("glsm", {"mode": "average", "linear": lin}, lattice=2) for lin in ("superlu", "gamg")]
     pts += [Point("glsm", {"mode": "gauss", "linear": "mumps"}, lattice=2)]
     pts += [Point("fem", _fem(1, 2, lin), ranks=2) for lin in ("mumps", "gamg")] + [Point("fem", _fem(2, 1), ranks=2)]
-    pts += [Point("glsm", {"mode": "average", "linear": "gamg"}, lattice=3)]
-    pts += [Point("fem", _fem(1, 3, "gamg"), repeats=1)]
-    # (k = 3 under mpirun: left out of the run of docs/study/, too slow on a
-    # loaded 2-core machine; ``extra`` plans them)
+    pts += [Point("fem", _fem(1, 3, "gamg"))]
+    # (k = 3 under mpirun and the gLSM lattice x3 with GAMG: left out of the run of docs/study/;
+    # ``extra`` plans them)
     return pts
 
 
@@ -267,20 +267,30 @@ def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:
 
 def reference(q1: dict[int, Any], q2: dict[int, Any]) -> dict:
     """The extrapolated reference of a quantity (a number or an array) from Q1 at refinements
-    ``q1`` {k: q} (>= 3) and Q2 at ``q2`` (>= 2); see the module docstring."""
-    k1 = sorted(q1)
-    k2 = sorted(q2)
+    ``q1`` {k: q} (>= 3) and Q2 at ``q2`` (>= 1); see the module docstring.  With more levels
+    than a fit needs, the finest ones are used (the asymptotic range): Q1's finest three (rate
+    fitted); Q2's finest three (rate fitted; its rate spread: the finest two extrapolated at the
+    fitted rate -/+ 0.5), or its two (rate bracket [3, 4])."""
+    k1 = sorted(q1)[-3:]
+    k2 = sorted(q2)[-3:]
     if len(k1) < 3 or len(k2) < 1:
         raise SettingError("study reference", f"needs Q1 at >= 3 refinements and Q2 at >= 1 (got {k1}, {k2})")
     A = richardson([1.0 / k for k in k1], [q1[k] for k in k1])
     if len(k2) == 1:  # no Q2 extrapolation: the Q1 limit, as far from the truth as from the one Q2 point
         d = np.abs(np.asarray(A.limit) - np.asarray(q2[k2[0]]))
         return {"value": A.limit, "q1_limit": A.limit, "q1_rate": A.rate, "q1_residual": A.residual,
-                "q2_limits": [], "q2_rates": [], "spread_q1_q2": d, "spread_q2_rate": 0.0 * d}
-    B = [richardson([1.0 / k for k in k2], [q2[k] for k in k2], rate=p) for p in Q2_RATES]
-    Bp = richardson([1.0 / k for k in k2], [q2[k] for k in k2], rate=float(np.mean(Q2_RATES)))
+                "q2_limits": [], "q2_rates": [], "q2_rate": None, "spread_q1_q2": d, "spread_q2_rate": 0.0 * d}
+    h2 = [1.0 / k for k in k2]
+    v2 = [q2[k] for k in k2]
+    if len(k2) >= 3:
+        Bp = richardson(h2, v2)
+        rates = (max(Bp.rate - 0.5, 0.25), Bp.rate + 0.5)
+    else:
+        rates = Q2_RATES
+        Bp = richardson(h2, v2, rate=float(np.mean(Q2_RATES)))
+    B = [richardson(h2[-2:], v2[-2:], rate=p) for p in rates]
     return {"value": Bp.limit, "q1_limit": A.limit, "q1_rate": A.rate, "q1_residual": A.residual,
-            "q2_limits": [b.limit for b in B], "q2_rates": list(Q2_RATES),
+            "q2_limits": [b.limit for b in B], "q2_rates": list(rates), "q2_rate": Bp.rate,
             "spread_q1_q2": np.abs(np.asarray(A.limit) - np.asarray(Bp.limit)),
             "spread_q2_rate": np.abs(np.asarray(B[0].limit) - np.asarray(B[1].limit)) / 2}
 
@@ -306,12 +316,13 @@ def _reference_of(records: list[dict], lat) -> dict:
 
     dzv = float(dz["value"])
     out = {
-        "from": {"Q1": sorted(q1), "Q2": sorted(q2)},
+        "from": {"Q1": sorted(q1)[-3:], "Q2": sorted(q2)[-3:]},
         "dz": dzv,
         "dz_q1_limit": float(dz["q1_limit"]),
         "dz_q1_rate": float(dz["q1_rate"]),
         "dz_q2_limits": [float(v) for v in dz["q2_limits"]],
-        "dz_q2_rates": dz["q2_rates"],
+        "dz_q2_rates": [float(v) for v in dz["q2_rates"]],
+        "dz_q2_rate": None if dz["q2_rate"] is None else float(dz["q2_rate"]),
         # the rate at which Q2 k = 1, 2 would meet the Q1 limit (a consistency check)
         "dz_q2_rate_implied": _implied_rate(q2, dz["q1_limit"]) if len(q2) > 1 else None,
         "err_dz": max(float(dz["spread_q1_q2"]), float(dz["spread_q2_rate"])) / dzv,
@@ -433,7 +444,13 @@ def markdown(summary: dict) -> str:
     """study.md: the reference, the cheapest-setting tables and every row."""
     ref = summary["reference"]
     q1 = f"Q1 k = {', '.join(map(str, ref['from']['Q1']))}"
-    if len(ref["from"]["Q2"]) > 1:
+    if len(ref["from"]["Q2"]) > 2:
+        r0, r1 = ref["dz_q2_rates"]
+        how = (f"Q2 k = {', '.join(map(str, ref['from']['Q2']))} extrapolated at fitted rate {ref['dz_q2_rate']:.3g} "
+               f"(the finest two at rates {r0:.3g} / {r1:.3g}: "
+               + " / ".join(f"{v:.6g}" for v in ref["dz_q2_limits"]) + f"); {q1} extrapolate to "
+               f"{ref['dz_q1_limit']:.6g} at fitted rate {ref['dz_q1_rate']:.3g}")
+    elif len(ref["from"]["Q2"]) > 1:
         how = (f"Q2 k = {', '.join(map(str, ref['from']['Q2']))} extrapolated at rate 3.5 (rates 3 / 4: "
                + " / ".join(f"{v:.6g}" for v in ref["dz_q2_limits"]) + f"); {q1} extrapolate to "
                f"{ref['dz_q1_limit']:.6g} at fitted rate {ref['dz_q1_rate']:.3g}")

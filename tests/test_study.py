@@ -98,6 +98,16 @@ def test_reference_and_its_error_estimate():
     # one Q2 level: the Q1 limit, its error bounded by the distance to that Q2 point
     r3 = reference(q1, {1: q2[1]})
     assert r3["value"] == pytest.approx(L, abs=1e-8) and r3["spread_q1_q2"] == pytest.approx(0.05, abs=1e-8)
+    # more levels: the finest three of each; Q2's rate fitted (k = 1 of Q1 off the asymptotic range
+    # by a higher-order term that the finest three do not see)
+    q1b = {k: L - 0.9 / k**2 + (0.3 if k == 1 else 0.0) for k in (1, 2, 3, 4)}
+    q2b = {k: L + 0.05 / k**2.7 for k in (1, 2, 3)}
+    r4 = reference(q1b, q2b)
+    assert r4["value"] == pytest.approx(L, abs=1e-9) and r4["q2_rate"] == pytest.approx(2.7, abs=1e-5)
+    assert r4["q1_limit"] == pytest.approx(L, abs=1e-8) and r4["spread_q1_q2"] < 1e-8
+    lo, hi = r4["q2_limits"]  # the finest two at rates 2.2 / 3.2 bracket the limit
+    assert r4["q2_rates"] == pytest.approx([2.2, 3.2]) and lo < L < hi
+    assert r4["spread_q2_rate"] == pytest.approx((hi - lo) / 2)
 
 
 def _row(solver, label, t, e, ranks=1):
