@@ -122,7 +122,8 @@ def _fem(degree, refine, linear="mumps", **kw):
 
 def plan(name: str) -> list[Point]:
     """The points of a study: "full" (every knob, the Fig. 5a study), "small" (a second scene:
-    the gLSM refined, FEM Q1 k = 1, 2, 3 and Q2 k = 1, 2), "tiny" (the tests)."""
+    the gLSM refined, FEM Q1 k = 1, 2, 3 and the reference's levels), "q2ref" (the reference's
+    finest levels: Q2 k = 2, 3 and Q1 k = 4, warm-started), "extra", "tiny" (the tests)."""
     if "+" in name:  # e.g. "full+extra"
         return [p for part in name.split("+") for p in plan(part)]
     if name == "tiny":
@@ -130,7 +131,7 @@ def plan(name: str) -> list[Point]:
                 Point("glsm", {"mode": "average"}, repeats=1), Point("glsm", {"mode": "average"}, lattice=2, repeats=1)]
     pts: list[Point] = []
     if name == "small":
-        pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(2, 1))]
+        pts += [Point("fem", _fem(1, k)) for k in (1, 2)] + [Point("fem", _fem(2, 1))] + plan("q2ref")
         pts += [Point("glsm", {"mode": "average"}, lattice=m) for m in (1, 2)]
         pts += [Point("glsm", {"mode": "gauss"}, lattice=1)]
         pts += [Point("fem", _fem(1, 3), repeats=1), Point("glsm", {"mode": "average"}, lattice=3, repeats=1)]

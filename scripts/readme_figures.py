@@ -263,9 +263,15 @@ def study_block(d: dict) -> str:
     q1e = " / ".join(pc(fem[(1, k)]) for k in (1, 2, 3) if (1, k) in fem)
     lim = d["glsm_limit"]["average"]["limit_rate2_last_two"]
     loads = [r["load1"] for r in rows]
+    q2 = ", ".join(str(k) for k in ref["from"]["Q2"])
+    if len(ref["from"]["Q2"]) >= 3:
+        how = (f"Q2 k = {q2} at fitted rate {ref['dz_q2_rate']:.2f}, checked by Q1 k = {q1} at fitted rate "
+               f"{ref['dz_q1_rate']:.2f}")
+    else:
+        how = f"Q1 k = {q1}, fitted rate {ref['dz_q1_rate']:.2f}"
     text = (f"Accuracy against time (`loopgel study accuracy`, committed in `docs/study/`): on the bilayer, "
-            f"against a Richardson-extrapolated reference (Q1 k = {q1}, fitted rate {ref['dz_q1_rate']:.2f}: "
-            f"Delta z = {ref['dz']:.4f}, estimated error {pc(ref['err_dz'])} %), the published gLSM's Delta z is "
+            f"against a Richardson-extrapolated reference ({how}: "
+            f"Delta z = {ref['dz']:.5f}, estimated error {pc(ref['err_dz'])} %), the published gLSM's Delta z is "
             f"{pc(min(pub))}-{pc(max(pub))} % too large whatever its tolerance (<= 1e-5) or linear solver")
     fit = d["glsm_limit"]["average"]
     third = [r for r in rows if r["family"] == "gLSM average" and r["point"]["lattice"] == 3]
@@ -276,10 +282,10 @@ def study_block(d: dict) -> str:
     elif fine:
         text += (f", and {pc(fine[0]['err_dz'])} % on a lattice twice as fine (extrapolated at rate 2: "
                  f"{lim:.4g}, {pc(abs(lim / ref['dz'] - 1))} % from the reference)")
+    one = sorted({r["label"] for r in rows if r["repeats"] < 3 and r["role"] == "point"})
     text += (f"; FEM Q1 k = 1 / 2 / 3 err {q1e} %, Q2 k = 1 {pc(fem[(2, 1)])} %. Solve times (compile "
-             "separate) are min / median of 3 repeats (one for Q1 k = 3 and the finer lattices) on a loaded "
-             "machine (load "
-             f"{min(loads):.1f}-{max(loads):.1f}). Details, the cheapest setting per target "
+             "separate) are min / median of 3 repeats" + (f" (one for {', '.join(one)})" if one else "")
+             + f" at load {min(loads):.1f}-{max(loads):.1f} on 2 cores. Details, the cheapest setting per target "
              "accuracy and the plot: `docs/study/README.md`.")
     return textwrap.fill(text, 100, break_on_hyphens=False, break_long_words=False)
 
