@@ -4,16 +4,18 @@ Every point (a solver and its settings: FEM degree, refinement, linear solver, N
 tolerance, quadrature, kernel, MPI ranks; gLSM mode, lattice refinement, tolerance, linear
 solver) is run ``repeats`` times on the same scene; its **solve time** (wall time minus the
 FFCx compile, which the FEM reports separately) is reported as min and median over the
-repeats, the compile time on its own.  Its errors are measured against a **reference
+repeats, the compile time on its own (a warm-started point, :func:`warm_start`, adds its
+coarse levels' walks to its solve time).  Its errors are measured against a **reference
 extrapolated beyond every point** (:func:`reference`): Richardson extrapolation
 (compare/richardson.py) of Delta z = max z - min z and of the node positions at the lattice
-nodes from FEM Q1 (k = 1, 2, 3, fitted rate) and Q2 (k = 1, 2):
+nodes from FEM Q1 (k = 1 .. 4) and Q2 (k = 1, 2, 3; the finest levels warm-started, plan
+``q2ref``), the finest three levels of each:
 
-* A = Q1 three-level extrapolation, rate p1 fitted;
-* B = Q2 two-level extrapolation with the rate in the bracket [3, 4] of Q2 (its midpoint; the
-  half-spread B(3) - B(4) is one part of its error);
-* reference = B; its error estimate = max(|A - B|, |B(3) - B(4)| / 2) (two independent
-  extrapolations that must agree within it).
+* A = Q1 three-level extrapolation, rate fitted;
+* B = Q2 three-level extrapolation, rate p2 fitted (with two Q2 levels: the rate bracket [3, 4]);
+  B(p2 - 1/2), B(p2 + 1/2) = its finest two levels extrapolated at the neighbouring rates;
+* reference = B; its error estimate = max(|A - B|, |B(p2 - 1/2) - B(p2 + 1/2)| / 2) (two
+  independent extrapolations that must agree within it, and B's sensitivity to its rate).
 
 Errors: ``err_dz`` = |Delta z - Delta z_ref| / Delta z_ref, ``err_rms`` = node RMS distance to
 the reference positions / sample size.  An error below the reference's own error estimate is
@@ -167,6 +169,8 @@ def plan(name: str) -> list[Point]:
     pts += [Point("glsm", {"mode": "gauss", "linear": "mumps"}, lattice=2)]
     pts += [Point("fem", _fem(1, 2, lin), ranks=2) for lin in ("mumps", "gamg")] + [Point("fem", _fem(2, 1), ranks=2)]
     pts += [Point("fem", _fem(1, 3, "gamg"))]
+    # nested iteration as a knob: the end state of k - 1, k - 2, ... prolonged (time: all levels)
+    pts += [Point("fem", _fem(1, k), warm=1) for k in (2, 3)]
     # (k = 3 under mpirun and the gLSM lattice x3 with GAMG: left out of the run of docs/study/;
     # ``extra`` plans them)
     return pts
@@ -412,7 +416,8 @@ def summarise(scene: Scene, records: list[dict]) -> dict:
         if "failed" in rec:
             continue
         x = np.array(rec["x"])
-        ts = [t["solve_s"] for t in rec["times"]]
+        # a warm-started point's cost includes its coarse levels' walks
+        ts = [t["solve_s"] + t.get("warm_s", 0.0) for t in rec["times"]]
         rows.append({
             "point": rec["point"], "label": rec["label"], "family": rec["family"], "role": rec["point"]["role"],
             "solver": rec["point"]["solver"], "ranks": rec["point"]["ranks"], "dofs": rec["dofs"],
