@@ -270,34 +270,76 @@ def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:
 
 # --- the reference ---------------------------------------------------------------------------------
 
-def reference(q1: dict[int, Any], q2: dict[int, Any]) -> dict:
+def _asymptotic(v: list) -> bool:
+    """Three levels in the asymptotic range: both differences of one sign, the second smaller."""
+    d1, d2 = float(v[1] - v[0]), float(v[2] - v[1])
+    return d1 * d2 > 0 and abs(d2) < abs(d1)
+
+
+def reference(q1: dict[int, Any], q2: dict[int, Any], mode: str | None = None) -> dict:
     """The extrapolated reference of a quantity (a number or an array) from Q1 at refinements
     ``q1`` {k: q} (>= 3) and Q2 at ``q2`` (>= 1); see the module docstring.  With more levels
     than a fit needs, the finest ones are used (the asymptotic range): Q1's finest three (rate
     fitted); Q2's finest three (rate fitted; its rate spread: the finest two extrapolated at the
-    fitted rate -/+ 0.5), or its two (rate bracket [3, 4])."""
+    fitted rate -/+ 0.5), or its two (rate bracket [3, 4]).
+
+    ``mode`` (decided on a number, then passed for the arrays of the same levels):
+
+    * ``"q2"``: Q2's extrapolation, error max(|Q1 limit - Q2 limit|, Q2's rate spread);
+    * ``"q1"``: Q1's extrapolation, error |Q1 limit - finest Q2| (one Q2 level, or Q2's levels not
+      in the asymptotic range: :func:`_asymptotic`);
+    * ``"bracket"``: the two families converge from opposite sides and the extrapolation that
+      would be taken lies outside the interval of their finest levels (or none is asymptotic):
+      the interval's midpoint, error its half width (the limit lies in it when both converge
+      monotonically)."""
     k1 = sorted(q1)[-3:]
     k2 = sorted(q2)[-3:]
     if len(k1) < 3 or len(k2) < 1:
         raise SettingError("study reference", f"needs Q1 at >= 3 refinements and Q2 at >= 1 (got {k1}, {k2})")
-    A = richardson([1.0 / k for k in k1], [q1[k] for k in k1])
-    if len(k2) == 1:  # no Q2 extrapolation: the Q1 limit, as far from the truth as from the one Q2 point
-        d = np.abs(np.asarray(A.limit) - np.asarray(q2[k2[0]]))
-        return {"value": A.limit, "q1_limit": A.limit, "q1_rate": A.rate, "q1_residual": A.residual,
-                "q2_limits": [], "q2_rates": [], "q2_rate": None, "spread_q1_q2": d, "spread_q2_rate": 0.0 * d}
-    h2 = [1.0 / k for k in k2]
-    v2 = [q2[k] for k in k2]
-    if len(k2) >= 3:
-        Bp = richardson(h2, v2)
-        rates = (max(Bp.rate - 0.5, 0.25), Bp.rate + 0.5)
+    v1 = [np.asarray(q1[k], dtype=float) for k in k1]
+    v2 = [np.asarray(q2[k], dtype=float) for k in k2]
+    A = richardson([1.0 / k for k in k1], v1)
+    out = {"q1_limit": A.limit, "q1_rate": A.rate, "q1_residual": A.residual, "q2_limits": [], "q2_rates": [],
+           "q2_rate": None}
+    Bp = None
+    if len(k2) >= 2:
+        h2 = [1.0 / k for k in k2]
+        if len(k2) >= 3:
+            Bp = richardson(h2, v2)
+            rates = (max(Bp.rate - 0.5, 0.25), Bp.rate + 0.5)
+        else:
+            rates = Q2_RATES
+            Bp = richardson(h2, v2, rate=float(np.mean(Q2_RATES)))
+        B = [richardson(h2[-2:], v2[-2:], rate=p) for p in rates]
+        out.update(q2_limits=[b.limit for b in B], q2_rates=list(rates), q2_rate=Bp.rate,
+                   spread_q2_rate=np.abs(np.asarray(B[0].limit) - np.asarray(B[1].limit)) / 2)
+    lo, hi = np.minimum(v1[-1], v2[-1]), np.maximum(v1[-1], v2[-1])
+    if mode is None:
+        if np.ndim(v1[0]) != 0:
+            raise SettingError("study reference", "the mode is decided on a number (Delta z), then passed")
+        a_ok = _asymptotic(v1)
+        b_ok = Bp is not None and (len(k2) == 2 or _asymptotic(v2))
+        opposite = len(k2) >= 2 and float(v1[-1] - v1[-2]) * float(v2[-1] - v2[-2]) < 0
+        take = Bp.limit if b_ok else (A.limit if a_ok else None)
+        if opposite and (take is None or not lo <= take <= hi):
+            mode = "bracket"
+        else:
+            mode = "q2" if b_ok else "q1"
+    if mode == "q2":
+        value = Bp.limit
+        parts = [np.abs(np.asarray(A.limit) - np.asarray(Bp.limit)), out["spread_q2_rate"]]
+    elif mode == "q1":
+        value = A.limit
+        parts = [np.abs(np.asarray(A.limit) - v2[-1])]
+    elif mode == "bracket":
+        value = (lo + hi) / 2 if np.ndim(lo) else float((lo + hi) / 2)
+        parts = [(hi - lo) / 2]
     else:
-        rates = Q2_RATES
-        Bp = richardson(h2, v2, rate=float(np.mean(Q2_RATES)))
-    B = [richardson(h2[-2:], v2[-2:], rate=p) for p in rates]
-    return {"value": Bp.limit, "q1_limit": A.limit, "q1_rate": A.rate, "q1_residual": A.residual,
-            "q2_limits": [b.limit for b in B], "q2_rates": list(rates), "q2_rate": Bp.rate,
-            "spread_q1_q2": np.abs(np.asarray(A.limit) - np.asarray(Bp.limit)),
-            "spread_q2_rate": np.abs(np.asarray(B[0].limit) - np.asarray(B[1].limit)) / 2}
+        raise SettingError("study reference", f"unknown mode {mode!r}")
+    out.update(value=value, mode=mode, error_parts=parts,
+               spread_q1_q2=np.abs(np.asarray(A.limit) - np.asarray(Bp.limit if Bp is not None else v2[-1])))
+    out.setdefault("spread_q2_rate", 0.0 * np.asarray(parts[0]))
+    return out
 
 
 def _reference_of(records: list[dict], lat) -> dict:
@@ -312,7 +354,8 @@ def _reference_of(records: list[dict], lat) -> dict:
         if s["refine"] not in d or p["ranks"] == 1:
             d[s["refine"]] = r
     dz = reference({k: r["dz"] for k, r in q1.items()}, {k: r["dz"] for k, r in q2.items()})
-    xs = reference({k: np.array(r["x"]) for k, r in q1.items()}, {k: np.array(r["x"]) for k, r in q2.items()})
+    xs = reference({k: np.array(r["x"]) for k, r in q1.items()}, {k: np.array(r["x"]) for k, r in q2.items()},
+                   mode=dz["mode"])
     xref = xs["value"]
     L = float(np.max(lat.extent(xref)))
 
@@ -323,6 +366,9 @@ def _reference_of(records: list[dict], lat) -> dict:
     out = {
         "from": {"Q1": sorted(q1)[-3:], "Q2": sorted(q2)[-3:]},
         "dz": dzv,
+        "mode": dz["mode"],
+        "dz_q1_finest": float(q1[sorted(q1)[-1]]["dz"]),
+        "dz_q2_finest": float(q2[sorted(q2)[-1]]["dz"]),
         "dz_q1_limit": float(dz["q1_limit"]),
         "dz_q1_rate": float(dz["q1_rate"]),
         "dz_q2_limits": [float(v) for v in dz["q2_limits"]],
@@ -330,10 +376,10 @@ def _reference_of(records: list[dict], lat) -> dict:
         "dz_q2_rate": None if dz["q2_rate"] is None else float(dz["q2_rate"]),
         # the rate at which Q2 k = 1, 2 would meet the Q1 limit (a consistency check)
         "dz_q2_rate_implied": _implied_rate(q2, dz["q1_limit"]) if len(q2) > 1 else None,
-        "err_dz": max(float(dz["spread_q1_q2"]), float(dz["spread_q2_rate"])) / dzv,
+        "err_dz": max(float(v) for v in dz["error_parts"]) / dzv,
         "x_q1_rate": float(xs["q1_rate"]),
         "x_q1_fit_residual_rel": float(xs["q1_residual"]) / L,
-        "err_rms": max(rms(xs["spread_q1_q2"]), rms(xs["spread_q2_rate"])),
+        "err_rms": max(rms(v) for v in xs["error_parts"]),
         "size": L,
     }
     return {**out, "x": xref}
@@ -450,16 +496,24 @@ def markdown(summary: dict) -> str:
     """study.md: the reference, the cheapest-setting tables and every row."""
     ref = summary["reference"]
     q1 = f"Q1 k = {', '.join(map(str, ref['from']['Q1']))}"
-    if len(ref["from"]["Q2"]) > 2:
+    q2 = f"Q2 k = {', '.join(map(str, ref['from']['Q2']))}"
+    mode = ref.get("mode", "q2" if len(ref["from"]["Q2"]) > 1 else "q1")
+    q1lim = f"{q1} extrapolate to {ref['dz_q1_limit']:.6g} at fitted rate {ref['dz_q1_rate']:.3g}"
+    if mode == "bracket":
+        how = (f"the midpoint of the finest levels, Q1 {ref['dz_q1_finest']:.6g} and Q2 {ref['dz_q2_finest']:.6g}, "
+               f"which converge from opposite sides; error: half the interval. {q2} are not in the asymptotic "
+               f"range (their differences do not shrink) and {q1lim}, outside the interval")
+    elif mode == "q1" and len(ref["from"]["Q2"]) > 1:
+        how = (f"{q1lim}; {q2} are not in the asymptotic range (their differences do not shrink): the error "
+               "bound is the distance to the finest Q2")
+    elif len(ref["from"]["Q2"]) > 2:
         r0, r1 = ref["dz_q2_rates"]
-        how = (f"Q2 k = {', '.join(map(str, ref['from']['Q2']))} extrapolated at fitted rate {ref['dz_q2_rate']:.3g} "
+        how = (f"{q2} extrapolated at fitted rate {ref['dz_q2_rate']:.3g} "
                f"(the finest two at rates {r0:.3g} / {r1:.3g}: "
-               + " / ".join(f"{v:.6g}" for v in ref["dz_q2_limits"]) + f"); {q1} extrapolate to "
-               f"{ref['dz_q1_limit']:.6g} at fitted rate {ref['dz_q1_rate']:.3g}")
+               + " / ".join(f"{v:.6g}" for v in ref["dz_q2_limits"]) + f"); {q1lim}")
     elif len(ref["from"]["Q2"]) > 1:
-        how = (f"Q2 k = {', '.join(map(str, ref['from']['Q2']))} extrapolated at rate 3.5 (rates 3 / 4: "
-               + " / ".join(f"{v:.6g}" for v in ref["dz_q2_limits"]) + f"); {q1} extrapolate to "
-               f"{ref['dz_q1_limit']:.6g} at fitted rate {ref['dz_q1_rate']:.3g}")
+        how = (f"{q2} extrapolated at rate 3.5 (rates 3 / 4: "
+               + " / ".join(f"{v:.6g}" for v in ref["dz_q2_limits"]) + f"); {q1lim}")
     else:
         how = f"{q1} extrapolated at fitted rate {ref['dz_q1_rate']:.3g}; the error bound is the distance to Q2 k = 1"
     L = [f"# {summary['scene']}: accuracy against solve time (generated by compare/study.py)", "",

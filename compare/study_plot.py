@@ -82,10 +82,13 @@ def plot(summary: dict, fs: FileSet, path: Path) -> None:
         ax.grid(alpha=0.3, which="major")
     axes[1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5), title="marker size: refinement",
                    title_fontsize=7)
-    fr = summary["reference"]["from"]
-    src = f"Q1 k = {', '.join(map(str, fr['Q1']))}" + (
-        f" and Q2 k = {', '.join(map(str, fr['Q2']))}" if len(fr["Q2"]) > 1 else f" (bound: Q2 k = {fr['Q2'][0]})")
-    fig.suptitle(f"accuracy against solve time: {summary['scene']} (reference: Richardson from {src}, est. error "
+    ref = summary["reference"]
+    fr = ref["from"]
+    k1, k2 = ", ".join(map(str, fr["Q1"])), ", ".join(map(str, fr["Q2"]))
+    src = {"bracket": f"between Q1 k = {fr['Q1'][-1]} and Q2 k = {fr['Q2'][-1]}",
+           "q1": f"Richardson from Q1 k = {k1} (bound: Q2 k = {fr['Q2'][-1]})"}.get(
+        ref.get("mode", "q2"), f"Richardson from Q2 k = {k2} (check: Q1 k = {k1})")
+    fig.suptitle(f"accuracy against solve time: {summary['scene']} (reference: {src}, est. error "
                  f"{100 * summary['reference']['err_dz']:.2g} %; marker size grows with k or the gLSM lattice)",
                  fontsize=9)
     fig.tight_layout()

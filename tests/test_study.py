@@ -108,6 +108,34 @@ def test_reference_and_its_error_estimate():
     lo, hi = r4["q2_limits"]  # the finest two at rates 2.2 / 3.2 bracket the limit
     assert r4["q2_rates"] == pytest.approx([2.2, 3.2]) and lo < L < hi
     assert r4["spread_q2_rate"] == pytest.approx((hi - lo) / 2)
+    assert r4["mode"] == "q2"
+
+
+def test_reference_falls_back_when_q2_is_not_asymptotic():
+    """Q2 levels whose differences grow (pre-asymptotic, as Fig. 7a's) are not extrapolated: Q1's
+    extrapolation is taken (error: the distance to the finest Q2) unless the families converge from
+    opposite sides and it lies outside the interval of their finest levels: then the midpoint of
+    that interval, error its half width."""
+    L = 3.63
+    q1 = {k: L - 0.4 / k**2.5 for k in (1, 2, 3, 4)}
+    above = {1: L + 0.0080, 2: L + 0.0060, 3: L + 0.0035}  # differences 2e-3 then 2.5e-3: not asymptotic
+    r = reference(q1, above)
+    assert r["mode"] == "q1" and r["value"] == pytest.approx(L, abs=1e-8)
+    assert max(r["error_parts"]) == pytest.approx(0.0035, abs=1e-8)
+    past = {1: L + 0.0030, 2: L + 0.0010, 3: L - 0.0015}  # from above, its finest already below Q1's limit
+    rb = reference(q1, past)
+    lo, hi = q1[4], past[3]
+    assert rb["mode"] == "bracket" and lo < hi < L
+    assert rb["value"] == pytest.approx((lo + hi) / 2) and max(rb["error_parts"]) == pytest.approx((hi - lo) / 2)
+    # positions: the mode decided on the number is passed for the arrays
+    ra = reference({k: np.full((2, 3), v) for k, v in q1.items()}, {k: np.full((2, 3), v) for k, v in past.items()},
+                   mode=rb["mode"])
+    assert np.allclose(ra["value"], rb["value"]) and np.allclose(ra["error_parts"][0], (hi - lo) / 2)
+    below = {1: L - 0.0080, 2: L - 0.0060, 3: L - 0.0035}  # the same side as Q1: no bracket
+    r2 = reference(q1, below)
+    assert r2["mode"] == "q1" and r2["value"] == pytest.approx(L, abs=1e-8)
+    with pytest.raises(LoopgelError):
+        reference({k: np.zeros(3) for k in q1}, {k: np.zeros(3) for k in above})
 
 
 def _row(solver, label, t, e, ranks=1):
