@@ -38,6 +38,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -263,7 +264,10 @@ def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:
            json.dumps(asdict(pt)), str(path)]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if p.returncode != 0 or not path.exists():
-        tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
+        lines = (p.stderr + "\n" + p.stdout).strip().splitlines()
+        # the Python exception's own line (mpirun's banner follows it), else the last lines
+        why = [ln.strip() for ln in lines if re.match(r"^[\w.]*(Error|Failure|Exception)\b.*: ", ln.strip())]
+        tail = why[-1:] or lines[-3:]
         raise LoopgelError(f"study: {pt.label()} under mpirun failed (exit {p.returncode}): {' / '.join(tail)}")
     return json.loads(path.read_text())
 
