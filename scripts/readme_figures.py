@@ -105,6 +105,11 @@ def _s(t: float) -> str:
     return f"{t:#.2g} s" if t < 0.1 else f"{t:#.3g} s".replace(". s", " s")
 
 
+def _ms(t: float) -> str:
+    """Seconds as milliseconds: 3 significant digits, whole numbers from 100 ms (47.8, 393, 1469)."""
+    return f"{1e3 * t:.3g}" if t < 0.1 else f"{1e3 * t:.0f}"
+
+
 def _e(v: float, digits: int = 3) -> str:
     """6.2e5, 1.35e6: a power of ten without the '+0' of Python's format."""
     m, e = f"{v:.{digits - 1}e}".split("e")
@@ -175,10 +180,19 @@ def performance_block() -> str:
         text += (f"; {_dofs(r['dofs'])} dofs at -n {r['ranks']}: {r['per_it_s']:.3g} s per iteration, "
                  f"{r['bytes_per_dof'] / 1024:.2g} kB/dof")
     lines.append(text + " (`docs/scale.md`).")
+    fl = _bench("fem_linear_bench")
+    per = "; ".join(f"k = {r['refine']} ({_dofs(r['dofs'])} dofs, {r['linear'].upper()}) "
+                    f"{_ms(r['baseline_per_it_s'][0])} / {_ms(r['project_per_it_s'][0])} ms, "
+                    f"**{r['ratio_per_it']:.2f}x**" for r in fl["baseline"])
+    lines.append(
+        "* FEM against a plain dolfinx `NonlinearProblem` on the UFL energy, same mesh and linear solver "
+        f"(`bench/fem_linear_bench.py --skip crossover ideas`, min of {fl['repeats']}, load "
+        f"{min(fl['load'][0][0], fl['load'][1][0]):.1f}-{max(fl['load'][0][0], fl['load'][1][0]):.1f}), "
+        f"per Newton iteration baseline / project: {per} (`docs/fem.md`).")
     lines = [textwrap.fill(q, 100, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False)
              for q in lines]
     sources = ", ".join(f"`bench/results/{n}.json`" for n in ("glsm_bench", "glsm_linear_bench", "fem_bench",
-                                                                     "scale_bench"))
+                                                                     "scale_bench", "fem_linear_bench"))
     lines.append("")
     lines.append(textwrap.fill(f"Generated from {sources} (each names the run it holds; `python bench/NAME.py "
                                "--json bench/results/NAME.json` replaces it).", 100, break_on_hyphens=False))
@@ -269,10 +283,11 @@ def study_block(d: dict) -> str:
                f"{ref['dz_q1_rate']:.2f}")
     else:
         how = f"Q1 k = {q1}, fitted rate {ref['dz_q1_rate']:.2f}"
+    pubs = pc(min(pub)) if pc(min(pub)) == pc(max(pub)) else f"{pc(min(pub))}-{pc(max(pub))}"
     text = (f"Accuracy against time (`loopgel study accuracy`, committed in `docs/study/`): on the bilayer, "
             f"against a Richardson-extrapolated reference ({how}: "
             f"Delta z = {ref['dz']:.5f}, estimated error {pc(ref['err_dz'])} %), the published gLSM's Delta z is "
-            f"{pc(min(pub))}-{pc(max(pub))} % too large whatever its tolerance (<= 1e-5) or linear solver")
+            f"{pubs} % too large whatever its tolerance (<= 1e-5) or linear solver")
     fit = d["glsm_limit"]["average"]
     third = [r for r in rows if r["family"] == "gLSM average" and r["point"]["lattice"] == 3]
     if fine and third and fit.get("rate"):  # three lattices: the published model's own convergence
