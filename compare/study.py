@@ -591,8 +591,6 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
     cost = [pt.repeats * (pt.est_dofs(scene) / 1e3) ** 1.4 * (1.0 if pt.increments else 2.5) for pt in pts]
     total, done = float(sum(cost)), 0.0
     bar = Progress(f"study {scene.name}", enabled=progress)
-    loads = [os.getloadavg()]
-    t0 = time.perf_counter()
     records = []
     for q, (pt, c) in enumerate(zip(pts, cost)):
         f = runs / f"{pt.key()}.json"
@@ -622,14 +620,16 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
         records.append(rec)
         done += c
         bar.update(done / total, f"[{q + 1}/{len(pts)}] done")
-        loads.append(os.getloadavg())
     bar.close()
     summary = summarise(scene, records)
     summary["not_run"] = [pt.label() for pt in pts if pt.key() not in {r["key"] for r in records}]
     summary["plan"] = plan_name
-    summary["load_avg"] = {"min1": float(min(x[0] for x in loads)), "max1": float(max(x[0] for x in loads)),
-                           "mean1": float(np.mean([x[0] for x in loads])), "cores": os.cpu_count()}
-    summary["study_wall_s"] = time.perf_counter() - t0
+    # from the records (what the points saw and cost), so that --tables-only writes the same file
+    seen = [t for r in records for t in r.get("times", [])]
+    pl = [t["load1"] for t in seen] or [float("nan")]
+    summary["load_avg"] = {"min1": float(min(pl)), "max1": float(max(pl)), "mean1": float(np.mean(pl)),
+                           "cores": os.cpu_count(), "of": "the 1-minute load average at every repeat of every point"}
+    summary["solves_wall_s"] = float(sum(t["wall_s"] + t.get("warm_s", 0.0) for t in seen))
     from compare.study_plot import plot
 
     with FileSet() as fs:  # study.csv, study.json, study.md and study.png together
