@@ -60,6 +60,7 @@ from glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver  # noqa: E402
 from glsm.solver import GLSMProblem  # noqa: E402
 from loopgel.errors import SolverError  # noqa: E402
 from loopgel.lattice import build_lattice  # noqa: E402
+from loopgel.samples import bilayer_raw  # noqa: E402
 from loopgel.scene import parse_scene  # noqa: E402
 
 SAMPLES = ["12x4x2", "18x6x2", "20x8x3", "24x8x4", "36x12x4", "40x40x4", "72x24x8"]
@@ -88,19 +89,7 @@ class BaselineSolver:
 
 def scene_raw(shape: tuple[int, int, int], T_end: float = 29.0, increments: int = 1) -> dict:
     nx, ny, nz = shape
-    i = nx // 2
-    return {
-        "name": f"bilayer_{nx}x{ny}x{nz}",
-        "grid": {"elements": list(shape)},
-        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
-        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-        "protocol": {"T_init": 30.0, "step": [{"T": T_end, "increments": increments}]},
-        "boundary": {"fix": [
-            {"nodes": {"i": i}, "dofs": ["x"]},
-            {"nodes": {"i": i, "j": 0, "k": 0}, "dofs": ["y", "z"]},
-            {"nodes": {"i": i, "j": ny, "k": 0}, "dofs": ["z"]},
-        ]},
-    }
+    return {"name": f"bilayer_{nx}x{ny}x{nz}", **bilayer_raw(shape, T_end, increments)}
 
 
 def parse_shape(s: str) -> tuple[int, int, int]:

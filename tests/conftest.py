@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from loopgel.samples import bilayer_raw  # noqa: F401 - the tests import it from here
 from loopgel.scene import Scene, parse_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,24 +30,6 @@ SYM_FIX = [
     {"nodes": "y_min", "dofs": ["y"]},
     {"nodes": "z_min", "dofs": ["z"]},
 ]
-
-
-def bilayer_raw(shape, T_end: float = 15.0, increments: int = 1) -> dict:
-    """A bilayer scene (as a dict): loops in the bottom layer, cooled from 30 C to ``T_end`` in
-    ``increments``; the mid-plane x fixed in x, one node line pinned (as scenes/fig5a_bilayer.toml)."""
-    nx, ny, nz = shape
-    i = nx // 2
-    return {
-        "grid": {"elements": list(shape)},
-        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
-        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
-        "protocol": {"T_init": 30.0, "step": [{"T": T_end, "increments": increments}]},
-        "boundary": {"fix": [
-            {"nodes": {"i": i}, "dofs": ["x"]},
-            {"nodes": {"i": i, "j": 0, "k": 0}, "dofs": ["y", "z"]},
-            {"nodes": {"i": i, "j": ny, "k": 0}, "dofs": ["z"]},
-        ]},
-    }
 
 
 def scene_of(raw_or_scene, name: str = "<scene>") -> Scene:
