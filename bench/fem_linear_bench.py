@@ -14,13 +14,16 @@
    Jacobian, GMRES rtol 1e-8 every step), the SOR smoother, the kept preconditioner
    (solver.fem.pc_reuse), inexact Newton (solver.fem.inexact), all together (the default); the
    baseline with the previous and with the new smoother; every variant to the same Newton test
-   (max |R_free| / (c0v0 h^2) < solver.fem.tol), max |u - u_previous| / max |u| (equal accuracy).
+   (max |R_free| / (c0v0 h^2) < solver.fem.tol), max |u - u_previous| / max |u| (equal accuracy);
+4. (``--lu``) the direct solvers on one Jacobian: MUMPS against PETSc's own LU with RCM ordering
+   (fem.problem.LU_MAX_DOFS), the numeric refactorisation + solve of a Newton iteration.
 
 Every case runs in its own process (PETSc options do not leak between cases); the machine load
 (os.getloadavg) is printed with every table.
 
     .venv/bin/python bench/fem_linear_bench.py [--ks 1 2 3] [--repeats 3] [--q2]
-        [--baseline-ks 1 2 3] [--ideas-k 2] [--skip crossover baseline ideas] [--json PATH]
+        [--baseline-ks 1 2 3] [--ideas-k 2] [--skip crossover baseline ideas] [--lu] [--numba-law]
+        [--json PATH]
 """
 
 from __future__ import annotations
@@ -153,7 +156,7 @@ def crossover(ks: list[int], q2: bool, repeats: int) -> dict:
     return {"rows": rows}
 
 
-def baseline(ks: list[int], repeats: int) -> list[dict]:
+def baseline(ks: list[int], repeats: int, numba_law: bool = False) -> list[dict]:
     """Project against the plain dolfinx baseline at each Q1 k, both with what auto takes there."""
     from fem.problem import linear_solver
 
@@ -167,10 +170,12 @@ def baseline(ks: list[int], repeats: int) -> list[dict]:
         probe = case("project", k, 1, "auto")
         lin = probe["linear"]
         assert lin == linear_solver("auto", probe["dofs"], 1)
-        b, p = [], []
+        b, p, pn = [], [], []
         for _ in range(repeats):  # interleaved
             b.append(case("baseline", k, 1, lin))
             p.append(case("project", k, 1, lin))
+            if numba_law:
+                pn.append(case("project", k, 1, lin, settings={"law": "numba"}))
         key = "per_it_s"
         r = _mm([x[key] for x in b])[0] / _mm([x[key] for x in p])[0]
         ra = _mm([x["assembly_per_it_s"] for x in b])[0] / _mm([x["assembly_per_it_s"] for x in p])[0]
@@ -180,9 +185,18 @@ def baseline(ks: list[int], repeats: int) -> list[dict]:
               f"{_ms([x['assembly_per_it_s'] for x in b])} {_ms([x['assembly_per_it_s'] for x in p])} | {ra:5.2f} | "
               f"{_ms([x['linear_per_it_s'] for x in b])} {_ms([x['linear_per_it_s'] for x in p])} | {rw:11.2f} | "
               f"{os.getloadavg()[0]:.1f}", flush=True)
-        rows.append({"refine": k, "dofs": probe["dofs"], "linear": lin, "ratio_per_it": r, "ratio_assembly": ra,
-                     "ratio_whole": rw, "baseline_per_it_s": _mm([x[key] for x in b]),
-                     "project_per_it_s": _mm([x[key] for x in p])})
+        row = {"refine": k, "dofs": probe["dofs"], "linear": lin, "ratio_per_it": r, "ratio_assembly": ra,
+               "ratio_whole": rw, "baseline_per_it_s": _mm([x[key] for x in b]),
+               "project_per_it_s": _mm([x[key] for x in p])}
+        if pn:
+            rn = _mm([x[key] for x in b])[0] / _mm([x[key] for x in pn])[0]
+            rwn = _mm([x["wall_s"] for x in b])[0] / _mm([x["wall_s"] for x in pn])[0]
+            print(f"{'':>8} {'':>6} {'':>6} {'':>5} | {'law numba:':>15} {_ms([x[key] for x in pn])} | {rn:5.2f} | "
+                  f"{'':>15} {_ms([x['assembly_per_it_s'] for x in pn])} | {'':5} | {'':>15} "
+                  f"{_ms([x['linear_per_it_s'] for x in pn])} | {rwn:11.2f} | (solver.fem.law = numba)", flush=True)
+            row.update(ratio_per_it_numba_law=rn, ratio_whole_numba_law=rwn,
+                       project_numba_law_per_it_s=_mm([x[key] for x in pn]))
+        rows.append(row)
     print("   (its: baseline/project Newton iterations; ratio = baseline/project of the minima; whole solve = the "
           "ratio of the solve's wall time)", flush=True)
     return rows
@@ -217,6 +231,56 @@ def ideas(k: int, repeats: int) -> None:
           flush=True)
 
 
+LU_CASES = ((1, 1), (2, 1), (1, 2))  # (refine, degree) of the --lu table
+
+
+def lu_table(repeats: int) -> None:
+    """PETSc's own LU (RCM) against MUMPS on the same Jacobian (fem.problem.LU_MAX_DOFS): the
+    bilayer at 29 C after the short protocol, each factorisation redone ``repeats`` times on a
+    copy with the same pattern (numeric factorisation + solve, as in a Newton iteration)."""
+    from dolfinx_baseline import short_protocol
+    from petsc4py import PETSc
+
+    from fem.api import make_problem, walk_problem
+    from fem.problem import linear_options
+
+    print(f"-- 4. direct solvers on one Jacobian: refactorisation + solve (ms), min/median of {repeats}; "
+          f"{_load()}", flush=True)
+    print(f"{'case':>8} {'dofs':>6} | {'MUMPS':^15} {'PETSc LU (RCM)':^15} | MUMPS/LU | rel. residual MUMPS, LU")
+    sc = short_protocol()
+    for k, deg in LU_CASES:
+        pb = make_problem(sc, sc.fem.replace(refine=k, degree=deg, linear="mumps"))
+        walk_problem(pb, sc)
+        A = pb.snes.getJacobian()[0].copy()
+        b = A.createVecLeft()
+        b.setRandom()
+        x, r = b.duplicate(), b.duplicate()
+        res: dict[str, list[float]] = {}
+        resid: dict[str, float] = {}
+        for name in ("mumps", "lu"):
+            prefix = f"lu_table_{name}_{k}_{deg}_"
+            opts = PETSc.Options()
+            for key, value in linear_options(name).items():
+                opts[prefix + key] = value
+            ksp = PETSc.KSP().create(A.getComm())
+            ksp.setOptionsPrefix(prefix)
+            ksp.setFromOptions()
+            M = A.copy()
+            ts = []
+            for _ in range(repeats + 1):  # the first includes the symbolic analysis
+                A.copy(M, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+                ksp.setOperators(M)
+                t0 = time.perf_counter()
+                ksp.solve(b, x)
+                ts.append(time.perf_counter() - t0)
+            A.mult(x, r)
+            r.axpy(-1.0, b)
+            res[name], resid[name] = ts[1:], r.norm() / b.norm()
+        ratio = _mm(res["mumps"])[0] / _mm(res["lu"])[0]
+        print(f"{f'Q{deg} k={k}':>8} {A.getSize()[0]:>6} | {_ms(res['mumps'])} {_ms(res['lu'])} | {ratio:8.2f} | "
+              f"{resid['mumps']:.1e}, {resid['lu']:.1e}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ks", type=int, nargs="+", default=[1, 2, 3], help="Q1 refinements (default: %(default)s)")
@@ -227,6 +291,10 @@ def main() -> int:
     ap.add_argument("--ideas-k", type=int, default=2, help="refinement of the GAMG ideas table (default: %(default)s)")
     ap.add_argument("--skip", nargs="*", default=[], choices=["crossover", "baseline", "ideas"],
                     help="sections left out (default: none)")
+    ap.add_argument("--numba-law", action="store_true",
+                    help="baseline table: also the project with solver.fem.law = numba (default: off)")
+    ap.add_argument("--lu", action="store_true",
+                    help="also the direct solvers' table (MUMPS vs PETSc's LU; default: off)")
     ap.add_argument("--json", default=None,
                     help="write the baseline ratios to this file (bench/results/fem_linear_bench.json: the README's; "
                          "default: none)")
@@ -241,11 +309,13 @@ def main() -> int:
     if "crossover" not in a.skip:
         crossover(a.ks, a.q2, a.repeats)
     if "baseline" not in a.skip:
-        rows = baseline(a.baseline_ks, a.repeats)
+        rows = baseline(a.baseline_ks, a.repeats, a.numba_law)
         if a.json:
             record.write(a.json, "bench/fem_linear_bench.py", repeats=a.repeats, baseline=rows)
     if "ideas" not in a.skip:
         ideas(a.ideas_k, a.repeats)
+    if a.lu:
+        lu_table(a.repeats)
     return 0
 
 

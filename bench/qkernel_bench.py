@@ -9,9 +9,12 @@
    the gLSM's numpy tangent on the identical discrete energy (glsm GelEnergy "gauss" mode, p_U per
    Gauss point: geometry + p_U + its slope + tangent) at the same 18x6x2 state;
 3. cold-cache compile time of the forms (a fresh XDG_CACHE_HOME per run, one process each):
-   kernel "quadrature" against kernel "ufl".
+   kernel "quadrature" against kernel "ufl";
+4. the law at the quadrature points (solver.fem.law): numpy against the compiled loopgel kernels
+   (fem/qlaw.py) per update at k = ``--ks``, the cost of loading the compiled law, the break-even.
 
     .venv/bin/python bench/qkernel_bench.py [--ks 1 2 3] [--repeats 3] [--compile-repeats 3]
+        [--skip newton glsm compile law]
 """
 
 from __future__ import annotations
@@ -165,6 +168,39 @@ def tangent_vs_glsm(repeats: int) -> None:
     print(f"   ratio gLSM / FEM quadrature (min): {a:.2f};", _load())
 
 
+def law_table(ks: list[int], repeats: int) -> None:
+    """The law at the quadrature points, numpy (loopgel) against numba (fem/qlaw.py), one update
+    (invariants, the law per material, the five coefficients written) at the state after the short
+    protocol; the cost of loading the compiled law in this process; the break-even in updates."""
+    from fem import qlaw
+
+    t0 = time.perf_counter()
+    load = qlaw.warm()  # import numba + numba's cache (compiles on an empty cache)
+    print(f"-- 4. the law at the quadrature points, one update (ms), min / median of {repeats} x 10 calls; "
+          f"loading the compiled law: {load:.2f} s ({time.perf_counter() - t0:.2f} s);", _load())
+    print(f"{'k':>3} {'points':>7} | {'numpy':^15} {'numba':^15} | numpy/numba | break-even updates")
+    for k in ks:
+        pb = project_case(k, "quadrature")["pb"]
+        qk = pb.qkernel
+        res = {}
+        for law in ("numpy", "numba", "numpy", "numba"):  # alternating
+            qk.law = law
+            ts = []
+            for _ in range(repeats):
+                t1 = time.perf_counter()
+                for _ in range(10):
+                    qk.invalidate()
+                    qk.update(29.0)
+                ts.append((time.perf_counter() - t1) / 10)
+            res.setdefault(law, []).extend(ts)
+        a, b = _stats(res["numpy"]), _stats(res["numba"])
+        gain = a[0] - b[0]
+        be = f"{load / gain:.0f}" if gain > 0 else "never"
+        print(f"{k:>3} {qk.I1.size:>7} | {1e3 * a[0]:7.2f}/{1e3 * a[1]:<7.2f} {1e3 * b[0]:7.2f}/{1e3 * b[1]:<7.2f} | "
+              f"{a[0] / b[0]:11.2f} | {be}", flush=True)
+    print("  ", _load())
+
+
 _COMPILE = """
 import json, time, sys
 sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
@@ -209,7 +245,7 @@ def main() -> int:
     ap.add_argument("--ks", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--compile-repeats", type=int, default=3)
-    ap.add_argument("--skip", nargs="*", default=[], choices=["newton", "glsm", "compile"])
+    ap.add_argument("--skip", nargs="*", default=[], choices=["newton", "glsm", "compile", "law"])
     a = ap.parse_args()
     os.environ.setdefault("PYTHONHASHSEED", "0")
     from fem import compat  # imports the dolfinx-solver wheel's bootstrap first, where present
@@ -219,6 +255,8 @@ def main() -> int:
         newton_table(a.ks, a.repeats)
     if "glsm" not in a.skip:
         tangent_vs_glsm(a.repeats)
+    if "law" not in a.skip:
+        law_table(a.ks, a.repeats)
     if "compile" not in a.skip:
         compile_times(a.compile_repeats)
     return 0

@@ -100,6 +100,8 @@ def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed
         "quadrature": pb.quadrature,
         "linear": pb.linear,  # the solver run ("auto" resolved by size)
         "kernel": settings.kernel,
+        "law": pb.qkernel.law if pb.qkernel is not None else "ufl",  # solver.fem.law resolved (numpy / numba)
+        "law_load_s": pb.qkernel.warm_s if pb.qkernel is not None else 0.0,  # loading the compiled law
         "dofs": int(ndofs),
         "cells": int(pb.fm.mesh.topology.index_map(3).size_global),
         "compile_s": pb.compile_time,

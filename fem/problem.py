@@ -49,6 +49,11 @@ KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/f
 # gain is >= 1.4x, keeping every k = 1 scene but the slabs on the exact solver. Q2: MUMPS 1.5x faster
 # at 7.2k; 20k is the fits' extrapolated crossover, not measured)
 GAMG_MIN_DOFS = {1: 6000, 2: 20000}
+# serial, below this many dofs: PETSc's own LU (RCM ordering, no pivoting) instead of MUMPS.  Measured
+# (bench/fem_linear_bench.py --lu): the refactorisation of the bilayer's Jacobian 5.0 ms vs MUMPS 9.1 ms
+# at 1 197 dofs (Q1 k = 1), 210 vs 290 ms at 7 215 (Q1 k = 2), 252 vs 273 ms at 7 215 (Q2 k = 1).
+# A failed Newton solve with it switches the problem to MUMPS (threshold pivoting) for the rest of the run.
+LU_MAX_DOFS = 6000
 MUMPS_WORKSPACE = 100  # ICNTL(14): +100 % workspace (delayed pivots near instabilities)
 GUARD_HALVINGS = 40  # the step guard halves a Newton step at most this often
 # inexact Newton on the GAMG path (solver.fem.inexact, docs/fem.md "Linear solvers"): the GMRES relative
@@ -61,22 +66,31 @@ FORCING_MAX = 1e-2
 FORCING_FIRST = 1e-3
 
 
-def linear_solver(choice: str, dofs: int, degree: int = 1) -> str:
+def linear_solver(choice: str, dofs: int, degree: int = 1, ranks: int = 1) -> str:
     """The linear solver run for ``solver.fem.linear = choice`` on ``dofs`` global dofs of Lagrange
-    ``degree``: "auto" is MUMPS below GAMG_MIN_DOFS[degree] and GAMG from there on; any other
-    choice is itself."""
+    ``degree`` on ``ranks`` MPI ranks: "auto" is PETSc's own sparse LU in serial below LU_MAX_DOFS,
+    MUMPS below GAMG_MIN_DOFS[degree], GAMG from there on; "lu" (serial only) is MUMPS under MPI;
+    any other choice is itself."""
     if choice == "auto":
-        return "gamg" if dofs >= GAMG_MIN_DOFS[degree] else "mumps"
+        if dofs >= GAMG_MIN_DOFS[degree]:
+            return "gamg"
+        return "lu" if ranks == 1 and dofs < LU_MAX_DOFS else "mumps"
+    if choice == "lu" and ranks > 1:
+        return "mumps"
     return choice
 
 
 def linear_options(linear: str) -> dict[str, Any]:
-    """PETSc options (without prefix) of a resolved linear solver: "mumps"/"lu" preonly + LU
-    (MUMPS, ICNTL(14) workspace), "gamg" GMRES(100) + GAMG (agg, one SOR sweep (Richardson) before
-    and after each coarse correction; the rigid-body near-nullspace is set on the matrix apart)."""
-    if linear in ("mumps", "lu"):
+    """PETSc options (without prefix) of a resolved linear solver: "mumps" preonly + LU (MUMPS,
+    ICNTL(14) workspace), "lu" preonly + PETSc's own LU with reverse Cuthill-McKee ordering
+    (serial), "gamg" GMRES(100) + GAMG (agg, one SOR sweep (Richardson) before and after each
+    coarse correction; the rigid-body near-nullspace is set on the matrix apart)."""
+    if linear == "mumps":
         return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                 "mat_mumps_icntl_14": MUMPS_WORKSPACE}
+    if linear == "lu":
+        return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "petsc",
+                "pc_factor_mat_ordering_type": "rcm"}
     if linear == "gamg":
         return {"ksp_type": "gmres", "ksp_rtol": KSP_RTOL, "ksp_gmres_restart": 100, "ksp_max_it": 1000,
                 "pc_type": "gamg", "pc_gamg_type": "agg", "pc_gamg_threshold": 0.01,
@@ -128,6 +142,13 @@ class _DefaultOptions:
         """Whether the user has set ``key`` (not this code)."""
         return bool(self.opts.hasName(key)) and key not in self.ours
 
+    def forget(self, prefix: str, keep: set[str]) -> None:
+        """Delete the options this code set under ``prefix`` except ``keep`` (e.g. PETSc LU's
+        ordering, which MUMPS would otherwise take as its own: 30x the fill on the flower)."""
+        for key in [k for k in self.ours if k.startswith(prefix) and k not in keep]:
+            self.opts.delValue(key)
+            self.ours.discard(key)
+
 
 class GelProblem:
     """Equilibrium of the loop gel on a :class:`fem.mesh.FemMesh`."""
@@ -160,7 +181,7 @@ class GelProblem:
             # the law in numpy at the quadrature points (fem.qkernel): forms without material constants
             from fem.qkernel import QuadratureKernel
 
-            self.qkernel = QuadratureKernel(fm, self.u, q)
+            self.qkernel = QuadratureKernel(fm, self.u, q, law=opts.law)
             self.R_ufl, self.J_ufl = self.qkernel.forms(v, du)
         elif opts.kernel == "ufl":
             present = np.zeros(len(lat.laws), dtype=np.int64)
@@ -214,7 +235,7 @@ class GelProblem:
         self.V = compat.vector_space(fm.mesh, opts.degree)
         self.u = dfem.Function(self.V, name="displacement")
         self.dofs = int(self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs)
-        self.linear = linear_solver(opts.linear, self.dofs, opts.degree)  # "auto" resolved by size
+        self.linear = linear_solver(opts.linear, self.dofs, opts.degree, self.comm.size)  # "auto" by size
         self.w = dfem.Function(self.V)  # work function for the step guard
 
     def _measure(self, **kw: Any) -> tuple[int, Any]:
@@ -334,8 +355,11 @@ class GelProblem:
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_max_it"] = self.opts.max_it
-        for key, value in linear_options(self.linear).items():
-            o[f"{prefix}{key}"] = value
+        lin = {f"{prefix}{key}": value for key, value in linear_options(self.linear).items()}
+        for group in ("pc_", "mat_", "ksp_", "mg_"):  # a previous problem's linear options (same prefix) do not leak
+            o.forget(prefix + group, set(lin))
+        for key, value in lin.items():
+            o[key] = value
         # GMRES + GAMG (solver.fem.pc_reuse): GAMG's hierarchy is built from P, a copy of the Jacobian taken
         # when the preconditioner is stale; GMRES always runs on the current Jacobian A
         self.P = None  # (made at the first Jacobian: A has its nonzero pattern only once assembled)
@@ -534,11 +558,31 @@ class GelProblem:
                 self.qkernel.pU_internal = self.qkernel.pU.copy()
         else:  # a failed step: its retry starts from a new preconditioner
             self._pc_stale = True
-        if not ok and self.linear in ("mumps", "lu"):
+        if not ok and self.linear == "lu":
+            # PETSc's LU does not pivot: after a failed solve (a zero pivot near an instability, or
+            # any other failure) the rest of the run factorises with MUMPS (threshold pivoting)
+            self.switch_linear("mumps")
+        elif not ok and self.linear == "mumps":
             # a failed factorization (e.g. MUMPS workspace, FACTOR_OUTMEMORY) would otherwise be
             # reused through the kept symbolic analysis: start the next solve from a fresh PC
             self.snes.getKSP().getPC().reset()
         return ok, its, reason, fnorm
+
+    def switch_linear(self, linear: str) -> None:
+        """Factorise with ``linear`` ("mumps" or "lu") from the next Newton solve on (a fresh PC)."""
+        prefix = self.snes.getOptionsPrefix() or ""
+        o = _DefaultOptions(PETSc.Options())
+        lin = {f"{prefix}{key}": value for key, value in linear_options(linear).items()}
+        for group in ("pc_", "mat_", "ksp_", "mg_"):
+            o.forget(prefix + group, set(lin))
+        for key, value in lin.items():
+            o[key] = value
+        ksp = self.snes.getKSP()
+        pc = ksp.getPC()
+        pc.reset()
+        pc.setType("none")  # a new factor context: PETSc LU's RCM ordering would stay in the old one
+        ksp.setFromOptions()
+        self.linear = linear
 
     # --- dynamics: friction of eq. (15) ---------------------------------------------------------
     def friction(self) -> Any:

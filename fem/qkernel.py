@@ -32,9 +32,10 @@ from typing import Any
 import numpy as np
 import ufl
 
-from fem import compat
+from fem import compat, qlaw
 from fem.energy import kinematics
 from fem.mesh import FemMesh
+from loopgel.energy import GelLaw
 from loopgel.errors import ChainRupture
 
 COEFFICIENTS = ("a", "b", "a_I", "b_I", "b_J")
@@ -54,8 +55,16 @@ def cofactor(F: Any) -> Any:
 class QuadratureKernel:
     """Quadrature-point coefficients of the law for the displacement ``u`` on ``fm``."""
 
-    def __init__(self, fm: FemMesh, u: Any, quadrature: int) -> None:
+    def __init__(self, fm: FemMesh, u: Any, quadrature: int, law: str = "auto") -> None:
         import dolfinx.fem as dfem
+
+        if law not in qlaw.LAWS:
+            raise ValueError(f"unknown FEM law backend {law!r} (one of {', '.join(qlaw.LAWS)})")
+        if law == "numba" and not qlaw.available():
+            from loopgel.errors import SettingError
+
+            raise SettingError("solver.fem.law", "'numba': numba is not installed (pip install -c constraints.txt "
+                               "'numba>=0.59', or use 'auto' / 'numpy')")
 
         self.fm, self.u, self.q = fm, u, int(quadrature)
         lat = fm.lattice
@@ -80,6 +89,11 @@ class QuadratureKernel:
         self.kinetic: tuple[np.ndarray, float] | None = None  # implicit step of eq. (1): (p_U at t_n, dt)
         self._key: tuple | None = None
         self._u_seen: np.ndarray | None = None
+        #: the law's backend at the quadrature points: "numpy" (loopgel, on arrays) or "numba" (fem/qlaw.py);
+        #: auto: numba below qlaw.MAX_POINTS owned points (where it is faster), numpy from there on
+        auto = law == "auto" and owned * self.nq < qlaw.MAX_POINTS and qlaw.available()
+        self.law = "numba" if law == "numba" or auto else "numpy"
+        self.warm_s = qlaw.warm() if law == "numba" else 0.0  # compiled or loaded now, not in the solve
         self.I1 = np.zeros((owned, self.nq))
         self.J = np.ones((owned, self.nq))
         self.pU = np.zeros((owned, self.nq))
@@ -128,6 +142,13 @@ class QuadratureKernel:
                 law = lat.laws[m]
                 p_in = None if (self.pU_internal is None or not law.loops) else self.pU_internal[rows]
                 kin = None if (self.kinetic is None or not law.loops) else (self.kinetic[0][rows], self.kinetic[1])
+                if self.law == "numba" and kin is None and type(law) is GelLaw:
+                    c6, bad = qlaw.coefficients(I1[rows], J[rows], p_in, float(lat.pre_mat[m]), law.params(float(T)))
+                    c6 = c6.reshape(6, len(rows), self.nq)
+                    for k, name in enumerate(COEFFICIENTS):
+                        out[name][rows] = np.nan if bad else c6[k]
+                    pU[rows] = np.nan if bad else c6[5]
+                    continue
                 try:
                     c = law.lattice_coefficients(I1[rows], J[rows], float(T), float(lat.pre_mat[m]), pU=p_in,
                                                  kinetic=kin)

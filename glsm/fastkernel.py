@@ -135,21 +135,13 @@ def _diff(fp, f0, fm, dx):
 
 def _build(key: str) -> dict:
     """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
-    import numba
-    from numba.core import types
+    from numba.extending import register_jitable
+
+    from loopgel.jit import numba_kernels
 
     if _energy.N_PRM != 14:
         raise RuntimeError("glsm.fastkernel._prm_row spells out the 14 law parameters of loopgel.energy: update it")
-    from numba.extending import overload, register_jitable
-
-    @overload(_lk.where)
-    def _where(c, a, b):
-        if isinstance(c, types.Boolean):
-            return lambda c, a, b: a if c else b
-        return lambda c, a, b: np.where(c, a, b)
-
-    for fn in _lk.KERNELS:
-        register_jitable(fn)
+    numba = numba_kernels()  # the shared law kernels and the scalar where, once per process
     register_jitable(_avg_block)
     register_jitable(_prm_row)
     register_jitable(_gauss_kin)

@@ -21,7 +21,6 @@ from loopgel.kernel import kernel, where
 from loopgel.langevin import (
     inverse_langevin,
     linv_k,
-    log_beta_over_sinh,
     log_beta_over_sinh_k,
     zeta,
     zeta0,
@@ -229,42 +228,58 @@ _HC = np.array([1.0, 2 / 25, -26 / 7875, -4 / 826875, 386 / 45478125, -26804 / 6
                 18488930567958232 / 2200713132975538505964532470703125])
 
 
-def _even_series(c: np.ndarray, b2: np.ndarray) -> np.ndarray:
-    """sum_k c[k] b2^k (Horner)."""
-    out = np.full_like(b2, c[-1])
-    for ck in c[-2::-1]:
-        out = out * b2 + ck
+_LPC = (2 * np.arange(_LC.size) + 1) * _LC  # L'(beta) = sum_k (2k+1) c_k beta^(2k)
+_ZSC = -2.0 * np.arange(1, _LC.size) * _LC[1:]  # S/beta^3 = sum_k -2k c_k beta^(2k-2)
+
+
+@kernel
+def even_series_k(c, b2):
+    """sum_k c[k] b2^k (Horner; ``c`` a constant coefficient array)."""
+    out = c[c.shape[0] - 1] + 0.0 * b2
+    for i in range(c.shape[0] - 2, -1, -1):
+        out = out * b2 + c[i]
     return out
 
 
-def _lprime(beta: np.ndarray) -> np.ndarray:
+@kernel
+def lprime_k(beta):
     """L'(beta) = 1/beta^2 - 1/sinh^2 beta: series below _SERIES_BETA, closed form above."""
     b = np.minimum(beta, 1e150)
-    k = np.arange(_LC.size)
-    ser = _even_series((2 * k + 1) * _LC, np.minimum(b, _SERIES_BETA) ** 2)
+    ser = even_series_k(_LPC, np.minimum(b, _SERIES_BETA) ** 2)
     bl = np.maximum(b, _SERIES_BETA)
     e = np.exp(-2.0 * bl)
     big = 1.0 / (bl * bl) - 4.0 * e / (1.0 - e) ** 2
-    return np.where(b < _SERIES_BETA, ser, big)
+    return where(b < _SERIES_BETA, ser, big)
+
+
+def _lprime(beta: np.ndarray) -> np.ndarray:
+    """L'(beta) on arrays (:func:`lprime_k`)."""
+    return lprime_k(np.asarray(beta, dtype=float))
+
+
+@kernel
+def zeta_slope_k(x, beta):
+    """d zeta / d(x^2) of :func:`zeta_slope` (beta = Linv(x); inf where beta is not finite)."""
+    fin = np.isfinite(beta)
+    bs = where(fin, beta, 1.0)
+    # series: S/beta^3 = sum_k -2k c_k beta^(2k-2);  x/beta = L/beta = sum_k c_k beta^(2k)
+    b2 = np.minimum(bs, _SERIES_BETA) ** 2
+    r = even_series_k(_LC, b2)
+    ser = even_series_k(_ZSC, b2) / (6.0 * lprime_k(np.sqrt(b2)) * r**3)
+    bl = np.maximum(bs, _SERIES_BETA)
+    xl = np.maximum(x, 0.25)  # x >= L(1) = 0.313 where the closed form is used
+    e = np.exp(-2.0 * bl)
+    S = (1.0 + e) / (1.0 - e) - 2.0 / bl + bl * 4.0 * e / (1.0 - e) ** 2  # coth - 2/b + b csch^2
+    big = S / (6.0 * lprime_k(bl) * xl**3)
+    return where(fin, where(bs < _SERIES_BETA, ser, big), np.inf)
 
 
 def zeta_slope(x, beta) -> np.ndarray:
     """d zeta / d(x^2) with zeta = beta/(3x), beta = Linv(x) (eq. 10): (x/L'(beta) - beta)/(6 x^3)
-    = S(beta) / (6 L'(beta) x^3), S = L - beta L'; 3/5 at x = 0 (zeta = 1 + 3/5 x^2 + ...), inf at the pole."""
-    xa, b = np.asarray(x, dtype=float), np.asarray(beta, dtype=float)
-    k = np.arange(1, _LC.size)
-    fin = np.isfinite(b)
-    bs = np.where(fin, b, 1.0)
-    # series: S/beta^3 = sum_k -2k c_k beta^(2k-2);  x/beta = L/beta = sum_k c_k beta^(2k)
-    b2 = np.minimum(bs, _SERIES_BETA) ** 2
-    r = _even_series(_LC, b2)
-    ser = _even_series(-2.0 * k * _LC[1:], b2) / (6.0 * _lprime(np.sqrt(b2)) * r**3)
-    bl = np.maximum(bs, _SERIES_BETA)
-    xl = np.maximum(xa, 0.25)  # x >= L(1) = 0.313 where the closed form is used
-    e = np.exp(-2.0 * bl)
-    S = (1.0 + e) / (1.0 - e) - 2.0 / bl + bl * 4.0 * e / (1.0 - e) ** 2  # coth - 2/b + b csch^2
-    big = S / (6.0 * _lprime(bl) * xl**3)
-    return np.where(fin, np.where(bs < _SERIES_BETA, ser, big), np.inf)
+    = S(beta) / (6 L'(beta) x^3), S = L - beta L'; 3/5 at x = 0 (zeta = 1 + 3/5 x^2 + ...), inf at the pole
+    (:func:`zeta_slope_k`)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return zeta_slope_k(np.asarray(x, dtype=float), np.asarray(beta, dtype=float))
 
 
 def fjc_d2I1(I1, N: float, c0v0: float, on_pole: str = "raise"):
@@ -279,25 +294,33 @@ def fjc_d2J(J, N: float, c0v0: float):
     return 0.5 * c0v0 * float(zeta0(N)) / (J * J)
 
 
-def _prefactor_slope(x: np.ndarray, beta: np.ndarray) -> np.ndarray:
+@kernel
+def prefactor_slope_k(x, beta):
     """h = d/dx [ln(beta^2/x) - 1/2 ln(1 - q^2)], q = beta/sinh beta (the prefactor of eq. 5):
     2/(beta L') - 1/x - q^2 x / (L' (1 - q^2)), with dq/dbeta = -q L; series below _SERIES_BETA."""
-    b = np.where(np.isfinite(beta), beta, 1.0)
+    b = where(np.isfinite(beta), beta, 1.0)
     bsr = np.minimum(b, _SERIES_BETA)
-    ser = bsr * _even_series(_HC, bsr * bsr)
+    ser = bsr * even_series_k(_HC, bsr * bsr)
     bl = np.maximum(b, _SERIES_BETA)
     xl = np.maximum(x, 0.25)  # x >= L(1) = 0.313 where the closed form is used
-    lp = _lprime(bl)
-    lbs2 = 2.0 * log_beta_over_sinh(bl)
+    lp = lprime_k(bl)
+    lbs2 = 2.0 * log_beta_over_sinh_k(bl)
     big = 2.0 / (bl * lp) - 1.0 / xl - np.exp(lbs2) * xl / (lp * -np.expm1(lbs2))
-    return np.where(b < _SERIES_BETA, ser, big)
+    return where(b < _SERIES_BETA, ser, big)
+
+
+@kernel
+def dlog_Pn_dx_k(x, N, beta):
+    """d ln P_N / dx of eq. (5) at x = R/(N b), beta = Linv(x) (:func:`dlog_Pn_dx`)."""
+    return prefactor_slope_k(x, beta) - N * beta
 
 
 def dlog_Pn_dx(x, N: float, beta=None):
     """d ln P_N / dx of eq. (5) at x = R/(N b): h(x) - N beta (d/dx [ln(beta/sinh beta) + x beta] = beta)."""
     xa = np.asarray(x, dtype=float)
     beta = inverse_langevin(xa) if beta is None else np.asarray(beta, dtype=float)
-    return _prefactor_slope(xa, beta) - N * beta
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return dlog_Pn_dx_k(xa, N, beta)
 
 
 def dlog_Pc_dlam(lam_bar, mat: Material, beta_n=None):
@@ -310,30 +333,36 @@ def dlog_Pc_dlam(lam_bar, mat: Material, beta_n=None):
     return (dlog_Pn_dx(xn, n, bn) - (n / (n + l_)) * dlog_Pn_dx(xp, n + l_)) / np.sqrt(n)
 
 
-def pU_steady_and_slope(lam_bar, mat: Material, beta_n=None):
+@kernel
+def pU_steady_slope_k(lam_bar, n, l, b, K, gamma0):  # noqa: E741
+    """(p_U, d p_U/d lam_bar) of :func:`pU_steady_and_slope` for a loop gel (l > 0)."""
+    open_ = lam_bar >= np.sqrt(n)
+    la = where(open_, 1.0, lam_bar)
+    xn = la / np.sqrt(n)
+    bn = linv_k(xn)
+    xp = xn * (n / (n + l))
+    bp = linv_k(xp)
+    R = la * np.sqrt(n) * b
+    log_Pl0 = 1.5 * np.log(3.0 / (2.0 * np.pi * l * b * b))
+    A = np.log(K) + log_Pn_k(R / (n * b), bn, n, b) + log_Pl0 - log_Pn_k(R / ((n + l) * b), bp, n + l, b) \
+        - (gamma0 / b) * bn
+    p = 0.5 * (1.0 - np.tanh(0.5 * A))  # = 1/(1 + e^A), no overflow (as pU_steady)
+    dlogPc = (dlog_Pn_dx_k(xn, n, bn) - (n / (n + l)) * dlog_Pn_dx_k(xp, n + l, bp)) / np.sqrt(n)
+    dA = dlogPc - (gamma0 / b) / (np.sqrt(n) * lprime_k(bn))
+    e = np.exp(-np.abs(A))
+    pq = e / (1.0 + e) ** 2  # p (1 - p) without cancellation
+    return where(open_, 1.0, p), where(open_ | (pq == 0.0), 0.0, -pq * dA)
+
+
+def pU_steady_and_slope(lam_bar, mat: Material):
     """(p_U, d p_U/d lam_bar) at steady state, eq. (6): p = 1/(1 + e^A), A = ln K + ln Pc - gamma0/b Linv(x_n),
     dp/dlam = -p (1 - p) (d ln Pc/dlam - gamma0/(b sqrt(n) L'(beta_n))).  p_U = 1 and the slope 0 where the
-    folded strand is at or past full extension; (0, 0) for l = 0.  ``beta_n`` = Linv(lam_bar/sqrt(n)) if
-    the caller has it (two inverse Langevin evaluations otherwise: x_n and the unfolded strand's x')."""
+    folded strand is at or past full extension; (0, 0) for l = 0 (:func:`pU_steady_slope_k`)."""
     lam = np.asarray(lam_bar, dtype=float)
     if not mat.has_loops:
         return np.zeros_like(lam), np.zeros_like(lam)
-    n, l_, b = mat.n, mat.l, mat.b
-    open_ = lam >= np.sqrt(n)
-    la = np.where(open_, 1.0, lam)
-    xn = la / np.sqrt(n)
-    bn = inverse_langevin(xn) if beta_n is None else np.where(open_, inverse_langevin(1.0 / np.sqrt(n)), beta_n)
-    xp = xn * (n / (n + l_))
-    bp = inverse_langevin(xp)
-    R = la * np.sqrt(n) * b
-    log_Pl0 = 1.5 * np.log(3.0 / (2.0 * np.pi * l_ * b * b))
-    A = np.log(mat.K) + log_Pn(R, n, b, bn) + log_Pl0 - log_Pn(R, n + l_, b, bp) - (mat.gamma0 / b) * bn
-    p = 0.5 * (1.0 - np.tanh(0.5 * A))  # = 1/(1 + e^A), no overflow (as pU_steady)
-    dlogPc = (dlog_Pn_dx(xn, n, bn) - (n / (n + l_)) * dlog_Pn_dx(xp, n + l_, bp)) / np.sqrt(n)
-    dA = dlogPc - (mat.gamma0 / b) / (np.sqrt(n) * _lprime(bn))
-    e = np.exp(-np.abs(A))
-    pq = e / (1.0 + e) ** 2  # p (1 - p) without cancellation
-    return np.where(open_, 1.0, p), np.where(open_ | (pq == 0.0), 0.0, -pq * dA)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return pU_steady_slope_k(lam, mat.n, mat.l, mat.b, mat.K, mat.gamma0)
 
 
 def dpU_steady_dlam(lam_bar, mat: Material):

@@ -25,12 +25,12 @@ from typing import Any
 import numpy as np
 
 from loopgel import chains, mixing
-from loopgel.chains import fjc_energy_k
+from loopgel.chains import fjc_energy_k, zeta_slope_k
 from loopgel.effects import Effects
 from loopgel.errors import ChainRupture
 from loopgel.kernel import kernel, where
-from loopgel.langevin import linv_core, linv_k, zeta, zeta0, zeta_of, zeta_of_k
-from loopgel.mixing import fh_dJ_k, fh_energy_k
+from loopgel.langevin import linv_k, zeta, zeta0, zeta_of_k
+from loopgel.mixing import fh_d2J_k, fh_dJ_k, fh_energy_k
 from loopgel.params import Material
 
 __all__ = ["FractionLaw", "GelLaw", "LatticeCoefficients", "N_PRM"]
@@ -114,6 +114,71 @@ def pU_steady_k(I1, prm):
     return chains.pU_steady_k(
         np.sqrt(I1 / 3.0), prm[PRM_N], prm[PRM_L], prm[PRM_B], prm[PRM_K], prm[PRM_GAMMA0]
     )
+
+
+@kernel
+def d2J_k(J, pU, prm):
+    """W_JJ of :meth:`GelLaw.d2J`: (c0v0/2) P0 / J^2 + d^2 W_FH/dJ^2 (eqs. 10, 20)."""
+    return 0.5 * prm[PRM_C0V0] * P0_k(pU, prm) / (J * J) + fh_d2J_k(J, prm[PRM_PHI0], prm[PRM_CHI0], prm[PRM_CHI1])
+
+
+@kernel
+def dJ_dpU_k(J, prm):
+    """d W_J / d p_U of :meth:`GelLaw.dJ_dpU`: -(c0v0/2)(zeta0(n+l) - zeta0(n))/J; 0 without loops or
+    for Gaussian chains."""
+    if prm[PRM_FINITE] == 0.0 or prm[PRM_LOOPS] == 0.0:
+        return 0.0 * J
+    return -0.5 * prm[PRM_C0V0] * (prm[PRM_Z0L] - prm[PRM_Z0]) / J
+
+
+@kernel
+def pU_and_slope_k(I1, prm):
+    """(p_U, d p_U/d I1) at steady state, eq. (6), lam_bar = sqrt(I1/3) (:func:`loopgel.chains.pU_steady_slope_k`,
+    d/dI1 = d/dlam_bar / (6 lam_bar)); (0, 0) without loops."""
+    if prm[PRM_LOOPS] == 0.0:
+        return 0.0 * I1, 0.0 * I1
+    lam = np.sqrt(I1 / 3.0)
+    p, dpl = chains.pU_steady_slope_k(lam, prm[PRM_N], prm[PRM_L], prm[PRM_B], prm[PRM_K], prm[PRM_GAMMA0])
+    return p, dpl / (6.0 * lam)
+
+
+@kernel
+def lattice_coeffs_k(I1_lat, J_lat, pU, dp, pre, prm):
+    """(a, b, a_I, b_I, b_J) of :meth:`GelLaw.lattice_coefficients` at p_U = ``pU`` with slope
+    ``dp`` = d p_U / d I1_ref (0: p_U held fixed).  No rupture check (inf/NaN past a pole)."""
+    I1 = pre**2 * I1_lat
+    J = pre**3 * J_lat
+    c = 0.5 * prm[PRM_C0V0]
+    if prm[PRM_FINITE] == 0.0:
+        W1 = c + 0.0 * I1
+        W11 = 0.0 * I1
+        W1p = 0.0 * I1
+    elif prm[PRM_LOOPS] == 0.0:
+        xs = np.sqrt(I1 / (3.0 * prm[PRM_N]))
+        bs = linv_k(xs)
+        W1 = c * zeta_of_k(xs, bs)
+        W11 = c * (zeta_slope_k(xs, bs) / (3.0 * prm[PRM_N]))
+        W1p = 0.0 * I1
+    else:
+        nl = prm[PRM_N] + prm[PRM_L]
+        xs = np.sqrt(I1 / (3.0 * nl))  # the load-carrying chain (eq. 23)
+        bs = linv_k(xs)
+        zs = zeta_of_k(xs, bs)
+        ss = zeta_slope_k(xs, bs) / (3.0 * nl)
+        xn = np.sqrt(I1 / (3.0 * prm[PRM_N]))  # the folded strand (inf past its pole, where p_U = 1)
+        bn = linv_k(xn)
+        zn = zeta_of_k(xn, bn)
+        sn = zeta_slope_k(xn, bn) / (3.0 * prm[PRM_N])
+        closed = pU < 1.0
+        W1 = c * where(closed, (1.0 - pU) * zn + pU * zs, zs)
+        W11 = c * where(closed, (1.0 - pU) * sn + pU * ss, ss)
+        W1p = c * where(closed, zs - zn, 0.0)
+    a = W1 / pre
+    b = dJ_k(J, pU, prm)
+    a_I = pre * (W11 + where(dp != 0.0, W1p * dp, 0.0))
+    b_I = pre**2 * dJ_dpU_k(J, prm) * dp
+    b_J = pre**3 * d2J_k(J, pU, prm)
+    return a, b, a_I, b_I, b_J
 
 
 @dataclass(frozen=True)
@@ -353,52 +418,27 @@ class GelLaw:
             a   = W_I1 / pre,                 a_I = pre (W_I1I1 + W_I1p dp_U/dI1)
             b   = W_J,                        b_I = pre^2 W_Jp dp_U/dI1,      b_J = pre^3 W_JJ
         """
-        I1 = pre**2 * np.asarray(I1_lat, dtype=float)
-        J = pre**3 * np.asarray(J_lat, dtype=float)
+        I1_lat = np.asarray(I1_lat, dtype=float)
+        J_lat = np.asarray(J_lat, dtype=float)
+        I1 = pre**2 * I1_lat
         m = self.mat
-        steady = pU is None or kinetic is not None  # p_U a function of the state (bn computed here)
-        dp = np.zeros_like(I1)
-        if not self.loops:
-            p = np.zeros_like(I1)
-        elif steady:
-            lam = np.sqrt(I1 / 3.0)
-            xn = lam / np.sqrt(m.n)
-            if kinetic is not None:  # eq. (1) over dt from pU_n (raises ChainRupture at the folded pole)
+        prm = self.params(T)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if not self.loops:
+                p, dp = np.zeros_like(I1), np.zeros_like(I1)
+            elif kinetic is not None:  # eq. (1) over dt from pU_n (raises ChainRupture at the folded pole)
                 pU_n, dt = kinetic
-                bn = linv_core(xn)
-                p, dpl = chains.pU_step_and_slope(np.broadcast_to(pU_n, I1.shape), lam, m, float(dt), beta_n=bn)
+                lam = np.sqrt(I1 / 3.0)
+                p, dpl = chains.pU_step_and_slope(np.broadcast_to(pU_n, I1.shape), lam, m, float(dt))
+                dp = dpl / (6.0 * lam)
+            elif pU is None:
+                p, dp = pU_and_slope_k(I1, prm)
             else:
-                bn = linv_core(xn)  # shared by the folded strand's chain terms and eq. (6)
-                p, dpl = chains.pU_steady_and_slope(lam, m, beta_n=bn)
-            dp = dpl / (6.0 * lam)
-        else:
-            p = np.broadcast_to(np.asarray(pU, dtype=float), I1.shape)
-        if not self.finite:
-            W1 = 0.5 * m.c0v0 * np.ones_like(I1)
-            W11 = np.zeros_like(I1)
-            W1p = np.zeros_like(I1)
-        else:
-            xs = np.sqrt(I1 / (3.0 * (m.n + m.l if self.loops else m.n)))  # the load-carrying chain
-            self._rupture_check(I1)
-            bs = linv_core(xs)
-            zs, ss = zeta_of(xs, bs), chains.zeta_slope(xs, bs) / (3.0 * (m.n + m.l if self.loops else m.n))
-            if self.loops:
-                xn = np.sqrt(I1 / (3.0 * m.n))
-                bn = linv_core(xn) if not steady else bn
-                with np.errstate(invalid="ignore"):
-                    zn, sn = zeta_of(xn, bn), chains.zeta_slope(xn, bn) / (3.0 * m.n)
-                    closed = p < 1.0
-                    W1 = np.where(closed, (1.0 - p) * zn + p * zs, zs)
-                    W11 = np.where(closed, (1.0 - p) * sn + p * ss, ss)
-                    W1p = np.where(closed, zs - zn, 0.0)
-            else:
-                W1, W11, W1p = zs, ss, np.zeros_like(I1)
-            W1, W11, W1p = 0.5 * m.c0v0 * W1, 0.5 * m.c0v0 * W11, 0.5 * m.c0v0 * W1p
-        a = W1 / pre
-        b = self.dJ(J, T, p)
-        a_I = pre * (W11 + np.where(dp != 0.0, W1p * dp, 0.0))
-        b_I = pre**2 * self.dJ_dpU(J) * dp
-        b_J = pre**3 * self.d2J(J, T, p)
+                p = np.broadcast_to(np.asarray(pU, dtype=float), I1.shape) + 0.0
+                dp = np.zeros_like(I1)
+            if self.finite:
+                self._rupture_check(I1)
+            a, b, a_I, b_I, b_J = lattice_coeffs_k(I1_lat, J_lat, p, dp, pre, prm)
         return LatticeCoefficients(a, b, a_I, b_I, b_J, np.asarray(p, dtype=float) + 0.0 * I1)
 
 

@@ -66,10 +66,22 @@ def pi_fh(phi, T: float, mat: Material):
     return pi_fh_k(np.asarray(phi, dtype=float), mat.chi0(T), mat.chi1)
 
 
+@kernel
+def dpi_dphi_k(phi, chi0, chi1):
+    """d pi_FH / d phi = phi/(1-phi) - 2 chi0 phi - 3 chi1 phi^2 (eq. 8)."""
+    return phi / (1.0 - phi) - 2.0 * chi0 * phi - 3.0 * chi1 * phi * phi
+
+
+@kernel
+def fh_d2J_k(J, phi0, chi0, chi1):
+    """d^2 W_FH/dJ^2 = (d pi/d phi) phi / J, phi = phi0/J."""
+    p = phi0 / J
+    return dpi_dphi_k(p, chi0, chi1) * p / J
+
+
 def dpi_dphi(phi, T: float, mat: Material):
-    """d pi_FH / d phi = phi/(1-phi) - 2 chi0 phi - 3 chi1 phi^2."""
-    p = np.asarray(phi, dtype=float)
-    return p / (1.0 - p) - 2.0 * mat.chi0(T) * p - 3.0 * mat.chi1 * p * p
+    """d pi_FH / d phi = phi/(1-phi) - 2 chi0 phi - 3 chi1 phi^2 (:func:`dpi_dphi_k`)."""
+    return dpi_dphi_k(np.asarray(phi, dtype=float), mat.chi0(T), mat.chi1)
 
 
 def fh_energy(J, T: float, mat: Material, phi0=None):
@@ -88,7 +100,5 @@ def fh_dJ(J, T: float, mat: Material, phi0=None):
 
 
 def fh_d2J(J, T: float, mat: Material):
-    """d^2 W_FH/dJ^2 = (d pi/d phi) phi / J."""
-    Ja = np.asarray(J, dtype=float)
-    p = mat.phi0_eff / Ja
-    return dpi_dphi(p, T, mat) * p / Ja
+    """d^2 W_FH/dJ^2 = (d pi/d phi) phi / J (:func:`fh_d2J_k`)."""
+    return fh_d2J_k(np.asarray(J, dtype=float), mat.phi0_eff, mat.chi0(T), mat.chi1)

@@ -159,8 +159,10 @@ class FemSettings(Settings):
     refine: int = setting(1, "every lattice element split into refine^3 hexahedra", lo=1, hi=8)
     degree: int = setting(1, "Lagrange degree of the displacement (Q1 or Q2)", choices=(1, 2))
     quadrature: int = setting(2, "quadrature degree (2: 2x2x2 Gauss; Q2 uses at least 4)", lo=2, hi=12)
-    linear: str = setting("auto", "linear solver: LU (MUMPS) or GMRES + GAMG with rigid-body modes; auto: MUMPS "
-                          "below 6000 dofs (Q2: 20000), GAMG from there on (fem.problem.GAMG_MIN_DOFS, docs/fem.md)",
+    linear: str = setting("auto", "linear solver: LU (MUMPS; lu: PETSc's own, serial, MUMPS after a failure) or "
+                          "GMRES + GAMG with rigid-body modes; auto: lu below 6000 dofs in serial, MUMPS below 6000 "
+                          "dofs under MPI (Q2: 20000), GAMG from there on (fem.problem.GAMG_MIN_DOFS, LU_MAX_DOFS, "
+                          "docs/fem.md)",
                           choices=("auto", "mumps", "gamg", "lu"))
     pc_reuse: float = setting(1.5, "GMRES + GAMG: keep the GAMG preconditioner over Newton iterations and increments "
                               "until GMRES needs more than this x its fewest iterations per decade of residual "
@@ -176,3 +178,8 @@ class FemSettings(Settings):
     kernel: str = setting("quadrature", "constitutive kernel: the numpy law at the quadrature points (fem/qkernel.py; "
                           "one compile for every scene) or the UFL energy (the tested reference)",
                           choices=("quadrature", "ufl"))
+    law: str = setting("auto", "the law at the quadrature points (kernel = quadrature): numpy on arrays, or the same "
+                       "loopgel kernels compiled on scalars (numba, fem/qlaw.py: 2.5x per update at refine 1, none "
+                       "from refine 2; 0.5 s to load per process); auto: numba below 8000 quadrature points per rank "
+                       "where numba is installed (fem.qlaw.MAX_POINTS; default auto)",
+                       choices=("auto", "numpy", "numba"))

@@ -183,10 +183,14 @@ def performance_block() -> str:
     fl = _bench("fem_linear_bench")
     per = "; ".join(f"k = {r['refine']} ({_dofs(r['dofs'])} dofs, {r['linear'].upper()}) "
                     f"{_ms(r['baseline_per_it_s'][0])} / {_ms(r['project_per_it_s'][0])} ms, "
-                    f"**{r['ratio_per_it']:.2f}x**" for r in fl["baseline"])
+                    f"**{r['ratio_per_it']:.2f}x**"
+                    + (f" ({r['ratio_per_it_numba_law']:.2f}x with `solver.fem.law = \"numba\"`)"
+                       if "ratio_per_it_numba_law" in r and r["linear"] != "gamg" else "")
+                    for r in fl["baseline"])
     lines.append(
         "* FEM against a plain dolfinx `NonlinearProblem` on the UFL energy, same mesh and linear solver "
-        f"(`bench/fem_linear_bench.py --skip crossover ideas`, min of {fl['repeats']}, load "
+        f"(`bench/fem_linear_bench.py --skip crossover ideas{' --numba-law' if 'numba' in fl['source'] else ''}`, "
+        f"min of {fl['repeats']}, load "
         f"{min(fl['load'][0][0], fl['load'][1][0]):.1f}-{max(fl['load'][0][0], fl['load'][1][0]):.1f}), "
         f"per Newton iteration baseline / project: {per} (`docs/fem.md`).")
     lines = [textwrap.fill(q, 100, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False)

@@ -375,9 +375,9 @@ def test_a_killed_compile_does_not_block_later_runs(tmp_path):
 
 
 def test_auto_linear_solver_switches_by_size_and_agrees(monkeypatch):
-    """solver.fem.linear = "auto": MUMPS below fem.problem.GAMG_MIN_DOFS, GMRES + GAMG (rigid-body
-    near-nullspace) from there on; with the threshold moved below the sample, auto runs GAMG and
-    lands on MUMPS's equilibrium (both to the Newton test; GMRES rtol 1e-8)."""
+    """solver.fem.linear = "auto": in serial PETSc's LU below fem.problem.LU_MAX_DOFS, MUMPS below
+    GAMG_MIN_DOFS, GMRES + GAMG (rigid-body near-nullspace) from there on; each lands on MUMPS's
+    equilibrium (all to the Newton test; GMRES rtol 1e-8; the two LUs differ by round-off)."""
     import fem.problem as fp
 
     raw = _small_bilayer()
@@ -385,10 +385,38 @@ def test_auto_linear_solver_switches_by_size_and_agrees(monkeypatch):
     sc = parse_scene(raw)
     lu = solve("fem", sc, linear="mumps")
     auto = solve("fem", sc)
-    assert sc.fem.linear == "auto" and auto.info["dofs"] < fp.GAMG_MIN_DOFS[1] and auto.info["linear"] == "mumps"
+    assert sc.fem.linear == "auto" and auto.info["dofs"] < fp.LU_MAX_DOFS and auto.info["linear"] == "lu"
+    size = float(np.max(auto.lattice.extent(lu.x)))
+    assert np.max(np.abs(auto.x - lu.x)) / size < 1e-9
+    monkeypatch.setattr(fp, "LU_MAX_DOFS", auto.info["dofs"])
+    mid = solve("fem", sc)
+    assert mid.info["linear"] == "mumps"
+    assert np.max(np.abs(mid.x - lu.x)) / size < 1e-12  # the same solver: the same iterates
     monkeypatch.setattr(fp, "GAMG_MIN_DOFS", {1: auto.info["dofs"], 2: auto.info["dofs"]})
     big = solve("fem", sc)
     assert big.info["linear"] == "gamg"
-    size = float(np.max(big.lattice.extent(lu.x)))
     assert np.max(np.abs(big.x - lu.x)) / size < 1e-7
-    assert np.max(np.abs(auto.x - lu.x)) / size < 1e-12  # the same solver: the same iterates
+    assert fp.linear_solver("auto", 100, 1, ranks=2) == "mumps" and fp.linear_solver("lu", 100, 1, ranks=2) == "mumps"
+
+
+def test_petsc_lu_falls_back_to_mumps_after_a_failed_solve():
+    """solver.fem.linear = "lu" (no pivoting): a Newton solve that fails (here: one iteration allowed)
+    switches the problem to MUMPS; the next solve runs MUMPS and converges to the same state as a
+    MUMPS run from the start."""
+    from fem.api import make_problem
+
+    sc = parse_scene(_small_bilayer())
+    pb = make_problem(sc, sc.fem.replace(linear="lu"))
+    assert pb.linear == "lu"
+    its = pb.snes.getTolerances()[3]
+    pb.snes.setTolerances(max_it=1)
+    ok, *_ = pb.solve_at(20.0, 0.0)
+    assert not ok and pb.linear == "mumps"
+    assert pb.snes.getKSP().getPC().getFactorSolverType() == "mumps"
+    pb.snes.setTolerances(max_it=its)
+    ok, n, reason, _ = pb.solve_at(29.0, 0.0)
+    ref = make_problem(sc, sc.fem.replace(linear="mumps"))
+    ok_ref, *_ = ref.solve_at(29.0, 0.0)
+    assert ok and ok_ref, reason
+    u, v = pb.u.x.array, ref.u.x.array
+    assert np.max(np.abs(u - v)) / np.max(np.abs(v)) < 1e-7
