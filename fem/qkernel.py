@@ -93,7 +93,7 @@ class QuadratureKernel:
         #: auto: numba below qlaw.MAX_POINTS owned points (where it is faster), numpy from there on
         auto = law == "auto" and owned * self.nq < qlaw.MAX_POINTS and qlaw.available()
         self.law = "numba" if law == "numba" or auto else "numpy"
-        self.warm_s = qlaw.warm() if law == "numba" else 0.0  # compiled or loaded now, not in the solve
+        self.warm_s = qlaw.warm() if self.law == "numba" else 0.0  # compiled or loaded now, not in the solve
         self.I1 = np.zeros((owned, self.nq))
         self.J = np.ones((owned, self.nq))
         self.pU = np.zeros((owned, self.nq))
