@@ -6,7 +6,10 @@ nodes, fused):
 
 * ``average`` mode: the coefficient-basis kinematics of :meth:`glsm.element.HexKernel._init_average`
   (its tables ``M`` and ``cross``): e = X M, V = (1/3) e . dV/de and <tr C> = sum wI |e|^2,
-  forces M (2 wI (-size^3 u_I1) e + (-u_J) dV/de);
+  forces M (2 wI (-size^3 u_I1) e + (-u_J) dV/de); both products with M (entries +-1/8) as
+  8-point Walsh-Hadamard butterflies (:func:`avg_tables`: the tables in that binary order,
+  checked against ``M``); the law's errors (phi >= 1, non-finite forces, chain rupture) are
+  counted inside, so that a call without error costs no Python work beyond the call;
 * ``gauss`` mode: the 2x2x2 Gauss-point kinematics of :meth:`glsm.element.HexKernel.geometry`
   (``dN``, ``w``) with the law at every point.
 
@@ -55,24 +58,61 @@ BLK = 64  # elements per block of the average-mode kernels (arrays (3, 8, BLK): 
 
 
 # --- element kinematics (compiled into the kernels below) -------------------------------
-def _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb):
-    """Average-mode kinematics of elements b0 .. b0+nb-1, element index last (SIMD lanes):
-    xc[i, a, e] node positions, ec[i, alpha, e] the coefficient vectors e_alpha = (X M)_alpha,
-    dve[i, alpha, e] = dV/de_alpha (the 12 cross products of ``HexKernel.cross``), I1b[e] the
-    average of tr C times size^2, Vb[e] the volume V = (1/3) e . dV/de."""
-    for a in range(8):
+def avg_tables(kern) -> tuple:
+    """The average-mode tables of :meth:`glsm.element.HexKernel._init_average` in the binary
+    order of the kernels below: ``(hp, left, right, tgt, wt, wI)``, hp[j] the node at offsets
+    (j & 1, j >> 1 & 1, j >> 2 & 1) and coefficient k the monomial of the axes d with bit d
+    of k set, so that e = X M is the 8-point Walsh-Hadamard transform of the node positions
+    (three butterfly stages, 24 additions per coordinate, in place of the 64 products of
+    X M); checked here against ``M`` entry by entry (RuntimeError otherwise)."""
+    from loopgel.lattice import HEX_OFFSETS
+
+    off = np.asarray(HEX_OFFSETS)
+    hp = np.empty(8, dtype=np.int64)
+    hp[off[:, 0] + 2 * off[:, 1] + 4 * off[:, 2]] = np.arange(8)
+    mono = [(), (0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2)]  # the columns of HexKernel.M
+    kb = np.array([sum(1 << d for d in m) for m in mono], dtype=np.int64)  # monomial -> binary index
+    M = np.empty((8, 8))
+    for j in range(8):
+        for al, m in enumerate(mono):
+            M[hp[j], al] = np.prod([1.0 if j >> d & 1 else -1.0 for d in m]) / 8.0
+    if not np.array_equal(M, kern.M):
+        raise RuntimeError("glsm.fastkernel.avg_tables: HexKernel.M is not the Walsh-Hadamard basis of HEX_OFFSETS")
+    inv = np.argsort(kb)  # binary index -> monomial
+    left, right, tgt = (np.ascontiguousarray(kb[np.asarray(a, dtype=np.int64)]) for a in kern.cross[:3])
+    wt = np.ascontiguousarray(kern.cross[3], dtype=float)
+    return hp, left, right, tgt, wt, np.ascontiguousarray(np.asarray(kern.wI, dtype=float)[inv])
+
+
+def _avg_block(x, cells, b0, nb, hp, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb):
+    """Average-mode kinematics of elements b0 .. b0+nb-1, element index last (SIMD lanes), in the
+    binary order of :func:`avg_tables`: xc[i, j, e] node positions (node hp[j]), ec[i, k, e] the
+    coefficient vectors e_k = (X M)_k (the Walsh-Hadamard transform of xc over j, times 1/8),
+    dve[i, k, e] = dV/de_k (the 12 cross products of ``HexKernel.cross``), I1b[e] the average of
+    tr C times size^2, Vb[e] the volume V = (1/3) e . dV/de."""
+    for j in range(8):
+        a = hp[j]
         for e in range(nb):
             n = cells[b0 + e, a]
-            xc[0, a, e] = x[n, 0]
-            xc[1, a, e] = x[n, 1]
-            xc[2, a, e] = x[n, 2]
-    for al in range(8):
-        m0, m1, m2, m3, m4, m5, m6, m7 = M[0, al], M[1, al], M[2, al], M[3, al], M[4, al], M[5, al], M[6, al], M[7, al]
-        for i in range(3):
-            for e in range(nb):
-                ec[i, al, e] = (m0 * xc[i, 0, e] + m1 * xc[i, 1, e] + m2 * xc[i, 2, e] + m3 * xc[i, 3, e]
-                                + m4 * xc[i, 4, e] + m5 * xc[i, 5, e] + m6 * xc[i, 6, e] + m7 * xc[i, 7, e])
-                dve[i, al, e] = 0.0
+            xc[0, j, e] = x[n, 0]
+            xc[1, j, e] = x[n, 1]
+            xc[2, j, e] = x[n, 2]
+    for i in range(3):  # the transform in registers, three butterfly stages (axis 0, 1, 2)
+        for e in range(nb):
+            x0, x1, x2, x3 = xc[i, 0, e], xc[i, 1, e], xc[i, 2, e], xc[i, 3, e]
+            x4, x5, x6, x7 = xc[i, 4, e], xc[i, 5, e], xc[i, 6, e], xc[i, 7, e]
+            s0, d0, s2, d2, s4, d4, s6, d6 = x0 + x1, x1 - x0, x2 + x3, x3 - x2, x4 + x5, x5 - x4, x6 + x7, x7 - x6
+            t0, t1, t2, t3, t4, t5, t6, t7 = s0 + s2, d0 + d2, s2 - s0, d2 - d0, s4 + s6, d4 + d6, s6 - s4, d6 - d4
+            ec[i, 0, e] = 0.125 * (t0 + t4)
+            ec[i, 1, e] = 0.125 * (t1 + t5)
+            ec[i, 2, e] = 0.125 * (t2 + t6)
+            ec[i, 3, e] = 0.125 * (t3 + t7)
+            ec[i, 4, e] = 0.125 * (t4 - t0)
+            ec[i, 5, e] = 0.125 * (t5 - t1)
+            ec[i, 6, e] = 0.125 * (t6 - t2)
+            ec[i, 7, e] = 0.125 * (t7 - t3)
+            for k in range(8):
+                dve[i, k, e] = 0.0
     for k in range(12):
         lf = left[k]
         r = right[k]
@@ -159,7 +199,7 @@ def _build(key: str) -> dict:
     pU_steady_k = _energy.pU_steady_k
     jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
-    def avg_state(x, cells, Jmin, M, left, right, tgt, wt, wI, size, I1o, Jo):
+    def avg_state(x, cells, Jmin, hp, left, right, tgt, wt, wI, size, I1o, Jo):
         """I1, J per element; returns the number of elements with J <= J_min (phi >= 1)."""
         key  # noqa: B018  (the cache key)
         E = cells.shape[0]
@@ -172,7 +212,7 @@ def _build(key: str) -> dict:
         bad = 0
         for b0 in range(0, E, BLK):
             nb = min(BLK, E - b0)
-            _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
+            _avg_block(x, cells, b0, nb, hp, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
             for e in range(nb):
                 I1o[b0 + e] = I1b[e]
                 J = Vb[e] / s3
@@ -181,9 +221,11 @@ def _build(key: str) -> dict:
                     bad += 1
         return bad
 
-    def avg_forces(x, cells, mat, prm, pre, pU, Jmin, M, left, right, tgt, wt, wI, size, F, I1max):
+    def avg_forces(x, cells, mat, prm, pre, pU, Jmin, hp, left, right, tgt, wt, wI, size, F, I1max, cap):
         """Nodal forces -dU/dx (eq. 14, p_U fixed) into F (N, 3) (zeroed here); I1max[m] = the
-        largest pre^2 I1 of material m.  Returns (elements with phi >= 1, non-finite forces)."""
+        largest pre^2 I1 of material m (zeroed here).  Returns (elements with phi >= 1,
+        non-finite forces, materials whose load-bearing chain is at full extension:
+        sqrt(I1max / cap) >= 1, cap = 3 N (inf without finite extensibility))."""
         key  # noqa: B018
         E = cells.shape[0]
         xc = np.empty((3, 8, BLK))
@@ -195,11 +237,12 @@ def _build(key: str) -> dict:
         cV = np.empty(BLK)
         s3 = size**3
         F[:] = 0.0
+        I1max[:] = 0.0
         bad = 0
         nonfinite = 0
         for b0 in range(0, E, BLK):
             nb = min(BLK, E - b0)
-            _avg_block(x, cells, b0, nb, M, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
+            _avg_block(x, cells, b0, nb, hp, left, right, tgt, wt, wI, xc, ec, dve, I1b, Vb)
             for e in range(nb):  # the law, element by element
                 m = mat[b0 + e]
                 p = pre[m]
@@ -214,25 +257,39 @@ def _build(key: str) -> dict:
                     nonfinite += 1
                 cI[e] = -s3 * ua
                 cV[e] = -ub
-            # element forces M (2 wI cI e + cV dV/de), into xc (no longer needed)
+            # element forces M (2 wI cI e + cV dV/de): the transpose of the transform of
+            # _avg_block (per axis (g(bit 0), g(bit 1)) -> (g0 - g1, g0 + g1)), in place in ec
             for i in range(3):
                 for al in range(8):
                     f2 = 2.0 * wI[al]
                     for e in range(nb):
                         ec[i, al, e] = f2 * cI[e] * ec[i, al, e] + cV[e] * dve[i, al, e]
-                for a in range(8):
-                    m0, m1, m2, m3 = M[a, 0], M[a, 1], M[a, 2], M[a, 3]
-                    m4, m5, m6, m7 = M[a, 4], M[a, 5], M[a, 6], M[a, 7]
-                    for e in range(nb):
-                        xc[i, a, e] = (m0 * ec[i, 0, e] + m1 * ec[i, 1, e] + m2 * ec[i, 2, e] + m3 * ec[i, 3, e]
-                                       + m4 * ec[i, 4, e] + m5 * ec[i, 5, e] + m6 * ec[i, 6, e] + m7 * ec[i, 7, e])
+                for e in range(nb):  # the transposed butterflies (axis 2, 1, 0) in registers
+                    g0, g1, g2, g3 = ec[i, 0, e], ec[i, 1, e], ec[i, 2, e], ec[i, 3, e]
+                    g4, g5, g6, g7 = ec[i, 4, e], ec[i, 5, e], ec[i, 6, e], ec[i, 7, e]
+                    t0, t4, t1, t5 = g0 - g4, g0 + g4, g1 - g5, g1 + g5
+                    t2, t6, t3, t7 = g2 - g6, g2 + g6, g3 - g7, g3 + g7
+                    q0, q2, q1, q3 = t0 - t2, t0 + t2, t1 - t3, t1 + t3
+                    q4, q6, q5, q7 = t4 - t6, t4 + t6, t5 - t7, t5 + t7
+                    xc[i, 0, e] = 0.125 * (q0 - q1)
+                    xc[i, 1, e] = 0.125 * (q0 + q1)
+                    xc[i, 2, e] = 0.125 * (q2 - q3)
+                    xc[i, 3, e] = 0.125 * (q2 + q3)
+                    xc[i, 4, e] = 0.125 * (q4 - q5)
+                    xc[i, 5, e] = 0.125 * (q4 + q5)
+                    xc[i, 6, e] = 0.125 * (q6 - q7)
+                    xc[i, 7, e] = 0.125 * (q6 + q7)
             for e in range(nb):
-                for a in range(8):
-                    n = cells[b0 + e, a]
-                    F[n, 0] += xc[0, a, e]
-                    F[n, 1] += xc[1, a, e]
-                    F[n, 2] += xc[2, a, e]
-        return bad, nonfinite
+                for j in range(8):
+                    n = cells[b0 + e, hp[j]]
+                    F[n, 0] += xc[0, j, e]
+                    F[n, 1] += xc[1, j, e]
+                    F[n, 2] += xc[2, j, e]
+        rupt = 0
+        for m in range(I1max.shape[0]):
+            if I1max[m] > 0.0 and np.sqrt(I1max[m] / cap[m]) >= 1.0:
+                rupt += 1
+        return bad, nonfinite, rupt
 
     def gauss_forces(x, cells, mat, prm, pre, pU2, Jmin, dN, w, size, F, I1max):
         """Gauss mode: F = -sum_q w_q dU(I1_q, J_q)/dx into F (N, 3), in blocks of BLK elements
@@ -668,16 +725,15 @@ def warm() -> float:
     from loopgel.lattice import HEX_OFFSETS
 
     k = HexKernel(1.0)
-    left, right, tgt = (np.asarray(a, dtype=np.int64) for a in k.cross[:3])
-    wt = np.asarray(k.cross[3], dtype=float)
+    hp, left, right, tgt, wt, wI = avg_tables(k)
     X = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
     cells = np.array([[int(o[0] * 4 + o[1] * 2 + o[2]) for o in HEX_OFFSETS]], dtype=np.int64)
     mat = np.zeros(1, dtype=np.int64)
     prm = np.ascontiguousarray(_energy.GelLaw(_energy.Material(l=5.0)).params(25.0)[None, :])
     pre, Jmin, pU, I1max, out = np.ones(1), np.full(1, 0.01), np.zeros(1), np.zeros(1), np.zeros(1)
     F = np.zeros((8, 3))
-    funcs["avg_state"](X, cells, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, out, out.copy())
-    funcs["avg_forces"](X, cells, mat, prm, pre, pU, Jmin, k.M, left, right, tgt, wt, k.wI, 1.0, F, I1max)
+    funcs["avg_state"](X, cells, Jmin, hp, left, right, tgt, wt, wI, 1.0, out, out.copy())
+    funcs["avg_forces"](X, cells, mat, prm, pre, pU, Jmin, hp, left, right, tgt, wt, wI, 1.0, F, I1max, np.full(1, 3.0))
     funcs["gauss_forces"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, F, I1max)
     funcs["element_energy"](X, cells, mat, prm, pre, pU[:, None], Jmin, k.dN, k.w, 1.0, True, out, I1max)
     funcs["pU_steady"](out, mat, prm, pre, np.ones(1, dtype=np.bool_), out.copy())
@@ -712,16 +768,15 @@ class FastKernel:
         self.mat = np.ascontiguousarray(lat.cell_mat, dtype=np.int64)
         self.pre = np.ascontiguousarray(lat.pre_mat, dtype=float)
         self.Jmin = np.ascontiguousarray(model.J_min, dtype=float)
-        self.M = np.ascontiguousarray(k.M)
-        self.cross = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in k.cross[:3]) + (
-            np.ascontiguousarray(k.cross[3], dtype=float),)
-        self.wI = np.ascontiguousarray(k.wI)
+        self.hp, *cross, self.wI = avg_tables(k)  # the average-mode tables in the kernels' binary order
+        self.cross = tuple(cross)
         self.dN = np.ascontiguousarray(k.dN)
         self.w = np.ascontiguousarray(k.w)
         self.laws = lat.laws
         self.loops = np.array([law.loops and law.mat.has_loops for law in lat.laws], dtype=np.bool_)
         self.N_load = np.array([law.mat.n + law.mat.l if law.loops else law.mat.n for law in lat.laws])
         self.finite = np.array([law.finite for law in lat.laws], dtype=bool)
+        self._cap = np.where(self.finite, 3.0 * self.N_load, np.inf)  # the rupture check of avg_forces
         self._T: float | None = None
         self._prm = np.ascontiguousarray(np.stack([law.params(0.0) for law in lat.laws]))
         self._I1max = np.zeros(len(lat.laws))
@@ -759,32 +814,38 @@ class FastKernel:
         I1 = np.empty(self.cells.shape[0])
         J = np.empty(self.cells.shape[0])
         left, right, tgt, wt = self.cross
-        bad = self.f["avg_state"](x, self.cells, self.Jmin, self.M, left, right, tgt, wt, self.wI, self.size, I1, J)
+        bad = self.f["avg_state"](x, self.cells, self.Jmin, self.hp, left, right, tgt, wt, self.wI, self.size, I1, J)
         if bad:
             raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
         return I1, J
 
     def forces(self, x: np.ndarray, T: float, pU: np.ndarray, mode: str) -> np.ndarray:
         """-dU/dx (N, 3), p_U fixed; p_U per element (E,) (gauss mode: also (E, 8))."""
-        from glsm.model import InvalidState
-
         x = _arr(x)
         pU = _arr(pU)
-        prm = self.prm(T)
-        F = np.empty_like(self._F)
-        self._I1max[:] = 0.0
-        if mode == "average":
+        prm = self._prm if T == self._T else self.prm(T)
+        F = np.empty(self._F.shape)
+        if mode == "average":  # the hot path of explicit dynamics: no Python work per call beyond this
             left, right, tgt, wt = self.cross
-            bad, nonfinite = self.f["avg_forces"](x, self.cells, self.mat, prm, self.pre, pU, self.Jmin, self.M,
-                                                  left, right, tgt, wt, self.wI, self.size, F, self._I1max)
-            if bad:
-                raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
-        else:
-            pU2 = pU.reshape(pU.shape[0], -1)
-            nan_x, inv, bad, nonfinite = self.f["gauss_forces"](x, self.cells, self.mat, prm, self.pre, pU2,
-                                                                self.Jmin, self.dN, self.w, self.size, F,
-                                                                self._I1max)
-            _geometry_errors(nan_x, inv, bad)
+            bad, nonfinite, rupt = self.f["avg_forces"](x, self.cells, self.mat, prm, self.pre, pU, self.Jmin,
+                                                        self.hp, left, right, tgt, wt, self.wI, self.size, F,
+                                                        self._I1max, self._cap)
+            if bad or nonfinite or rupt:
+                from glsm.model import InvalidState
+
+                if bad:
+                    raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
+                self._rupture()
+                raise InvalidState("a folded strand is past full extension (infinite chain force)")
+            return F
+        from glsm.model import InvalidState
+
+        pU2 = pU.reshape(pU.shape[0], -1)
+        self._I1max[:] = 0.0
+        nan_x, inv, bad, nonfinite = self.f["gauss_forces"](x, self.cells, self.mat, prm, self.pre, pU2,
+                                                            self.Jmin, self.dN, self.w, self.size, F,
+                                                            self._I1max)
+        _geometry_errors(nan_x, inv, bad)
         self._rupture()
         if nonfinite:
             raise InvalidState("a folded strand is past full extension (infinite chain force)")

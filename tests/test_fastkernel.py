@@ -95,6 +95,25 @@ def test_compiled_and_numpy_kernels_agree(mode, effects):
 
 @needs_numba
 @pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_compiled_forces_agree_over_several_blocks(mode):
+    """More elements than one block of the compiled kernels (fastkernel.BLK, the last block
+    partial): forces and (average mode) I1, J to 1e-12, so that nothing of one block leaks
+    into the next (the 4x3x2 lattice above fits in one block)."""
+    raw = {**_raw(), "grid": {"elements": [11, 4, 3], "size": 1.3}}
+    lat = build_lattice(parse_scene(raw))
+    assert fastkernel.BLK < lat.n_cells < 3 * fastkernel.BLK and lat.n_cells % fastkernel.BLK
+    npy, nb = GelEnergy(lat, mode, "numpy"), GelEnergy(lat, mode, "numba")
+    x = _distorted(lat, seed=5)
+    pU = _partly_open(npy, x)
+    for _ in range(2):  # the second call reuses every buffer of the first
+        assert _rel(nb.forces(x, 25.0, pU), npy.forces(x, 25.0, pU)) < RTOL
+    if mode == "average":
+        s_np, s_nb = npy.state(x), nb.state(x)
+        assert _rel(s_nb.I1, s_np.I1) < RTOL and _rel(s_nb.J, s_np.J) < RTOL
+
+
+@needs_numba
+@pytest.mark.parametrize("mode", ["average", "gauss"])
 def test_compiled_kernels_raise_like_numpy(mode):
     """phi >= 1 (an element squeezed) and a chain past full extension (the lattice stretched)
     raise the same exceptions in both backends, with the same chain extension."""
