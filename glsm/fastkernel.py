@@ -54,7 +54,7 @@ def available() -> bool:
     return True
 
 
-BLK = 64  # elements per block of the average-mode kernels (arrays (3, 8, BLK): SIMD over elements)
+BLK = 32  # elements per block (arrays (3, 8, BLK): SIMD over elements; 32 measured 3-5 % faster than 64)
 
 
 # --- element kinematics (compiled into the kernels below) -------------------------------

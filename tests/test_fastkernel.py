@@ -101,7 +101,7 @@ def test_compiled_forces_agree_over_several_blocks(mode):
     into the next (the 4x3x2 lattice above fits in one block)."""
     raw = {**_raw(), "grid": {"elements": [11, 4, 3], "size": 1.3}}
     lat = build_lattice(parse_scene(raw))
-    assert fastkernel.BLK < lat.n_cells < 3 * fastkernel.BLK and lat.n_cells % fastkernel.BLK
+    assert lat.n_cells > 2 * fastkernel.BLK and lat.n_cells % fastkernel.BLK
     npy, nb = GelEnergy(lat, mode, "numpy"), GelEnergy(lat, mode, "numba")
     x = _distorted(lat, seed=5)
     pU = _partly_open(npy, x)
