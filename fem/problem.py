@@ -54,6 +54,12 @@ GAMG_MIN_DOFS = {1: 6000, 2: 20000}
 # at 1 197 dofs (Q1 k = 1), 210 vs 290 ms at 7 215 (Q1 k = 2), 252 vs 273 ms at 7 215 (Q2 k = 1).
 # A failed Newton solve with it switches the problem to MUMPS (threshold pivoting) for the rest of the run.
 LU_MAX_DOFS = 6000
+# GAMG's coarsest level: at most this many equations (PETSc's default 50).  With 50 the bilayer at Q1 k = 2
+# under mpirun -n 2 got a fourth level (24 equations, one rank's block) and every solve from the flat state
+# in one increment stopped with DIVERGED_PC_FAILED / SUBPC_ERROR (coarse shift, SVD or Jacobi smoothing did
+# not help); 500 or 1000 converge (38 / 26 Newton iterations).  Serial k = 2, 3: the same time per
+# iteration within the noise (128-148 vs 132-144 ms, 473-480 vs 460-498 ms).
+GAMG_COARSE_EQ = 1000
 MUMPS_WORKSPACE = 100  # ICNTL(14): +100 % workspace (delayed pivots near instabilities)
 GUARD_HALVINGS = 40  # the step guard halves a Newton step at most this often
 # inexact Newton on the GAMG path (solver.fem.inexact, docs/fem.md "Linear solvers"): the GMRES relative
@@ -83,8 +89,9 @@ def linear_solver(choice: str, dofs: int, degree: int = 1, ranks: int = 1) -> st
 def linear_options(linear: str) -> dict[str, Any]:
     """PETSc options (without prefix) of a resolved linear solver: "mumps" preonly + LU (MUMPS,
     ICNTL(14) workspace), "lu" preonly + PETSc's own LU with reverse Cuthill-McKee ordering
-    (serial), "gamg" GMRES(100) + GAMG (agg, one SOR sweep (Richardson) before and after each
-    coarse correction; the rigid-body near-nullspace is set on the matrix apart)."""
+    (serial), "gamg" GMRES(100) + GAMG (agg, coarsest level <= GAMG_COARSE_EQ equations, one SOR sweep
+    (Richardson) before and after each coarse correction; the rigid-body near-nullspace is set on the
+    matrix apart)."""
     if linear == "mumps":
         return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                 "mat_mumps_icntl_14": MUMPS_WORKSPACE}
@@ -94,6 +101,7 @@ def linear_options(linear: str) -> dict[str, Any]:
     if linear == "gamg":
         return {"ksp_type": "gmres", "ksp_rtol": KSP_RTOL, "ksp_gmres_restart": 100, "ksp_max_it": 1000,
                 "pc_type": "gamg", "pc_gamg_type": "agg", "pc_gamg_threshold": 0.01,
+                "pc_gamg_coarse_eq_limit": GAMG_COARSE_EQ,
                 "mg_levels_ksp_type": "richardson", "mg_levels_pc_type": "sor", "mg_levels_ksp_max_it": 1}
     raise ValueError(f"unknown linear solver {linear!r}")
 

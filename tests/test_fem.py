@@ -227,6 +227,33 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     np.testing.assert_allclose(phi, [res["materials"][m]["phi_mean"] for m in res["parameters"]], rtol=1e-12)
 
 
+@pytest.mark.mpi
+def test_gamg_at_two_ranks_from_the_flat_sheet_in_one_increment(tmp_path):
+    """GMRES + GAMG under mpirun -n 2, Q1 k = 2, the bilayer cooled 30 -> 15 C in one increment from
+    the flat sheet (the accuracy study's protocol): converges (with PETSc's default coarse limit of
+    50 equations every linear solve failed with SUBPC_ERROR, fem.problem.GAMG_COARSE_EQ) and lands
+    on the serial MUMPS bend to the Newton test's accuracy."""
+    launcher = compat.mpiexec_command(sys.executable)
+    if launcher is None:
+        pytest.skip("no mpirun/mpiexec")
+    text = (ROOT / "scenes" / "fig5a_bilayer.toml").read_text()
+    assert text.count("increments = 15") == 1
+    scene = tmp_path / "one_increment.toml"
+    scene.write_text(text.replace("increments = 15", "increments = 1"))
+    env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    out = {}
+    for name, pre, lin in (("mpi", [*launcher, "-n", "2"], "gamg"), ("serial", [], "mumps")):
+        cmd = [*pre, sys.executable, "-m", "fem", str(scene), "--refine", "2", "--linear", lin,
+               "--out", str(tmp_path / name), "--quiet"]
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[name] = json.loads((tmp_path / name / "result.json").read_text())
+    assert out["mpi"]["fem"]["ranks"] == 2 and out["mpi"]["fem"]["linear"] == "gamg"
+    a, b = _vtu_x(tmp_path / "mpi" / "step_000.vtu"), _vtu_x(tmp_path / "serial" / "step_000.vtu")
+    assert np.max(np.abs(a - b)) <= 1e-6 * np.max(np.abs(b))
+
+
 def test_guard_rejects_inadmissible_state():
     from fem.api import make_problem
 
