@@ -495,6 +495,14 @@ class FractionLaw(GelLaw):
         with np.errstate(divide="ignore", invalid="ignore"):
             return -0.5 * self.mat.c0v0 * self.P0(pU) / J + mixing.fh_dJ(J, T, self.mat, self.phi0_eff)
 
+    def lattice_coefficients(self, I1_lat, J_lat, T: float, pre: float = 1.0, pU=None,
+                             kinetic: tuple | None = None) -> LatticeCoefficients:
+        """Not for a loop fraction: the kernels' scalar parameter vector cannot hold the per-element
+        phi0 (1 + f l/n) of W_FH, and the coefficients of :class:`GelLaw` would silently be the loop
+        material's (f = 1).  The FEM with a loop fraction uses the UFL energy (fem/adjoint.py)."""
+        raise TypeError("FractionLaw.lattice_coefficients: the quadrature-point coefficients are not defined for a "
+                        "loop fraction per element (use the UFL energy, fem/adjoint.py)")
+
     def lattice_energy(self, I1_lat, J_lat, T: float, pU, pre=1.0, on_pole="raise"):
         """pre^-3 W_f(pre^2 I1_lat, pre^3 J_lat) (``pre`` per element)."""
         I1 = pre**2 * np.asarray(I1_lat, dtype=float)

@@ -309,3 +309,19 @@ def test_lattice_coefficients_of_an_implicit_kinetic_step():
     _assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
     _assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
     assert np.max(np.abs(c.b_I)) > 0.0
+
+
+def test_fraction_law_refuses_the_quadrature_coefficients():
+    """A loop fraction's coefficients would silently be the loop material's (f = 1) through GelLaw's
+    formulas: refused with one clear error; at f = 1 its first derivatives equal the loop material's."""
+    from loopgel.energy import FractionLaw
+
+    law = GelLaw(Material(l=5.0))
+    fl = FractionLaw.bound(law, np.array([0.3, 1.0]))
+    I1, J = np.array([3.6, 3.6]), np.array([1.5, 1.5])
+    with pytest.raises(TypeError, match="loop fraction"):
+        fl.lattice_coefficients(I1, J, 25.0, 1.1)
+    a, b = fl.lattice_derivs(I1, J, 25.0, 0.4, 1.1)
+    a1, b1 = law.lattice_derivs(I1, J, 25.0, 0.4, 1.1)
+    assert a[1] == pytest.approx(a1[1], rel=1e-14) and b[1] == pytest.approx(b1[1], rel=1e-12)
+    assert a[0] != pytest.approx(a1[0], rel=1e-6)
