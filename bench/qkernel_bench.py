@@ -174,10 +174,9 @@ def law_table(ks: list[int], repeats: int) -> None:
     protocol; the cost of loading the compiled law in this process; the break-even in updates."""
     from fem import qlaw
 
-    t0 = time.perf_counter()
     load = qlaw.warm()  # import numba + numba's cache (compiles on an empty cache)
     print(f"-- 4. the law at the quadrature points, one update (ms), min / median of {repeats} x 10 calls; "
-          f"loading the compiled law: {load:.2f} s ({time.perf_counter() - t0:.2f} s);", _load())
+          f"loading the compiled law: {load:.2f} s;", _load())
     print(f"{'k':>3} {'points':>7} | {'numpy':^15} {'numba':^15} | numpy/numba | break-even updates")
     for k in ks:
         pb = project_case(k, "quadrature")["pb"]

@@ -150,12 +150,18 @@ class _DefaultOptions:
         """Whether the user has set ``key`` (not this code)."""
         return bool(self.opts.hasName(key)) and key not in self.ours
 
-    def forget(self, prefix: str, keep: set[str]) -> None:
-        """Delete the options this code set under ``prefix`` except ``keep`` (e.g. PETSc LU's
-        ordering, which MUMPS would otherwise take as its own: 30x the fill on the flower)."""
-        for key in [k for k in self.ours if k.startswith(prefix) and k not in keep]:
+    def set_linear(self, prefix: str, linear: str) -> None:
+        """The options of the resolved linear solver ``linear`` (:func:`linear_options`) under
+        ``prefix``; the linear options this code set there before (an earlier problem, or before a
+        switch) are deleted first, e.g. PETSc LU's ordering, which MUMPS would otherwise take as its
+        own (30x the fill on the flower)."""
+        lin = {f"{prefix}{key}": value for key, value in linear_options(linear).items()}
+        groups = tuple(prefix + g for g in ("pc_", "mat_", "ksp_", "mg_"))
+        for key in [k for k in self.ours if k.startswith(groups) and k not in lin]:
             self.opts.delValue(key)
             self.ours.discard(key)
+        for key, value in lin.items():
+            self[key] = value
 
 
 class GelProblem:
@@ -363,11 +369,7 @@ class GelProblem:
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_max_it"] = self.opts.max_it
-        lin = {f"{prefix}{key}": value for key, value in linear_options(self.linear).items()}
-        for group in ("pc_", "mat_", "ksp_", "mg_"):  # a previous problem's linear options (same prefix) do not leak
-            o.forget(prefix + group, set(lin))
-        for key, value in lin.items():
-            o[key] = value
+        o.set_linear(prefix, self.linear)
         # GMRES + GAMG (solver.fem.pc_reuse): GAMG's hierarchy is built from P, a copy of the Jacobian taken
         # when the preconditioner is stale; GMRES always runs on the current Jacobian A
         self.P = None  # (made at the first Jacobian: A has its nonzero pattern only once assembled)
@@ -578,13 +580,7 @@ class GelProblem:
 
     def switch_linear(self, linear: str) -> None:
         """Factorise with ``linear`` ("mumps" or "lu") from the next Newton solve on (a fresh PC)."""
-        prefix = self.snes.getOptionsPrefix() or ""
-        o = _DefaultOptions(PETSc.Options())
-        lin = {f"{prefix}{key}": value for key, value in linear_options(linear).items()}
-        for group in ("pc_", "mat_", "ksp_", "mg_"):
-            o.forget(prefix + group, set(lin))
-        for key, value in lin.items():
-            o[key] = value
+        _DefaultOptions(PETSc.Options()).set_linear(self.snes.getOptionsPrefix() or "", linear)
         ksp = self.snes.getKSP()
         pc = ksp.getPC()
         pc.reset()

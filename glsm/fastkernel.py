@@ -29,7 +29,6 @@ it can be imported; the module itself does not import numba (:func:`compiled` do
 
 from __future__ import annotations
 
-import importlib
 import time
 
 import numpy as np
@@ -37,6 +36,7 @@ import numpy as np
 from loopgel import energy as _energy
 from loopgel import kernel as _lk
 from loopgel.energy import PRM_C0V0, PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N, PRM_Z0, PRM_Z0L
+from loopgel.jit import available  # noqa: F401 - numba can be imported (re-exported)
 from loopgel.langevin import linv_k, zeta_of_k
 
 __all__ = ["available", "compiled", "warm", "FastKernel"]
@@ -45,13 +45,6 @@ _FUNCS: dict | None = None
 _WARM = False  # every kernel compiled or loaded in this process (FastKernel: warm() once)
 
 
-def available() -> bool:
-    """numba can be imported."""
-    try:
-        importlib.import_module("numba")
-    except ImportError:
-        return False
-    return True
 
 
 BLK = 32  # elements per block (arrays (3, 8, BLK): SIMD over elements; 32 measured 3-5 % faster than 64)

@@ -372,8 +372,7 @@ class GelLaw:
 
     def d2J(self, J, T: float, pU=0.0):
         """W_JJ = d^2 W/dJ^2 = (c0v0/2) P0 / J^2 + d^2 W_FH/dJ^2 (eqs. 10, 20)."""
-        J = np.asarray(J, dtype=float)
-        return 0.5 * self.mat.c0v0 * self.P0(pU) / (J * J) + mixing.fh_d2J(J, T, self.mat)
+        return d2J_k(np.asarray(J, dtype=float), self._p(pU), self.params(T))
 
     def dI1_dpU(self, I1):
         """d W_I1 / d p_U = (c0v0/2) (zeta(x_{n+l}) - zeta(x_n)); -inf past the folded strand's pole
@@ -388,20 +387,13 @@ class GelLaw:
 
     def dJ_dpU(self, J):
         """d W_J / d p_U = -(c0v0/2) (zeta0(n+l) - zeta0(n)) / J; 0 without loops or for Gaussian chains."""
-        J = np.asarray(J, dtype=float)
-        if not (self.loops and self.finite):
-            return np.zeros_like(J)
-        z0, z0l = self._z0
-        return -0.5 * self.mat.c0v0 * (z0l - z0) / J
+        return dJ_dpU_k(np.asarray(J, dtype=float), self._prm0)
 
     def dpU_dI1(self, I1):
         """d p_U / d I1 of the steady state, eq. (6), lam_bar = sqrt(I1/3): (dp_U/dlam_bar)/(6 lam_bar)
-        (:func:`loopgel.chains.pU_steady_and_slope`); 0 past the folded strand's pole and for plain gels."""
-        I1 = np.asarray(I1, dtype=float)
-        if not self.loops:
-            return np.zeros_like(I1)
-        lam = np.sqrt(I1 / 3.0)
-        return chains.dpU_steady_dlam(lam, self.mat) / (6.0 * lam)
+        (:func:`pU_and_slope_k`); 0 past the folded strand's pole and for plain gels."""
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return pU_and_slope_k(np.asarray(I1, dtype=float), self._prm0)[1]
 
     def lattice_coefficients(self, I1_lat, J_lat, T: float, pre: float = 1.0, pU=None,
                              kinetic: tuple | None = None) -> LatticeCoefficients:
