@@ -7,7 +7,7 @@ Runs, each in a fresh process, with ``XDG_CACHE_HOME`` a new empty folder (so ev
 is compiled, as on a fresh machine) and ``PYTHONHASHSEED=0`` (as the Makefile):
 
     loopgel curves all --out OUT/curves
-    loopgel compare --out OUT/compare        # the default ladder (compare/report.py LADDER_Q1/Q2)
+    loopgel compare --out OUT/compare        # the default ladder (loopgel/compare/report.py LADDER_Q1/Q2)
 
 with this checkout's ``loopgel_cli`` (``python -m loopgel_cli``).  ``scripts/setup.sh`` is not
 timed (on a set-up machine it is a no-op; on a fresh one it is apt + pip, network-bound).  The
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--no-write", action="store_true", help="print only (default: also write docs/demo_time.json)")
     a = ap.parse_args(argv)
-    from compare.report import LADDER_Q1, LADDER_Q2
+    from loopgel.compare.report import LADDER_Q1, LADDER_Q2
 
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
         env = dict(os.environ, XDG_CACHE_HOME=cache, PYTHONHASHSEED="0",

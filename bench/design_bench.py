@@ -36,8 +36,8 @@ def _load() -> str:
 
 
 def bench_solver(name: str, repeat: int) -> dict:
-    from design.run import build_targets, make_forward
-    from design.spec import load_design
+    from loopgel.design.run import build_targets, make_forward
+    from loopgel.design.spec import load_design
 
     spec = load_design(DESIGN)
     t0 = time.perf_counter()
@@ -62,8 +62,8 @@ def bench_solver(name: str, repeat: int) -> dict:
 def bench_run(name: str, iterations: int | None) -> dict:
     import tomllib
 
-    from design.run import run_design
-    from design.scene_out import dumps
+    from loopgel.design.run import run_design
+    from loopgel.design.scene_out import dumps
 
     raw = tomllib.loads(DESIGN.read_text())
     raw["scene"] = str((DESIGN.parent / raw["scene"]).resolve())

@@ -27,7 +27,7 @@ SCENE = ROOT / "scenes" / "fig5a_bilayer.toml"
 
 def short_protocol(T_end: float = 29.0, increments: int = 2):
     """The bilayer scene, cooled 30 C -> 29 C in 2 increments (as bench/fem_bench.py)."""
-    from loopgel.scene import Step, load_scene
+    from loopgel.core.scene import Step, load_scene
 
     sc = load_scene(SCENE)
     sc.steps = [Step(T_end, 0.0, increments)]
@@ -40,8 +40,8 @@ def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps", optio
     import dolfinx.fem.petsc as fpetsc
     import dolfinx.nls.petsc as nls
 
-    from fem.api import make_problem
-    from fem.problem import linear_options
+    from loopgel.fem.api import make_problem
+    from loopgel.fem.problem import linear_options
 
     sc = short_protocol()
     gp = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear="mumps", kernel="ufl"))  # forms, BCs

@@ -32,7 +32,7 @@ SCENE = ROOT / "scenes" / "fig5a_bilayer.toml"
 
 
 def _scene(T_end: float = 29.0, increments: int = 2):
-    from loopgel.scene import Step, load_scene
+    from loopgel.core.scene import Step, load_scene
 
     sc = load_scene(SCENE)
     sc.steps = [Step(T_end, 0.0, increments)]
@@ -41,7 +41,7 @@ def _scene(T_end: float = 29.0, increments: int = 2):
 
 def case(refine: int, linear: str, degree: int = 1) -> dict:
     """Solve the short protocol once; timings per Newton iteration."""
-    from fem.api import make_problem, walk_problem
+    from loopgel.fem.api import make_problem, walk_problem
 
     sc = _scene()
     t0 = time.perf_counter()

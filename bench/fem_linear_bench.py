@@ -78,7 +78,7 @@ def one_case(kind: str, refine: int, degree: int, linear: str, petsc: dict, save
     else:
         from dolfinx_baseline import short_protocol
 
-        from fem.api import make_problem, walk_problem
+        from loopgel.fem.api import make_problem, walk_problem
 
         o = PETSc.Options()
         for k, v in petsc.items():
@@ -158,7 +158,7 @@ def crossover(ks: list[int], q2: bool, repeats: int) -> dict:
 
 def baseline(ks: list[int], repeats: int, numba_law: bool = False) -> list[dict]:
     """Project against the plain dolfinx baseline at each Q1 k, both with what auto takes there."""
-    from fem.problem import linear_solver
+    from loopgel.fem.problem import linear_solver
 
     print(f"-- 2. plain dolfinx baseline vs project per Newton iteration (ms), min/median of {repeats}, both with "
           f"the linear solver auto takes and the same PETSc options; {_load()}", flush=True)
@@ -241,8 +241,8 @@ def lu_table(repeats: int) -> None:
     from dolfinx_baseline import short_protocol
     from petsc4py import PETSc
 
-    from fem.api import make_problem, walk_problem
-    from fem.problem import linear_options
+    from loopgel.fem.api import make_problem, walk_problem
+    from loopgel.fem.problem import linear_options
 
     print(f"-- 4. direct solvers on one Jacobian: refactorisation + solve (ms), min/median of {repeats}; "
           f"{_load()}", flush=True)

@@ -1,5 +1,5 @@
 """gLSM benchmark (issues 3, 14): element force evaluations per second (the compiled kernels
-of glsm/fastkernel.py against the numpy path, side by side), the JIT compile time, whole-run
+of loopgel/glsm/fastkernel.py against the numpy path, side by side), the JIT compile time, whole-run
 wall times of explicit dynamics / explicit relaxation / FIRE / Newton with either kernel, and
 the time to equilibrium of the 18x6x2 bilayer (30 C -> 15 C) by Newton against plain explicit
 relaxation (eq. 15, Lambda0 = 100, the largest stable forward-Euler step).
@@ -32,12 +32,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench import record  # noqa: E402 - the load average at the start, for --json
-from glsm import fastkernel  # noqa: E402
-from glsm.api import solve  # noqa: E402
-from glsm.model import GelEnergy  # noqa: E402
-from glsm.solver import GLSMProblem  # noqa: E402
-from loopgel.lattice import build_lattice  # noqa: E402
-from loopgel.scene import load_scene, parse_scene  # noqa: E402
+from loopgel.core.lattice import build_lattice  # noqa: E402
+from loopgel.core.scene import load_scene, parse_scene  # noqa: E402
+from loopgel.glsm import fastkernel  # noqa: E402
+from loopgel.glsm.api import solve  # noqa: E402
+from loopgel.glsm.model import GelEnergy  # noqa: E402
+from loopgel.glsm.solver import GLSMProblem  # noqa: E402
 
 
 def _sample(shape):
@@ -238,7 +238,7 @@ def _forces_section(sec: float, numba: bool) -> None:
     print("1. element force evaluations per second (forces = -dU/dx, p_U fixed)")
     print("   (average: the paper's gLSM, numpy fast path; reference: the same forces through 8 Gauss-point")
     print("    cofactors per element, the baseline of that path; gauss: the Q1 energy at 2x2x2 Gauss points;")
-    print("    numba: glsm/fastkernel.py, the same law compiled, against numpy in alternating windows)")
+    print("    numba: loopgel/glsm/fastkernel.py, the same law compiled, against numpy in alternating windows)")
     for shape in [(18, 6, 2), (8, 8, 14), (40, 40, 4)]:
         tag = f"{shape[0]}x{shape[1]}x{shape[2]}"
         rate_ref, ms_ref = force_rate(shape, "average", sec, reference=True)
@@ -292,7 +292,7 @@ def _main(args) -> None:
         _forces_section(sec, numba)
     if "compile" in only and numba:
         cold, warm = compile_times()
-        print(f"1b. numba kernels (glsm/fastkernel.py): compile {cold:.1f} s on an empty cache, "
+        print(f"1b. numba kernels (loopgel/glsm/fastkernel.py): compile {cold:.1f} s on an empty cache, "
               f"{warm:.2f} s to load them from the cache (a fresh process, after `import numba`) [{_load()}]")
     if "runs" in only and numba:
         print("1c. whole runs, numpy against numba element kernels (the same scene, T and force path)")

@@ -1,5 +1,5 @@
 """gLSM Newton linear solves (issue 14): SuperLU (the baseline, ``splu(K).solve(rhs)`` as
-``GLSMProblem._newton`` did it) against the strategies of ``glsm/linear.py``, side by side.
+``GLSMProblem._newton`` did it) against the strategies of ``loopgel/glsm/linear.py``, side by side.
 
     .venv/bin/python bench/glsm_linear_bench.py               # table + 40x40x8 equilibrium (~40 min)
     .venv/bin/python bench/glsm_linear_bench.py --quick       # 18x6x2 and 36x12x4 only
@@ -55,13 +55,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench import record  # noqa: E402 - the load average at the start, for --json
-from glsm import linear  # noqa: E402
-from glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver  # noqa: E402
-from glsm.solver import GLSMProblem  # noqa: E402
-from loopgel.errors import SolverError  # noqa: E402
-from loopgel.lattice import build_lattice  # noqa: E402
-from loopgel.samples import bilayer_raw  # noqa: E402
-from loopgel.scene import parse_scene  # noqa: E402
+from loopgel.core.errors import SolverError  # noqa: E402
+from loopgel.core.lattice import build_lattice  # noqa: E402
+from loopgel.core.samples import bilayer_raw  # noqa: E402
+from loopgel.core.scene import parse_scene  # noqa: E402
+from loopgel.glsm import linear  # noqa: E402
+from loopgel.glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver  # noqa: E402
+from loopgel.glsm.solver import GLSMProblem  # noqa: E402
 
 SAMPLES = ["12x4x2", "18x6x2", "20x8x3", "24x8x4", "36x12x4", "40x40x4", "72x24x8"]
 STRATEGIES = ["baseline", "superlu", "mumps", "gamg", "auto"]
@@ -169,9 +169,9 @@ VARIANTS = ("baseline", "tangent", "new")  # numpy tangent, no predictor / compi
 def equilibrium(shape_s: str, strategy: str, increments: int = 15, variant: str = "new") -> dict:
     """30 C -> 15 C in ``increments`` equal increments: wall time and where it goes.  ``variant``:
     ``baseline`` the numpy tangent and Newton from the previous equilibrium (as before issue 14's
-    compiled tangent), ``tangent`` the compiled tangent (glsm/fastkernel.py), ``new`` that plus the
-    secant predictor of the increments' starts (glsm/predictor.py, as GlsmBackend.reach)."""
-    from glsm.predictor import SecantPredictor
+    compiled tangent), ``tangent`` the compiled tangent (loopgel/glsm/fastkernel.py), ``new`` that plus the
+    secant predictor of the increments' starts (loopgel/glsm/predictor.py, as GlsmBackend.reach)."""
+    from loopgel.glsm.predictor import SecantPredictor
 
     shape = parse_shape(shape_s)
     pb = problem(shape, strategy)
@@ -324,7 +324,7 @@ def main() -> None:
 
     samples = args.samples or (SAMPLES[:3] if args.quick else SAMPLES)
     strategies = [st for st in STRATEGIES if st in (args.strategies or STRATEGIES)]
-    print(f"gLSM Newton linear solves: SuperLU baseline against glsm/linear.py (one BLAS thread); "
+    print(f"gLSM Newton linear solves: SuperLU baseline against loopgel/glsm/linear.py (one BLAS thread); "
           f"load average at start {os.getloadavg()[0]:.2f}")
     print("times: min / median of repeats, seconds; ratio = baseline / strategy (median)")
     hdr = (f"{'sample':9s} {'dofs':>6s} {'strategy':9s} {'solve [s]':>16s} {'x base':>7s} {'Newton it. [s]':>16s} "

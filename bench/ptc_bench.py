@@ -23,9 +23,9 @@ os.environ.setdefault("PYTHONHASHSEED", "0")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fem.api import make_problem, walk_problem  # noqa: E402
-from loopgel.contract import SolveFailure  # noqa: E402
-from loopgel.scene import parse_scene  # noqa: E402
+from loopgel.core.contract import SolveFailure  # noqa: E402
+from loopgel.core.scene import parse_scene  # noqa: E402
+from loopgel.fem.api import make_problem, walk_problem  # noqa: E402
 
 T_COOL = [round(25.4 - 0.1 * i, 3) for i in range(1, 15)]
 T_HEAT = [round(24.0 + 0.1 * i, 3) for i in range(1, 15)]

@@ -11,7 +11,7 @@
 3. cold-cache compile time of the forms (a fresh XDG_CACHE_HOME per run, one process each):
    kernel "quadrature" against kernel "ufl";
 4. the law at the quadrature points (solver.fem.law): numpy against the compiled loopgel kernels
-   (fem/qlaw.py) per update at k = ``--ks``, the cost of loading the compiled law, the break-even.
+   (loopgel/fem/qlaw.py) per update at k = ``--ks``, the cost of loading the compiled law, the break-even.
 
     .venv/bin/python bench/qkernel_bench.py [--ks 1 2 3] [--repeats 3] [--compile-repeats 3]
         [--skip newton glsm compile law]
@@ -38,7 +38,7 @@ from dolfinx_baseline import baseline_case, short_protocol  # noqa: E402
 
 
 def project_case(refine: int, kernel: str) -> dict:
-    from fem.api import make_problem, walk_problem
+    from loopgel.fem.api import make_problem, walk_problem
 
     sc = short_protocol()
     pb = make_problem(sc, sc.fem.replace(refine=refine, linear="mumps", kernel=kernel))
@@ -116,9 +116,9 @@ def newton_table(ks: list[int], repeats: int) -> dict:
 
 def tangent_vs_glsm(repeats: int) -> None:
     """A full Jacobian of the quadrature kernel from scratch against the gLSM's gauss-mode tangent."""
-    from fem import compat
-    from fem.backend import FemBackend
-    from glsm.model import GelEnergy
+    from loopgel.fem import compat
+    from loopgel.fem.backend import FemBackend
+    from loopgel.glsm.model import GelEnergy
 
     print(f"-- 2. Jacobian from scratch at the same 18x6x2 state (ms), min / median of {repeats} x 10 calls;", _load())
     r = project_case(1, "quadrature")
@@ -169,10 +169,10 @@ def tangent_vs_glsm(repeats: int) -> None:
 
 
 def law_table(ks: list[int], repeats: int) -> None:
-    """The law at the quadrature points, numpy (loopgel) against numba (fem/qlaw.py), one update
+    """The law at the quadrature points, numpy (loopgel) against numba (loopgel/fem/qlaw.py), one update
     (invariants, the law per material, the five coefficients written) at the state after the short
     protocol; the cost of loading the compiled law in this process; the break-even in updates."""
-    from fem import qlaw
+    from loopgel.fem import qlaw
 
     load = qlaw.warm()  # import numba + numba's cache (compiles on an empty cache)
     print(f"-- 4. the law at the quadrature points, one update (ms), min / median of {repeats} x 10 calls; "
@@ -205,7 +205,7 @@ import json, time, sys
 sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
 t0 = time.perf_counter()
 from dolfinx_baseline import short_protocol
-from fem.api import make_problem
+from loopgel.fem.api import make_problem
 t1 = time.perf_counter()
 sc = short_protocol()
 pb = make_problem(sc, sc.fem.replace(linear="mumps", kernel={kernel!r}))
@@ -247,7 +247,7 @@ def main() -> int:
     ap.add_argument("--skip", nargs="*", default=[], choices=["newton", "glsm", "compile", "law"])
     a = ap.parse_args()
     os.environ.setdefault("PYTHONHASHSEED", "0")
-    from fem import compat  # imports the dolfinx-solver wheel's bootstrap first, where present
+    from loopgel.fem import compat  # imports the dolfinx-solver wheel's bootstrap first, where present
 
     print("qkernel benchmark: bilayer 18x6x2, 30 C -> 29 C in 2 increments, Q1, MUMPS; dolfinx", compat.dolfinx_version)
     if "newton" not in a.skip:

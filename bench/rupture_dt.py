@@ -24,14 +24,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from loopgel.scene import load_scene  # noqa: E402
+from loopgel.core.scene import load_scene  # noqa: E402
 
 SCENES = {"fig11a": "fig11a_force_ramp.toml", "fig11b": "fig11b_force_ramp.toml"}
 
 
 def run(scene_key: str, solver: str, dt_tol: float) -> tuple[float, float, int]:
     """(rupture force, wall time, accepted records) of one run."""
-    from compare.registry import solve
+    from loopgel.runner.registry import solve
 
     sc = load_scene(ROOT / "scenes" / SCENES[scene_key])
     over = {"mode": solver} if solver in ("gauss", "average") else {}

@@ -44,8 +44,8 @@ def case(refine: int, T_end: float = T_END, increments: int = 1) -> dict | None:
     """Solve the short protocol once in this (MPI) process; returns the figures on rank 0."""
     from mpi4py import MPI
 
-    from fem.api import make_problem, walk_problem
-    from loopgel.scene import Step, load_scene
+    from loopgel.core.scene import Step, load_scene
+    from loopgel.fem.api import make_problem, walk_problem
 
     comm = MPI.COMM_WORLD
     sc = load_scene(SCENE)

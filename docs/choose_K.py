@@ -13,8 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from loopgel.analytic import isotropic_branch, isotropic_roots  # noqa: E402
-from loopgel.params import DEFAULT_K, Material  # noqa: E402
+from loopgel.core.analytic import isotropic_branch, isotropic_roots  # noqa: E402
+from loopgel.core.params import DEFAULT_K, Material  # noqa: E402
 
 
 def statements(K: float) -> dict[str, float]:

@@ -17,8 +17,8 @@ import copy
 
 import numpy as np
 
-from loopgel.analytic import isotropic_roots, uniaxial_stretch
-from loopgel.params import Material
+from loopgel.core.analytic import isotropic_roots, uniaxial_stretch
+from loopgel.core.params import Material
 
 
 def homogeneous_path(T: float, l: float, x_end: float = 0.99, n: int = 1500):  # noqa: E741
@@ -47,8 +47,8 @@ def part1() -> None:
 
 
 def part2() -> None:
-    from compare import measures as ms
-    from compare.gallery.runs import Runner, raw_scene, scene_from
+    from loopgel.compare import measures as ms
+    from loopgel.compare.gallery.runs import Runner, raw_scene, scene_from
 
     runner = Runner(True, ("glsm",), log=None)
     caps = {"fig11a_force_ramp": (1.0, 2e4, 5e4, 1e5, 2e5, 4e5, 6e5, None),

@@ -5,6 +5,6 @@ __version__ = "0.1.0"
 
 def load_result(folder):  # noqa: ANN001, ANN201 - see loopgel.results.load_result
     """A ``loopgel run`` folder read back (:func:`loopgel.results.load_result`)."""
-    from loopgel.results import load_result as _load
+    from loopgel.core.results import load_result as _load
 
     return _load(folder)

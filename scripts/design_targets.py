@@ -33,11 +33,11 @@ NAMES = ("curl", "saddle", "s_strip")
 def _bilayer_check(res: dict, out: Path) -> dict:
     """The forward bilayer (loops in the bottom layer) against the curl target, and the design's
     agreement with its pattern (either orientation: the alignment may turn the sheet over)."""
-    from compare.registry import solve
-    from design.run import build_targets
-    from design.spec import load_design
-    from loopgel.lattice import build_lattice
-    from loopgel.scene import load_scene
+    from loopgel.core.lattice import build_lattice
+    from loopgel.core.scene import load_scene
+    from loopgel.design.run import build_targets
+    from loopgel.design.spec import load_design
+    from loopgel.runner.registry import solve
 
     spec = load_design(ROOT / "designs" / "curl.toml")
     sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-existing", action="store_true", help="keep runs whose design.json exists")
     ap.add_argument("--keep", default=None, help="copy the small files of every run to this folder")
     args = ap.parse_args(argv)
-    from design.run import run_design
+    from loopgel.design.run import run_design
 
     out = Path(args.out)
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}

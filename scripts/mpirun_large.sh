@@ -74,4 +74,4 @@ fi
 
 echo "mpirun -n $NP: $(basename "$SCENE") refine $REFINE, GMRES+GAMG, $([[ $FULL == 1 ]] && echo full protocol || echo "30 -> $T_END C in $INCR increment(s)") -> $OUT"
 cd "$ROOT"
-exec mpirun --allow-run-as-root -n "$NP" "$PY" -m fem "$RUN_SCENE" --out "$OUT" --refine "$REFINE" --linear gamg
+exec mpirun --allow-run-as-root -n "$NP" "$PY" -m loopgel run "$RUN_SCENE" --solver fem --out "$OUT" --refine "$REFINE" --linear gamg

@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: this checkout's compare/, not an installed one
     sys.path.insert(0, str(ROOT))
 
-from compare.gallery.page import overall  # noqa: E402
+from loopgel.compare.gallery.page import overall  # noqa: E402
 
 README = ROOT / "README.md"
 GALLERY = ROOT / "docs" / "gallery_quick" / "gallery.json"  # the quick set (step1_* values)
@@ -225,8 +225,8 @@ def _step1(solver: str) -> str:
 def _analytic() -> dict:
     import numpy as np
 
-    from loopgel.analytic import isotropic_branch, isotropic_roots
-    from loopgel.params import Material
+    from loopgel.core.analytic import isotropic_branch, isotropic_roots
+    from loopgel.core.params import Material
 
     lam5 = isotropic_roots(15.0, Material(l=5.0))[-1].lam
     lam0 = isotropic_roots(15.0, Material(l=0.0))[-1].lam

@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from loopgel.analytic import isotropic_roots
-from loopgel.lattice import build_lattice
-from loopgel.scene import load_scene
+from loopgel.core.analytic import isotropic_roots
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import load_scene
 
 out, scene_path = Path(sys.argv[1]), sys.argv[2]
 scene = load_scene(scene_path)
@@ -49,7 +49,7 @@ for solver in ("glsm", "fem"):
     assert res["finite"] and err < 1e-6, (solver, res["lambda_axis"], lam[0])
     print(f"smoke: {solver}: lambda = {res['lambda_axis'][0]:.9f}, analytic {lam[0]:.9f} (rel. error {err:.1e})")
 
-from compare.render import render_lattice  # noqa: E402
+from loopgel.compare.render import render_lattice  # noqa: E402
 
 lat = build_lattice(scene)
 png = render_lattice(lat, lat.X, cell_scalars=np.arange(lat.n_cells, dtype=float), label="element")

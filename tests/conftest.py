@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from loopgel.samples import bilayer_raw  # noqa: F401 - the tests import it from here
-from loopgel.scene import Scene, parse_scene
+from loopgel.core.samples import bilayer_raw  # noqa: F401 - the tests import it from here
+from loopgel.core.scene import Scene, parse_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 HAVE_DOLFINX = importlib.util.find_spec("dolfinx") is not None
@@ -38,7 +38,7 @@ def scene_of(raw_or_scene, name: str = "<scene>") -> Scene:
 
 def solve(solver: str, raw_or_scene, stepping: dict | None = None, **over):
     """A Solution of ``solver`` on a scene dict or Scene, settings overridden by ``over``."""
-    from compare.registry import solve as rsolve
+    from loopgel.runner.registry import solve as rsolve
 
     return rsolve(solver, scene_of(raw_or_scene), stepping=stepping, **over)
 

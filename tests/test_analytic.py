@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from loopgel.analytic import isotropic_branch, isotropic_roots, isotropic_stress, uniaxial, uniaxial_stretch
-from loopgel.effects import Effects
-from loopgel.energy import GelLaw
-from loopgel.params import Material
+from loopgel.core.analytic import isotropic_branch, isotropic_roots, isotropic_stress, uniaxial, uniaxial_stretch
+from loopgel.core.effects import Effects
+from loopgel.core.energy import GelLaw
+from loopgel.core.params import Material
 
 
 def _lam(T, l):

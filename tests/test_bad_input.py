@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from conftest import HAVE_DOLFINX, LOOPGEL
 
-from loopgel_cli.main import main
+from loopgel.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -272,7 +272,7 @@ def test_no_command_is_one_line(capsys):
 
 def test_unwritable_out_is_one_line(tmp_path, capsys, monkeypatch):
     """No permission to write (simulated: root may write anywhere): refused before anything runs."""
-    import loopgel.results as results
+    import loopgel.core.results as results
 
     def denied(path, suffix=".tmp"):
         raise PermissionError(errno.EACCES, "Permission denied", str(path))
@@ -299,12 +299,12 @@ def test_out_in_a_read_only_place(capsys, tmp_path):
 def test_fem_without_dolfinx_is_one_line(tmp_path, capsys, monkeypatch):
     import importlib
 
-    import compare.registry as registry
+    import loopgel.runner.registry as registry
 
     real = importlib.import_module
 
     def no_dolfinx(name, *a, **k):
-        if name == "fem.api":
+        if name == "loopgel.fem.api":
             raise ModuleNotFoundError("No module named 'dolfinx'", name="dolfinx")
         return real(name, *a, **k)
 
@@ -443,7 +443,7 @@ def test_resume_after_stop_after_beyond_it_is_refused(tmp_path, capsys, complete
 # --- 4. a full disk ------------------------------------------------------------------------------------
 def _full_disk_at(monkeypatch, pattern: str):
     """Every write of a file whose name contains ``pattern`` fails with ENOSPC (as on a full disk)."""
-    import loopgel.results as results
+    import loopgel.core.results as results
 
     real = results.FileSet._stage
 

@@ -12,9 +12,9 @@ pytest.importorskip("dolfinx")
 
 from conftest import solve  # noqa: E402
 
-from compare.metrics import compare_solutions  # noqa: E402
-from loopgel.analytic import isotropic_roots  # noqa: E402
-from loopgel.scene import load_scene, parse_scene  # noqa: E402
+from loopgel.compare.metrics import compare_solutions  # noqa: E402
+from loopgel.core.analytic import isotropic_roots  # noqa: E402
+from loopgel.core.scene import load_scene, parse_scene  # noqa: E402
 
 pytestmark = pytest.mark.fem
 
@@ -75,7 +75,7 @@ def test_step3_gap_shrinks_with_refinement():
 def test_report_images_decode(tmp_path):
     import matplotlib.image as mpimg
 
-    from compare.report import compare_scene
+    from loopgel.compare.report import compare_scene
 
     scene = tmp_path / "small.toml"
     scene.write_text("""

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from compare.metrics import compare_positions, mean_curvature
-from compare.study import pareto
-from loopgel.lattice import build_lattice
-from loopgel.scene import load_scene
+from loopgel.compare.metrics import compare_positions, mean_curvature
+from loopgel.compare.study import pareto
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import load_scene
 
 SCENE = "scenes/fig5a_bilayer.toml"
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from loopgel import chains, mixing
-from loopgel.effects import Effects
-from loopgel.energy import GelLaw
-from loopgel.errors import ChainRupture
-from loopgel.params import Material
+from loopgel.core import chains, mixing
+from loopgel.core.effects import Effects
+from loopgel.core.energy import GelLaw
+from loopgel.core.errors import ChainRupture
+from loopgel.core.params import Material
 
 MAT = Material(l=5.0)
 
@@ -83,7 +83,7 @@ def test_log_Pn_finite_to_the_pole_and_normalised_at_zero():
     assert lp[1] == pytest.approx(lp[0], rel=1e-6)
     # direct eq. (5) (with csch(beta)) where it is representable
     xm = np.array([0.3, 0.6])
-    from loopgel.langevin import inverse_langevin
+    from loopgel.core.langevin import inverse_langevin
 
     b = inverse_langevin(xm)
     direct = b**2 / ((2 * np.pi * n) ** 1.5 * xm * np.sqrt(1 - (b / np.sinh(b)) ** 2)) * (np.sinh(b) / b) ** n * np.exp(
@@ -141,7 +141,7 @@ def _xs():
 
 
 def test_zeta_slope_is_the_derivative_of_zeta():
-    from loopgel.langevin import inverse_langevin, zeta
+    from loopgel.core.langevin import inverse_langevin, zeta
 
     x = _xs()
     x2 = x * x
@@ -159,7 +159,7 @@ def test_fjc_second_derivatives(N):
     I1 = 3 * N * _xs() ** 2
     h = np.minimum(1e-5 * I1, 1e-2 * (3 * N - I1))
     _assert_fd(lambda v: chains.fjc_dI1(v, N, MAT.c0v0), I1, h, chains.fjc_d2I1(I1, N, MAT.c0v0))
-    from loopgel.langevin import zeta0
+    from loopgel.core.langevin import zeta0
 
     J = np.linspace(0.3, 8.0, 20)  # dW_chain/dJ = -(c0v0/2) zeta0(N)/J (eq. 10)
     _assert_fd(lambda v: -0.5 * MAT.c0v0 * float(zeta0(N)) / v, J, 1e-5 * J, chains.fjc_d2J(J, N, MAT.c0v0))
@@ -314,7 +314,7 @@ def test_lattice_coefficients_of_an_implicit_kinetic_step():
 def test_fraction_law_refuses_the_quadrature_coefficients():
     """A loop fraction's coefficients would silently be the loop material's (f = 1) through GelLaw's
     formulas: refused with one clear error; at f = 1 its first derivatives equal the loop material's."""
-    from loopgel.energy import FractionLaw
+    from loopgel.core.energy import FractionLaw
 
     law = GelLaw(Material(l=5.0))
     fl = FractionLaw.bound(law, np.array([0.3, 1.0]))

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from conftest import HAVE_DOLFINX, ROOT, solve
 
-from loopgel.scene import parse_scene
-from loopgel_cli.run import run
+from loopgel.core.scene import parse_scene
+from loopgel.runner.run import run
 
 
 def test_core_imports_no_solver_no_compare_no_dolfinx():

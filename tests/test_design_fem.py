@@ -16,7 +16,7 @@ pytestmark = fem_only
 
 @pytest.fixture(scope="module")
 def fem_forward():
-    from design.forward import FemForward
+    from loopgel.design.forward import FemForward
 
     sc = small_scene()
     return FemForward(sc, sc.fem.replace(tol=1e-12))
@@ -25,7 +25,7 @@ def fem_forward():
 def test_fem_fraction_zero_one_is_the_two_materials(fem_forward):
     """The bilayer as a loop fraction (1 in the loop layer, 0 elsewhere) in the FEM's own residual form
     is the FEM bilayer (fem.api) to round-off."""
-    from loopgel.lattice import build_lattice
+    from loopgel.core.lattice import build_lattice
 
     sc = fem_forward.scene
     lat = build_lattice(sc)
@@ -53,7 +53,7 @@ def test_fem_gradient_taylor(fem_forward):
 def test_glsm_gauss_and_fem_q1_gradients_agree(fem_forward):
     """The same discrete energy (gLSM Gauss points = FEM Q1, k = 1, 2x2x2 quadrature): node positions to
     round-off, adjoint gradients to 1e-6 of their largest entry."""
-    from design.forward import GlsmForward
+    from loopgel.design.forward import GlsmForward
 
     sc = fem_forward.scene
     g = GlsmForward(sc, sc.glsm.replace(mode="gauss", tol=1e-12))

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, bilayer_raw
 
-from design.scene_out import dumps
+from loopgel.design.scene_out import dumps
 
 # an 4x2x2 bilayer cooled 30 -> 27 C, designed to a curvature in two short L-BFGS-B stages
 SHEET = bilayer_raw((4, 2, 2), T_end=27.0, increments=3)
@@ -47,9 +47,9 @@ def test_failed_design_keeps_the_earlier_files(tmp_path, monkeypatch):
     """A first design writes its files; a second one into the same folder fails after its
     optimisation (the re-solve of the binary design raises): every file is byte for byte the
     first design's, no temporary is left, and the error is the solver's own."""
-    import compare.registry
-    from design.run import run_design
-    from loopgel.errors import SolverError
+    from loopgel.core.errors import SolverError
+    from loopgel.design.run import run_design
+    from loopgel.runner import registry
 
     d = _files(tmp_path, [2])
     out = tmp_path / "out"
@@ -61,7 +61,7 @@ def test_failed_design_keeps_the_earlier_files(tmp_path, monkeypatch):
     def broken(*a, **k):
         raise SolverError("the binary design did not converge (test)")
 
-    monkeypatch.setattr(compare.registry, "solve", broken)
+    monkeypatch.setattr(registry, "solve", broken)
     with pytest.raises(SolverError, match="test"):
         run_design(_files(tmp_path, [3]), out, log=lambda m: None, render=False)
     after = {k: v for k, v in digest(out).items() if k != ".loopgel-run.json"}
@@ -74,7 +74,7 @@ def test_second_design_into_a_busy_folder_is_refused(tmp_path):
     d = _files(tmp_path, [4, 4])
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONHASHSEED="0", PYTHONPATH=str(ROOT))
-    cmd = [sys.executable, "-m", "loopgel_cli.main", "design", str(d), "--out", str(out), "--no-render"]
+    cmd = [sys.executable, "-m", "loopgel", "design", str(d), "--out", str(out), "--no-render"]
     first = subprocess.Popen(cmd + ["--quiet"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.monotonic()

@@ -1,4 +1,4 @@
-"""The compiled gLSM kernels (glsm/fastkernel.py, issue 14) against the numpy path: the same law
+"""The compiled gLSM kernels (loopgel/glsm/fastkernel.py, issue 14) against the numpy path: the same law
 source compiled by numba, the same element energy, forces, steady p_U and errors; and the
 selection of the kernel (solver.glsm.kernel) with and without numba."""
 
@@ -9,13 +9,13 @@ import sys
 import numpy as np
 import pytest
 
-from glsm import fastkernel
-from glsm.backend import kernel_for
-from glsm.model import GelEnergy, InvalidState, KernelUnavailable
-from glsm.solver import GLSMProblem
-from loopgel.errors import ChainRupture, SceneError
-from loopgel.lattice import build_lattice
-from loopgel.scene import parse_scene
+from loopgel.core.errors import ChainRupture, SceneError
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import parse_scene
+from loopgel.glsm import fastkernel
+from loopgel.glsm.backend import kernel_for
+from loopgel.glsm.model import GelEnergy, InvalidState, KernelUnavailable
+from loopgel.glsm.solver import GLSMProblem
 
 needs_numba = pytest.mark.skipif(not fastkernel.available(), reason="numba not installed")
 RTOL = 1e-12

@@ -16,21 +16,21 @@ import numpy as np
 import pytest
 
 # fem.compat imports the dolfinx-solver wheel's bootstrap (when present) before dolfinx
-pytest.importorskip("fem.compat")
+pytest.importorskip("loopgel.fem.compat")
 
 import ufl  # noqa: E402
 from conftest import lam_of, solve  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
-from fem import compat  # noqa: E402
-from fem.energy import UflLaw, inverse_langevin  # noqa: E402
-from loopgel.analytic import isotropic_roots, uniaxial  # noqa: E402
-from loopgel.effects import Effects  # noqa: E402
-from loopgel.energy import GelLaw  # noqa: E402
-from loopgel.langevin import inverse_langevin as np_linv  # noqa: E402
-from loopgel.params import Material  # noqa: E402
-from loopgel.scene import load_scene, parse_scene  # noqa: E402
-from loopgel_cli.run import run  # noqa: E402
+from loopgel.core.analytic import isotropic_roots, uniaxial  # noqa: E402
+from loopgel.core.effects import Effects  # noqa: E402
+from loopgel.core.energy import GelLaw  # noqa: E402
+from loopgel.core.langevin import inverse_langevin as np_linv  # noqa: E402
+from loopgel.core.params import Material  # noqa: E402
+from loopgel.core.scene import load_scene, parse_scene  # noqa: E402
+from loopgel.fem import compat  # noqa: E402
+from loopgel.fem.energy import UflLaw, inverse_langevin  # noqa: E402
+from loopgel.runner.run import run  # noqa: E402
 
 pytestmark = pytest.mark.fem
 ROOT = Path(__file__).resolve().parents[1]
@@ -203,7 +203,7 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     out1, _ = bilayer_serial
     env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
-    cmd = [*launcher, "-n", "2", sys.executable, "-m", "fem",
+    cmd = [*launcher, "-n", "2", sys.executable, "-m", "loopgel", "run", "--solver", "fem",
            str(ROOT / "scenes" / "fig5a_bilayer.toml"), "--out", str(tmp_path), "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -244,7 +244,7 @@ def test_gamg_at_two_ranks_from_the_flat_sheet_in_one_increment(tmp_path):
                OMPI_MCA_rmaps_base_oversubscribe="1")
     out = {}
     for name, pre, lin in (("mpi", [*launcher, "-n", "2"], "gamg"), ("serial", [], "mumps")):
-        cmd = [*pre, sys.executable, "-m", "fem", str(scene), "--refine", "2", "--linear", lin,
+        cmd = [*pre, sys.executable, "-m", "loopgel", "run", "--solver", "fem", str(scene), "--refine", "2", "--linear", lin,
                "--out", str(tmp_path / name), "--quiet"]
         r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=900)
         assert r.returncode == 0, r.stderr[-2000:]
@@ -255,7 +255,7 @@ def test_gamg_at_two_ranks_from_the_flat_sheet_in_one_increment(tmp_path):
 
 
 def test_guard_rejects_inadmissible_state():
-    from fem.api import make_problem
+    from loopgel.fem.api import make_problem
 
     raw = _fig4(0.0)
     raw["grid"]["elements"] = [1, 1, 1]
@@ -273,7 +273,7 @@ def test_guard_rejects_inadmissible_state():
 
 def test_failure_is_a_solver_error_with_last_state_saved(tmp_path):
 
-    from loopgel.errors import SolverError
+    from loopgel.core.errors import SolverError
 
     raw = _fig4(0.0)
     raw["grid"]["elements"] = [1, 1, 1]
@@ -302,7 +302,7 @@ def _small_bilayer() -> dict:
 
 
 def test_interrupted_then_resumed_run_matches_uninterrupted(tmp_path):
-    from loopgel_cli.run import OutputError
+    from loopgel.runner.run import OutputError
 
     sc = parse_scene(_small_bilayer())
     k = 2  # refined: the checkpoint must hold every dof, not only the lattice nodes
@@ -352,7 +352,8 @@ def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
     run(sc, "fem", tmp_path / "res", overrides={"refine": 2}, progress=False, stop_after=1)
     env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
-    cmd = [*launcher, "-n", "2", sys.executable, "-m", "fem", str(path), "--out", str(tmp_path / "res"),
+    cmd = [*launcher, "-n", "2", sys.executable, "-m", "loopgel", "run", "--solver", "fem", str(path),
+           "--out", str(tmp_path / "res"),
            "--refine", "2", "--resume", "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -367,7 +368,7 @@ def test_serial_checkpoint_resumes_under_mpirun(tmp_path):
 
 _COMPILE_ONE_FORM = """
 import sys
-from fem import compat
+from loopgel.fem import compat
 import ufl
 m = compat.create_hex_mesh(compat.MPI.COMM_SELF, __import__('numpy').arange(8)[None, :], CUBE)
 X = ufl.SpatialCoordinate(m)
@@ -378,7 +379,7 @@ print("compiled")
 
 def test_a_killed_compile_does_not_block_later_runs(tmp_path):
     """A compile killed between FFCx's ``.c`` (in progress) and ``.c.cached`` (done) used to
-    make every later run wait and fail with "JIT compilation timed out" (fem/jitcache.py)."""
+    make every later run wait and fail with "JIT compilation timed out" (loopgel/fem/jitcache.py)."""
     env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path), PYTHONHASHSEED="0")
     code = f"CUBE = __import__('numpy').array({CUBE.tolist()})\n" + _COMPILE_ONE_FORM
 
@@ -405,7 +406,7 @@ def test_auto_linear_solver_switches_by_size_and_agrees(monkeypatch):
     """solver.fem.linear = "auto": in serial PETSc's LU below fem.problem.LU_MAX_DOFS, MUMPS below
     GAMG_MIN_DOFS, GMRES + GAMG (rigid-body near-nullspace) from there on; each lands on MUMPS's
     equilibrium (all to the Newton test; GMRES rtol 1e-8; the two LUs differ by round-off)."""
-    import fem.problem as fp
+    import loopgel.fem.problem as fp
 
     raw = _small_bilayer()
     raw["protocol"]["step"] = [{"T": 24.0, "increments": 2}]
@@ -430,7 +431,7 @@ def test_petsc_lu_falls_back_to_mumps_after_a_failed_solve():
     """solver.fem.linear = "lu" (no pivoting): a Newton solve that fails (here: one iteration allowed)
     switches the problem to MUMPS; the next solve runs MUMPS and converges to the same state as a
     MUMPS run from the start."""
-    from fem.api import make_problem
+    from loopgel.fem.api import make_problem
 
     sc = parse_scene(_small_bilayer())
     pb = make_problem(sc, sc.fem.replace(linear="lu"))

@@ -12,7 +12,7 @@ pytest.importorskip("dolfinx")
 from conftest import solve  # noqa: E402
 from test_fem import _small_bilayer  # noqa: E402
 
-from loopgel.scene import parse_scene  # noqa: E402
+from loopgel.core.scene import parse_scene  # noqa: E402
 
 pytestmark = pytest.mark.fem
 

@@ -1,4 +1,4 @@
-"""The FEM's quadrature kernel (fem/qkernel.py: the numpy law at the quadrature points) against
+"""The FEM's quadrature kernel (loopgel/fem/qkernel.py: the numpy law at the quadrature points) against
 its reference, the pure UFL energy (solver.fem.kernel = "ufl"): the quadrature point order,
 residual vectors and Jacobian matrices at a distorted, partly open-loop state, whole solves.
 The UFL reference forms compile for ~1-3 min per law set on a cold FFCx cache."""
@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("fem.compat")
+pytest.importorskip("loopgel.fem.compat")
 
 import ufl  # noqa: E402
 from conftest import solve  # noqa: E402
 
-from fem import compat  # noqa: E402
-from loopgel.scene import parse_scene  # noqa: E402
+from loopgel.core.scene import parse_scene  # noqa: E402
+from loopgel.fem import compat  # noqa: E402
 
 pytestmark = pytest.mark.fem
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,7 +61,7 @@ def _distort(pb) -> None:
 
 
 def _problem(sc, degree: int, kernel: str):
-    from fem.api import make_problem
+    from loopgel.fem.api import make_problem
 
     return make_problem(sc, sc.fem.replace(degree=degree, kernel=kernel))
 
@@ -92,7 +92,7 @@ def test_quadrature_point_order(degree):
     the point order of the quadrature space is that of basix.make_quadrature (the Expression's)."""
     import dolfinx.fem as dfem
 
-    from fem.energy import kinematics
+    from loopgel.fem.energy import kinematics
 
     pb = _problem(parse_scene(_bilayer()), degree, "quadrature")
     _distort(pb)
@@ -176,9 +176,9 @@ def test_kinetic_pU_is_an_internal_variable_of_the_step():
     configuration, a backward-Euler step makes it eq. (1) over dt from p_U(t_n) with the rates of
     the step's end state (per point, to round-off), and the backend's state and checkpoint carry it
     (a corrupt one is refused)."""
-    from fem.backend import FemBackend
-    from loopgel import chains
-    from loopgel.errors import CheckpointError
+    from loopgel.core import chains
+    from loopgel.core.errors import CheckpointError
+    from loopgel.fem.backend import FemBackend
 
     raw = _bilayer(effects={"dynamics": True, "kinetics": True})
     raw["materials"]["loops"].update(kr0=1e-3, K=1e5)

@@ -1,7 +1,7 @@
 """The quick gallery's verdicts, statement by statement and solver by solver (the page's columns
 as assertions), and what it says where a solver cannot run a scene.
 
-Every figure of compare/gallery is run with the quick settings (gLSM, FEM k = 1) and every
+Every figure of loopgel/compare/gallery is run with the quick settings (gLSM, FEM k = 1) and every
 statement's verdict per solver must be the one in EXPECTED: a statement that holds must hold
 by its margin, one that does not hold (Fig. 7a's level edges, Fig. 7's gains from the holes,
 Fig. 11's whole-sample swelling at rupture) must keep failing, and a solver that refuses a scene
@@ -28,11 +28,11 @@ from tests.conftest import HAVE_DOLFINX
 
 pytestmark = [pytest.mark.fem, pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")]
 
-from compare.gallery import FIGURE_SCENES, MAKERS  # noqa: E402
-from compare.gallery.checks import FAILS, HOLDS, NA, NOT_RUN  # noqa: E402
-from compare.gallery.page import html_page, json_data, overall  # noqa: E402
-from compare.gallery.runs import FULL, QUICK, Runner, load, raw_scene, scene_from  # noqa: E402
-from compare.gallery.sample import Context  # noqa: E402
+from loopgel.compare.gallery import FIGURE_SCENES, MAKERS  # noqa: E402
+from loopgel.compare.gallery.checks import FAILS, HOLDS, NA, NOT_RUN  # noqa: E402
+from loopgel.compare.gallery.page import html_page, json_data, overall  # noqa: E402
+from loopgel.compare.gallery.runs import FULL, QUICK, Runner, load, raw_scene, scene_from  # noqa: E402
+from loopgel.compare.gallery.sample import Context  # noqa: E402
 
 H, F, N, X = HOLDS, FAILS, NA, NOT_RUN
 # statement key -> (gLSM, FEM k = 1) verdicts of the quick gallery

@@ -1,12 +1,12 @@
-"""The gallery's verdict logic (compare/gallery/checks.py) and its controls (compare/gallery/runs.py),
+"""The gallery's verdict logic (loopgel/compare/gallery/checks.py) and its controls (loopgel/compare/gallery/runs.py),
 without solving anything."""
 
 from __future__ import annotations
 
 import pytest
 
-from compare.gallery.checks import FAILED, FAILS, HOLDS, Statement, spread, verdict
-from compare.gallery.runs import RunFailed, load, refined_dofs, without_force, without_loops
+from loopgel.compare.gallery.checks import FAILED, FAILS, HOLDS, Statement, spread, verdict
+from loopgel.compare.gallery.runs import RunFailed, load, refined_dofs, without_force, without_loops
 
 
 def _st(**kw):

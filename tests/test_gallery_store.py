@@ -1,12 +1,12 @@
-"""The gallery's run store (compare/gallery/runs.py, RunStore): a stored solve is reused by the
+"""The gallery's run store (loopgel/compare/gallery/runs.py, RunStore): a stored solve is reused by the
 same settings and solver code only, a resumed gallery gives the same verdicts, nothing half-written."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from compare.gallery import run_samples
-from compare.gallery.runs import Runner, RunStore, load
+from loopgel.compare.gallery import run_samples
+from loopgel.compare.gallery.runs import Runner, RunStore, load
 
 
 def test_a_stored_run_is_reused_with_the_same_state(tmp_path):

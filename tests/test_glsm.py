@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from conftest import SYM_FIX, lam_of, solve, step_states
 
-from glsm.element import HexKernel
-from glsm.model import GelEnergy
-from glsm.solver import GLSMProblem
-from loopgel.analytic import isotropic_roots, uniaxial
-from loopgel.lattice import build_lattice
-from loopgel.scene import load_scene, parse_scene
-from loopgel_cli.run import run
+from loopgel.core.analytic import isotropic_roots, uniaxial
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import load_scene, parse_scene
+from loopgel.glsm.element import HexKernel
+from loopgel.glsm.model import GelEnergy
+from loopgel.glsm.solver import GLSMProblem
+from loopgel.runner.run import run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,14 +94,14 @@ def test_volume_of_distorted_hex_is_exact():
     """V from 2x2x2 Gauss equals a fine midpoint quadrature of det(dx/dxi)."""
     k = HexKernel(1.0)
     rng = np.random.default_rng(3)
-    from loopgel.lattice import HEX_OFFSETS
+    from loopgel.core.lattice import HEX_OFFSETS
 
     xe = HEX_OFFSETS + 0.2 * rng.standard_normal((8, 3))
     V = k.geometry(xe.T[:, None, :]).J[0]
     m = 40
     t = (np.arange(m) + 0.5) / m
     xi = np.stack(np.meshgrid(t, t, t, indexing="ij"), -1).reshape(-1, 3)
-    from glsm.element import _shape_derivs
+    from loopgel.glsm.element import _shape_derivs
 
     jac = np.einsum("ai,qad->qid", xe, _shape_derivs(xi))
     assert abs(V - np.mean(np.linalg.det(jac))) < 1e-4 * V
@@ -110,7 +110,7 @@ def test_volume_of_distorted_hex_is_exact():
 def test_average_fast_path_equals_gauss_point_path():
     """The coefficient-basis kernel (closed-form V and <tr C>) against the general 8-Gauss-point
     kinematics on strongly distorted elements: invariants and forces to round-off."""
-    from glsm.model import GelEnergy
+    from loopgel.glsm.model import GelEnergy
 
     raw = {
         "grid": {"elements": [7, 5, 3]},

@@ -1,4 +1,4 @@
-"""The gLSM's Newton linear solves (glsm/linear.py): every strategy gives the same step and the
+"""The gLSM's Newton linear solves (loopgel/glsm/linear.py): every strategy gives the same step and the
 same equilibrium as SuperLU, the memory estimate refuses or switches, SIGTERM is honoured
 inside a long factorisation."""
 
@@ -17,13 +17,13 @@ import pytest
 import scipy.sparse as sp
 from conftest import bilayer_raw
 
-from glsm.backend import GlsmBackend
-from glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver
-from glsm.solver import GLSMProblem
-from loopgel.errors import MemoryLimitError, SceneError, SettingError
-from loopgel.lattice import build_lattice
-from loopgel.scene import load_scene, parse_scene
-from loopgel.settings import GlsmSettings
+from loopgel.core.errors import MemoryLimitError, SceneError, SettingError
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import load_scene, parse_scene
+from loopgel.core.settings import GlsmSettings
+from loopgel.glsm.backend import GlsmBackend
+from loopgel.glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver
+from loopgel.glsm.solver import GLSMProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -216,8 +216,8 @@ def test_without_petsc4py_auto_is_superlu_and_petsc_strategies_are_refused():
 import sys
 sys.modules["petsc4py"] = None
 import numpy as np, scipy.sparse as sp
-from glsm.linear import LinearSolver
-from loopgel.errors import SettingError
+from loopgel.glsm.linear import LinearSolver
+from loopgel.core.errors import SettingError
 n = {GAMG_FROM} + 3
 K = sp.random(n, n, density=3.0 / n, format="csc", random_state=1) + 4.0 * sp.identity(n, format="csc")
 rhs = np.arange(n, dtype=float)

@@ -1,4 +1,4 @@
-"""The secant predictor of the gLSM's static increments (glsm/predictor.py, issue 14): the
+"""The secant predictor of the gLSM's static increments (loopgel/glsm/predictor.py, issue 14): the
 extrapolated start, when it applies, and that Newton from it reaches the same equilibria in
 fewer iterations (GlsmBackend.reach)."""
 
@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 from conftest import bilayer_raw
 
-from glsm.backend import GlsmBackend
-from glsm.predictor import THETA_MAX, SecantPredictor
-from loopgel.lattice import build_lattice
-from loopgel.scene import parse_scene
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import parse_scene
+from loopgel.glsm.backend import GlsmBackend
+from loopgel.glsm.predictor import THETA_MAX, SecantPredictor
 
 
 def test_secant_guess_only_along_the_last_increment():

@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 from conftest import HAVE_DOLFINX, LOOPGEL, SYM_FIX, lam_of, solve, step_states
 
-from loopgel.analytic import isotropic_branch, isotropic_roots
-from loopgel.errors import SolverError
-from loopgel.geometry import hex_invariants
-from loopgel.results import element_fields
-from loopgel.scene import load_scene, parse_scene
+from loopgel.core.analytic import isotropic_branch, isotropic_roots
+from loopgel.core.errors import SolverError
+from loopgel.core.geometry import hex_invariants
+from loopgel.core.results import element_fields
+from loopgel.core.scene import load_scene, parse_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-7  # gLSM residual tolerance (max nodal force / c0v0 size^2)

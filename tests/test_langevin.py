@@ -3,8 +3,15 @@
 import numpy as np
 import pytest
 
-from loopgel.errors import ChainRupture
-from loopgel.langevin import inverse_langevin, langevin, langevin_prime, log_beta_over_sinh, one_minus_langevin, zeta
+from loopgel.core.errors import ChainRupture
+from loopgel.core.langevin import (
+    inverse_langevin,
+    langevin,
+    langevin_prime,
+    log_beta_over_sinh,
+    one_minus_langevin,
+    zeta,
+)
 
 
 def test_round_trip_to_1e13_on_the_whole_range():

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from loopgel.analytic import isotropic_roots
-from loopgel.geometry import hex_invariants
-from loopgel.lattice import build_lattice
-from loopgel.scene import parse_scene
+from loopgel.core.analytic import isotropic_roots
+from loopgel.core.geometry import hex_invariants
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import parse_scene
 
 
 def _scene(**extra):

@@ -1,4 +1,4 @@
-"""The gallery's measurements (compare/measures.py) on constructed states with known answers:
+"""The gallery's measurements (loopgel/compare/measures.py) on constructed states with known answers:
 a flat sheet, a uniform swelling, rigid motions, a cylinder, a sphere, a paraboloid, a bump, a shear."""
 
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compare import measures as ms
-from compare.metrics import element_fields_from_positions, mean_curvature
-from loopgel.lattice import build_lattice
+from loopgel.compare import measures as ms
+from loopgel.compare.metrics import element_fields_from_positions, mean_curvature
+from loopgel.core.lattice import build_lattice
 from tests.conftest import scene_of
 
 

@@ -14,10 +14,10 @@ import pytest
 from conftest import HAVE_DOLFINX, ROOT
 
 from loopgel import load_result
-from loopgel.lattice import build_lattice
-from loopgel.results import curvature_sign
-from loopgel.scene import load_scene, parse_scene
-from loopgel_cli.run import run
+from loopgel.core.lattice import build_lattice
+from loopgel.core.results import curvature_sign
+from loopgel.core.scene import load_scene, parse_scene
+from loopgel.runner.run import run
 
 
 def _small_bilayer() -> dict:
@@ -57,7 +57,7 @@ _READ_XDMF = """
 import json, sys
 import meshio
 import numpy as np
-from loopgel.results import read_xdmf_series
+from loopgel.core.results import read_xdmf_series
 with meshio.xdmf.TimeSeriesReader(sys.argv[1]) as r:
     X = np.asarray(r.read_points_cells()[0])
 out = []
@@ -133,12 +133,12 @@ def test_fig7a_bends_concave_up_like_fig5a(solver, tmp_path):
 # --- the compile note -------------------------------------------------------------------------
 def test_compile_note_once_and_waiting_note(tmp_path, monkeypatch):
     """A slow form load (a compile) gives one "compiling forms" note per process, a lock held
-    by another process one "waiting" note; a fast load none (fem/jitcache.py)."""
+    by another process one "waiting" note; a fast load none (loopgel/fem/jitcache.py)."""
     import fcntl
     import threading
     import time
 
-    from fem import jitcache
+    from loopgel.fem import jitcache
 
     notes: list[str] = []
     monkeypatch.setattr(jitcache, "SLOW_S", 0.05)
@@ -180,7 +180,7 @@ class _Stream:
 
 @pytest.mark.parametrize("tty", [False, True])
 def test_progress_has_rate_and_eta_and_plain_lines_in_a_log(tty):
-    from loopgel_cli.progress import Progress
+    from loopgel.runner.progress import Progress
 
     st = _Stream(tty)
     bar = Progress("fem fig7a", stream=st, unit="increment")
@@ -201,7 +201,7 @@ def test_progress_has_rate_and_eta_and_plain_lines_in_a_log(tty):
 def test_every_subcommand_has_an_example_and_every_option_its_default():
     import argparse
 
-    from loopgel_cli.main import _parser
+    from loopgel.cli.main import _parser
 
     ap = _parser()
     sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
@@ -216,20 +216,18 @@ def test_every_subcommand_has_an_example_and_every_option_its_default():
     assert not missing, missing
 
 
-def test_python_m_fem_takes_the_run_flags(capsys):
-    """python -m fem = loopgel run --solver fem: the same flags (e.g. --petsc, --linear,
-    --stop-after); a gLSM flag is refused with one line."""
-    from fem.__main__ import main as fem_main
-
-    with pytest.raises(SystemExit):
-        fem_main(["--help"])
-    text = capsys.readouterr().out
+def test_python_m_loopgel_runs_the_command_line():
+    """python -m loopgel = the loopgel command (the way to run it under mpirun): the run flags
+    (e.g. --petsc, --linear, --stop-after); a gLSM flag with --solver fem is refused in one line."""
+    cmd = [sys.executable, "-m", "loopgel"]
+    r = subprocess.run([*cmd, "run", "--help"], capture_output=True, text=True, check=False)
+    assert r.returncode == 0, r.stderr
     for flag in ("--petsc", "--linear", "--stop-after", "--refine", "--quiet", "--resume"):
-        assert flag in text
-    assert fem_main([str(ROOT / "scenes" / "fig4_homogeneous.toml"), "--out", "/nonexistent/x", "--mode",
-                     "gauss"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--mode: is a glsm setting" in err[0]
+        assert flag in r.stdout
+    r = subprocess.run([*cmd, "run", str(ROOT / "scenes" / "fig4_homogeneous.toml"), "--solver", "fem", "--out",
+                        "/nonexistent/x", "--mode", "gauss"], capture_output=True, text=True, check=False)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "--mode: is a glsm setting" in err[0], r.stderr
 
 
 def test_compiler_chatter_is_silenced_during_a_compile(tmp_path, monkeypatch):
@@ -237,7 +235,7 @@ def test_compiler_chatter_is_silenced_during_a_compile(tmp_path, monkeypatch):
     the compile guard those lines are dropped, warnings pass, the level is restored after."""
     import logging
 
-    from fem import jitcache
+    from loopgel.fem import jitcache
 
     seen: list[str] = []
 

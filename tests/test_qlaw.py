@@ -1,4 +1,4 @@
-"""The compiled law at the FEM's quadrature points (fem/qlaw.py, solver.fem.law) against the numpy
+"""The compiled law at the FEM's quadrature points (loopgel/fem/qlaw.py, solver.fem.law) against the numpy
 law of loopgel (the same shared-source kernels): coefficients to round-off for every effect set,
 steady and fixed p_U, partly open loops; the rupture count past full extension; an FEM solve with
 either backend reaching the same iterates; the selection and its error without numba."""
@@ -8,11 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from loopgel.effects import Effects
-from loopgel.energy import GelLaw
-from loopgel.params import Material
+from loopgel.core.effects import Effects
+from loopgel.core.energy import GelLaw
+from loopgel.core.params import Material
 
-qlaw = pytest.importorskip("fem.qlaw")
+qlaw = pytest.importorskip("loopgel.fem.qlaw")
 needs_numba = pytest.mark.skipif(not qlaw.available(), reason="numba not installed")
 NAMES = ("a", "b", "a_I", "b_I", "b_J", "pU")
 MAT = Material(l=5.0)
@@ -66,9 +66,9 @@ def test_compiled_law_counts_points_past_full_extension():
 def test_fem_with_the_compiled_law_reaches_the_numpy_laws_iterates():
     """The bilayer cooled 30 -> 24 C at refine 1 with solver.fem.law = numba and = numpy: the same
     Newton iterations and the same state to 1e-10 of the size (the laws agree to round-off)."""
-    from fem.api import solve
-    from loopgel.samples import bilayer_raw
-    from loopgel.scene import parse_scene
+    from loopgel.core.samples import bilayer_raw
+    from loopgel.core.scene import parse_scene
+    from loopgel.fem.api import solve
 
     sc = parse_scene(bilayer_raw((6, 2, 2), T_end=24.0, increments=2))
     a = solve(sc, sc.fem.replace(law="numba", linear="mumps"))
@@ -82,10 +82,10 @@ def test_fem_with_the_compiled_law_reaches_the_numpy_laws_iterates():
 @pytest.mark.fem
 def test_law_numba_without_numba_is_one_clear_error(monkeypatch):
     """'numba' asked for without numba: a SettingError naming solver.fem.law; 'auto' falls back to numpy."""
-    from fem.api import make_problem
-    from loopgel.errors import SettingError
-    from loopgel.samples import bilayer_raw
-    from loopgel.scene import parse_scene
+    from loopgel.core.errors import SettingError
+    from loopgel.core.samples import bilayer_raw
+    from loopgel.core.scene import parse_scene
+    from loopgel.fem.api import make_problem
 
     monkeypatch.setitem(sys.modules, "numba", None)
     sc = parse_scene(bilayer_raw((6, 2, 2)))

@@ -8,7 +8,7 @@ import re
 
 from conftest import ROOT
 
-from loopgel.scene import load_scene
+from loopgel.core.scene import load_scene
 
 
 def _script():

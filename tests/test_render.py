@@ -1,4 +1,4 @@
-"""The renders' legends (compare/render.py, issue 15): materials as categories (one colour per
+"""The renders' legends (loopgel/compare/render.py, issue 15): materials as categories (one colour per
 material id, its name under it), uniform fields in one colour with their value (no colour bar
 of round-off), and the legend in its own strip under the picture (never over the sample)."""
 
@@ -9,9 +9,9 @@ import io
 import numpy as np
 import pytest
 
-from compare.render import MATERIAL_COLOURS, render_many, uniform_value
-from loopgel.lattice import build_lattice
-from loopgel.scene import parse_scene
+from loopgel.compare.render import MATERIAL_COLOURS, render_many, uniform_value
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import parse_scene
 
 
 def test_uniform_value_is_round_off_only():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compare.report import STEP2_TOL, STEP3_TOL, _fixed_clim, fmt, richardson, verdicts
+from loopgel.compare.report import STEP2_TOL, STEP3_TOL, _fixed_clim, fmt, richardson, verdicts
 
 
 @pytest.mark.parametrize("p", [1.0, 2.0, 3.5])
@@ -72,8 +72,8 @@ def test_uniform_field_gets_a_fixed_colour_range():
 @pytest.mark.parametrize("argv, ladder", [([], ((1, 2), (1,))), (["--full"], ((1, 2, 3), (1,)))])
 def test_compare_ladder_default_and_full(monkeypatch, tmp_path, argv, ladder):
     """`loopgel compare` runs the default ladder (fits `make demo`); `--full` adds Q1 k = 3."""
-    import compare.report as rep
-    from loopgel_cli.main import main
+    import loopgel.compare.report as rep
+    from loopgel.cli.main import main
 
     seen = []
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import HAVE_DOLFINX, solve
 
-from loopgel.results import element_stretch
+from loopgel.core.results import element_stretch
 
 SIZES = (1e-3, 1.0, 1e3)
 

@@ -5,7 +5,7 @@ import subprocess
 import pytest
 from conftest import LOOPGEL
 
-from loopgel_cli.main import main
+from loopgel.cli.main import main
 
 BASE = """
 [grid]

@@ -14,10 +14,10 @@ import math
 import numpy as np
 import pytest
 
-from loopgel.contract import Attempt, Resume, Snapshot, SolveFailure
-from loopgel.scene import parse_scene
-from loopgel.settings import Stepping
-from loopgel.stepper import walk
+from loopgel.core.contract import Attempt, Resume, Snapshot, SolveFailure
+from loopgel.core.scene import parse_scene
+from loopgel.core.settings import Stepping
+from loopgel.core.stepper import walk
 
 L = 10.0  # full extension: chain extension = x / L
 

@@ -1,4 +1,4 @@
-"""The accuracy study's machinery (compare/study.py, richardson.py, study_scene.py) on
+"""The accuracy study's machinery (loopgel/compare/study.py, richardson.py, study_scene.py) on
 synthetic data and a tiny scene.  Nothing here times anything: the study's times are data."""
 
 import json
@@ -6,12 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from compare.richardson import ExtrapolationError, richardson
-from compare.study import TARGETS, Point, cheapest, markdown, reference
-from compare.study_scene import coarse_nodes, refined_scene, with_increments
-from loopgel.errors import LoopgelError
-from loopgel.lattice import build_lattice
-from loopgel.scene import load_scene
+from loopgel.compare.richardson import ExtrapolationError, richardson
+from loopgel.compare.study import TARGETS, Point, cheapest, markdown, reference
+from loopgel.compare.study_scene import coarse_nodes, refined_scene, with_increments
+from loopgel.core.errors import LoopgelError
+from loopgel.core.lattice import build_lattice
+from loopgel.core.scene import load_scene
 
 TINY = """
 name = "tiny_bilayer"
@@ -200,7 +200,7 @@ def test_markdown_marks_targets_below_the_reference_error():
 def test_tiny_study_end_to_end(tiny, tmp_path):
     """gLSM Gauss on the lattice refined twice is the Q1 FEM with refine 2 (the same discrete
     energy); the study writes its table; the gLSM's error falls with the lattice."""
-    from compare.study import accuracy_study, plan
+    from loopgel.compare.study import accuracy_study, plan
 
     pts = [Point("fem", {"degree": d, "refine": k, "linear": "mumps"}, repeats=1)
            for d, ks in ((1, (1, 2, 3)), (2, (1, 2))) for k in ks]
@@ -229,7 +229,7 @@ def test_prolong_checkpoint_is_exact_for_cubics_and_fills_holes():
     """The nested-iteration guess (compare.study_scene.prolong_checkpoint): cubic splines along
     every axis reproduce a cubic field exactly (4+ points per axis); a hole in the coarse state is
     filled from its neighbours; the fine keys are the fine grid's (sorted, as the FEM loads them)."""
-    from compare.study_scene import prolong_checkpoint
+    from loopgel.compare.study_scene import prolong_checkpoint
 
     shape, mc, mf = (4, 2, 2), 2, 6  # node shape; coarse grid 7x3x3 -> axis y, z linear
     nc = (np.array(shape) - 1) * mc + 1
@@ -259,7 +259,7 @@ def test_warm_start_reaches_the_cold_end_state_in_fewer_newton_steps():
     pytest.importorskip("dolfinx")
     from conftest import bilayer_raw, scene_of
 
-    from compare.study import Point, _fem, run_point
+    from loopgel.compare.study import Point, _fem, run_point
 
     sc = scene_of(bilayer_raw((8, 4, 2), T_end=20.0))
     cold = run_point(sc, Point("fem", _fem(1, 2), repeats=1))

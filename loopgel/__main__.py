@@ -1,0 +1,3 @@
+from loopgel.cli.main import entry
+
+entry()

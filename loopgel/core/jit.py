@@ -1,0 +1,55 @@
+"""numba for the shared-source kernels of :mod:`loopgel.kernel`, registered once per process.
+
+The compiled backends of both solvers (``glsm.fastkernel``: element forces and tangents;
+``fem.qlaw``: the law at the FEM's quadrature points) call :func:`numba_kernels` before they
+build their own jitted loops: it registers every function of :data:`loopgel.kernel.KERNELS`
+with ``numba.extending.register_jitable`` and the scalar overload of :func:`loopgel.kernel.where`
+(``a if c else b``), once per process, so that a process running both solvers (the
+cross-check) registers them once.  numba is imported here, inside the function, and nowhere
+else in loopgel: importing loopgel never imports numba.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from loopgel.core import energy as _energy  # noqa: F401 - every kernel module is imported (KERNELS complete)
+from loopgel.core import kernel as _lk
+
+__all__ = ["numba_kernels", "available"]
+
+_REGISTERED = False
+
+
+def available() -> bool:
+    """numba can be imported."""
+    import importlib
+
+    try:
+        importlib.import_module("numba")
+    except ImportError:
+        return False
+    return True
+
+
+def numba_kernels() -> Any:
+    """Register the shared kernels with numba (once per process); returns the numba module."""
+    global _REGISTERED
+    import numba
+
+    if not _REGISTERED:
+        from numba.core import types
+        from numba.extending import overload, register_jitable
+
+        @overload(_lk.where)
+        def _where(c, a, b):
+            if isinstance(c, types.Boolean):
+                return lambda c, a, b: a if c else b
+            return lambda c, a, b: np.where(c, a, b)  # arrays: numba's np.where
+
+        for fn in _lk.KERNELS:
+            register_jitable(fn)
+        _REGISTERED = True
+    return numba

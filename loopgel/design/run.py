@@ -1,0 +1,281 @@
+"""``loopgel design DESIGN.toml --out DIR``: optimise, binarise, write the scene, cross-check, report.
+
+Files in ``--out``:
+
+* ``design_scene.toml``: the binarised design as an ordinary scene (``loopgel run`` /
+  ``loopgel compare`` read it unchanged);
+* ``design.json``: settings, the per-iteration history, the results table (continuous design,
+  binary design with the design's solver through the ordinary scene, binary design with the
+  check solver), timings;
+* ``history.csv``: objective, shape error, projected gradient, grayness, evaluations, time per
+  iteration;
+* ``fraction.npz``: rho, the filtered and projected f, the binary f (lattice element order) and
+  the achieved node positions;
+* ``convergence.png`` and ``report.html`` (renders of target against achieved);
+  ``design_render.png``: the last of them (the binary design as the check solver solves it).
+
+As for ``loopgel run`` (loopgel/runner/run.py): the folder is used by one run at a time (the advisory
+lock ``.loopgel.lock``; a second design or run into it is refused with one line naming the first),
+and the files are written together or not at all (:class:`loopgel.results.FileSet`, committed once
+everything is computed; a failure or an interrupt leaves an earlier design's files as they were).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+
+from loopgel.core.lattice import build_lattice
+from loopgel.core.results import FileSet
+from loopgel.core.scene import load_scene, parse_scene
+from loopgel.design.forward import make_forward
+from loopgel.design.objectives import Target
+from loopgel.design.optimize import Design
+from loopgel.design.scene_out import design_scene_raw, dumps
+from loopgel.design.spec import DesignSpec, load_design
+
+__all__ = ["run_design", "build_targets", "initial_rho"]
+
+
+def _describe(t) -> str:
+    p = t.params
+    if t.kind == "curve":
+        return "curve, curvature " + ", ".join(f"{k:g}" for k in p["kappa"]) + " along x" + _st(p)
+    if t.kind == "quadric":
+        return f"quadric z = (kx u^2 + ky v^2)/2, kx = {p['kx']:g}, ky = {p['ky']:g}" + _st(p)
+    if t.kind == "curvature":
+        return f"mean curvature H = {p['value']:g}"
+    if t.kind == "delta_z":
+        return f"Delta z = {p['value']:g}"
+    if t.kind == "fold":
+        return f"fold angle {p['value']:g} deg at node column i = {p['column']}"
+    return f"{t.kind} ({Path(p.get('scene', 'file')).name})"
+
+
+def _st(p) -> str:
+    return ", stretch fitted" if p.get("stretch") is None else f", stretch {p['stretch']:g}"
+
+
+def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list[Target]:
+    """The objective's terms on the sample ``lat`` (``nodes`` from a scene: solved here)."""
+    out = []
+    for ts in spec.targets:
+        par = dict(ts.params)
+        if ts.kind == "nodes" and "scene" in par:
+            from loopgel.runner.registry import solve
+
+            name = solver_name or spec.solver
+            sc = load_scene(par.pop("scene"))
+            sol = solve(name, sc, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
+            par["y"] = sol.x
+        y = par.get("y")
+        if ts.kind == "nodes" and y is not None and y.shape[0] != lat.n_nodes:
+            from loopgel.design.spec import DesignError
+
+            raise DesignError(spec.path, "target", f"the target has {y.shape[0]} nodes, the sample {lat.n_nodes}")
+        t = Target(ts.kind, lat, weight=ts.weight, **par)
+        if ts.kind == "points" and y.shape[0] != t.mid.P:
+            from loopgel.design.spec import DesignError
+
+            raise DesignError(spec.path, "target", f"the target has {y.shape[0]} points, the mid-surface {t.mid.P}")
+        if ts.kind in ("curvature", "fold") and not t.mid.complete:
+            from loopgel.design.spec import DesignError
+
+            raise DesignError(spec.path, "target", f"{ts.kind} needs a complete mid-surface (a sheet without holes)")
+        out.append(t)
+    return out
+
+
+def initial_rho(spec: DesignSpec, n: int) -> np.ndarray:
+    if spec.initial_file is not None:
+        with np.load(spec.initial_file) as z:
+            rho = np.asarray(z["rho"], dtype=float)
+        if rho.shape != (n,):
+            from loopgel.design.spec import DesignError
+
+            raise DesignError(spec.path, "initial.file", f"holds {rho.shape} values, the sample {n} elements")
+        return np.clip(rho, 0.0, 1.0)
+    rng = np.random.default_rng(spec.seed)
+    return np.clip(spec.initial_value + spec.initial_noise * (2.0 * rng.random(n) - 1.0), 0.0, 1.0)
+
+
+def make_design(spec: DesignSpec, log=print) -> Design:
+    """The forward models (one per K sample) and targets of a design file."""
+    scenes = [spec.scene_with_K(K) for K in spec.robust_K] if spec.robust_K else [spec.scene]
+    st = spec.solver_settings(spec.solver)
+    forwards = [make_forward(spec.solver, sc, st, spec.loops, spec.stepping()) for sc in scenes]
+    lat = build_lattice(spec.scene, frac=np.full(forwards[0].n_design, 0.5), loops=spec.loops)
+    targets = [build_targets(spec, lat) for _ in scenes]
+    return Design(forwards, targets, lat.cell_ijk, spec.radius, spec.eta, spec.volume, spec.volume_target,
+                  spec.perimeter, log=log)
+
+
+def _errors(targets: list[Target], x: np.ndarray) -> tuple[float, float | None, list[dict]]:
+    J, err, infos = 0.0, None, []
+    for t in targets:
+        Jt, _, info = t.value_grad(x)
+        J += Jt
+        infos.append(info)
+        if err is None and "shape_error" in info:
+            err = info["shape_error"]
+    return J, err, infos
+
+
+def run_design(path: str | Path, out: str | Path, log=print, check: bool = True, render: bool = True,
+               solver: str | None = None) -> dict:
+    """The whole design run of a design file (module docstring); returns design.json's content.
+    ``solver``: design with this solver instead of the file's (the check solver is then the other)."""
+    import json
+    import os
+
+    from loopgel.core.errors import OutputError
+    from loopgel.runner.run import MANIFEST, RunFolder, _signals_deferred, _write
+
+    t0 = time.perf_counter()
+    spec = load_design(path)
+    if solver is not None and solver != spec.solver:
+        spec.solver, spec.check = solver, (spec.solver if spec.check is not None else None)
+    folder = RunFolder(out)
+    folder.open()  # the lock: a second design / run into this folder is refused here, before any work
+    try:
+        out = folder.out
+        man = {"scene": spec.name, "design_file": str(path), "command": "design", "solver": spec.solver,
+               "pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        _write(MANIFEST, out, lambda fs: fs.add_text(out / MANIFEST, json.dumps(man, indent=2)))
+        fs = FileSet()
+        try:
+            res = _design(spec, path, out, fs, log, check, render, t0)
+            with _signals_deferred():
+                fs.commit()
+        except OSError as e:
+            fs.abort()
+            if e.filename is None or Path(e.filename).parent != out:  # not one of the design's files
+                raise
+            raise OutputError(f"{out}: the design's files could not be written ({e.strerror or e}); the files "
+                              "of an earlier design are kept") from None
+        except BaseException:
+            fs.abort()
+            raise
+    finally:
+        folder.close()
+    log(f"design: wrote {out / 'design_scene.toml'}, {out / 'report.html'} and {out / 'design.json'} "
+        f"({res['wall_s']:.1f} s)")
+    return res
+
+
+def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, render: bool, t0: float) -> dict:
+    """Optimise, binarise, re-solve, stage every output file in ``fs`` (committed by the caller)."""
+    import tomllib
+
+    dsg = make_design(spec, log)
+    n = dsg.forwards[0].n_design
+    rho0 = initial_rho(spec, n)
+    log(f"design: {spec.name}: {n} design elements, solver {spec.solver}, targets: "
+        + "; ".join(_describe(t) for t in spec.targets))
+    rho, ev = dsg.run(rho0, spec.betas, spec.iterations)
+    t_opt = time.perf_counter() - t0
+    lat = dsg.forwards[0].lat
+    f_cont = ev.f
+    f_bin = dsg.binary(rho)
+    # the binary design as an ordinary scene, read back from its text and solved the ordinary way
+    raw = design_scene_raw(spec.scene, lat, f_bin, f"{spec.name}_design",
+                           f"loop pattern designed by loopgel design from {Path(spec.path).name}", spec.loops)
+    scene_file = out / "design_scene.toml"
+    scene_text = dumps(raw, f"designed by `loopgel design {Path(spec.path).name}` (binarised)")
+    fs.add_text(scene_file, scene_text)
+    sc_bin = parse_scene(tomllib.loads(scene_text), str(scene_file))
+    from loopgel.runner.registry import solve
+
+    targets0 = dsg.targets[0]
+    rows = [{"design": f"continuous (beta {dsg.final_beta:g})", "solver": spec.solver, "J": float(ev.J),
+             "shape_error_%": _pct(ev.shape_error), "iterations": dsg.history[-1]["iteration"],
+             "note": f"{dsg.n_evals} evaluations"}]
+    solved = {}
+    for name in [spec.solver] + ([spec.check] if check and spec.check else []):
+        ts = time.perf_counter()
+        sol = solve(name, sc_bin, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
+        J, err, infos = _errors(targets0, sol.x)
+        solved[name] = (sol, infos)
+        rows.append({"design": "binary (design_scene.toml)", "solver": name, "J": J, "shape_error_%": _pct(err),
+                     "iterations": "", "note": f"{'design solver' if name == spec.solver else 'cross-check'}, "
+                     f"{time.perf_counter() - ts:.1f} s"})
+        log(f"design: binary design with {name}: J {J:.4e}"
+            + ("" if err is None else f", shape error {100 * err:.3f} %"))
+    res = {
+        "design": spec.name, "design_file": str(path), "scene": spec.scene.path, "solver": spec.solver,
+        "check": spec.check if check else None, "elements": n, "loop_fraction_binary": float(np.mean(f_bin)),
+        "target_descriptions": [_describe(t) for t in spec.targets],
+        "settings": {"radius": spec.radius, "eta": spec.eta, "betas": spec.betas, "iterations": spec.iterations,
+                     "volume": spec.volume, "volume_target": spec.volume_target, "perimeter": spec.perimeter,
+                     "initial": {"value": spec.initial_value, "noise": spec.initial_noise, "seed": spec.seed},
+                     "robust_K": spec.robust_K, "solver_overrides": spec.settings},
+        "table": rows, "history": dsg.history, "evaluations": dsg.n_evals, "optimise_s": t_opt,
+        "final_beta": dsg.final_beta, "refused": dsg.refused,
+        "wall_s": time.perf_counter() - t0,
+    }
+    fs.add_npz(out / "fraction.npz", rho=rho, f=f_cont, f_binary=f_bin, x=ev.x[0],
+                    x_binary=solved[spec.solver][0].x)
+    buf = io.StringIO()
+    keys = sorted({k for h in dsg.history for k in h}, key=lambda k: (k not in dsg.history[0], k))
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(dsg.history)
+    fs.add_text(out / "history.csv", buf.getvalue())
+    from loopgel.compare.render import figure_bytes
+
+    conv = figure_bytes(_conv(dsg.history))
+    fs.add_bytes(out / "convergence.png", conv)
+    if render:
+        renders = _renders(spec, lat, targets0, ev, f_cont, f_bin, solved)
+        from loopgel.design.report import build_html
+
+        res["wall_s"] = time.perf_counter() - t0
+        fs.add_text(out / "report.html", build_html(spec, res, renders, conv))
+        if renders:  # the last render on its own: the binary design re-run by the check solver
+            fs.add_bytes(out / "design_render.png", renders[-1][0])
+        else:
+            fs.remove(out / "design_render.png")
+    else:  # not an earlier design's report beside this design
+        fs.remove(out / "report.html")
+        fs.remove(out / "design_render.png")
+    res["wall_s"] = time.perf_counter() - t0
+    fs.add_json(out / "design.json", res)
+    return res
+
+
+def _pct(e):
+    return "" if e is None else 100.0 * e
+
+
+def _conv(history):
+    from loopgel.design.report import convergence_figure
+
+    return convergence_figure(history)
+
+
+def _renders(spec, lat, targets, ev, f_cont, f_bin, solved) -> list[tuple[bytes, str]]:
+    from loopgel.compare.render import render_many
+    from loopgel.design.report import overlay_of
+
+    t = targets[0]
+    jobs = [(lat.X, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction (binary)", "clim": (0, 1),
+                                "title": "binary design on the sample at T_init"})]
+    alts = ["pattern"]
+    ov = overlay_of(t, ev.info[0][0], lat)
+    jobs.append((ev.x[0], lat.cells, {"cell_scalars": f_cont, "label": "loop fraction f", "clim": (0, 1),
+                                      "title": f"continuous design ({spec.solver})", "overlay": ov}))
+    alts.append("continuous")
+    for name, (sol, infos) in solved.items():
+        jobs.append((sol.x, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction", "clim": (0, 1),
+                                        "title": f"binary design, {name}", "overlay": overlay_of(t, infos[0], lat)}))
+        alts.append(f"binary {name}")
+    try:
+        pngs = render_many(jobs)
+    except Exception as e:  # noqa: BLE001 - pictures are optional (no GL library, no pyvista)
+        print(f"design: renders skipped ({str(e).splitlines()[-1] if str(e) else e})")
+        return []
+    return list(zip(pngs, alts))

@@ -1,3 +1,0 @@
-from loopgel_cli.main import entry
-
-entry()
