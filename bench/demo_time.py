@@ -9,7 +9,7 @@ is compiled, as on a fresh machine) and ``PYTHONHASHSEED=0`` (as the Makefile):
     loopgel curves all --out OUT/curves
     loopgel compare --out OUT/compare        # the default ladder (loopgel/compare/report.py LADDER_Q1/Q2)
 
-with this checkout's ``loopgel_cli`` (``python -m loopgel_cli``).  ``scripts/setup.sh`` is not
+with this checkout's ``loopgel`` package (``python -m loopgel``).  ``scripts/setup.sh`` is not
 timed (on a set-up machine it is a no-op; on a fresh one it is apt + pip, network-bound).  The
 machine load (os.getloadavg) is printed before and after: on the shared 2-core machine the same
 run takes longer under load.  ``scripts/readme_figures.py`` puts the figure into README.md from
@@ -34,7 +34,7 @@ OUT_JSON = ROOT / "docs" / "demo_time.json"
 
 def _run(args: list[str], env: dict) -> float:
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "loopgel_cli", *args], check=True, env=env, cwd=ROOT,
+    subprocess.run([sys.executable, "-m", "loopgel", *args], check=True, env=env, cwd=ROOT,
                    stdout=subprocess.DEVNULL)
     return time.perf_counter() - t
 

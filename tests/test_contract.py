@@ -17,7 +17,7 @@ from loopgel.runner.run import run
 
 def test_core_imports_no_solver_no_compare_no_dolfinx():
     bad = []
-    for path in sorted((ROOT / "loopgel").glob("*.py")):
+    for path in sorted((ROOT / "loopgel" / "core").glob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             names = []
             if isinstance(node, ast.Import):
@@ -25,7 +25,8 @@ def test_core_imports_no_solver_no_compare_no_dolfinx():
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [node.module]
             bad += [(path.name, n) for n in names
-                    if n.split(".")[0] in {"glsm", "fem", "compare", "loopgel_cli", "dolfinx", "ufl", "petsc4py"}]
+                    if n.split(".")[0] in {"dolfinx", "ufl", "petsc4py"}
+                    or (n.startswith("loopgel.") and n.split(".")[1] != "core")]
     assert not bad, bad
 
 

@@ -215,7 +215,7 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
     # the XDMF series written by both ranks: one time step per accepted point, phi as in result.json
     # (read in a fresh process: h5py's HDF5 and dolfinx's clash in one)
-    code = ("import json, sys; import numpy as np; from loopgel.results import read_xdmf_series; "
+    code = ("import json, sys; import numpy as np; from loopgel.core.results import read_xdmf_series; "
             "s = read_xdmf_series(sys.argv[1]); c = s[-1][2]; "
             "print(json.dumps([len(s), [float(np.mean(c['phi'][c['material'] == k])) for k in (0, 1)]]))")
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "fem_series.xdmf")], capture_output=True,
