@@ -118,7 +118,7 @@ def kernel_rates(shape, mode: str, seconds: float) -> dict:
 def compile_times() -> tuple[float, float]:
     """(cold, warm) wall seconds of glsm.fastkernel.warm() in a fresh process: cold with an
     empty numba cache (NUMBA_CACHE_DIR in a temporary folder), warm loading that cache."""
-    code = "from glsm import fastkernel; print(fastkernel.warm())"
+    code = "from loopgel.glsm import fastkernel; print(fastkernel.warm())"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     out = []
     with tempfile.TemporaryDirectory() as tmp:
