@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from loopgel.compare.metrics import compare_positions, mean_curvature
-from loopgel.compare.study import pareto
+from loopgel.compare.metrics import compare_positions, mean_curvature, pareto
 from loopgel.core.lattice import build_lattice
 from loopgel.core.scene import load_scene
 

@@ -164,7 +164,7 @@ def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
         if solver != args.solver:
             wrong.append((flag, solver))
         over[name] = v
-    if args.petsc is not None and args.solver != "fem":
+    if args.petsc is not None and not hasattr(_solver(args.solver), "petsc_options"):
         wrong.append(("--petsc", "fem"))
     if wrong:
         flag, solver = wrong[0]
@@ -175,23 +175,12 @@ def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
     return over, stepping
 
 
-def _petsc_options(text: str) -> None:
-    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix."""
-    import shlex
+def _solver(name: str):
+    """The solver module ``name`` through the registry (what it declares: loopgel/runner/registry.py)."""
+    # lazy: start-up time (each command loads only what it runs; the solvers load numpy, dolfinx)
+    from loopgel.runner.registry import solver
 
-    from petsc4py import PETSc
-
-    opts = PETSc.Options()
-    toks = shlex.split(text)
-    i = 0
-    while i < len(toks):
-        t = toks[i]
-        if not t.startswith("-") or len(t) < 2:
-            raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
-        name = t.lstrip("-")
-        val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
-        opts[f"gel_{name}"] = val
-        i += 2 if val != "" else 1
+    return solver(name)
 
 
 def _flag_errors(args: argparse.Namespace, scene) -> None:
@@ -202,6 +191,7 @@ def _flag_errors(args: argparse.Namespace, scene) -> None:
                   if getattr(args, name) is not None})
     if args.tol is not None:
         given[f"solver.{args.solver}.tol"] = "--tol"
+    # lazy: start-up time (each command loads only what it runs)
     from loopgel.core.scene import check_settings, given_settings
 
     over, stepping = _overrides(args)
@@ -215,24 +205,23 @@ def _flag_errors(args: argparse.Namespace, scene) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    # lazy: start-up time (each command loads only what it runs)
     from loopgel.core.scene import load_scene
     from loopgel.runner.run import run
 
     size, rank = _mpi_size_rank()
     over, stepping = _overrides(args)
-    if size > 1 and args.solver == "glsm":
-        raise SettingError("--solver glsm", f"the gLSM runs on one process, not under mpirun ({size} ranks)")
+    mod = _solver(args.solver)
+    if size > 1 and not getattr(mod, "PARALLEL", False):
+        raise SettingError(f"--solver {args.solver}", f"the {mod.TITLE} runs on one process, not under mpirun "
+                           f"({size} ranks)")
     if not args.out.strip():
         raise OutputError("--out: is empty (give an output folder)")
     scene = load_scene(args.scene)
     _flag_errors(args, scene)
-    comm = None
-    if args.solver == "fem":
-        from loopgel.fem import compat
-
-        comm = compat.MPI.COMM_WORLD
-        if args.petsc:
-            _petsc_options(args.petsc)
+    comm = mod.world() if hasattr(mod, "world") else None
+    if args.petsc:
+        mod.petsc_options(args.petsc)
     res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
               progress=not args.quiet, comm=comm, stop_after=args.stop_after)
     if res is not None and rank == 0 and res.get("already_complete"):
@@ -246,6 +235,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    # lazy: start-up time (each command loads only what it runs)
     from loopgel.core.lattice import build_lattice, check_protocol_states
     from loopgel.core.scene import load_scene
 
@@ -270,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         pass
     try:
         if args.cmd == "curves":
+            # lazy: start-up time (each command loads only what it runs)
             from loopgel.core.curves import make
 
             for p in make(args.which, args.out):
@@ -280,23 +271,27 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "run":
             return _cmd_run(args)
         if args.cmd == "compare":
+            # lazy: start-up time (each command loads only what it runs)
             from loopgel.compare.report import compare_scene
 
             compare_scene(args.scene, args.out, full=args.full)
             return 0
         if args.cmd == "study":
+            # lazy: start-up time (each command loads only what it runs)
             from loopgel.compare.study import accuracy_study
 
             accuracy_study(args.scene, args.out, plan_name=args.plan, resume=not args.fresh,
                            run=not args.tables_only)
             return 0
         if args.cmd == "design":
+            # lazy: start-up time (each command loads only what it runs)
             from loopgel.design.run import run_design
 
             run_design(args.design, args.out, log=(lambda m: None) if args.quiet else _log,
                        check=not args.no_check, render=not args.no_render, solver=args.solver)
             return 0
         if args.cmd == "gallery":
+            # lazy: start-up time (each command loads only what it runs)
             from loopgel.compare.gallery import gallery
 
             gallery(args.out, quick=args.quick, only=_gallery_only(args.only), resume=args.resume)
@@ -327,6 +322,7 @@ def _gallery_only(only: str | None) -> list[str] | None:
     """--only of ``loopgel gallery``: known figure keys, or one clear message."""
     if only is None:
         return None
+    # lazy: start-up time (each command loads only what it runs)
     from loopgel.compare.gallery import MAKERS
 
     keys = [k.strip() for k in only.split(",") if k.strip()]

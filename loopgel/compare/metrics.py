@@ -19,12 +19,11 @@ import numpy as np
 
 from loopgel.core.geometry import hex_invariants
 from loopgel.core.lattice import Lattice
+from loopgel.core.results import element_fields
 
 
 def element_fields_from_positions(lat: Lattice, x: np.ndarray, pU: np.ndarray) -> dict[str, np.ndarray]:
     """phi, lam_bar (element averages, trilinear interpolant of the node positions) and p_U."""
-    from loopgel.core.results import element_fields
-
     J, I1 = hex_invariants(x, lat.cells, lat.size)
     return element_fields(lat, J, I1, pU)
 
@@ -100,3 +99,14 @@ def compare_solutions(lat: Lattice, xa, pa, xb, pb) -> dict:
             out["H_mean_b"] = float(np.mean(Hb[ok]))
             out["H_max_abs_diff"] = float(np.max(np.abs(Ha[ok] - Hb[ok])))
     return out
+
+
+def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
+    """Indices of the settings no other setting beats in both time and error."""
+    order = np.argsort(times)
+    front, best = [], np.inf
+    for i in order:
+        if errors[i] < best:
+            front.append(int(i))
+            best = errors[i]
+    return np.array(front, dtype=int)

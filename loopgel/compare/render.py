@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import io
 import os
+import pickle
+import subprocess
+import sys
 
 import numpy as np
 
@@ -15,6 +18,7 @@ os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 def _quiet_vtk() -> None:
     """No 'bad X server connection' warnings: rendering is off screen."""
     try:
+        # lazy: optional dependency (vtk, the render extra)
         import vtk
 
         vtk.vtkObject.GlobalWarningDisplayOff()
@@ -24,6 +28,7 @@ def _quiet_vtk() -> None:
 
 def _grid(lat: Lattice, x: np.ndarray):
     """Hexahedra (cells of 8 nodes, VTK order) or quadrilaterals (cells of 4)."""
+    # lazy: optional dependency (pyvista, the render extra)
     import pyvista as pv
 
     npc = lat.cells.shape[1]
@@ -43,10 +48,6 @@ def render_many(jobs: list[tuple[np.ndarray, np.ndarray, dict]]) -> list[bytes]:
     VTK's std::regex (in the scalar bar) crashes in a process that has loaded Debian's
     dolfinx/PETSc stack, so rendering always runs in a child process that imports
     only numpy and pyvista."""
-    import pickle
-    import subprocess
-    import sys
-
     payload = pickle.dumps([(np.asarray(x, float), np.asarray(c, np.int64), kw) for x, c, kw in jobs])
     cmd = [sys.executable, "-m", "loopgel.compare.render"]
     r = subprocess.run(cmd, input=payload, capture_output=True, check=False)
@@ -113,6 +114,7 @@ def _render_one(
     one colour and the line "label = value (uniform)".
     ``overlay``: (points, cells) of a second mesh (hexahedra or quadrilaterals) drawn as a red
     wireframe over it (e.g. a target shape)."""
+    # lazy: optional dependency (pyvista, the render extra)
     import pyvista as pv
 
     pv.OFF_SCREEN = True
@@ -137,6 +139,7 @@ def _render_one(
         (g.cell_data if cell_scalars is not None else g.point_data)["f"] = values
         pref = "cell" if cell_scalars is not None else "point"
         if categories is not None:
+            # lazy: start-up time (matplotlib loads only when a figure is drawn)
             from matplotlib.colors import ListedColormap
 
             n = len(categories)
@@ -190,9 +193,11 @@ def _render_one(
 
 
 def png_bytes(img: np.ndarray) -> bytes:
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
@@ -203,6 +208,7 @@ def png_bytes(img: np.ndarray) -> bytes:
 def figure_bytes(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     plt.close(fig)
@@ -210,9 +216,6 @@ def figure_bytes(fig) -> bytes:
 
 
 def _worker() -> None:
-    import pickle
-    import sys
-
     jobs = pickle.loads(sys.stdin.buffer.read())
     out = [_render_one(_Cells(c), x, **kw) for x, c, kw in jobs]
     sys.stdout.buffer.write(pickle.dumps(out))

@@ -20,11 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from loopgel.compare.metrics import compare_solutions, element_fields_from_positions, mean_curvature
-from loopgel.compare.render import MATERIAL_COLOURS  # the renders' legend colours (imports numpy only)
+from loopgel.compare.render import (
+    MATERIAL_COLOURS,  # the renders' legend colours (imports numpy only)
+    figure_bytes,
+    render_lattice,
+)
 from loopgel.compare.study import refuse
+from loopgel.core.analytic import isotropic_roots
 from loopgel.core.resources import scene_path
 from loopgel.core.results import FileSet, ensure_folder
 from loopgel.core.scene import Scene, load_scene, split_increments
+from loopgel.runner.progress import Progress
 from loopgel.runner.registry import solve
 
 DEFAULT_SCENE = scene_path("fig5a_bilayer")
@@ -198,8 +204,6 @@ def step2_every_increment(scene: Scene) -> dict:
 
 def run_ladder(scene: Scene, ks=LADDER_Q1, q2_ks=LADDER_Q2, progress: bool = True) -> dict:
     """Solve the scene by every rung and collect metrics and solutions."""
-    from loopgel.runner.progress import Progress
-
     t = time.perf_counter()
     n_rungs = 4 + len(ks) + len(q2_ks)
     bar = Progress(f"compare {scene.name}", enabled=progress, unit="solve")
@@ -249,8 +253,6 @@ def run_ladder(scene: Scene, ks=LADDER_Q1, q2_ks=LADDER_Q2, progress: bool = Tru
     homog = len(scene.material_names) == 1 and np.all(scene.element_material >= 0) and not scene.forces \
         and not scene.effects.dynamics
     if homog:
-        from loopgel.core.analytic import isotropic_roots
-
         law = lat.laws[0]
         r = [q for q in isotropic_roots(scene.steps[-1].T, law.mat, scene.effects) if q.stable][-1]
         ext0 = lat.extent(lat.X)
@@ -305,8 +307,6 @@ def _fixed_clim(lo: float, hi: float) -> tuple[float, float]:
 
 
 def build_html(scene: Scene, res: dict, sols: dict) -> str:
-    from loopgel.compare.render import figure_bytes, render_lattice
-
     lat = sols["lat"]
     xg, pg = sols["gauss"]
     xa, pa = sols["average"]
@@ -358,9 +358,11 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
             "difference step 3",
         )
     )
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -371,6 +373,7 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
             ax[0].loglog([q["refine"] for q in g], [q["rms_rel"] for q in g], "o-", label=f"Q{deg}")
             ax[1].plot([q["refine"] for q in g], [q["delta_z_b"] for q in g], "o-", label=f"FEM Q{deg}")
     ax[1].axhline(gap[0]["delta_z_a"], c="k", ls="--", label="gLSM (averages)")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     from matplotlib.ticker import FormatStrFormatter, NullFormatter, ScalarFormatter
 
     kk = sorted({q["refine"] for q in gap})

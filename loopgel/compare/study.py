@@ -50,14 +50,16 @@ from typing import Any
 import numpy as np
 
 from loopgel.compare.gallery.runs import code_hash
-from loopgel.compare.metrics import compare_positions
+from loopgel.compare.metrics import compare_positions, pareto
 from loopgel.compare.richardson import richardson
+from loopgel.compare.study_plot import plot
 from loopgel.compare.study_scene import coarse_nodes, prolong_checkpoint, refined_scene, with_increments
 from loopgel.core.contract import Resume
 from loopgel.core.errors import LoopgelError, SceneError, SettingError
 from loopgel.core.lattice import build_lattice
 from loopgel.core.results import FileSet, ensure_folder
 from loopgel.core.scene import Scene, load_scene
+from loopgel.runner.progress import Progress
 from loopgel.runner.registry import check, solve
 
 TARGETS = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)  # relative errors (10 %, 3 %, 1 %, 0.3 %, 0.1 %)
@@ -89,10 +91,10 @@ class Point:
 
     def label(self) -> str:
         s = dict(self.setting)
-        if self.solver == "fem":
-            out = f"Q{s.pop('degree', 1)} k={s.pop('refine', 1)} {s.pop('linear', 'mumps')}"
-        else:
+        if self.solver == "glsm":
             out = f"{s.pop('mode', 'average')} lattice x{self.lattice} {s.pop('linear', 'auto')}"
+        else:
+            out = f"Q{s.pop('degree', 1)} k={s.pop('refine', 1)} {s.pop('linear', 'mumps')}"
         out += "".join(f" {k}={v:g}" if isinstance(v, float) else f" {k}={v}" for k, v in sorted(s.items()))
         if self.ranks > 1:
             out += f" -n {self.ranks}"
@@ -111,10 +113,10 @@ class Point:
 
     def level(self) -> int:
         """The refinement (k or lattice multiple): the plot's marker."""
-        return int(self.setting.get("refine", 1)) if self.solver == "fem" else self.lattice
+        return self.lattice if self.solver == "glsm" else int(self.setting.get("refine", 1))
 
     def est_dofs(self, scene: Scene) -> int:
-        m = self.level() * (int(self.setting.get("degree", 1)) if self.solver == "fem" else 1)
+        m = self.level() * (1 if self.solver == "glsm" else int(self.setting.get("degree", 1)))
         nx, ny, nz = scene.shape
         return 3 * (m * nx + 1) * (m * ny + 1) * (m * nz + 1)
 
@@ -434,17 +436,6 @@ def cheapest(rows: list[dict], err_key: str, targets=TARGETS) -> dict[str, dict[
     return out
 
 
-def pareto(times: np.ndarray, errors: np.ndarray) -> np.ndarray:
-    """Indices of the settings no other setting beats in both time and error."""
-    order = np.argsort(times)
-    front, best = [], np.inf
-    for i in order:
-        if errors[i] < best:
-            front.append(int(i))
-            best = errors[i]
-    return np.array(front, dtype=int)
-
-
 def _finite(o):
     """JSON has no inf: a failed setting's error becomes null."""
     if isinstance(o, dict):
@@ -580,8 +571,6 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
                    progress: bool = True, points: list[Point] | None = None, run: bool = True) -> dict:
     """Run every point of ``plan_name`` (or ``points``) on scene ``path``; write OUT/study.*.
     ``run`` False: only the points already recorded in OUT/runs (the tables of a study cut short)."""
-    from loopgel.runner.progress import Progress
-
     scene = load_scene(path)
     refuse(scene)
     out = ensure_folder(out)
@@ -630,7 +619,6 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
     summary["load_avg"] = {"min1": float(min(pl)), "max1": float(max(pl)), "mean1": float(np.mean(pl)),
                            "cores": os.cpu_count(), "of": "the 1-minute load average at every repeat of every point"}
     summary["solves_wall_s"] = float(sum(t["wall_s"] + t.get("warm_s", 0.0) for t in seen))
-    from loopgel.compare.study_plot import plot
 
     with FileSet() as fs:  # study.csv, study.json, study.md and study.png together
         fs.add_text(out / "study.csv", _csv(summary["rows"]))
@@ -648,6 +636,7 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
 
 def _point_main(argv: list[str]) -> int:
     """``python -m loopgel.compare.study point SCENE POINT_JSON OUT_JSON``: one point (under mpirun)."""
+    # lazy: optional dependency (mpi4py, only under mpirun)
     from mpi4py import MPI
 
     ap = argparse.ArgumentParser(prog="python -m loopgel.compare.study point")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loopgel.compare.study import pareto
+from loopgel.compare.metrics import pareto
 from loopgel.core.results import FileSet
 
 STYLE = {  # family prefix -> (colour, marker)
@@ -42,9 +42,11 @@ def _plain(v, _pos=None) -> str:
 
 
 def plot(summary: dict, fs: FileSet, path: Path) -> None:
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter, LogLocator
 
@@ -60,8 +62,8 @@ def plot(summary: dict, fs: FileSet, path: Path) -> None:
             sel = [r for r in rows if r["family"] == fam]
             for r in sel:
                 e = max(r[key], floor / 10)
-                lv = r["point"]["setting"].get("refine", r["point"]["lattice"]) if r["solver"] == "fem" \
-                    else r["point"]["lattice"]
+                lv = r["point"]["lattice"] if r["solver"] == "glsm" \
+                    else r["point"]["setting"].get("refine", r["point"]["lattice"])
                 ax.plot([r["solve_min_s"], r["solve_median_s"]], [e, e], "-", color=col, lw=1, alpha=0.6)
                 ax.plot(r["solve_median_s"], e, mk, color=col, ms=4 + 2.5 * lv, alpha=0.85, mec="k", mew=0.4)
             ax.plot([], [], mk, color=col, mec="k", mew=0.4, label=fam)

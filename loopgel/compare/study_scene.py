@@ -19,6 +19,8 @@ import dataclasses
 import itertools
 
 import numpy as np
+from scipy.interpolate import make_interp_spline
+from scipy.ndimage import distance_transform_edt
 
 from loopgel.core.errors import SceneError
 from loopgel.core.lattice import Lattice
@@ -84,9 +86,6 @@ def prolong_checkpoint(ck: dict[str, np.ndarray], node_shape: tuple[int, int, in
     grid points (of degree points - 1 along shorter ones); grid points the coarse state lacks (holes) take their nearest
     neighbour's displacement first.  The returned keys cover the whole fine grid (a mesh with
     holes looks up only its own)."""
-    from scipy.interpolate import make_interp_spline
-    from scipy.ndimage import distance_transform_edt
-
     keys, U = np.asarray(ck["keys"]), np.asarray(ck["u"])
     nc = (np.asarray(node_shape, dtype=np.int64) - 1) * m_from + 1
     nf = (np.asarray(node_shape, dtype=np.int64) - 1) * m_to + 1

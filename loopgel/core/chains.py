@@ -15,6 +15,9 @@ equal P_n(0) = (3/(2 pi n b^2))^(3/2)) requires csch(Linv(x)), used here.
 
 from __future__ import annotations
 
+from fractions import Fraction
+from math import comb, factorial
+
 import numpy as np
 
 from loopgel.core.kernel import kernel, where
@@ -209,9 +212,6 @@ _SERIES_BETA = 1.0  # below: series (each term (beta/pi)^2 <= 0.1 of the last); 
 def _langevin_series_coeffs(terms: int) -> np.ndarray:
     """c_k of L(beta) = coth beta - 1/beta = sum_k c_k beta^(2k+1), c_k = 2^(2k+2) B_(2k+2)/(2k+2)!
     (Bernoulli numbers, exact in fractions)."""
-    from fractions import Fraction
-    from math import comb, factorial
-
     B = [Fraction(1)]
     for m in range(1, 2 * terms + 3):
         B.append(-sum(comb(m + 1, j) * B[j] for j in range(m)) / (m + 1))

@@ -35,9 +35,11 @@ def _write_csv(path: Path, header: list[str], rows) -> None:
 
 
 def _plot(path: Path, xlabel: str, ylabel: str, series, title: str) -> None:
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 4.0), dpi=110)

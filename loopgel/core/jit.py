@@ -11,6 +11,7 @@ else in loopgel: importing loopgel never imports numba.
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 import numpy as np
@@ -25,8 +26,6 @@ _REGISTERED = False
 
 def available() -> bool:
     """numba can be imported."""
-    import importlib
-
     try:
         importlib.import_module("numba")
     except ImportError:
@@ -37,9 +36,11 @@ def available() -> bool:
 def numba_kernels() -> Any:
     """Register the shared kernels with numba (once per process); returns the numba module."""
     global _REGISTERED
+    # lazy: optional dependency (numba, the fast extra)
     import numba
 
     if not _REGISTERED:
+        # lazy: optional dependency (numba, the fast extra)
         from numba.core import types
         from numba.extending import overload, register_jitable
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from loopgel.core.analytic import isotropic_roots
+from loopgel.core.effects import Effects
 from loopgel.core.energy import FractionLaw, GelLaw
 from loopgel.core.errors import SceneError
 from loopgel.core.scene import Scene
@@ -126,8 +127,6 @@ def initial_stretch(scene: Scene, law: GelLaw, name: str = "") -> float:
 
 
 def _effects_of(law: GelLaw):
-    from loopgel.core.effects import Effects
-
     return Effects(loops=law.loops, finite_extensibility=law.finite)
 
 

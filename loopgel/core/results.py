@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -26,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from loopgel.core.errors import OutputError
 from loopgel.core.lattice import Lattice
 
 SCHEMA = "loopgel.result/1"
@@ -92,8 +94,6 @@ class FileSet:
         self.add_text(path, json.dumps(clean(data), indent=2, allow_nan=False))
 
     def add_npz(self, path: str | Path, **arrays: Any) -> None:
-        import io
-
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         self.add_bytes(path, buf.getvalue())
@@ -104,8 +104,6 @@ class FileSet:
 
     def add_figure(self, path: str | Path, fig: Any, **savefig: Any) -> None:
         """A matplotlib figure (format from the target's suffix)."""
-        import io
-
         buf = io.BytesIO()
         fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **savefig)
         self.add_bytes(path, buf.getvalue())
@@ -144,8 +142,6 @@ def ensure_folder(out: str | Path, flag: str = "--out") -> Path:
     """``out`` as a folder one can write into (created if need be), checked before any work is
     done: a file, a path under a file, or a folder without write permission is one
     :class:`~loopgel.errors.OutputError`."""
-    from loopgel.core.errors import OutputError
-
     out = Path(out)
     if not str(out).strip():
         raise OutputError(f"{flag}: is empty (give an output folder)")
@@ -353,6 +349,7 @@ MATERIAL_FIELD_DOC = "material id: index into result.json 'parameters' (order of
 
 
 def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
+    # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
 
     return meshio.Mesh(
@@ -434,9 +431,8 @@ def load_result(folder: str | Path) -> RunResult:
         r = load_result("out/fig5a")
         r[-1].x, r[-1].fields["phi"], [s.T for s in r]
     """
+    # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
-
-    from loopgel.core.errors import OutputError
 
     folder = Path(folder)
     try:
@@ -465,6 +461,7 @@ def load_result(folder: str | Path) -> RunResult:
 
 def read_xdmf_series(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
     """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py)."""
+    # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
 
     out = []

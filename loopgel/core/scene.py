@@ -15,6 +15,7 @@ Index conventions: element (i, j, k) with 0 <= i < nx etc.; node (i, j, k) with
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -162,8 +163,6 @@ class Scene:
 def split_increments(scene: Scene) -> Scene:
     """The same scene with every quasi-static step of n increments split into n steps of one:
     the same (T, F) points, each one a protocol step (a snapshot after every increment)."""
-    import copy
-
     if scene.effects.dynamics:
         return scene
     out: list[Step] = []

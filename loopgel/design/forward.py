@@ -14,10 +14,11 @@ import numpy as np
 
 from loopgel.core.contract import Solution, SolveFailure
 from loopgel.core.errors import SceneError, SolverError
-from loopgel.core.lattice import Lattice, build_lattice, fraction_pair
+from loopgel.core.lattice import Lattice, fraction_pair
 from loopgel.core.scene import Scene
+from loopgel.runner.registry import SOLVERS, fraction_solver
 
-__all__ = ["NotDifferentiable", "ForwardFailed", "GlsmForward", "FemForward", "make_forward", "fold_on_path"]
+__all__ = ["NotDifferentiable", "ForwardFailed", "Forward", "GlsmForward", "FemForward", "make_forward", "fold_on_path"]
 
 
 class NotDifferentiable(SolverError):
@@ -64,53 +65,15 @@ class _Forward:
         return ForwardFailed(f"{self.name}: the forward solve of the design failed: {e}")
 
 
-class GlsmForward(_Forward):
-    """The gLSM with the scene's (overridden) settings."""
+class Forward(_Forward):
+    """The forward model of solver ``name``: the solver module's ``fraction_solver`` (the gLSM
+    with the numpy kernels; the FEM compiled once, one process), from the registry."""
 
-    name = "glsm"
-
-    def __init__(self, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
+    def __init__(self, name: str, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
         super().__init__(scene, loops)
-        settings = settings or scene.glsm
-        # the compiled kernels (glsm.fastkernel) hold one law per material, not a loop fraction
-        # per element: the design's forward model runs numpy (GelEnergy refuses "numba" here)
-        self.settings = settings.replace(kernel="numpy") if settings.kernel == "auto" else settings
-        self.stepping = stepping or scene.stepping
-        self._pb = None
-
-    def solve(self, frac: np.ndarray) -> Solution:
-        from loopgel.glsm.api import solve
-        from loopgel.glsm.solver import GLSMProblem
-
-        lat = build_lattice(self.scene, frac=frac, loops=self.loops)
-        try:
-            sol = solve(self.scene, self.settings, stepping=self.stepping, lattice=lat)
-        except SolveFailure as e:
-            raise self._failed(e) from None
-        self.lat, self.sol = lat, sol
-        fin = sol.final
-        pb = GLSMProblem(lat, self.settings.mode, T=fin.T, force=fin.force, kernel=self.settings.kernel)
-        pb.pU = pb.pU_of(pb.model.state(sol.x))
-        self._pb = pb
-        return sol
-
-    def gradient(self, dJdx: np.ndarray) -> np.ndarray:
-        from loopgel.glsm.adjoint import gradient
-
-        self._check(self.sol)
-        return gradient(self._pb, self.sol.x, dJdx)
-
-
-class FemForward(_Forward):
-    """The FEM (``fem.adjoint.FractionSolver``: compiled once, one process)."""
-
-    name = "fem"
-
-    def __init__(self, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
-        super().__init__(scene, loops)
-        from loopgel.fem.adjoint import FractionSolver
-
-        self.solver = FractionSolver(scene, settings or scene.fem, loops, stepping or scene.stepping)
+        self.name = name
+        self.solver = fraction_solver(name, scene, settings, loops, stepping)
+        self.settings = self.solver.settings
 
     def solve(self, frac: np.ndarray) -> Solution:
         try:
@@ -125,10 +88,22 @@ class FemForward(_Forward):
         return self.solver.gradient(dJdx)
 
 
-def make_forward(name: str, scene: Scene, settings=None, loops: str | None = None, stepping=None):
-    """The forward model of solver ``name`` ("glsm" or "fem")."""
-    if name == "glsm":
-        return GlsmForward(scene, settings, loops, stepping)
-    if name == "fem":
-        return FemForward(scene, settings, loops, stepping)
-    raise SceneError(scene.path, "solver", f"unknown solver {name!r} (glsm or fem)")
+class GlsmForward(Forward):
+    """The gLSM with the scene's (overridden) settings."""
+
+    def __init__(self, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
+        super().__init__("glsm", scene, settings, loops, stepping)
+
+
+class FemForward(Forward):
+    """The FEM (``fem.adjoint.FractionSolver``: compiled once, one process)."""
+
+    def __init__(self, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
+        super().__init__("fem", scene, settings, loops, stepping)
+
+
+def make_forward(name: str, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> Forward:
+    """The forward model of solver ``name`` (one of the registry's solvers)."""
+    if name not in SOLVERS:
+        raise SceneError(scene.path, "solver", f"unknown solver {name!r} ({' or '.join(SOLVERS)})")
+    return Forward(name, scene, settings, loops, stepping)

@@ -15,9 +15,11 @@ __all__ = ["convergence_figure", "build_html", "overlay_of"]
 
 def convergence_figure(history: list[dict]):
     """J / J_0, the shape error and the projected gradient against the iteration (stages marked)."""
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     it = np.array([h["iteration"] for h in history])

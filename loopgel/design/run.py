@@ -24,19 +24,27 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import os
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from loopgel.compare.render import figure_bytes, render_many
+from loopgel.core.errors import OutputError
 from loopgel.core.lattice import build_lattice
 from loopgel.core.results import FileSet
 from loopgel.core.scene import load_scene, parse_scene
 from loopgel.design.forward import make_forward
 from loopgel.design.objectives import Target
 from loopgel.design.optimize import Design
+from loopgel.design.report import build_html, convergence_figure, overlay_of
 from loopgel.design.scene_out import design_scene_raw, dumps
-from loopgel.design.spec import DesignSpec, load_design
+from loopgel.design.spec import DesignError, DesignSpec, load_design
+from loopgel.runner.registry import solve
+from loopgel.runner.run import MANIFEST, RunFolder, _signals_deferred, _write
 
 __all__ = ["run_design", "build_targets", "initial_rho"]
 
@@ -66,25 +74,17 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
     for ts in spec.targets:
         par = dict(ts.params)
         if ts.kind == "nodes" and "scene" in par:
-            from loopgel.runner.registry import solve
-
             name = solver_name or spec.solver
             sc = load_scene(par.pop("scene"))
             sol = solve(name, sc, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
             par["y"] = sol.x
         y = par.get("y")
         if ts.kind == "nodes" and y is not None and y.shape[0] != lat.n_nodes:
-            from loopgel.design.spec import DesignError
-
             raise DesignError(spec.path, "target", f"the target has {y.shape[0]} nodes, the sample {lat.n_nodes}")
         t = Target(ts.kind, lat, weight=ts.weight, **par)
         if ts.kind == "points" and y.shape[0] != t.mid.P:
-            from loopgel.design.spec import DesignError
-
             raise DesignError(spec.path, "target", f"the target has {y.shape[0]} points, the mid-surface {t.mid.P}")
         if ts.kind in ("curvature", "fold") and not t.mid.complete:
-            from loopgel.design.spec import DesignError
-
             raise DesignError(spec.path, "target", f"{ts.kind} needs a complete mid-surface (a sheet without holes)")
         out.append(t)
     return out
@@ -95,8 +95,6 @@ def initial_rho(spec: DesignSpec, n: int) -> np.ndarray:
         with np.load(spec.initial_file) as z:
             rho = np.asarray(z["rho"], dtype=float)
         if rho.shape != (n,):
-            from loopgel.design.spec import DesignError
-
             raise DesignError(spec.path, "initial.file", f"holds {rho.shape} values, the sample {n} elements")
         return np.clip(rho, 0.0, 1.0)
     rng = np.random.default_rng(spec.seed)
@@ -129,12 +127,6 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
                solver: str | None = None) -> dict:
     """The whole design run of a design file (module docstring); returns design.json's content.
     ``solver``: design with this solver instead of the file's (the check solver is then the other)."""
-    import json
-    import os
-
-    from loopgel.core.errors import OutputError
-    from loopgel.runner.run import MANIFEST, RunFolder, _signals_deferred, _write
-
     t0 = time.perf_counter()
     spec = load_design(path)
     if solver is not None and solver != spec.solver:
@@ -169,8 +161,6 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
 
 def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, render: bool, t0: float) -> dict:
     """Optimise, binarise, re-solve, stage every output file in ``fs`` (committed by the caller)."""
-    import tomllib
-
     dsg = make_design(spec, log)
     n = dsg.forwards[0].n_design
     rho0 = initial_rho(spec, n)
@@ -188,7 +178,6 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
     scene_text = dumps(raw, f"designed by `loopgel design {Path(spec.path).name}` (binarised)")
     fs.add_text(scene_file, scene_text)
     sc_bin = parse_scene(tomllib.loads(scene_text), str(scene_file))
-    from loopgel.runner.registry import solve
 
     targets0 = dsg.targets[0]
     rows = [{"design": f"continuous (beta {dsg.final_beta:g})", "solver": spec.solver, "J": float(ev.J),
@@ -225,13 +214,11 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
     w.writeheader()
     w.writerows(dsg.history)
     fs.add_text(out / "history.csv", buf.getvalue())
-    from loopgel.compare.render import figure_bytes
 
     conv = figure_bytes(_conv(dsg.history))
     fs.add_bytes(out / "convergence.png", conv)
     if render:
         renders = _renders(spec, lat, targets0, ev, f_cont, f_bin, solved)
-        from loopgel.design.report import build_html
 
         res["wall_s"] = time.perf_counter() - t0
         fs.add_text(out / "report.html", build_html(spec, res, renders, conv))
@@ -252,15 +239,10 @@ def _pct(e):
 
 
 def _conv(history):
-    from loopgel.design.report import convergence_figure
-
     return convergence_figure(history)
 
 
 def _renders(spec, lat, targets, ev, f_cont, f_bin, solved) -> list[tuple[bytes, str]]:
-    from loopgel.compare.render import render_many
-    from loopgel.design.report import overlay_of
-
     t = targets[0]
     jobs = [(lat.X, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction (binary)", "clim": (0, 1),
                                 "title": "binary design on the sample at T_init"})]

@@ -33,15 +33,17 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from loopgel.core.errors import SceneError, SettingError
+from loopgel.core.lattice import fraction_pair
 from loopgel.core.scene import Scene, load_scene, read_text
 
 __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_design", "KINDS"]
@@ -96,11 +98,6 @@ class DesignSpec:
 
     def scene_with_K(self, K: float) -> Scene:
         """The sample with the loop material's K replaced (robust design)."""
-        import copy
-        from dataclasses import replace
-
-        from loopgel.core.lattice import fraction_pair
-
         sc = copy.copy(self.scene)
         _, il = fraction_pair(sc, self.loops)
         name = sc.material_names[il]
@@ -248,7 +245,6 @@ def parse_design(raw: dict, p: str = "<design>") -> DesignSpec:
     loops = raw.get("loops")
     if loops is not None and not isinstance(loops, str):
         raise DesignError(p, "loops", f"must be a material name, got {loops!r}")
-    from loopgel.core.lattice import fraction_pair
 
     try:
         fraction_pair(scene, loops)

@@ -10,8 +10,8 @@
   DG0 Functions, p_U of eq. (6) replacing a placeholder after differentiation (eq. 11 is the
   p_U-fixed stress), T, ln K and gamma0 in one vector Constant.  A new f only changes Function
   values: the kernels are compiled once.
-* :func:`solve_fraction`: the scene's protocol through the shared stepper (the same walk as
-  ``fem.api.solve``) for a loop fraction f.
+* :func:`solve_fraction`: the scene's protocol through the shared stepper (the same protocol entry as
+  ``fem.api.solve``, :func:`fem.protocol.run_protocol`) for a loop fraction f.
 * :meth:`FractionSolver.gradient`: at the equilibrium, K^T lam = dJ/du on the free dofs (K the
   assembled Jacobian of the residual, the Dirichlet rows and columns identity; a transpose solve
   with MUMPS), then
@@ -34,16 +34,17 @@ import numpy as np
 import ufl
 
 from loopgel.core.contract import Solution
+from loopgel.core.energy import GelLaw
 from loopgel.core.errors import SettingError
 from loopgel.core.lattice import Lattice, build_lattice, fraction_pair
 from loopgel.core.scene import Scene
 from loopgel.core.settings import FemSettings, Stepping
-from loopgel.core.stepper import walk
 from loopgel.fem import compat
 from loopgel.fem.backend import FemBackend
 from loopgel.fem.energy import UflLaw, kinematics
 from loopgel.fem.mesh import FemMesh, build_mesh
 from loopgel.fem.problem import GelProblem, Timers
+from loopgel.fem.protocol import run_protocol
 
 PETSc = compat.PETSc
 NAME = "fem"
@@ -55,6 +56,7 @@ class FractionProblem(GelProblem):
     """:class:`GelProblem` whose lattice carries a loop fraction (``lattice.frac``)."""
 
     def __init__(self, fm: FemMesh, opts: FemSettings, T: float, prefix: str = "gelf_") -> None:
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         lat = fm.lattice
@@ -73,7 +75,6 @@ class FractionProblem(GelProblem):
         self.f_fn, self.pre_fn, self.dpre_fn = dfem.Function(Q), dfem.Function(Q), dfem.Function(Q)
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         _, dx = self._measure()
-        from loopgel.core.energy import GelLaw
 
         ul = UflLaw(GelLaw(law.mat, law.finite, True))
         self.laws = [ul]
@@ -117,6 +118,7 @@ class FractionProblem(GelProblem):
     # --- friction of eq. (15) with a per-cell pre ------------------------------------------------
     def friction(self) -> Any:
         """As :meth:`GelProblem.friction` with pre a DG0 Function."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         fm, lat = self.fm, self.fm.lattice
@@ -212,16 +214,12 @@ class FractionSolver:
 
     def solve(self, frac, observer=None) -> Solution:
         """The scene's protocol for loop fraction ``frac`` (a SolveFailure propagates)."""
-        from loopgel.fem.api import _solution
-
         t0 = time.perf_counter()
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
         self.pb.set_lattice(lat)
         self.pb.timers = Timers()
         self.backend = be = FractionBackend(self.pb)
-        w = walk(NAME, self.scene, be, self.stepping, observer=observer)
-        return _solution(self.scene, self.pb, self.settings, self.stepping, w.records, w.snapshots, w.rupture,
-                         w.failed_attempts, t0, None)
+        return run_protocol(self.scene, self.pb, self.settings, self.stepping, backend=be, observer=observer, t0=t0)
 
     def gradient(self, dJdx: np.ndarray) -> np.ndarray:
         """dJ/df per lattice element (E,) at the last solve's equilibrium, for dJ/dx (N, 3) at the

@@ -7,27 +7,40 @@
 Under mpirun every rank calls ``solve``; positions and fields of the Solution are on rank 0
 (None elsewhere).  An observer with an ``xdmf_path`` attribute (the command line's writer) also
 gets the FEM's XDMF time series there, one time step per accepted point (loopgel/fem/output.py).
+
+What the runner asks of a solver module (loopgel/runner/registry.py): ``PARALLEL`` (runs under
+mpirun), ``SERIES`` (its own time series, a file name in the run folder), ``world()`` (the MPI
+communicator of a launch), ``compile_note(note)`` (where JIT-compile messages go),
+``petsc_options(text)`` (the ``--petsc`` options) and ``fraction_solver(...)`` (the design's
+forward model).
 """
 
 from __future__ import annotations
 
 import logging
+import shlex
 import time
+from collections.abc import Callable
 from typing import Any
 
-from loopgel.core.contract import Observer, Resume, Solution, SolveFailure
+from loopgel.core.contract import Observer, Resume, Solution
 from loopgel.core.errors import SettingError
 from loopgel.core.lattice import Lattice, build_lattice
 from loopgel.core.scene import Scene
 from loopgel.core.settings import FemSettings, Stepping
-from loopgel.core.stepper import walk
-from loopgel.fem import compat
+from loopgel.fem import compat, jitcache
+from loopgel.fem.adjoint import FractionSolver
 from loopgel.fem.backend import FemBackend
 from loopgel.fem.mesh import build_mesh
+from loopgel.fem.output import XdmfObserver, XdmfSeries
 from loopgel.fem.problem import GelProblem
+from loopgel.fem.protocol import run_protocol
 
 NAME = "fem"
+TITLE = "FEM"  # in messages
 Settings = FemSettings
+PARALLEL = True  # every rank calls solve under mpirun
+SERIES = "fem_series.xdmf"  # the XDMF series written beside the VTU files (scene key outputs.vtu)
 
 logging.getLogger("ffcx").setLevel(logging.WARNING)  # FFCx reports every JIT compile at INFO
 logging.getLogger("UFL").setLevel(logging.WARNING)
@@ -56,9 +69,9 @@ def make_problem(scene: Scene, settings: FemSettings | None = None, comm: Any = 
     return GelProblem(fm, settings, scene.T_init)
 
 
-def walk_problem(pb: GelProblem, scene: Scene, stepping: Stepping | None = None):
+def walk_problem(pb: GelProblem, scene: Scene, stepping: Stepping | None = None) -> Solution:
     """Walk ``scene``'s protocol on an existing problem (benchmarks read ``pb.timers``)."""
-    return walk(NAME, scene, FemBackend(pb), stepping or scene.stepping)
+    return run_protocol(scene, pb, pb.opts, stepping or scene.stepping)
 
 
 def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Stepping | None = None,
@@ -71,47 +84,44 @@ def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Steppi
     pb = make_problem(scene, settings, comm)
     be = FemBackend(pb)
     series = None
-    xdmf = getattr(observer, "xdmf_path", None)  # the command line's writer asks for loopgel/fem/output.py's series
+    xdmf = getattr(observer, "xdmf_path", None)  # the run folder asks for the series of SERIES (loopgel/fem/output.py)
     if xdmf is not None:
-        from loopgel.fem.output import XdmfObserver, XdmfSeries
-
         series = XdmfSeries(be, xdmf)
         observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records))
     try:
-        w = walk(NAME, scene, be, stepping, resume=resume, observer=observer)
-    except SolveFailure as e:
-        e.solution = _solution(scene, pb, settings, stepping, e.records, e.snapshots, None, e.attempts, t0, resume)
-        raise
+        return run_protocol(scene, pb, settings, stepping, backend=be, resume=resume, observer=observer, t0=t0)
     finally:
         if series is not None:
             series.close()
-    return _solution(scene, pb, settings, stepping, w.records, w.snapshots, w.rupture, w.failed_attempts, t0,
-                     resume)
 
 
-def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed, t0, resume) -> Solution:
-    t = pb.timers
-    ndofs = pb.V.dofmap.index_map.size_global * pb.V.dofmap.index_map_bs
-    info = {
-        "dolfinx": compat.dolfinx_version,
-        "ranks": pb.comm.size,
-        "refine": pb.fm.refine,
-        "degree": settings.degree,
-        "quadrature": pb.quadrature,
-        "linear": pb.linear,  # the solver run ("auto" resolved by size)
-        "kernel": settings.kernel,
-        "law": pb.qkernel.law if pb.qkernel is not None else "ufl",  # solver.fem.law resolved (numpy / numba)
-        "law_load_s": pb.qkernel.warm_s if pb.qkernel is not None else 0.0,  # loading the compiled law
-        "dofs": int(ndofs),
-        "cells": int(pb.fm.mesh.topology.index_map(3).size_global),
-        "compile_s": pb.compile_time,
-        "newton_total": t.newton_its,
-        "assembly_s": t.assembly_F + t.assembly_J,
-        "linear_s": t.linear,
-        "linear_its": t.ksp_its,  # GMRES iterations (GAMG; 1 per solve with LU)
-        "pc_builds": t.pc_builds,  # GAMG preconditioners built (solver.fem.pc_reuse)
-        "relaxations": sum(1 for r in records if r.kind == "relaxation"),
-    }
-    return Solution(NAME, scene, pb.fm.lattice, {"stepping": stepping.to_dict(), NAME: settings.to_dict()},
-                    records, snapshots, rupture, failed, info, time.perf_counter() - t0,
-                    None if resume is None else resume.step + 1)
+def world() -> Any:
+    """The communicator of this launch (MPI.COMM_WORLD; one rank without mpirun)."""
+    return compat.MPI.COMM_WORLD
+
+
+def compile_note(note: Callable[[str], None] | None) -> None:
+    """Send FFCx's JIT-compile messages (a compile, a wait for another process's) to ``note``."""
+    jitcache.set_note(note)
+
+
+def petsc_options(text: str) -> None:
+    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix (``--petsc``)."""
+    opts = compat.PETSc.Options()
+    toks = shlex.split(text)
+    i = 0
+    while i < len(toks):
+        t = toks[i]
+        if not t.startswith("-") or len(t) < 2:
+            raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
+        name = t.lstrip("-")
+        val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
+        opts[f"gel_{name}"] = val
+        i += 2 if val != "" else 1
+
+
+def fraction_solver(scene: Scene, settings: FemSettings | None = None, loops: str | None = None,
+                    stepping: Stepping | None = None) -> FractionSolver:
+    """The design's forward model: one problem (compiled once) solved for any loop fraction, with
+    ``gradient(dJ/dx)`` (loopgel/fem/adjoint.py)."""
+    return FractionSolver(scene, settings or scene.fem, loops, stepping or scene.stepping)

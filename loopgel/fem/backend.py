@@ -144,6 +144,7 @@ class FemBackend:
         cm = self.lat.cell_mat[el]
         out = np.zeros_like(I1q)
         if self._pU_exprs is None:
+            # lazy: basix after loopgel.fem.compat (dolfinx_solver first on the pip route)
             import basix
 
             qp, _ = basix.make_quadrature(basix.CellType.hexahedron, pb.quadrature)

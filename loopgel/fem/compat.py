@@ -21,6 +21,9 @@ Checked on dolfinx 0.5.2 (Debian) and 0.11 (``dolfinx-solver-real``).
 from __future__ import annotations
 
 import inspect
+import os
+import shutil
+import sys
 from typing import Any
 
 try:  # the dolfinx-solver-* wheels (dolfinx >= 0.10 on PyPI) must be imported before dolfinx
@@ -28,12 +31,15 @@ try:  # the dolfinx-solver-* wheels (dolfinx >= 0.10 on PyPI) must be imported b
 except ImportError:  # Debian's dolfinx and other builds
     pass
 
+import basix
 import dolfinx
 import dolfinx.fem as _fem
 import dolfinx.fem.petsc as _fpetsc
 import dolfinx.mesh as _mesh
 import numpy as np
 import ufl
+from dolfinx.io import XDMFFile
+from dolfinx.mesh import compute_midpoints
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -91,7 +97,7 @@ def _hex_coordinate_domain(gdim: int = 3) -> Any:
     """The UFL domain of a Q1 hexahedral mesh (ufl.VectorElement in 0.5, basix.ufl later)."""
     if hasattr(ufl, "VectorElement"):
         return ufl.Mesh(ufl.VectorElement("Lagrange", ufl.hexahedron, 1))
-    import basix.ufl  # dolfinx >= 0.7
+    import basix.ufl  # lazy: basix.ufl is the element API of dolfinx >= 0.7 only
 
     return ufl.Mesh(basix.ufl.element("Lagrange", "hexahedron", 1, shape=(gdim,)))
 
@@ -163,7 +169,7 @@ def quadrature_space(msh: Any, degree: int) -> Any:
     if hasattr(ufl, "FiniteElement"):
         el = ufl.FiniteElement("Quadrature", msh.ufl_cell(), degree=degree, quad_scheme="default")
         return _fem.FunctionSpace(msh, el)
-    import basix.ufl  # dolfinx >= 0.7
+    import basix.ufl  # lazy: basix.ufl is the element API of dolfinx >= 0.7 only
 
     el = basix.ufl.quadrature_element(msh.basix_cell(), value_shape=(), scheme="default", degree=degree)
     return _fem.functionspace(msh, el)
@@ -171,8 +177,6 @@ def quadrature_space(msh: Any, degree: int) -> Any:
 
 def quadrature_points(degree: int) -> tuple[np.ndarray, np.ndarray]:
     """(points (nq, 3), weights (nq,)) of the default rule of ``degree`` on the reference hexahedron."""
-    import basix
-
     pts, wts = basix.make_quadrature(basix.CellType.hexahedron, degree)
     return np.asarray(pts, dtype=np.float64), np.asarray(wts, dtype=np.float64)
 
@@ -187,8 +191,6 @@ def cell_dofs(V: Any) -> np.ndarray:
 
 def cell_midpoints(msh: Any, cells: np.ndarray) -> np.ndarray:
     """Midpoints (cells, 3) of the given local cells."""
-    from dolfinx.mesh import compute_midpoints
-
     return np.asarray(compute_midpoints(msh, msh.topology.dim, np.asarray(cells, dtype=np.int32)))[:, :3]
 
 
@@ -303,10 +305,6 @@ def mpiexec_command(python: str | None = None) -> list[str] | None:
     A launcher next to the interpreter (a venv holding its own MPI, e.g. the MPICH of the
     dolfinx-solver wheels) wins; otherwise ``mpirun --allow-run-as-root`` (Open MPI, Debian)
     or ``mpiexec`` from PATH.  None when there is none."""
-    import os
-    import shutil
-    import sys
-
     bindir = os.path.dirname(python or sys.executable)
     for name in ("mpiexec", "mpirun"):
         cand = os.path.join(bindir, name)
@@ -331,8 +329,6 @@ def scatter_function(u: Any) -> None:
 # --- output ---------------------------------------------------------------------------------
 def xdmf_write(path: str, msh: Any, functions: list, t: float = 0.0) -> None:
     """Mesh and functions (on the mesh's geometry degree) to one XDMF file."""
-    from dolfinx.io import XDMFFile
-
     with XDMFFile(msh.comm, str(path), "w") as f:
         f.write_mesh(msh)
         for u in functions:

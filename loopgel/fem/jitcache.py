@@ -162,6 +162,7 @@ def _releasing(orig: Callable) -> Callable:
 
 def install() -> bool:
     """Wrap FFCx's JIT cache lookup (idempotent); False if this FFCx has no such function."""
+    # lazy: ffcx after dolfinx (loopgel.fem.compat)
     import ffcx.codegeneration.jit as jit
 
     look = getattr(jit, "get_cached_module", None)

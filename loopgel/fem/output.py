@@ -22,11 +22,13 @@ resume point on.
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from loopgel.core.results import atomic_write_text
 from loopgel.fem import compat
 
 CELL_FIELDS = ("phi", "p_U", "lam_bar", "material")
@@ -42,6 +44,7 @@ class XdmfSeries:
     """``write(index)`` appends the backend's current state as time ``index``; ``close()``."""
 
     def __init__(self, backend: Any, path: str | Path) -> None:
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
         from dolfinx.io import XDMFFile
 
@@ -91,10 +94,6 @@ class XdmfSeries:
 def merge_collections(path: str | Path) -> None:
     """dolfinx writes one temporal collection per function; merge them into one collection with
     every field at each time step (one grid for ParaView and for meshio's TimeSeriesReader)."""
-    import xml.etree.ElementTree as ET
-
-    from loopgel.core.results import atomic_write_text
-
     XI = "http://www.w3.org/2001/XInclude"
     ET.register_namespace("xi", XI)
     path = Path(path)

@@ -40,6 +40,7 @@ from loopgel.core.settings import FemSettings
 from loopgel.fem import compat
 from loopgel.fem.energy import UflLaw, kinematics
 from loopgel.fem.mesh import FemMesh
+from loopgel.fem.qkernel import QuadratureKernel
 
 PETSc = compat.PETSc
 KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/fem.md)
@@ -172,6 +173,7 @@ class GelProblem:
         lat = fm.lattice
         msh = fm.mesh
         V = self.V
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         # One vector Constant (T, pre_0, pre_1, ..., ln K_m, gamma0_m).  T, pre, K and gamma0 as
@@ -193,8 +195,6 @@ class GelProblem:
         self.qkernel = None
         if opts.kernel == "quadrature":
             # the law in numpy at the quadrature points (fem.qkernel): forms without material constants
-            from loopgel.fem.qkernel import QuadratureKernel
-
             self.qkernel = QuadratureKernel(fm, self.u, q, law=opts.law)
             self.R_ufl, self.J_ufl = self.qkernel.forms(v, du)
         elif opts.kernel == "ufl":
@@ -242,6 +242,7 @@ class GelProblem:
     # --- the set-up shared with fem.adjoint.FractionProblem ----------------------------------
     def _setup_spaces(self, fm: FemMesh, opts: FemSettings) -> None:
         """Mesh, settings, the displacement space and its functions."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         self.fm, self.opts = fm, opts
@@ -271,6 +272,7 @@ class GelProblem:
     def _setup_rest(self, prefix: str, c0v0: float) -> Any:
         """Per-quadrature-point kinematics (the guard, the output fields), boundary conditions and
         loads, the solver, the state of the stepping; returns the quadrature points."""
+        # lazy: basix after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import basix
 
         qp, self.qw = basix.make_quadrature(basix.CellType.hexahedron, self.quadrature)
@@ -327,6 +329,7 @@ class GelProblem:
         """sum over force sets of int t_s . v ds over the mesh facets lying on the set's lattice
         faces: at refine 1 exactly the lattice's consistent nodal loads, under refinement the same
         uniform traction (no point-load singularity)."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.mesh as dmesh
 
         msh, lat = self.fm.mesh, self.fm.lattice
@@ -594,6 +597,7 @@ class GelProblem:
         f = Lambda0 (phi/phi0)^(-3/2) (1 - phi) per cell (eq. 12) from the cell's mean J, V_a =
         int N_a dX_ref the dof's lumped reference volume (zero rows on Dirichlet dofs get 0).
         At refine 1, Q1: exactly the gLSM's M_n of ``glsm.solver``.  A PETSc vector."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         fm, lat = self.fm, self.fm.lattice

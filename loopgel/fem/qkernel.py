@@ -33,7 +33,7 @@ import numpy as np
 import ufl
 
 from loopgel.core.energy import GelLaw
-from loopgel.core.errors import ChainRupture
+from loopgel.core.errors import ChainRupture, SettingError
 from loopgel.fem import compat, qlaw
 from loopgel.fem.energy import kinematics
 from loopgel.fem.mesh import FemMesh
@@ -56,13 +56,12 @@ class QuadratureKernel:
     """Quadrature-point coefficients of the law for the displacement ``u`` on ``fm``."""
 
     def __init__(self, fm: FemMesh, u: Any, quadrature: int, law: str = "auto") -> None:
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         if law not in qlaw.LAWS:
             raise ValueError(f"unknown FEM law backend {law!r} (one of {', '.join(qlaw.LAWS)})")
         if law == "numba" and not qlaw.available():
-            from loopgel.core.errors import SettingError
-
             raise SettingError("solver.fem.law", "'numba': numba is not installed (pip install -c constraints.txt "
                                "'numba>=0.59', or use 'auto' / 'numpy')")
 

@@ -21,6 +21,9 @@ loopgel kernels and of this file.
 
 from __future__ import annotations
 
+import hashlib
+import inspect
+import sys
 import time
 
 import numpy as np
@@ -28,7 +31,7 @@ import numpy as np
 from loopgel.core import energy as _energy
 from loopgel.core import kernel as _lk
 from loopgel.core.energy import PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N
-from loopgel.core.jit import available
+from loopgel.core.jit import available, numba_kernels
 
 __all__ = ["available", "coefficients", "warm", "LAWS"]
 
@@ -45,8 +48,6 @@ _FUNC = None
 
 
 def _build(key: str):
-    from loopgel.core.jit import numba_kernels
-
     numba = numba_kernels()
     pU_and_slope_k = _energy.pU_and_slope_k
     lattice_coeffs_k = _energy.lattice_coeffs_k
@@ -84,10 +85,6 @@ def _build(key: str):
 def _compiled():
     global _FUNC
     if _FUNC is None:
-        import hashlib
-        import inspect
-        import sys
-
         key = _lk.source_hash() + inspect.getsource(sys.modules[__name__])
         _FUNC = _build(hashlib.sha256(key.encode()).hexdigest())
     return _FUNC

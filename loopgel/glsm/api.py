@@ -4,6 +4,10 @@
     sol = solve(scene)                       # scene.glsm settings
     sol = solve(scene, scene.glsm.replace(mode="gauss", tol=1e-9))
     sol.x, sol.fields["phi"], sol.records, sol.rupture
+
+What the runner asks of a solver module (loopgel/runner/registry.py; the FEM's loopgel/fem/api.py
+has the full list): ``PARALLEL`` False (one process) and ``fraction_solver`` (the design's
+forward model).
 """
 
 from __future__ import annotations
@@ -16,11 +20,15 @@ from loopgel.core.lattice import Lattice, build_lattice
 from loopgel.core.scene import Scene
 from loopgel.core.settings import GlsmSettings, Stepping
 from loopgel.core.stepper import walk
+from loopgel.glsm.adjoint import gradient
 from loopgel.glsm.backend import GlsmBackend
 from loopgel.glsm.linear import check_linear
+from loopgel.glsm.solver import GLSMProblem
 
 NAME = "glsm"
+TITLE = "gLSM"  # in messages
 Settings = GlsmSettings
+PARALLEL = False  # one process: refused under mpirun (check)
 
 
 def discretisation(scene: Scene, settings: GlsmSettings) -> dict:
@@ -67,3 +75,41 @@ def _solution(scene, lat, settings, stepping, be, records, snapshots, rupture, f
     return Solution(NAME, scene, lat, {"stepping": stepping.to_dict(), NAME: settings.to_dict()}, records,
                     snapshots, rupture, failed, info, time.perf_counter() - t0,
                     None if resume is None else resume.step + 1)
+
+
+class FractionSolver:
+    """The design's forward model with the gLSM: the scene's protocol for a loop fraction per
+    element, and the adjoint gradient at its end (loopgel/glsm/adjoint.py)."""
+
+    def __init__(self, scene: Scene, settings: GlsmSettings | None = None, loops: str | None = None,
+                 stepping: Stepping | None = None) -> None:
+        settings = settings or scene.glsm
+        # the compiled kernels (glsm.fastkernel) hold one law per material, not a loop fraction
+        # per element: the design's forward model runs numpy (GelEnergy refuses "numba" here)
+        self.settings = settings.replace(kernel="numpy") if settings.kernel == "auto" else settings
+        self.scene, self.loops = scene, loops
+        self.stepping = stepping or scene.stepping
+        self.lattice: Lattice | None = None
+        self._pb: GLSMProblem | None = None
+        self._x = None
+
+    def solve(self, frac) -> Solution:
+        """The scene's protocol for loop fraction ``frac`` (a SolveFailure propagates)."""
+        lat = build_lattice(self.scene, frac=frac, loops=self.loops)
+        sol = solve(self.scene, self.settings, stepping=self.stepping, lattice=lat)
+        self.lattice = lat
+        fin = sol.final
+        pb = GLSMProblem(lat, self.settings.mode, T=fin.T, force=fin.force, kernel=self.settings.kernel)
+        pb.pU = pb.pU_of(pb.model.state(sol.x))
+        self._pb, self._x = pb, sol.x
+        return sol
+
+    def gradient(self, dJdx):
+        """dJ/df per element at the last solve's equilibrium, for dJ/dx (N, 3) at the nodes."""
+        return gradient(self._pb, self._x, dJdx)
+
+
+def fraction_solver(scene: Scene, settings: GlsmSettings | None = None, loops: str | None = None,
+                    stepping: Stepping | None = None) -> FractionSolver:
+    """The design's forward model (:class:`FractionSolver`)."""
+    return FractionSolver(scene, settings, loops, stepping)

@@ -29,15 +29,27 @@ it can be imported; the module itself does not import numba (:func:`compiled` do
 
 from __future__ import annotations
 
+import hashlib
+import inspect
+import sys
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
 from loopgel.core import energy as _energy
 from loopgel.core import kernel as _lk
 from loopgel.core.energy import PRM_C0V0, PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N, PRM_Z0, PRM_Z0L
-from loopgel.core.jit import available  # noqa: F401 - numba can be imported (re-exported)
+from loopgel.core.errors import ChainRupture
+from loopgel.core.jit import (
+    available,  # noqa: F401 - numba can be imported (re-exported)
+    numba_kernels,
+)
 from loopgel.core.langevin import linv_k, zeta_of_k
+from loopgel.core.lattice import HEX_OFFSETS
+from loopgel.glsm.domain import InvalidState
+from loopgel.glsm.element import HexKernel
+from loopgel.glsm.linear import _released
 
 __all__ = ["available", "compiled", "warm", "FastKernel"]
 
@@ -58,8 +70,6 @@ def avg_tables(kern) -> tuple:
     of k set, so that e = X M is the 8-point Walsh-Hadamard transform of the node positions
     (three butterfly stages, 24 additions per coordinate, in place of the 64 products of
     X M); checked here against ``M`` entry by entry (RuntimeError otherwise)."""
-    from loopgel.core.lattice import HEX_OFFSETS
-
     off = np.asarray(HEX_OFFSETS)
     hp = np.empty(8, dtype=np.int64)
     hp[off[:, 0] + 2 * off[:, 1] + 4 * off[:, 2]] = np.arange(8)
@@ -168,9 +178,8 @@ def _diff(fp, f0, fm, dx):
 
 def _build(key: str) -> dict:
     """Compile the kernels (``key``: the source hash, so that an edit of the law recompiles)."""
+    # lazy: optional dependency (numba, the fast extra)
     from numba.extending import register_jitable
-
-    from loopgel.core.jit import numba_kernels
 
     if _energy.N_PRM != 14:
         raise RuntimeError("glsm.fastkernel._prm_row spells out the 14 law parameters of loopgel.energy: update it")
@@ -692,10 +701,6 @@ def compiled() -> dict:
     first call)."""
     global _FUNCS
     if _FUNCS is None:
-        import hashlib
-        import inspect
-        import sys
-
         key = _lk.source_hash() + inspect.getsource(sys.modules[__name__])
         _FUNCS = _build(hashlib.sha256(key.encode()).hexdigest())
     return _FUNCS
@@ -706,8 +711,6 @@ def warm() -> float:
     on a one-element lattice; returns the wall seconds (reported by bench/glsm_bench.py)."""
     t0 = time.perf_counter()
     funcs = compiled()
-    from loopgel.core.lattice import HEX_OFFSETS
-    from loopgel.glsm.element import HexKernel
 
     k = HexKernel(1.0)
     hp, left, right, tgt, wt, wI = avg_tables(k)
@@ -740,9 +743,7 @@ class FastKernel:
     def __init__(self, model) -> None:
         global _WARM
         if not _WARM:  # load every kernel now, in a worker thread: a signal during the (uninterruptible)
-            from loopgel.glsm.linear import _released  # LLVM calls still ends the run at once (loopgel/glsm/linear.py)
-
-            _released(warm)
+            _released(warm)  # LLVM calls still ends the run at once (loopgel/glsm/linear.py)
             _WARM = True
         self.f = compiled()
         lat = model.lat
@@ -783,8 +784,6 @@ class FastKernel:
     def _rupture(self) -> None:
         """ChainRupture for the first material whose load-bearing chain reached full extension
         (as :meth:`loopgel.energy.GelLaw.lattice_derivs`, material after material)."""
-        from loopgel.core.errors import ChainRupture
-
         for m in range(len(self.laws)):
             if self.finite[m] and self._I1max[m] > 0.0:
                 xm = np.sqrt(self._I1max[m] / (3.0 * self.N_load[m]))
@@ -793,8 +792,6 @@ class FastKernel:
 
     def state(self, x: np.ndarray):
         """(I1, J) per element, average mode; InvalidState when phi >= 1 somewhere."""
-        from loopgel.glsm.model import InvalidState
-
         x = _arr(x)
         I1 = np.empty(self.cells.shape[0])
         J = np.empty(self.cells.shape[0])
@@ -816,14 +813,11 @@ class FastKernel:
                                                         self.hp, left, right, tgt, wt, self.wI, self.size, F,
                                                         self._I1max, self._cap)
             if bad or nonfinite or rupt:
-                from loopgel.glsm.model import InvalidState
-
                 if bad:
                     raise InvalidState("polymer volume fraction phi >= 1 (or an inverted element)")
                 self._rupture()
                 raise InvalidState("a folded strand is past full extension (infinite chain force)")
             return F
-        from loopgel.glsm.model import InvalidState
 
         pU2 = pU.reshape(pU.shape[0], -1)
         self._I1max[:] = 0.0
@@ -853,10 +847,6 @@ class FastKernel:
         """The Newton tangent (:meth:`glsm.model.GelEnergy.tangent`) at positions x, compiled and summed
         straight into the CSC values (no (E, 24, 24) element matrices): ``dpU`` None (p_U fixed),
         ``"steady"`` (d p_U/d I1 of eq. 6, computed here) or d p_U/d I1 at the evaluation points."""
-        import scipy.sparse as sp
-
-        from loopgel.glsm.model import InvalidState
-
         E = self.cells.shape[0]
         key = None if dofs is None else dofs.tobytes()
         pat = self._slots.get(key)
@@ -886,8 +876,6 @@ class FastKernel:
     def _pattern(self, dofs: np.ndarray | None) -> tuple:
         """(slot per element entry (E*576, -1: a dropped dof), indices, indptr, m, nnz) of the tangent on
         ``dofs`` (all if None), built from the node graph (``tangent_pattern``)."""
-        import scipy.sparse as sp
-
         E, N = self.cells.shape[0], self.model.N
         inc = sp.csr_matrix((np.ones(8 * E), self.cells.ravel(), np.arange(0, 8 * E + 1, 8)), shape=(E, N))
         graph = (inc.T @ inc).tocsr()  # nodes sharing an element (symmetric)
@@ -925,8 +913,6 @@ def _arr(a) -> np.ndarray:
 
 def _geometry_errors(nan_x: int, inverted: int, bad: int) -> None:
     """The InvalidState of :meth:`glsm.model.GelEnergy.geometry`, in its order."""
-    from loopgel.glsm.model import InvalidState
-
     if nan_x:
         raise InvalidState("non-finite node positions")
     if inverted:

@@ -178,6 +178,7 @@ def _petsc() -> tuple[Any, Any]:
     if not _PETSC:
         if "petsc4py.PETSc" not in sys.modules:
             try:
+                # lazy: optional dependency (petsc4py: PETSc linear solvers only)
                 import petsc4py
             except ImportError:
                 raise SolverError(
@@ -185,6 +186,7 @@ def _petsc() -> tuple[Any, Any]:
                     "use linear = \"superlu\"") from None
 
             petsc4py.init([sys.argv[0] if sys.argv and sys.argv[0] else "loopgel", "-no_signal_handler"])
+        # lazy: optional dependency (petsc4py: PETSc linear solvers only)
         from petsc4py import PETSc
 
         path = None

@@ -23,6 +23,7 @@ from loopgel.core.energy import FractionLaw, GelLaw
 from loopgel.core.errors import EXIT_BAD_INPUT, LoopgelError
 from loopgel.core.lattice import Lattice
 from loopgel.glsm import fastkernel
+from loopgel.glsm.domain import InvalidState
 from loopgel.glsm.element import Geometry, HexKernel
 
 __all__ = ["GelEnergy", "InvalidState", "MODES", "KERNELS", "KernelUnavailable"]
@@ -35,11 +36,6 @@ class KernelUnavailable(LoopgelError):
     """``kernel = "numba"`` asked for, numba not importable."""
 
     exit_code = EXIT_BAD_INPUT
-
-
-class InvalidState(ArithmeticError):
-    """A configuration outside the model's domain (phi >= 1, an inverted element, a
-    chain past full extension): the solvers cut the step that led there."""
 
 
 BLOCK = 1024  # elements per block in the average-mode force path (temporaries stay in cache)

@@ -5,6 +5,17 @@ Each entry is a module with ``NAME``, ``Settings`` (its typed settings class),
 run, before anything is solved) and ``solve(scene, settings, *, stepping, resume, observer,
 comm) -> loopgel.contract.Solution`` (``glsm.api``, ``fem.api``).  Modules are imported on
 first use: the FEM needs dolfinx, the gLSM does not.
+
+The runner asks a solver module instead of branching on its name; what a module may declare:
+
+* ``PARALLEL``: True if it runs under mpirun (every rank calls ``solve``), False: one process;
+* ``SERIES``: a time series of its own written into the run folder under this file name (the
+  observer's ``xdmf_path``; scene key ``outputs.vtu``);
+* ``world()``: the MPI communicator of a launch (absent: no MPI);
+* ``compile_note(note)``: where its JIT-compile messages go (the progress line's ``note``);
+* ``petsc_options(text)``: PETSc options of ``--petsc`` (absent: the flag is refused);
+* ``fraction_solver(scene, settings, loops, stepping)``: the design's forward model, an object with
+  ``solve(frac) -> Solution``, ``lattice``, ``settings`` and ``gradient(dJ/dx) -> dJ/df``.
 """
 
 from __future__ import annotations
@@ -61,3 +72,8 @@ def solve(name: str, scene: Scene, *, stepping: dict | None = None, observer=Non
     settings = settings_of(name, scene, **overrides)
     check(name, scene, settings, comm)
     return mod.solve(scene, settings, stepping=st, observer=observer, comm=comm, resume=resume)
+
+
+def fraction_solver(name: str, scene: Scene, settings: Any = None, loops: str | None = None, stepping: Any = None):
+    """The design's forward model of solver ``name`` (its module's ``fraction_solver``)."""
+    return solver(name).fraction_solver(scene, settings, loops, stepping)

@@ -28,6 +28,7 @@ run on several ranks.
 from __future__ import annotations
 
 import contextlib
+import copy
 import errno
 import fcntl
 import json
@@ -43,9 +44,12 @@ import numpy as np
 
 from loopgel.core.contract import Resume, Snapshot, Solution, SolveFailure, StepRecord
 from loopgel.core.errors import CheckpointError, LoopgelError, OutputError
+from loopgel.core.lattice import build_lattice, check_protocol_states
 from loopgel.core.results import FileSet, ensure_folder, pvd_text, result_dict
-from loopgel.core.scene import Scene
+from loopgel.core.scene import Scene, check_settings, given_settings
 from loopgel.runner.progress import Progress
+from loopgel.runner.registry import check as check_solver
+from loopgel.runner.registry import solver as get_solver
 
 __all__ = ["run", "RunFolder", "OutputError", "CheckpointError"]
 
@@ -282,11 +286,6 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         stop_after: int | None = None) -> dict | None:
     """Run ``scene`` with a solver into ``out`` (module docstring); returns the result dict on
     rank 0.  Raises LoopgelError subclasses (exit 2 bad input / folder, 3 a failed solve)."""
-    from loopgel.core.lattice import build_lattice, check_protocol_states
-    from loopgel.core.scene import check_settings, given_settings
-    from loopgel.runner.registry import check as check_solver
-    from loopgel.runner.registry import solver as get_solver
-
     t0 = time.perf_counter()
     # --- everything that can be refused is refused before the folder is touched ---
     mod = get_solver(solver_name)
@@ -322,12 +321,10 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         bar = Progress(f"{solver_name} {scene.name}", enabled=progress and root)
         writer = _Writer(folder, scene, solver_name, fp, bar, root, comm)
         writer.lat = lat
-        if solver_name == "fem":
-            from loopgel.fem import jitcache
-
-            jitcache.set_note(bar.note)
-        if solver_name == "fem" and scene.outputs.get("vtu", True):
-            writer.xdmf_path = str(folder.out / "fem_series.xdmf")
+        if hasattr(mod, "compile_note"):
+            mod.compile_note(bar.note)
+        if getattr(mod, "SERIES", None) and scene.outputs.get("vtu", True):
+            writer.xdmf_path = str(folder.out / mod.SERIES)
         if kind == "resume" and root:
             bar.note(f"resuming after protocol step {res.step}")
             writer.series = _earlier_series(folder, res)
@@ -368,8 +365,6 @@ def _earlier_series(folder: RunFolder, res: Resume) -> list[tuple[Snapshot, str]
 
 
 def _truncated(scene: Scene, n: int) -> Scene:
-    import copy
-
     sc = copy.copy(scene)
     sc.steps = scene.steps[:n]
     return sc

@@ -19,6 +19,7 @@ from loopgel.compare import measures as ms
 from loopgel.compare.gallery.checks import Statement
 from loopgel.compare.gallery.runs import LABELS, RunFailed, load, without_force, without_loops
 from loopgel.compare.gallery.sample import Context, Sample, pictures
+from loopgel.compare.render import figure_bytes
 
 FIG10_UNFOLD = Statement(
     "fig10.unfold", "Fig. 10",
@@ -208,11 +209,11 @@ def fig11(c: Context) -> Sample:
 
 def _force_plot(s: Sample, ramp: dict[float, dict]) -> None:
     """The force factor and the largest chain extension against time, up to the rupture."""
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 
-    from loopgel.compare.render import figure_bytes
-
     matplotlib.use("Agg")
+    # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))

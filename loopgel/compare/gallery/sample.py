@@ -10,6 +10,8 @@ import numpy as np
 
 from loopgel.compare.gallery.checks import Outcome, Statement, spread, verdict
 from loopgel.compare.gallery.runs import LABELS, Run, RunFailed, Runner
+from loopgel.compare.metrics import element_fields_from_positions
+from loopgel.compare.render import render_many
 
 
 @dataclass
@@ -87,8 +89,6 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
     """Start state (materials) and the end state of every variant that finished (phi, one colour
     range for all), in ``views`` ("iso", "xz" side view, "xy" top view), queued for
     :func:`render_all` (one render worker for the whole gallery)."""
-    from loopgel.compare.metrics import element_fields_from_positions
-
     jobs, caps = [], []
     tag = f" ({what})" if what else ""
     ok = {v: r for v, r in ends.items() if r.ok}
@@ -123,8 +123,6 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
 
 def render_all(samples: list[Sample]) -> None:
     """Render every queued picture of ``samples`` in one child process (compare.render)."""
-    from loopgel.compare.render import render_many
-
     queue = [(s, i, job) for s in samples for i, job in s.jobs]
     if not queue:
         return
