@@ -15,6 +15,7 @@ import signal
 import sys
 from dataclasses import fields
 
+from loopgel import __version__
 from loopgel.core.errors import EXIT_BAD_INPUT, LoopgelError, OutputError, SettingError, printable
 from loopgel.core.settings import FemSettings, GlsmSettings, Stepping
 
@@ -63,6 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="loopgel", formatter_class=fmt,
                                  description="Polymer gels patterned with loops: a gel lattice spring model (glsm) "
                                  "and a finite-element model (fem), cross-checked.", epilog=__doc__)
+    ap.add_argument("--version", action="version", version=f"loopgel {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     def cmd(name: str, help_: str) -> argparse.ArgumentParser:
@@ -183,25 +185,15 @@ def _solver(name: str):
     return solver(name)
 
 
-def _flag_errors(args: argparse.Namespace, scene) -> None:
-    """Validate the command-line settings against the scene's; an error names the flag."""
+def _flags_given(args: argparse.Namespace) -> dict[str, str]:
+    """The scene keys the command line sets, each with its flag (an error about the key names it)."""
     given = {f"{(GlsmSettings if solver == 'glsm' else FemSettings).table}.{name}": flag
              for flag, (solver, name) in FLAGS.items() if getattr(args, name) is not None}
     given.update({f"{Stepping.table}.{name}": flag for flag, name in STEP_FLAGS.items()
                   if getattr(args, name) is not None})
     if args.tol is not None:
         given[f"solver.{args.solver}.tol"] = "--tol"
-    # lazy: start-up time (each command loads only what it runs)
-    from loopgel.core.scene import check_settings, given_settings
-
-    over, stepping = _overrides(args)
-    try:
-        getattr(scene, args.solver).replace(**over)
-        check_settings(scene, scene.stepping.replace(**stepping), given_settings(scene, args.solver, over, stepping))
-    except SettingError as e:
-        if e.key in given:
-            raise SettingError(given[e.key], f"{e.problem} (scene key {e.key})") from None
-        raise
+    return given
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -218,12 +210,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.out.strip():
         raise OutputError("--out: is empty (give an output folder)")
     scene = load_scene(args.scene)
-    _flag_errors(args, scene)
     comm = mod.world() if hasattr(mod, "world") else None
     if args.petsc:
         mod.petsc_options(args.petsc)
-    res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
-              progress=not args.quiet, comm=comm, stop_after=args.stop_after)
+    try:  # run checks the settings (once, before the folder is touched); a flag's error names the flag
+        res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
+                  progress=not args.quiet, comm=comm, stop_after=args.stop_after)
+    except SettingError as e:
+        given = _flags_given(args)
+        if e.key in given:
+            raise SettingError(given[e.key], f"{e.problem} (scene key {e.key})") from None
+        raise
     if res is not None and rank == 0 and res.get("already_complete"):
         _say(f"{args.solver}: {printable(args.out)}: the run is already complete; result.json left as it is")
     elif res is not None and rank == 0:

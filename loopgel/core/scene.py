@@ -29,6 +29,7 @@ import numpy as np
 from loopgel.core.effects import Effects
 from loopgel.core.errors import ParameterError, SceneError, SettingError, printable
 from loopgel.core.params import Material
+from loopgel.core.reader import Reader
 from loopgel.core.settings import FemSettings, GlsmSettings, Settings, Stepping
 
 VOID = "void"
@@ -184,86 +185,11 @@ def split_increments(scene: Scene) -> Scene:
 
 
 # ------------------------------------------------------------------------------------
-class _Reader:
+class _Reader(Reader):
+    """The scene file's reader (loopgel/core/reader.py: the same for settings and design files)."""
+
     def __init__(self, path: str) -> None:
-        self.path = path
-
-    def fail(self, key: str, problem: str) -> SceneError:
-        return SceneError(self.path, key, problem)
-
-    def table(self, d: Any, key: str) -> dict:
-        if not isinstance(d, dict):
-            raise self.fail(key, f"must be a table, got {type(d).__name__}")
-        return d
-
-    def keys(self, d: dict, key: str, allowed) -> None:
-        for k in d:
-            if k not in allowed:
-                raise self.fail(f"{key}.{k}" if key else k, f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-    def num(self, d: dict, key: str, full: str, default=None, kind=float, lo=None, hi=None, lo_open=False):
-        if key not in d:
-            if default is None:
-                raise self.fail(full, "missing")
-            return default
-        v = d[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(full, f"must be a number, got {type(v).__name__} {v!r}")
-        if kind is int:
-            if isinstance(v, float) and not v.is_integer():
-                raise self.fail(full, f"must be an integer, got {v!r}")
-            v = int(v)
-        else:
-            v = float(v)
-            if not np.isfinite(v):
-                raise self.fail(full, f"must be finite, got {v!r}")
-        if lo is not None and (v < lo or (lo_open and v == lo)):
-            raise self.fail(full, f"must be {'>' if lo_open else '>='} {lo}, got {v!r}")
-        if hi is not None and v > hi:
-            raise self.fail(full, f"must be <= {hi}, got {v!r}")
-        return v
-
-    def string(self, d: dict, key: str, full: str, default=None, choices: tuple | None = None) -> str:
-        if key not in d:
-            if default is None:
-                raise self.fail(full, "missing")
-            return default
-        v = d[key]
-        if not isinstance(v, str):
-            raise self.fail(full, f"must be a string, got {type(v).__name__} {v!r}")
-        if choices is not None and v not in choices:
-            raise self.fail(full, f"must be one of {', '.join(choices)}, got {v!r}")
-        return v
-
-    def boolean(self, d: dict, key: str, full: str, default: bool) -> bool:
-        if key not in d:
-            return default
-        v = d[key]
-        if not isinstance(v, bool):
-            raise self.fail(full, f"must be true or false, got {v!r}")
-        return v
-
-    def index_range(self, v: Any, full: str, n: int) -> tuple[int, int]:
-        """An int or [lo, hi] inclusive, within 0..n-1 (negative indices count from the end)."""
-        if isinstance(v, bool):
-            raise self.fail(full, f"must be an integer or [lo, hi], got {v!r}")
-        if isinstance(v, int):
-            lo = hi = v
-        elif isinstance(v, list) and len(v) == 2 and all(isinstance(q, int) and not isinstance(q, bool) for q in v):
-            lo, hi = v
-        else:
-            raise self.fail(full, f"must be an integer or [lo, hi], got {v!r}")
-        lo = lo + n if lo < 0 else lo
-        hi = hi + n if hi < 0 else hi
-        if not (0 <= lo <= hi < n):
-            raise self.fail(full, f"index range {v!r} outside the grid (0..{n - 1})")
-        return lo, hi
-
-    def array(self, d: dict, key: str, full: str) -> list:
-        v = d.get(key, [])
-        if not isinstance(v, list):
-            raise self.fail(full, f"must be an array of tables [[{full}]]")
-        return v
+        super().__init__(path, SceneError)
 
     def settings(self, cls: type[Settings], d: dict) -> Settings:
         try:

@@ -14,11 +14,14 @@ outside them raises :class:`~loopgel.errors.SettingError` naming the key.
 
 from __future__ import annotations
 
-import math
 from dataclasses import MISSING, dataclass, field, fields, replace
 from typing import Any, ClassVar
 
 from loopgel.core.errors import SettingError
+from loopgel.core.reader import Reader
+
+# settings have no file of their own: a bad value is SettingError(key, problem) (the scene adds the file)
+_READER = Reader("", lambda _path, key, problem: SettingError(key, problem))
 
 __all__ = ["Stepping", "GlsmSettings", "FemSettings", "Settings", "setting"]
 
@@ -52,19 +55,13 @@ class Settings:
         if typ is str:
             if not isinstance(v, str):
                 raise SettingError(key, f"must be a string, got {v!r}")
-        elif isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise SettingError(key, f"must be a number, got {type(v).__name__} {v!r}")
-        elif typ is int and not float(v).is_integer():
-            raise SettingError(key, f"must be an integer, got {v!r}")
-        elif typ is float and not math.isfinite(v):
-            raise SettingError(key, f"must be finite, got {v!r}")
+        else:  # a number: the shared reader's checks (loopgel/core/reader.py)
+            _READER.number(v, key, kind=int if typ is int else float)
         if md.get("choices") and v not in md["choices"]:
             raise SettingError(key, f"must be one of {', '.join(map(str, md['choices']))}, got {v!r}")
-        lo, hi = md.get("lo"), md.get("hi")
-        if lo is not None and (v < lo or (md.get("lo_open") and v == lo)):
-            raise SettingError(key, f"must be {'>' if md.get('lo_open') else '>='} {lo:g}, got {v!r}")
-        if hi is not None and v > hi:
-            raise SettingError(key, f"must be <= {hi:g}, got {v!r}")
+        if typ is not str:
+            _READER.number(v, key, kind=int if typ is int else float, lo=md.get("lo"), hi=md.get("hi"),
+                           lo_open=bool(md.get("lo_open")))
 
     @classmethod
     def from_table(cls, table: dict) -> Settings:
@@ -134,6 +131,8 @@ class GlsmSettings(Settings):
     """The gel lattice spring model (docs/glsm.md)."""
 
     table: ClassVar[str] = "solver.glsm"
+    # max_iter = 0: the iterations per equilibrium solve of each method
+    MAX_ITER: ClassVar[dict[str, int]] = {"newton": 200, "fire": 500000, "explicit": 2000000}
 
     mode: str = setting("average", "element energy: element-averaged invariants (the published gLSM) or 2x2x2 "
                         "Gauss points (the Q1 energy)", choices=("average", "gauss"))
@@ -141,7 +140,7 @@ class GlsmSettings(Settings):
     integrator: str = setting("implicit", "dynamics of eq. (15): backward Euler (Newton per step) or forward Euler "
                               "at the stability limit", choices=("implicit", "explicit"))
     tol: float = setting(1e-7, "equilibrium: max nodal force / (c0v0 size^2)", lo=0.0, hi=1.0, lo_open=True)
-    max_iter: int = setting(0, "iterations per equilibrium solve (0: the method's default)", lo=0, hi=10**8)
+    max_iter: int = setting(0, "iterations per equilibrium solve (0: the method's default, MAX_ITER)", lo=0, hi=10**8)
     kernel: str = setting("auto", "element kernels: compiled (numba, loopgel/glsm/fastkernel.py) or numpy; auto: numba "
                           "where forces are the work (explicit dynamics, fire, explicit), numpy for Newton",
                           choices=("auto", "numpy", "numba"))
@@ -155,6 +154,10 @@ class FemSettings(Settings):
     """The finite-element model (docs/fem.md)."""
 
     table: ClassVar[str] = "solver.fem"
+    # linear = "auto" by size (loopgel/fem/problem.py linear_solver, measured there): GMRES + GAMG from
+    # GAMG_MIN_DOFS[degree] global dofs on, below it MUMPS, or PETSc's own LU in serial below LU_MAX_DOFS
+    GAMG_MIN_DOFS: ClassVar[dict[int, int]] = {1: 6000, 2: 20000}
+    LU_MAX_DOFS: ClassVar[int] = 6000
 
     refine: int = setting(1, "every lattice element split into refine^3 hexahedra", lo=1, hi=8)
     degree: int = setting(1, "Lagrange degree of the displacement (Q1 or Q2)", choices=(1, 2))

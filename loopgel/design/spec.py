@@ -34,7 +34,6 @@
 from __future__ import annotations
 
 import copy
-import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -44,6 +43,7 @@ import numpy as np
 
 from loopgel.core.errors import SceneError, SettingError
 from loopgel.core.lattice import fraction_pair
+from loopgel.core.reader import Reader
 from loopgel.core.scene import Scene, load_scene, read_text
 
 __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_design", "KINDS"]
@@ -117,47 +117,19 @@ def load_design(path: str | Path) -> DesignSpec:
 
 
 def _num(p: str, d: dict, key: str, full: str, default=None, lo=None, hi=None, kind=float, lo_open=False):
-    if key not in d:
-        if default is None:
-            raise DesignError(p, full, "missing")
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise DesignError(p, full, f"must be a finite number, got {v!r}")
-    if kind is int:
-        if isinstance(v, float) and not v.is_integer():
-            raise DesignError(p, full, f"must be an integer, got {v!r}")
-        v = int(v)
-    else:
-        v = float(v)
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise DesignError(p, full, f"must be {'>' if lo_open else '>='} {lo:g}, got {v!r}")
-    if hi is not None and v > hi:
-        raise DesignError(p, full, f"must be <= {hi:g}, got {v!r}")
-    return v
+    return Reader(p, DesignError).num(d, key, full, default=default, kind=kind, lo=lo, hi=hi, lo_open=lo_open)
 
 
 def _table(p: str, d: Any, key: str) -> dict:
-    if not isinstance(d, dict):
-        raise DesignError(p, key, f"must be a table, got {type(d).__name__}")
-    return d
+    return Reader(p, DesignError).table(d, key)
 
 
 def _keys(p: str, d: dict, key: str, allowed) -> None:
-    for k in d:
-        if k not in allowed:
-            raise DesignError(p, f"{key}.{k}" if key else k, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    Reader(p, DesignError).keys(d, key, allowed)
 
 
 def _numlist(p: str, d: dict, key: str, full: str, default: list, lo=None, kind=float, lo_open=False) -> list:
-    if key not in d:
-        return list(default)
-    v = d[key]
-    if not isinstance(v, list):
-        v = [v]
-    if not v:
-        raise DesignError(p, full, "must not be empty")
-    return [_num(p, {key: q}, key, f"{full}[{i}]", lo=lo, kind=kind, lo_open=lo_open) for i, q in enumerate(v)]
+    return Reader(p, DesignError).numlist(d, key, full, default, lo=lo, kind=kind, lo_open=lo_open)
 
 
 def _path(p: str, value: Any, full: str) -> str:

@@ -49,12 +49,12 @@ KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/f
 # 1.2k dofs, 1.50 at 7.2k, 3.75 at 22k, the power-law fits cross at 1.9k; auto switches at 6k, where the
 # gain is >= 1.4x, keeping every k = 1 scene but the slabs on the exact solver. Q2: MUMPS 1.5x faster
 # at 7.2k; 20k is the fits' extrapolated crossover, not measured)
-GAMG_MIN_DOFS = {1: 6000, 2: 20000}
+GAMG_MIN_DOFS = FemSettings.GAMG_MIN_DOFS  # {1: 6000, 2: 20000}
 # serial, below this many dofs: PETSc's own LU (RCM ordering, no pivoting) instead of MUMPS.  Measured
 # (bench/fem_linear_bench.py --lu): the refactorisation of the bilayer's Jacobian 5.0 ms vs MUMPS 9.1 ms
 # at 1 197 dofs (Q1 k = 1), 210 vs 290 ms at 7 215 (Q1 k = 2), 252 vs 273 ms at 7 215 (Q2 k = 1).
 # A failed Newton solve with it switches the problem to MUMPS (threshold pivoting) for the rest of the run.
-LU_MAX_DOFS = 6000
+LU_MAX_DOFS = FemSettings.LU_MAX_DOFS  # 6000
 # GAMG's coarsest level: at most this many equations (PETSc's default 50).  With 50 the bilayer at Q1 k = 2
 # under mpirun -n 2 got a fourth level (24 equations, one rank's block) and every solve from the flat state
 # in one increment stopped with DIVERGED_PC_FAILED / SUBPC_ERROR (coarse shift, SVD or Jacobi smoothing did

@@ -40,12 +40,14 @@ import scipy.sparse.linalg as spla
 from loopgel.core import chains
 from loopgel.core.errors import ChainRupture, SolverError
 from loopgel.core.lattice import Lattice
+from loopgel.core.settings import GlsmSettings
 from loopgel.glsm.linear import LinearSolver
 from loopgel.glsm.model import GelEnergy, InvalidState
 
 __all__ = ["GLSMProblem", "SolveRecord", "METHODS"]
 
-METHODS = ("newton", "fire", "explicit")
+_DEFAULT = GlsmSettings()  # the defaults of solver.glsm (mode, method, tol, the iteration caps)
+METHODS = GlsmSettings.__dataclass_fields__["method"].metadata["choices"]  # ("newton", "fire", "explicit")
 BAD = (InvalidState, ChainRupture, FloatingPointError)
 
 # Newton (``GLSMProblem._newton``)
@@ -89,7 +91,7 @@ class GLSMProblem:
     """A lattice under a temperature ``T`` and a protocol force factor ``force``."""
 
     def __init__(
-        self, lat: Lattice, mode: str = "average", T: float | None = None, force: float = 0.0, pU=None,
+        self, lat: Lattice, mode: str = _DEFAULT.mode, T: float | None = None, force: float = 0.0, pU=None,
         kernel: str | None = None, linear: str | None = None,
     ) -> None:
         self.lat = lat
@@ -237,8 +239,10 @@ class GLSMProblem:
         return safety * 2.0 / self.lam_max(x, M)
 
     # --- equilibrium ----------------------------------------------------------------
-    def equilibrate(self, x: np.ndarray, method: str = "newton", tol: float = 1e-7, max_iter: int | None = None):
-        """Equilibrium from x at the current (T, force): returns (x, SolveRecord)."""
+    def equilibrate(self, x: np.ndarray, method: str = _DEFAULT.method, tol: float = _DEFAULT.tol,
+                    max_iter: int | None = None):
+        """Equilibrium from x at the current (T, force): returns (x, SolveRecord); ``max_iter`` None:
+        the method's cap (GlsmSettings.MAX_ITER)."""
         if method not in METHODS:
             raise ValueError(f"unknown gLSM method {method!r} (one of {', '.join(METHODS)})")
         t0 = time.perf_counter()
@@ -246,11 +250,11 @@ class GLSMProblem:
         self._rec = None
         try:
             if method == "newton":
-                x, rec = self._newton(x, tol, max_iter or 200)
+                x, rec = self._newton(x, tol, max_iter or _DEFAULT.MAX_ITER["newton"])
             elif method == "fire":
-                x, rec = self._fire(x, tol, max_iter or 500000)
+                x, rec = self._fire(x, tol, max_iter or _DEFAULT.MAX_ITER["fire"])
             else:
-                x, rec = self._explicit(x, tol, max_iter or 2000000)
+                x, rec = self._explicit(x, tol, max_iter or _DEFAULT.MAX_ITER["explicit"])
         except SolverError as e:
             # the residual history of the failed solve travels with the error
             if not hasattr(e, "history"):

@@ -56,7 +56,7 @@ __all__ = ["FIGURE_SCENES", "MAKERS", "gallery", "run_samples"]
 def _settings(quick: bool) -> tuple[dict, str]:
     d = {"glsm": {"mode": "average", "tol": QUICK_GLSM_TOL if quick else "scene default (1e-7)"},
          "fem": {"degree": 1, "quadrature": 2, "tol": QUICK_FEM_TOL if quick else "scene default (1e-9)",
-                 "linear": f"gamg above {GAMG_DOFS} dofs, mumps below"},
+                 "linear": f"gamg from {GAMG_DOFS} dofs, mumps below"},
          "dt_tol": QUICK_DT_TOL if quick else "scene default (1e-3)"}
     text = (f"Settings: gLSM mode average, tol {d['glsm']['tol']}; FEM Q1, 2x2x2 quadrature, tol "
             f"{d['fem']['tol']}, {d['fem']['linear']}; dynamics dt_tol {d['dt_tol']}.")

@@ -6,10 +6,11 @@ Solver variants:
 * ``fem1``: FEM Q1, refine 1, 2x2x2 quadrature (the lattice's own mesh);
 * ``fem2``: FEM Q1, one refinement (refine 2: every element split into 8), full gallery only.
 
-The FEM's linear solver is GMRES + GAMG above :data:`GAMG_DOFS` dofs, MUMPS below (bench/:
-GAMG pays from about 5k dofs).  A run is cached by (variant, the scene's physics and protocol),
-so a scene that is the same sample as another (Fig. 8a is Fig. 7b) and controls shared by
-several statements are solved once.  A solver that fails on a sample leaves a :class:`Run`
+The FEM's linear solver is GMRES + GAMG from :data:`GAMG_DOFS` dofs on, MUMPS below: the FEM's own
+crossover of ``solver.fem.linear = "auto"`` at Q1 (``FemSettings.GAMG_MIN_DOFS``,
+bench/fem_linear_bench.py).  A run is cached by (variant, the scene's physics and protocol), so a
+scene that is the same sample as another (Fig. 8a is Fig. 7b) and controls shared by several
+statements are solved once.  A solver that fails on a sample leaves a :class:`Run`
 with ``failure`` (its message) instead of a solution: the page shows it as failing, the other
 solvers still run.
 
@@ -37,12 +38,13 @@ import numpy as np
 from loopgel.core.errors import LoopgelError, SettingError
 from loopgel.core.resources import scenes_dir
 from loopgel.core.scene import Scene, parse_scene
+from loopgel.core.settings import FemSettings
 from loopgel.runner import registry
 
 ROOT = Path(__file__).resolve().parents[2]  # the loopgel package
 SCENES = scenes_dir()
 SOLVER_CODE = ("core", "glsm", "fem")  # the sources a stored solve depends on
-GAMG_DOFS = 5000
+GAMG_DOFS = FemSettings.GAMG_MIN_DOFS[1]
 LABELS = {"glsm": "gLSM", "fem1": "FEM k=1", "fem2": "FEM refined (k=2)"}
 FULL = ("glsm", "fem1", "fem2")
 QUICK = ("glsm", "fem1")
@@ -242,7 +244,7 @@ class Runner:
         else:
             k = 1 if variant == "fem1" else 2
             kw = {"refine": k, "degree": 1, "quadrature": 2,
-                  "linear": "gamg" if refined_dofs(scene, k) > GAMG_DOFS else "mumps"}
+                  "linear": "gamg" if refined_dofs(scene, k) >= GAMG_DOFS else "mumps"}
             if self.quick:
                 kw["tol"] = QUICK_FEM_TOL
             solver = "fem"
