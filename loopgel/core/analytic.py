@@ -44,8 +44,7 @@ def lam_range(law: GelLaw) -> tuple[float, float]:
     lo = m.phi0_eff ** (1.0 / 3.0) * (1.0 + 1e-9)
     if not law.finite:
         return lo, 20.0
-    nmax = m.n + m.l if law.loops else m.n
-    return lo, np.sqrt(nmax) * (1.0 - 1e-9)
+    return lo, np.sqrt(law.n_max) * (1.0 - 1e-9)
 
 
 def isotropic_stress(lam, T: float, law: GelLaw):

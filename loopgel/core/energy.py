@@ -215,13 +215,21 @@ class GelLaw:
         p[PRM_CHI0] = self.mat.chi0(T)
         return p
 
+    @property
+    def n_max(self) -> float:
+        """Kuhn segments N of the longest load-bearing chain: n + l with loops (the chain with its
+        loop open, eq. 23's W_chain(n + l)), n without; its full extension is lam_bar = sqrt(N)
+        (x = lam_bar / sqrt(N) of eq. 7).  The one spelling of N for the lattice, the law, the
+        analytic solutions and the FEM's UFL energy."""
+        m = self.mat
+        return m.n + m.l if self.loops else m.n
+
     def _rupture_check(self, I1) -> None:
         """ChainRupture when the chain that carries the load (n + l with loops, n without)
         reaches full extension, x = sqrt(I1/(3N)) >= 1 (finite extensibility only)."""
         if not self.finite or np.size(I1) == 0:
             return
-        m = self.mat
-        N = m.n + m.l if self.loops else m.n
+        N = self.n_max
         x = np.sqrt(np.fmax.reduce(np.ravel(I1)) / (3.0 * N))  # NaN ignored, as np.any(x >= 1) does
         if x >= 1.0:
             raise ChainRupture(float(x))

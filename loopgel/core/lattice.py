@@ -103,8 +103,7 @@ class Lattice:
             if not self.frac_law.finite:
                 return np.full(self.n_cells, np.inf)
             return np.where(self.frac >= 1.0, m.n + m.l, m.n)
-        N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf
-                      for law in self.laws])
+        N = np.array([law.n_max if law.finite else np.inf for law in self.laws])
         return N[self.cell_mat]
 
     def extent(self, x: np.ndarray) -> np.ndarray:
@@ -314,7 +313,7 @@ def _check_rupture_start(scene: Scene, lat: Lattice) -> None:
     every material's initial (free-swelling) state (SceneError otherwise)."""
     if not any(s.until == "rupture" for s in scene.steps):
         return
-    N = np.array([(law.mat.n + (law.mat.l if law.loops else 0.0)) if law.finite else np.inf for law in lat.laws])
+    N = np.array([law.n_max if law.finite else np.inf for law in lat.laws])
     x0 = lat.pre_mat / np.sqrt(N)
     m = int(np.argmax(x0))
     if x0[m] >= scene.rupture_x:

@@ -115,40 +115,11 @@ class FractionProblem(GelProblem):
         self.cell_I1max = 3.0 * (lam_max / self.cell_pre) ** 2
         self.set_state(np.zeros_like(compat.petsc_vec(self.u).getArray()))
 
-    # --- friction of eq. (15) with a per-cell pre ------------------------------------------------
-    def friction(self) -> Any:
-        """As :meth:`GelProblem.friction` with pre a DG0 Function."""
-        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
-        import dolfinx.fem as dfem
-
-        fm, lat = self.fm, self.fm.lattice
-        if self._fric is None:
-            self._fric_f = dfem.Function(self.Q)
-            v = ufl.TestFunction(self.V)
-            dxm = ufl.Measure("dx", domain=fm.mesh, metadata={"quadrature_degree": self.quadrature})
-            one = ufl.as_vector([1.0, 1.0, 1.0])
-            vol = ufl.inner(one, v) / self.pre_fn**3 * dxm
-            num = ufl.inner(one, v) * self._fric_f / self.pre_fn**3 * dxm
-            self._fric = (compat.form(vol), compat.form(num))
-            self._fric_vecs = [compat.create_vector(self._fric[0]) for _ in range(3)]
-        fvol, fnum = self._fric
-        Jq, _ = self.kinematics_at_qp()
-        w = np.asarray(self.qw) / np.sum(self.qw)
-        J_ref = (Jq @ w) * self.cell_pre**3
-        el = fm.cell_element[: fm.n_owned_cells]
-        phi = lat.phi0_cell[el] / J_ref
-        lam0 = np.array([law.mat.Lambda0 for law in lat.laws])[lat.cell_mat[el]]
-        self._fric_f.x.array[: fm.n_owned_cells] = lam0 * J_ref**1.5 * (1.0 - phi)
-        compat.scatter_function(self._fric_f)
-        Va, Na, m = self._fric_vecs
-        for vec, form_ in ((Va, fvol), (Na, fnum)):
-            compat.assemble_vector(vec, form_)
-            compat.ghost_update_reverse_add(vec)
-        a, b = Va.getArray(), Na.getArray()
-        m.setArray(np.where(b > 0, a * a / np.where(b > 0, b, 1.0), 0.0))
-        compat.set_bc(m, self.bcs, None, 0.0)
-        compat.ghost_update_forward(m)
-        return m
+    # --- friction of eq. (15) with a per-cell pre: GelProblem.friction with this reference volume ---
+    def _reference_integral(self, w: Any) -> Any:
+        """int w dX_ref with pre a DG0 Function (the hook of :meth:`GelProblem.friction`, eq. 12)."""
+        dxm = ufl.Measure("dx", domain=self.fm.mesh, metadata={"quadrature_degree": self.quadrature})
+        return w / self.pre_fn**3 * dxm
 
     # --- the adjoint ------------------------------------------------------------------------------
     def adjoint_gradient(self, dJdu: np.ndarray) -> np.ndarray:

@@ -184,8 +184,7 @@ class UflLaw:
 
     def n_max(self) -> float:
         """Kuhn segments of the longest chain: its full extension is lam_bar = sqrt(n_max)."""
-        m = self.law.mat
-        return m.n + m.l if self.law.loops else m.n
+        return self.law.n_max
 
 
 def kinematics(u: Any) -> tuple[Expr, Expr, Expr]:

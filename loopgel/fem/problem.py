@@ -592,11 +592,21 @@ class GelProblem:
         self.linear = linear
 
     # --- dynamics: friction of eq. (15) ---------------------------------------------------------
+    def _reference_integral(self, w: Any) -> Any:
+        """int w dX_ref over the mesh (the lattice volume scaled by pre^-3 of each material) as a UFL
+        form: the hook of :meth:`friction` (eq. 12)."""
+        fm = self.fm
+        dxm = ufl.Measure("dx", domain=fm.mesh, subdomain_data=fm.cell_tags,
+                          metadata={"quadrature_degree": self.quadrature})
+        return sum(w / self.params[1 + m] ** 3 * dxm(m) for m in range(len(fm.lattice.laws)))
+
     def friction(self) -> Any:
         """Nodal friction m_a = V_a^2 / int f N_a dX_ref (the inverse of the gLSM's mobility):
         f = Lambda0 (phi/phi0)^(-3/2) (1 - phi) per cell (eq. 12) from the cell's mean J, V_a =
         int N_a dX_ref the dof's lumped reference volume (zero rows on Dirichlet dofs get 0).
-        At refine 1, Q1: exactly the gLSM's M_n of ``glsm.solver``.  A PETSc vector."""
+        At refine 1, Q1: exactly the gLSM's M_n of ``glsm.solver``.  A PETSc vector.  The one spelling
+        of eq. (12) in the FEM: the design's ``fem.adjoint.FractionProblem`` only changes the
+        reference volume (:meth:`_reference_integral`, pre a DG0 Function there)."""
         # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
@@ -605,12 +615,9 @@ class GelProblem:
             Q = compat.scalar_dg0_space(fm.mesh)
             self._fric_f = dfem.Function(Q)
             v = ufl.TestFunction(self.V)
-            dxm = ufl.Measure("dx", domain=fm.mesh, subdomain_data=fm.cell_tags,
-                              metadata={"quadrature_degree": self.quadrature})
             one = ufl.as_vector([1.0, 1.0, 1.0])
-            M = len(lat.laws)
-            vol = sum(ufl.inner(one, v) / self.params[1 + m] ** 3 * dxm(m) for m in range(M))
-            num = sum(ufl.inner(one, v) * self._fric_f / self.params[1 + m] ** 3 * dxm(m) for m in range(M))
+            vol = self._reference_integral(ufl.inner(one, v))
+            num = self._reference_integral(ufl.inner(one, v) * self._fric_f)
             self._fric = (compat.form(vol), compat.form(num))
             self._fric_vecs = [compat.create_vector(self._fric[0]) for _ in range(3)]
         fvol, fnum = self._fric

@@ -760,7 +760,7 @@ class FastKernel:
         self.w = np.ascontiguousarray(k.w)
         self.laws = lat.laws
         self.loops = np.array([law.loops and law.mat.has_loops for law in lat.laws], dtype=np.bool_)
-        self.N_load = np.array([law.mat.n + law.mat.l if law.loops else law.mat.n for law in lat.laws])
+        self.N_load = np.array([law.n_max for law in lat.laws])
         self.finite = np.array([law.finite for law in lat.laws], dtype=bool)
         self._cap = np.where(self.finite, 3.0 * self.N_load, np.inf)  # the rupture check of avg_forces
         self._T: float | None = None
