@@ -57,7 +57,6 @@ sys.path.insert(0, str(ROOT))
 from bench import record  # noqa: E402 - the load average at the start, for --json
 from loopgel.core.errors import SolverError  # noqa: E402
 from loopgel.core.lattice import build_lattice  # noqa: E402
-from loopgel.core.samples import bilayer_raw  # noqa: E402
 from loopgel.core.scene import parse_scene  # noqa: E402
 from loopgel.glsm import linear  # noqa: E402
 from loopgel.glsm.linear import GAMG_FROM, GAMG_RTOL, LinearSolver  # noqa: E402
@@ -85,6 +84,25 @@ class BaselineSolver:
         self.stats["setup_s"] += t1 - t0
         self.stats["solve_s"] += time.perf_counter() - t1
         return dx
+
+
+def bilayer_raw(shape: tuple[int, int, int], T_end: float = 15.0, increments: int = 1) -> dict:
+    """A bilayer scene (as a dict; this bench's copy of tests/helpers.py's): loops in the bottom
+    layer, cooled from 30 C to ``T_end`` in ``increments``; the mid-plane x fixed in x, one node
+    line pinned (as scenes/fig5a_bilayer.toml)."""
+    nx, ny, nz = shape
+    i = nx // 2
+    return {
+        "grid": {"elements": list(shape)},
+        "materials": {"plain": {"l": 0}, "loops": {"l": 5}},
+        "layout": {"default": "plain", "region": [{"k": 0, "material": "loops"}]},
+        "protocol": {"T_init": 30.0, "step": [{"T": T_end, "increments": increments}]},
+        "boundary": {"fix": [
+            {"nodes": {"i": i}, "dofs": ["x"]},
+            {"nodes": {"i": i, "j": 0, "k": 0}, "dofs": ["y", "z"]},
+            {"nodes": {"i": i, "j": ny, "k": 0}, "dofs": ["z"]},
+        ]},
+    }
 
 
 def scene_raw(shape: tuple[int, int, int], T_end: float = 29.0, increments: int = 1) -> dict:

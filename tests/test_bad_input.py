@@ -23,34 +23,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, LOOPGEL
+from helpers import DATA, HAVE_DOLFINX, LOOPGEL
 
 from loopgel.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
-BASE = """\
-name = "base"
-[grid]
-elements = [2, 2, 2]
-[materials.gel]
-l = 5
-[protocol]
-T_init = 30.0
-[[protocol.step]]
-T = 29.0
-[[protocol.step]]
-T = 28.0
-[[boundary.fix]]
-nodes = "x_min"
-dofs = ["x"]
-[[boundary.fix]]
-nodes = "y_min"
-dofs = ["y"]
-[[boundary.fix]]
-nodes = "z_min"
-dofs = ["z"]
-"""
+BASE = (DATA / "bad_input_base.toml").read_text()
 SYM = BASE[BASE.index("[[boundary.fix]]"):]
 # a loaded sample: a face force along x on x_max, applied by the second step
 FORCE = BASE.replace("[protocol]", "[effects]\nforce = true\n[protocol]").replace(

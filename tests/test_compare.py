@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
-from conftest import solve  # noqa: E402
+from helpers import solve  # noqa: E402
 
 from loopgel.compare.metrics import compare_solutions  # noqa: E402
 from loopgel.core.analytic import isotropic_roots  # noqa: E402

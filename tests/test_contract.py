@@ -9,7 +9,7 @@ import tomllib
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, ROOT, solve
+from helpers import HAVE_DOLFINX, ROOT, solve
 
 from loopgel.core.scene import parse_scene
 from loopgel.runner.run import run

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import ROOT, bilayer_raw
+from helpers import ROOT, bilayer_raw
 
 from loopgel.core.contract import StepRecord
 from loopgel.core.energy import FractionLaw, GelLaw

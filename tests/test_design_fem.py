@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import fem_only, solve
+from helpers import fem_only, solve
 from test_design import SMALL, _taylor, small_scene, taylor_targets
 
 pytestmark = fem_only

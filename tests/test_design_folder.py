@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, bilayer_raw
+from helpers import ROOT, bilayer_raw
 
 from loopgel.design.scene_out import dumps
 

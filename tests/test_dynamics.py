@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, SYM_FIX, solve
+from helpers import HAVE_DOLFINX, SYM_FIX, solve
 
 pytestmark = [pytest.mark.fem, pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")]
 

@@ -19,7 +19,7 @@ import pytest
 pytest.importorskip("loopgel.fem.compat")
 
 import ufl  # noqa: E402
-from conftest import lam_of, solve  # noqa: E402
+from helpers import lam_of, solve  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from loopgel.core.analytic import isotropic_roots, uniaxial  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("dolfinx")
 
-from conftest import solve  # noqa: E402
+from helpers import solve  # noqa: E402
 from test_fem import _small_bilayer  # noqa: E402
 
 from loopgel.core.scene import parse_scene  # noqa: E402

@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("loopgel.fem.compat")
 
 import ufl  # noqa: E402
-from conftest import solve  # noqa: E402
+from helpers import solve  # noqa: E402
 
 from loopgel.core.scene import parse_scene  # noqa: E402
 from loopgel.fem import compat  # noqa: E402

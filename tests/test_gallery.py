@@ -23,8 +23,7 @@ import os
 from pathlib import Path
 
 import pytest
-
-from tests.conftest import HAVE_DOLFINX
+from helpers import HAVE_DOLFINX
 
 pytestmark = [pytest.mark.fem, pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")]
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SYM_FIX, lam_of, solve, step_states
+from helpers import SYM_FIX, lam_of, solve, step_states
 
 from loopgel.core.analytic import isotropic_roots, uniaxial
 from loopgel.core.lattice import build_lattice

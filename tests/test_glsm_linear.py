@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import bilayer_raw
+from helpers import bilayer_raw
 
 from loopgel.core.errors import MemoryLimitError, SceneError, SettingError
 from loopgel.core.lattice import build_lattice

@@ -5,7 +5,7 @@ fewer iterations (GlsmBackend.reach)."""
 from __future__ import annotations
 
 import numpy as np
-from conftest import bilayer_raw
+from helpers import bilayer_raw
 
 from loopgel.core.lattice import build_lattice
 from loopgel.core.scene import parse_scene

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, LOOPGEL, SYM_FIX, lam_of, solve, step_states
+from helpers import HAVE_DOLFINX, LOOPGEL, SYM_FIX, lam_of, solve, step_states
 
 from loopgel.core.analytic import isotropic_branch, isotropic_roots
 from loopgel.core.errors import SolverError

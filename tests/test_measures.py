@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import scene_of
 
 from loopgel.compare import measures as ms
 from loopgel.compare.metrics import element_fields_from_positions, mean_curvature
 from loopgel.core.lattice import build_lattice
-from tests.conftest import scene_of
 
 
 def _lattice(shape, *, layout=None, holes=False):

@@ -11,7 +11,7 @@ import tomllib
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, ROOT
+from helpers import HAVE_DOLFINX, ROOT
 
 from loopgel import load_result
 from loopgel.core.lattice import build_lattice
@@ -261,7 +261,7 @@ def test_glsm_vtu_warped_by_its_displacement_is_the_deformed_state_once(tmp_path
     """ParaView habit: the VTU holds reference points + displacement, so Warp By Vector (pyvista's
     warp_by_vector, scale 1) lands on the solver's deformed positions (not twice the deformation)."""
     pytest.importorskip("pyvista")
-    from conftest import solve
+    from helpers import solve
 
     sc = parse_scene(_small_bilayer(), "small")
     run(sc, "glsm", tmp_path, progress=False)

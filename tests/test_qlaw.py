@@ -66,7 +66,8 @@ def test_compiled_law_counts_points_past_full_extension():
 def test_fem_with_the_compiled_law_reaches_the_numpy_laws_iterates():
     """The bilayer cooled 30 -> 24 C at refine 1 with solver.fem.law = numba and = numpy: the same
     Newton iterations and the same state to 1e-10 of the size (the laws agree to round-off)."""
-    from loopgel.core.samples import bilayer_raw
+    from helpers import bilayer_raw
+
     from loopgel.core.scene import parse_scene
     from loopgel.fem.api import solve
 
@@ -82,8 +83,9 @@ def test_fem_with_the_compiled_law_reaches_the_numpy_laws_iterates():
 @pytest.mark.fem
 def test_law_numba_without_numba_is_one_clear_error(monkeypatch):
     """'numba' asked for without numba: a SettingError naming solver.fem.law; 'auto' falls back to numpy."""
+    from helpers import bilayer_raw
+
     from loopgel.core.errors import SettingError
-    from loopgel.core.samples import bilayer_raw
     from loopgel.core.scene import parse_scene
     from loopgel.fem.api import make_problem
 

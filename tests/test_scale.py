@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, solve
+from helpers import HAVE_DOLFINX, solve
 
 from loopgel.core.results import element_stretch
 

@@ -3,26 +3,11 @@
 import subprocess
 
 import pytest
-from conftest import LOOPGEL
+from helpers import DATA, LOOPGEL
 
 from loopgel.cli.main import main
 
-BASE = """
-[grid]
-elements = [4, 3, 2]
-[materials.plain]
-[materials.loops]
-l = 5
-[layout]
-default = "plain"
-[[layout.region]]
-k = 0
-material = "loops"
-[protocol]
-T_init = 30.0
-[[protocol.step]]
-T = 15.0
-"""
+BASE = (DATA / "scene_errors_base.toml").read_text()
 
 # (name, text appended to / replacing BASE, key expected in the message, words expected)
 CASES = [

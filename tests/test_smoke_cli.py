@@ -5,7 +5,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import LOOPGEL
+from helpers import LOOPGEL
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from helpers import DATA
 
 from loopgel.compare.richardson import ExtrapolationError, richardson
 from loopgel.compare.study import TARGETS, Point, cheapest, markdown, reference
@@ -13,34 +14,7 @@ from loopgel.core.errors import LoopgelError
 from loopgel.core.lattice import build_lattice
 from loopgel.core.scene import load_scene
 
-TINY = """
-name = "tiny_bilayer"
-[grid]
-elements = [4, 2, 2]
-[materials.plain]
-l = 0
-[materials.loops]
-l = 5
-[layout]
-default = "plain"
-[[layout.region]]
-k = 0
-material = "loops"
-[protocol]
-T_init = 30.0
-[[protocol.step]]
-T = 20.0
-increments = 4
-[[boundary.fix]]
-nodes = { i = 2 }
-dofs = ["x"]
-[[boundary.fix]]
-nodes = { i = 2, j = 0, k = 0 }
-dofs = ["y", "z"]
-[[boundary.fix]]
-nodes = { i = 2, j = 2, k = 0 }
-dofs = ["z"]
-"""
+TINY = (DATA / "study_tiny_bilayer.toml").read_text()
 
 
 @pytest.fixture
@@ -257,7 +231,7 @@ def test_warm_start_reaches_the_cold_end_state_in_fewer_newton_steps():
     converges to the same discrete solution as from the flat sheet (Delta z within the Newton
     tolerance's effect) in fewer Newton iterations."""
     pytest.importorskip("dolfinx")
-    from conftest import bilayer_raw, scene_of
+    from helpers import bilayer_raw, scene_of
 
     from loopgel.compare.study import Point, _fem, run_point
 
