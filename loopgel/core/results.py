@@ -192,12 +192,6 @@ def atomic_write_json(path: str | Path, data: dict) -> None:
     atomic_write_text(path, json.dumps(clean(data), indent=2, allow_nan=False))
 
 
-def atomic_save_npz(path: str | Path, **arrays: Any) -> None:
-    """np.savez through a temporary file and a rename."""
-    with FileSet() as fs:
-        fs.add_npz(path, **arrays)
-
-
 def atomic_save_figure(path: str | Path, fig: Any, **savefig: Any) -> None:
     """fig.savefig through a temporary file and a rename."""
     with FileSet() as fs:
@@ -360,13 +354,6 @@ def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
     )
 
 
-def write_vtu(path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
-    """Hexahedral VTU of the lattice: initial points, ``displacement`` x - X, per-element fields
-    (``material`` as integers; its names in the field data ``material_names``), written atomically."""
-    with FileSet() as fs:
-        fs.add_vtu(path, lat, x, cell_data)
-
-
 def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
     """A ParaView collection of VTU files; ``timestep`` is ``variable`` (temperature or time)."""
     lines = ['<?xml version="1.0"?>', f"<!-- timestep = {variable} -->",
@@ -374,11 +361,6 @@ def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
     lines += [f'<DataSet timestep="{t:.10g}" file="{f}"/>' for t, f in entries]
     lines += ["</Collection>", "</VTKFile>", ""]
     return "\n".join(lines)
-
-
-def write_pvd(path: str | Path, entries: list[tuple[float, str]], variable: str) -> None:
-    """A ParaView collection of VTU files (:func:`pvd_text`), written atomically."""
-    atomic_write_text(path, pvd_text(entries, variable))
 
 
 # --- reading a run folder back ------------------------------------------------------------

@@ -14,7 +14,7 @@ outside them raises :class:`~loopgel.errors.SettingError` naming the key.
 
 from __future__ import annotations
 
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar
 
 from loopgel.core.errors import SettingError
@@ -95,12 +95,6 @@ class Settings:
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    @classmethod
-    def describe(cls) -> list[tuple[str, Any, str]]:
-        """(key, default, documentation) of every setting, for docs and help texts."""
-        return [(cls._key(f.name), f.default if f.default is not MISSING else None, f.metadata.get("doc", ""))
-                for f in fields(cls)]
 
 
 @dataclass(frozen=True)

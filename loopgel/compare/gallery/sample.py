@@ -6,8 +6,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from loopgel.compare.gallery.checks import Outcome, Statement, spread, verdict
 from loopgel.compare.gallery.runs import LABELS, Run, RunFailed, Runner
 from loopgel.compare.metrics import element_fields_from_positions
@@ -131,8 +129,3 @@ def render_all(samples: list[Sample]) -> None:
         s.images[i] = (s.images[i][0], png)
     for s in samples:
         s.jobs.clear()
-
-
-def column_mask(lat, region: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
-    """Elements whose (i, j) satisfy ``region``."""
-    return np.asarray(region(lat.cell_ijk[:, 0], lat.cell_ijk[:, 1]), dtype=bool)
