@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
@@ -26,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from loopgel.core.errors import OutputError
 from loopgel.core.lattice import Lattice
 
 SCHEMA = "loopgel.result/1"
@@ -92,8 +94,6 @@ class FileSet:
         self.add_text(path, json.dumps(clean(data), indent=2, allow_nan=False))
 
     def add_npz(self, path: str | Path, **arrays: Any) -> None:
-        import io
-
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         self.add_bytes(path, buf.getvalue())
@@ -104,8 +104,6 @@ class FileSet:
 
     def add_figure(self, path: str | Path, fig: Any, **savefig: Any) -> None:
         """A matplotlib figure (format from the target's suffix)."""
-        import io
-
         buf = io.BytesIO()
         fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **savefig)
         self.add_bytes(path, buf.getvalue())
@@ -144,8 +142,6 @@ def ensure_folder(out: str | Path, flag: str = "--out") -> Path:
     """``out`` as a folder one can write into (created if need be), checked before any work is
     done: a file, a path under a file, or a folder without write permission is one
     :class:`~loopgel.errors.OutputError`."""
-    from loopgel.core.errors import OutputError
-
     out = Path(out)
     if not str(out).strip():
         raise OutputError(f"{flag}: is empty (give an output folder)")
@@ -194,12 +190,6 @@ def clean(o: Any) -> Any:
 
 def atomic_write_json(path: str | Path, data: dict) -> None:
     atomic_write_text(path, json.dumps(clean(data), indent=2, allow_nan=False))
-
-
-def atomic_save_npz(path: str | Path, **arrays: Any) -> None:
-    """np.savez through a temporary file and a rename."""
-    with FileSet() as fs:
-        fs.add_npz(path, **arrays)
 
 
 def atomic_save_figure(path: str | Path, fig: Any, **savefig: Any) -> None:
@@ -353,6 +343,7 @@ MATERIAL_FIELD_DOC = "material id: index into result.json 'parameters' (order of
 
 
 def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
+    # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
 
     return meshio.Mesh(
@@ -363,13 +354,6 @@ def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
     )
 
 
-def write_vtu(path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
-    """Hexahedral VTU of the lattice: initial points, ``displacement`` x - X, per-element fields
-    (``material`` as integers; its names in the field data ``material_names``), written atomically."""
-    with FileSet() as fs:
-        fs.add_vtu(path, lat, x, cell_data)
-
-
 def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
     """A ParaView collection of VTU files; ``timestep`` is ``variable`` (temperature or time)."""
     lines = ['<?xml version="1.0"?>', f"<!-- timestep = {variable} -->",
@@ -377,11 +361,6 @@ def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
     lines += [f'<DataSet timestep="{t:.10g}" file="{f}"/>' for t, f in entries]
     lines += ["</Collection>", "</VTKFile>", ""]
     return "\n".join(lines)
-
-
-def write_pvd(path: str | Path, entries: list[tuple[float, str]], variable: str) -> None:
-    """A ParaView collection of VTU files (:func:`pvd_text`), written atomically."""
-    atomic_write_text(path, pvd_text(entries, variable))
 
 
 # --- reading a run folder back ------------------------------------------------------------
@@ -434,9 +413,8 @@ def load_result(folder: str | Path) -> RunResult:
         r = load_result("out/fig5a")
         r[-1].x, r[-1].fields["phi"], [s.T for s in r]
     """
+    # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
-
-    from loopgel.core.errors import OutputError
 
     folder = Path(folder)
     try:
@@ -465,6 +443,7 @@ def load_result(folder: str | Path) -> RunResult:
 
 def read_xdmf_series(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
     """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py)."""
+    # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
 
     out = []

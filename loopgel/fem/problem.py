@@ -40,6 +40,7 @@ from loopgel.core.settings import FemSettings
 from loopgel.fem import compat
 from loopgel.fem.energy import UflLaw, kinematics
 from loopgel.fem.mesh import FemMesh
+from loopgel.fem.qkernel import QuadratureKernel
 
 PETSc = compat.PETSc
 KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/fem.md)
@@ -48,12 +49,12 @@ KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/f
 # 1.2k dofs, 1.50 at 7.2k, 3.75 at 22k, the power-law fits cross at 1.9k; auto switches at 6k, where the
 # gain is >= 1.4x, keeping every k = 1 scene but the slabs on the exact solver. Q2: MUMPS 1.5x faster
 # at 7.2k; 20k is the fits' extrapolated crossover, not measured)
-GAMG_MIN_DOFS = {1: 6000, 2: 20000}
+GAMG_MIN_DOFS = FemSettings.GAMG_MIN_DOFS  # {1: 6000, 2: 20000}
 # serial, below this many dofs: PETSc's own LU (RCM ordering, no pivoting) instead of MUMPS.  Measured
 # (bench/fem_linear_bench.py --lu): the refactorisation of the bilayer's Jacobian 5.0 ms vs MUMPS 9.1 ms
 # at 1 197 dofs (Q1 k = 1), 210 vs 290 ms at 7 215 (Q1 k = 2), 252 vs 273 ms at 7 215 (Q2 k = 1).
 # A failed Newton solve with it switches the problem to MUMPS (threshold pivoting) for the rest of the run.
-LU_MAX_DOFS = 6000
+LU_MAX_DOFS = FemSettings.LU_MAX_DOFS  # 6000
 # GAMG's coarsest level: at most this many equations (PETSc's default 50).  With 50 the bilayer at Q1 k = 2
 # under mpirun -n 2 got a fourth level (24 equations, one rank's block) and every solve from the flat state
 # in one increment stopped with DIVERGED_PC_FAILED / SUBPC_ERROR (coarse shift, SVD or Jacobi smoothing did
@@ -172,6 +173,7 @@ class GelProblem:
         lat = fm.lattice
         msh = fm.mesh
         V = self.V
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         # One vector Constant (T, pre_0, pre_1, ..., ln K_m, gamma0_m).  T, pre, K and gamma0 as
@@ -193,8 +195,6 @@ class GelProblem:
         self.qkernel = None
         if opts.kernel == "quadrature":
             # the law in numpy at the quadrature points (fem.qkernel): forms without material constants
-            from loopgel.fem.qkernel import QuadratureKernel
-
             self.qkernel = QuadratureKernel(fm, self.u, q, law=opts.law)
             self.R_ufl, self.J_ufl = self.qkernel.forms(v, du)
         elif opts.kernel == "ufl":
@@ -242,6 +242,7 @@ class GelProblem:
     # --- the set-up shared with fem.adjoint.FractionProblem ----------------------------------
     def _setup_spaces(self, fm: FemMesh, opts: FemSettings) -> None:
         """Mesh, settings, the displacement space and its functions."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         self.fm, self.opts = fm, opts
@@ -271,6 +272,7 @@ class GelProblem:
     def _setup_rest(self, prefix: str, c0v0: float) -> Any:
         """Per-quadrature-point kinematics (the guard, the output fields), boundary conditions and
         loads, the solver, the state of the stepping; returns the quadrature points."""
+        # lazy: basix after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import basix
 
         qp, self.qw = basix.make_quadrature(basix.CellType.hexahedron, self.quadrature)
@@ -327,6 +329,7 @@ class GelProblem:
         """sum over force sets of int t_s . v ds over the mesh facets lying on the set's lattice
         faces: at refine 1 exactly the lattice's consistent nodal loads, under refinement the same
         uniform traction (no point-load singularity)."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.mesh as dmesh
 
         msh, lat = self.fm.mesh, self.fm.lattice
@@ -589,11 +592,22 @@ class GelProblem:
         self.linear = linear
 
     # --- dynamics: friction of eq. (15) ---------------------------------------------------------
+    def _reference_integral(self, w: Any) -> Any:
+        """int w dX_ref over the mesh (the lattice volume scaled by pre^-3 of each material) as a UFL
+        form: the hook of :meth:`friction` (eq. 12)."""
+        fm = self.fm
+        dxm = ufl.Measure("dx", domain=fm.mesh, subdomain_data=fm.cell_tags,
+                          metadata={"quadrature_degree": self.quadrature})
+        return sum(w / self.params[1 + m] ** 3 * dxm(m) for m in range(len(fm.lattice.laws)))
+
     def friction(self) -> Any:
         """Nodal friction m_a = V_a^2 / int f N_a dX_ref (the inverse of the gLSM's mobility):
         f = Lambda0 (phi/phi0)^(-3/2) (1 - phi) per cell (eq. 12) from the cell's mean J, V_a =
         int N_a dX_ref the dof's lumped reference volume (zero rows on Dirichlet dofs get 0).
-        At refine 1, Q1: exactly the gLSM's M_n of ``glsm.solver``.  A PETSc vector."""
+        At refine 1, Q1: exactly the gLSM's M_n of ``glsm.solver``.  A PETSc vector.  The one spelling
+        of eq. (12) in the FEM: the design's ``fem.adjoint.FractionProblem`` only changes the
+        reference volume (:meth:`_reference_integral`, pre a DG0 Function there)."""
+        # lazy: dolfinx after loopgel.fem.compat (dolfinx_solver first on the pip route)
         import dolfinx.fem as dfem
 
         fm, lat = self.fm, self.fm.lattice
@@ -601,12 +615,9 @@ class GelProblem:
             Q = compat.scalar_dg0_space(fm.mesh)
             self._fric_f = dfem.Function(Q)
             v = ufl.TestFunction(self.V)
-            dxm = ufl.Measure("dx", domain=fm.mesh, subdomain_data=fm.cell_tags,
-                              metadata={"quadrature_degree": self.quadrature})
             one = ufl.as_vector([1.0, 1.0, 1.0])
-            M = len(lat.laws)
-            vol = sum(ufl.inner(one, v) / self.params[1 + m] ** 3 * dxm(m) for m in range(M))
-            num = sum(ufl.inner(one, v) * self._fric_f / self.params[1 + m] ** 3 * dxm(m) for m in range(M))
+            vol = self._reference_integral(ufl.inner(one, v))
+            num = self._reference_integral(ufl.inner(one, v) * self._fric_f)
             self._fric = (compat.form(vol), compat.form(num))
             self._fric_vecs = [compat.create_vector(self._fric[0]) for _ in range(3)]
         fvol, fnum = self._fric
