@@ -14,7 +14,7 @@ def test_a_stored_run_is_reused_with_the_same_state(tmp_path):
     scene = load("fig4_homogeneous")
     first = Runner(True, ("glsm",), log=None, store=store).run("glsm", scene)
     assert first.ok and not first.reused
-    files = list((tmp_path / "runs").glob("*.pkl"))
+    files = list((tmp_path / "runs").glob("*.npz"))
     assert len(files) == 1 and not list((tmp_path / "runs").glob("*.tmp*"))
     again = Runner(True, ("glsm",), log=None, store=store, resume=True).run("glsm", scene)
     assert again.reused and again.ok

@@ -43,16 +43,69 @@ def render_many(jobs: list[tuple[np.ndarray, np.ndarray, dict]]) -> list[bytes]:
     VTK's std::regex (in the scalar bar) crashes in a process that has loaded Debian's
     dolfinx/PETSc stack, so rendering always runs in a child process that imports
     only numpy and pyvista."""
-    import pickle
     import subprocess
     import sys
 
-    payload = pickle.dumps([(np.asarray(x, float), np.asarray(c, np.int64), kw) for x, c, kw in jobs])
-    cmd = [sys.executable, "-m", "loopgel.compare.render"]
-    r = subprocess.run(cmd, input=payload, capture_output=True, check=False)
+    r = subprocess.run([sys.executable, "-m", "loopgel.compare.render"], input=jobs_to_data(jobs),
+                       capture_output=True, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"render worker failed: {r.stderr.decode(errors='replace')[-2000:]}")
-    return pickle.loads(r.stdout)
+    return pngs_from_data(r.stdout, len(jobs))
+
+
+# the options of _render_one that are arrays (sent as arrays), the rest goes as JSON
+_ARRAY_OPTIONS = ("cell_scalars", "point_scalars")
+
+
+def jobs_to_data(jobs: list[tuple[np.ndarray, np.ndarray, dict]]) -> bytes:
+    """Render jobs as data (loopgel.core.datafile: JSON options and numeric arrays, no pickle)."""
+    from loopgel.core.datafile import pack
+
+    arrays: dict[str, np.ndarray] = {}
+    head = []
+    for i, (x, c, kw) in enumerate(jobs):
+        arrays[f"j{i}_x"] = np.asarray(x, float)
+        arrays[f"j{i}_cells"] = np.asarray(c, np.int64)
+        opts = {}
+        for k, v in kw.items():
+            if k in _ARRAY_OPTIONS and v is not None:
+                arrays[f"j{i}_{k}"] = np.asarray(v)
+            elif k == "overlay" and v is not None:
+                arrays[f"j{i}_overlay_points"] = np.asarray(v[0], float)
+                arrays[f"j{i}_overlay_cells"] = np.asarray(v[1], np.int64)
+            else:
+                opts[k] = list(v) if isinstance(v, tuple) else v
+        head.append({"options": opts, "arrays": sorted(k for k in kw if k in _ARRAY_OPTIONS and kw[k] is not None),
+                     "overlay": kw.get("overlay") is not None})
+    return pack({"jobs": head}, arrays)
+
+
+def jobs_from_data(data: bytes) -> list[tuple[np.ndarray, np.ndarray, dict]]:
+    from loopgel.core.datafile import unpack
+
+    head, arrays = unpack(data)
+    jobs = []
+    for i, h in enumerate(head["jobs"]):
+        kw = dict(h["options"])
+        for k in h["arrays"]:
+            if k not in _ARRAY_OPTIONS:
+                raise ValueError(f"job {i}: unknown array option {k!r}")
+            kw[k] = arrays[f"j{i}_{k}"]
+        if h["overlay"]:
+            kw["overlay"] = (arrays[f"j{i}_overlay_points"], arrays[f"j{i}_overlay_cells"])
+        for k in ("size", "clim"):
+            if isinstance(kw.get(k), list):
+                kw[k] = tuple(kw[k])
+        jobs.append((arrays[f"j{i}_x"], arrays[f"j{i}_cells"], kw))
+    return jobs
+
+
+def pngs_from_data(data: bytes, n: int) -> list[bytes]:
+    from loopgel.core.datafile import unpack
+
+    _, arrays = unpack(data)
+    out = [arrays[f"png{i}"].tobytes() for i in range(n)]
+    return out
 
 
 class _Cells:
@@ -210,12 +263,14 @@ def figure_bytes(fig) -> bytes:
 
 
 def _worker() -> None:
-    import pickle
     import sys
 
-    jobs = pickle.loads(sys.stdin.buffer.read())
+    from loopgel.core.datafile import pack
+
+    jobs = jobs_from_data(sys.stdin.buffer.read())
     out = [_render_one(_Cells(c), x, **kw) for x, c, kw in jobs]
-    sys.stdout.buffer.write(pickle.dumps(out))
+    sys.stdout.buffer.write(pack({"pngs": len(out)},
+                                 {f"png{i}": np.frombuffer(b, dtype=np.uint8) for i, b in enumerate(out)}))
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ from loopgel.compare.metrics import compare_positions
 from loopgel.compare.richardson import richardson
 from loopgel.compare.study_scene import coarse_nodes, prolong_checkpoint, refined_scene, with_increments
 from loopgel.core.contract import Resume
-from loopgel.core.errors import LoopgelError, SceneError, SettingError
+from loopgel.core.errors import LoopgelError, SceneError, SettingError, printable
 from loopgel.core.lattice import build_lattice
 from loopgel.core.results import FileSet, ensure_folder
 from loopgel.core.scene import Scene, load_scene
@@ -269,7 +269,51 @@ def _run_mpi(scene_path: str, pt: Point, path: Path) -> dict:
         why = [ln.strip() for ln in lines if re.match(r"^[\w.]*(Error|Failure|Exception)\b.*: ", ln.strip())]
         tail = why[-1:] or lines[-3:]
         raise LoopgelError(f"study: {pt.label()} under mpirun failed (exit {p.returncode}): {' / '.join(tail)}")
-    return json.loads(path.read_text())
+    rec = read_record(path, pt)
+    if rec is None:
+        raise LoopgelError(f"study: {pt.label()} under mpirun wrote no readable record ({path})")
+    return rec
+
+
+RECORD_SCHEMA = "loopgel.study-record/1"
+
+
+def _record_sum(rec: dict) -> str:
+    return hashlib.sha256(json.dumps(rec, sort_keys=True).encode()).hexdigest()
+
+
+def write_record(path: Path, rec: dict) -> None:
+    """A point's record with its sha256, written atomically (temporary file, then rename)."""
+    from loopgel.core.results import atomic_write_text
+
+    atomic_write_text(path, json.dumps({"schema": RECORD_SCHEMA, "sha256": _record_sum(rec), "record": rec}))
+
+
+def read_record(path: Path, pt: Point, warn=None) -> dict | None:
+    """The record of ``pt`` in ``path``, or None (with one ``warn`` line) when the file is not a
+    complete record of this point: truncated, not JSON, another point's, a failed checksum."""
+    why = ""
+    try:
+        if not path.is_file():
+            raise OSError("not a regular file")
+        d = json.loads(path.read_bytes().decode("utf-8"))
+        rec = d.get("record") if isinstance(d, dict) else None
+        if not isinstance(d, dict) or d.get("schema") != RECORD_SCHEMA or not isinstance(rec, dict):
+            why = "not a study record"
+        elif d.get("sha256") != _record_sum(rec):
+            why = "checksum mismatch"
+        elif rec.get("key") != pt.key():
+            why = "the record of another point"
+        elif not (isinstance(rec.get("times"), list) and all(isinstance(t, dict) for t in rec["times"])
+                  or isinstance(rec.get("failed"), str)):
+            why = "incomplete record"
+        else:
+            return rec
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as e:
+        why = f"{type(e).__name__}: {e}"
+    if warn is not None:
+        warn(f"loopgel: warning: {printable(path)}: record not used, running the point again ({printable(why)})")
+    return None
 
 
 # --- the reference ---------------------------------------------------------------------------------
@@ -595,8 +639,8 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
     for q, (pt, c) in enumerate(zip(pts, cost)):
         f = runs / f"{pt.key()}.json"
         if resume and f.exists():
-            rec = json.loads(f.read_text())
-            if len(rec.get("times", [])) >= pt.repeats or "failed" in rec:
+            rec = read_record(f, pt, warn=lambda m: (bar.close(), print(m, file=sys.stderr, flush=True)))
+            if rec is not None and (len(rec.get("times", [])) >= pt.repeats or "failed" in rec):
                 records.append(rec)
                 done += c
                 continue
@@ -616,7 +660,7 @@ def accuracy_study(path: str, out: str | Path, plan_name: str = "full", resume: 
         except LoopgelError as e:  # a setting that does not converge is a result too
             rec = {"point": asdict(pt), "key": pt.key(), "label": pt.label(), "failed": str(e)}
             bar.note(f"  failed: {e}")
-        f.write_text(json.dumps(rec))
+        write_record(f, rec)
         records.append(rec)
         done += c
         bar.update(done / total, f"[{q + 1}/{len(pts)}] done")
@@ -658,7 +702,7 @@ def _point_main(argv: list[str]) -> int:
     pt = Point(**json.loads(a.point))
     rec = run_point(load_scene(a.scene), pt, comm=MPI.COMM_WORLD)
     if MPI.COMM_WORLD.rank == 0:
-        Path(a.out).write_text(json.dumps(rec))
+        write_record(Path(a.out), rec)
     return 0
 
 

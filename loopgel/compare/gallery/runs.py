@@ -24,7 +24,7 @@ import copy
 import hashlib
 import json
 import os
-import pickle
+import sys
 import time
 import tomllib
 from collections.abc import Callable
@@ -34,7 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from loopgel.core.errors import LoopgelError, SettingError
+from loopgel.core.contract import Rupture, Snapshot, Solution, StepRecord
+from loopgel.core.datafile import DataFileError, pack, unpack
+from loopgel.core.errors import LoopgelError, SettingError, printable
 from loopgel.core.resources import scenes_dir
 from loopgel.core.scene import Scene, parse_scene
 from loopgel.runner import registry
@@ -178,42 +180,139 @@ def code_hash() -> str:
     return h.hexdigest()[:12]
 
 
+def _plain(o: Any) -> Any:
+    """JSON-ready (numpy scalars and arrays to Python; non-finite floats kept: JSON's NaN)."""
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _plain(o.tolist())
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if o is None or isinstance(o, (bool, int, float, str)):
+        return o
+    return str(o)
+
+
+RUN_SCHEMA = "loopgel.gallery-run/1"
+
+
+def run_to_data(r: Run) -> bytes:
+    """A run as data (:mod:`loopgel.core.datafile`: JSON header + numeric arrays + sha256).
+    The scene and the lattice are not stored (the reader has the scene and rebuilds the
+    lattice); the snapshots' node positions and element fields are, their checkpoints not."""
+    head: dict[str, Any] = {"schema": RUN_SCHEMA, "variant": r.variant, "scene": r.scene.fingerprint(),
+                            "failure": r.failure, "wall_s": r.wall_s, "cpu_s": r.cpu_s,
+                            "settings": _plain(r.settings), "not_run": r.not_run, "sol": None}
+    arrays: dict[str, np.ndarray] = {}
+    s = r.sol
+    if s is not None:
+        snaps = []
+        for i, sn in enumerate(s.snapshots):
+            names = sorted(sn.fields) if sn.fields is not None else None
+            snaps.append({"step": sn.step, "T": sn.T, "force": sn.force, "time": sn.time,
+                          "x": sn.x is not None, "fields": names})
+            if sn.x is not None:
+                arrays[f"s{i}_x"] = np.asarray(sn.x, dtype=float)
+            for k in names or []:
+                arrays[f"s{i}_f_{k}"] = np.asarray(sn.fields[k])
+        head["sol"] = {"solver": s.solver, "settings": _plain(s.settings),
+                       "records": [_plain(rec.to_dict()) for rec in s.records], "snapshots": snaps,
+                       "rupture": None if s.rupture is None else _plain(s.rupture.to_dict()),
+                       "failed_attempts": _plain(s.failed_attempts), "info": _plain(s.info),
+                       "wall_s": s.wall_s, "resumed_from_step": s.resumed_from_step}
+    return pack(head, arrays)
+
+
+def _need(cond: bool, what: str) -> None:
+    if not cond:
+        raise DataFileError(f"schema: {what}")
+
+
+def run_from_data(data: bytes, variant: str, scene: Scene) -> Run:
+    """The :class:`Run` of :func:`run_to_data`'s bytes for ``scene``; :class:`DataFileError` when
+    the bytes fail their checksum or do not hold a run of this variant and scene."""
+    from loopgel.core.lattice import build_lattice
+
+    head, arrays = unpack(data)
+    _need(head.get("schema") == RUN_SCHEMA, f"not a {RUN_SCHEMA} entry")
+    _need(head.get("variant") == variant and head.get("scene") == scene.fingerprint(),
+          "a run of another variant or scene")
+    try:
+        r = Run(variant, scene, failure=head["failure"], wall_s=float(head["wall_s"]), cpu_s=float(head["cpu_s"]),
+                settings=dict(head["settings"]), not_run=bool(head["not_run"]))
+        _need(r.failure is None or isinstance(r.failure, str), "failure is not text")
+        sd = head["sol"]
+        if sd is not None:
+            snaps = []
+            for i, d in enumerate(sd["snapshots"]):
+                x = arrays[f"s{i}_x"] if d["x"] else None
+                _need(x is None or (x.ndim == 2 and x.shape[1] == 3 and np.all(np.isfinite(x))),
+                      f"snapshot {i}: positions are not finite (N, 3) numbers")
+                fl = None if d["fields"] is None else {str(k): arrays[f"s{i}_f_{k}"] for k in d["fields"]}
+                snaps.append(Snapshot(int(d["step"]), float(d["T"]), float(d["force"]), float(d["time"]), x, fl))
+            _need(len(snaps) > 0, "a solution without snapshots")
+            records = [StepRecord(**rec) for rec in sd["records"]]
+            rup = None if sd["rupture"] is None else Rupture(**sd["rupture"])
+            lat = build_lattice(scene)
+            for sn in snaps:
+                _need(sn.x is None or sn.x.shape[0] == lat.n_nodes, "positions of another lattice")
+            r.sol = Solution(str(sd["solver"]), scene, lat, dict(sd["settings"]), records, snaps, rup,
+                             list(sd["failed_attempts"]), dict(sd["info"]), float(sd["wall_s"]),
+                             sd["resumed_from_step"])
+    except DataFileError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
+        raise DataFileError(f"schema: {type(e).__name__}: {e}") from None
+    return r
+
+
 class RunStore:
-    """Finished solves on disk, one pickle per (variant, scene, settings, solver code), so an
+    """Finished solves on disk, one data file per (variant, scene, settings, solver code), so an
     interrupted gallery resumes and figures run apart (``--only``) assemble into one page.
 
-    Written to a temporary name and renamed: a killed run never leaves a half-written entry."""
+    An entry is data only (:mod:`loopgel.core.datafile`: JSON and numeric arrays with a sha256;
+    never a pickle, so a file planted in a shared folder cannot run code).  An entry that fails
+    its checksum or its schema is reported in one line (``warn``) and solved again.  Written to a
+    temporary name and renamed: a killed run never leaves a half-written entry."""
 
-    def __init__(self, folder: str | Path) -> None:
+    SUFFIX = ".npz"
+
+    def __init__(self, folder: str | Path, warn: Callable[[str], None] | None = None) -> None:
         self.folder = Path(folder)
         self.code = code_hash()
+        self.warn = warn or (lambda m: print(m, file=sys.stderr, flush=True))
 
     def path(self, variant: str, scene: Scene, settings: dict) -> Path:
         key = json.dumps({"settings": settings, "code": self.code}, sort_keys=True, default=str)
         tag = hashlib.sha256(key.encode()).hexdigest()[:12]
-        return self.folder / f"{variant}-{scene.fingerprint()}-{tag}.pkl"
+        return self.folder / f"{variant}-{scene.fingerprint()}-{tag}{self.SUFFIX}"
 
     def get(self, variant: str, scene: Scene, settings: dict) -> Run | None:
         p = self.path(variant, scene, settings)
-        if not p.is_file():
+        if not p.is_file():  # (is_file: a FIFO or device is not read)
             return None
         try:
-            with p.open("rb") as fh:
-                r = pickle.load(fh)
-        except Exception:  # noqa: BLE001 - an unreadable entry is solved again
+            return run_from_data(p.read_bytes(), variant, scene)
+        except (DataFileError, OSError) as e:
+            self.warn(f"loopgel: warning: {printable(p)}: stored run not used, solving again ({printable(e)})")
             return None
-        return r if isinstance(r, Run) else None
 
     def put(self, r: Run) -> None:
+        from loopgel.core.results import atomic_write_bytes
+
         p = self.path(r.variant, r.scene, r.settings)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_suffix(f".tmp{os.getpid()}")
         try:
-            with tmp.open("wb") as fh:
-                pickle.dump(r, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            tmp.replace(p)
-        except (OSError, pickle.PicklingError, TypeError, AttributeError):
-            tmp.unlink(missing_ok=True)  # not stored: the gallery still has the run in memory
+            data = run_to_data(r)
+            self.folder.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(p, data)
+        except (OSError, TypeError, ValueError):
+            pass  # not stored: the gallery still has the run in memory
 
 
 class Runner:
