@@ -225,7 +225,8 @@ def test_a_file_that_never_ends(device):
     if not os.path.exists(device):
         pytest.skip(f"no {device}")
     r = subprocess.run([LOOPGEL, "check", device], capture_output=True, text=True, timeout=60)
-    assert_one_line(r.returncode, r.stderr, 2, f"{device}: file: is longer than 16 MiB")
+    # refused from its status, before it is opened (a regular file longer than 16 MiB: read no further)
+    assert_one_line(r.returncode, r.stderr, 2, f"{device}: file: cannot be read: it is a character device")
 
 
 # --- 2. command-line values -----------------------------------------------------------------------
@@ -616,3 +617,171 @@ def test_a_held_lock_refuses_even_a_foreign_manifest(tmp_path, capsys, used_out)
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released with the holder
     finally:
         os.close(fd)
+
+
+# --- 6. hostile input through every command (issue 24) ------------------------------------------------
+BIG = "1" * 401  # no float holds it (OverflowError before)
+DSCENE = BASE.replace("[materials.gel]\nl = 5", "[materials.plain]\nl = 0\n[materials.loops]\nl = 5").replace(
+    "[protocol]", '[layout]\ndefault = "plain"\n[[layout.region]]\nk = 0\nmaterial = "loops"\n[protocol]')
+DESIGN = """\
+name = "tiny"
+scene = "base.toml"
+check = "none"
+[[target]]
+kind = "delta_z"
+value = 0.1
+[projection]
+beta = [1.0]
+iterations = [2]
+"""
+
+
+def _npz_object(p: Path) -> None:
+    np.savez(p, rho=np.array([object()] * 8, dtype=object))
+
+
+# (name, argv ({d}: the case's folder), files to write {name: text | bytes | callable(path) | "fifo"},
+#  exit code, words in the one line)
+HOSTILE = [
+    ("size_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE.replace("[2, 2, 2]", f"[2, 2, 2]\nsize = {BIG}")},
+     2, "grid.size: must be a number of at most 18 digits, got one of 401 digits"),
+    ("T_401_digits", ["run", "{d}/s.toml", "--out", "{d}/o", "--quiet"], {"s.toml": BASE.replace("T = 28.0", f"T = {BIG}")},
+     2, "protocol.step[1].T: must be a number of at most 18 digits"),
+    ("n_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE.replace("l = 5", f"l = 5\nn = {BIG}")},
+     2, "materials.gel.n: must be a number of at most 18 digits"),
+    ("max_iter_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE + f"[solver.glsm]\nmax_iter = {BIG}\n"},
+     2, "solver.glsm.max_iter: must be a number of at most 18 digits"),
+    ("max_cuts_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE + f"[solver.stepping]\nmax_cuts = {BIG}\n"},
+     2, "solver.stepping.max_cuts: must be a number of at most 18 digits"),
+    ("design_iterations_401_digits", ["design", "{d}/d.toml", "--out", "{d}/o"],
+     {"base.toml": DSCENE, "d.toml": DESIGN.replace("iterations = [2]", f"iterations = [{BIG}]")},
+     2, "projection.iterations[0]: must be a number of at most 18 digits"),
+    ("face_as_list", ["check", "{d}/s.toml"], {"s.toml": BASE.replace('nodes = "z_min"', 'nodes = { face = ["z_min"] }')},
+     2, "boundary.fix[2].nodes.face: must be one face name"),
+    ("face_as_table", ["run", "{d}/s.toml", "--out", "{d}/o"],
+     {"s.toml": BASE.replace('nodes = "z_min"', "nodes = { face = { a = 1 } }")}, 2, "nodes.face: must be one face name"),
+    ("nested_toml", ["check", "{d}/s.toml"], {"s.toml": "a = " + "[" * 3002 + "]" * 3002 + "\n"},
+     2, "toml: arrays or tables nested too deeply"),
+    ("nested_design", ["design", "{d}/d.toml", "--out", "{d}/o"], {"d.toml": "a = " + "[" * 3002 + "]" * 3002 + "\n"},
+     2, "toml: arrays or tables nested too deeply"),
+    ("nested_compare", ["compare", "{d}/s.toml", "--out", "{d}/o"], {"s.toml": "a = " + "{b = " * 2000 + "1" + "}" * 2000},
+     2, "toml: arrays or tables nested too deeply"),
+    ("initial_file_is_text", ["design", "{d}/d.toml", "--out", "{d}/o"],
+     {"base.toml": DSCENE, "rho.npz": "rho = 0.5\n", "d.toml": DESIGN + '[initial]\nfile = "rho.npz"\n'},
+     2, "initial.file: cannot be read as an .npz with an array 'rho'"),
+    ("initial_file_without_rho", ["design", "{d}/d.toml", "--out", "{d}/o"],
+     {"base.toml": DSCENE, "rho.npz": lambda p: np.savez(p, f=np.zeros(8)), "d.toml": DESIGN + '[initial]\nfile = "rho.npz"\n'},
+     2, "initial.file: has no array 'rho' (it holds: f)"),
+    ("initial_file_object_array", ["design", "{d}/d.toml", "--out", "{d}/o"],
+     {"base.toml": DSCENE, "rho.npz": _npz_object, "d.toml": DESIGN + '[initial]\nfile = "rho.npz"\n'},
+     2, "initial.file: cannot be read as an .npz with an array 'rho' (an object array or pickled data"),
+    ("byte_order_mark", ["check", "{d}/s.toml"], {"s.toml": b"\xef\xbb\xbf" + BASE.encode()},
+     2, "file: starts with a byte-order mark (UTF-8 BOM, bytes EF BB BF)"),
+    ("byte_order_mark_design", ["design", "{d}/d.toml", "--out", "{d}/o"],
+     {"base.toml": DSCENE, "d.toml": b"\xef\xbb\xbf" + DESIGN.encode()}, 2, "file: starts with a byte-order mark"),
+    ("fifo_as_scene_check", ["check", "{d}/s.toml"], {"s.toml": "fifo"}, 2, "file: cannot be read: it is a FIFO"),
+    ("fifo_as_scene_run", ["run", "{d}/s.toml", "--out", "{d}/o"], {"s.toml": "fifo"}, 2, "it is a FIFO"),
+    ("fifo_as_scene_compare", ["compare", "{d}/s.toml", "--out", "{d}/o"], {"s.toml": "fifo"}, 2, "it is a FIFO"),
+    ("fifo_as_scene_study", ["study", "accuracy", "{d}/s.toml", "--out", "{d}/o"], {"s.toml": "fifo"}, 2,
+     "it is a FIFO"),
+    ("fifo_as_design", ["design", "{d}/d.toml", "--out", "{d}/o"], {"d.toml": "fifo"}, 2, "it is a FIFO"),
+    ("fifo_as_design_scene", ["design", "{d}/d.toml", "--out", "{d}/o"], {"d.toml": DESIGN, "base.toml": "fifo"}, 2,
+     "is not a regular file"),
+    ("device_as_scene", ["check", "/dev/null"], {}, 2, "/dev/null: file: cannot be read: it is a character device"),
+    ("fifo_as_curves_out", ["curves", "fig3", "--out", "{d}/o"], {"o": "fifo"}, 2, "--out is a file, not a folder"),
+    ("escape_codes_in_gallery_only", ["gallery", "--only", "fig4,\x1b[2J", "--out", "{d}/o"], {}, 2,
+     "--only: unknown figure \\x1b[2J"),
+]
+
+
+@pytest.mark.parametrize("name,argv,files,code,words", HOSTILE, ids=[c[0] for c in HOSTILE])
+def test_hostile_input_is_one_line(tmp_path, name, argv, files, code, words):
+    for fname, content in files.items():
+        p = tmp_path / fname
+        if content == "fifo":
+            os.mkfifo(p)
+        elif callable(content):
+            content(p)
+        else:
+            p.write_bytes(content if isinstance(content, bytes) else content.encode())
+    args = [a.replace("{d}", str(tmp_path)) for a in argv]
+    r = subprocess.run([LOOPGEL, *args], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    line = assert_one_line(r.returncode, r.stderr, code, words)
+    assert "\x1b" not in line and r.stdout == ""
+    assert not (tmp_path / "o").exists() or (tmp_path / "o").is_fifo()  # refused before the folder
+
+
+@pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
+def test_unknown_petsc_option_value_is_one_line(tmp_path):
+    scene = tmp_path / "base.toml"
+    scene.write_text(BASE)
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--solver", "fem", "--out", str(tmp_path / "o"), "--quiet",
+                        "--petsc=-snes_monitor -pc_type nosuchpc"], capture_output=True, text=True, timeout=300)
+    assert_one_line(r.returncode, r.stderr, 2, "--petsc: PETSc refuses '-pc_type nosuchpc': unknown type")
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_unexpected_error_is_one_line_and_a_traceback_file(tmp_path, capsys, monkeypatch):
+    """The last resort: any exception the code did not foresee is one line naming it and the file
+    holding its traceback, exit 1."""
+    import loopgel.core.scene as scene_mod
+
+    def broken(path):
+        raise TypeError("an unforeseen mistake")
+
+    monkeypatch.setattr(scene_mod, "load_scene", broken)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    rc, _, err = call(["check", str(tmp_path / "x.toml")], capsys)
+    line = assert_one_line(rc, err, 1, "internal error (TypeError: an unforeseen mistake)", "the traceback is in")
+    (tb,) = tmp_path.glob("loopgel-traceback-*.txt")
+    assert str(tb) in line and "Traceback (most recent call last)" in tb.read_text()
+    assert "an unforeseen mistake" in tb.read_text()
+
+
+@pytest.mark.parametrize("mname", ["\u200b", "\x7f", "g\x1b[2J\nel", "", 'q"\\x'])
+def test_a_material_name_that_prints_badly_reads_back_from_a_written_scene(mname):
+    """design_scene.toml is written with every non-printable character escaped (TOML refuses a
+    raw U+007F; a zero-width name would be invisible): the scene reads back with the same name."""
+    import tomllib
+
+    from loopgel.core.scene import parse_scene
+    from loopgel.design.scene_out import dumps
+
+    raw = tomllib.loads(BASE)
+    raw["materials"] = {mname: {"l": 5}}
+    raw["name"] = mname + "_design"
+    text = dumps(raw)
+    assert all(ch.isprintable() or ch == "\n" for ch in text)
+    sc = parse_scene(tomllib.loads(text), "design_scene.toml")
+    assert sc.material_names == [mname] and sc.name == mname + "_design"
+
+
+# --- 7. exit codes that mean what they say (issue 24) -------------------------------------------------
+def test_a_closed_pipe_does_not_stop_a_design(tmp_path):
+    """`loopgel design ... | head -1`: the reader leaves after the first line; the design still
+    finishes and writes its files, and only then exits 0 (a closed pipe hid a missing design)."""
+    (tmp_path / "base.toml").write_text(DSCENE)
+    (tmp_path / "d.toml").write_text(DESIGN)
+    out = tmp_path / "o"
+    p = subprocess.Popen([LOOPGEL, "design", str(tmp_path / "d.toml"), "--out", str(out), "--no-render"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = p.stdout.readline()
+    p.stdout.close()  # as head -1 does
+    err = p.stderr.read().decode()
+    p.wait(timeout=300)
+    assert first.startswith(b"design: tiny")
+    assert p.returncode == 0 and err == "", err
+    assert (out / "design.json").is_file() and (out / "design_scene.toml").is_file()
+
+
+def test_no_render_does_not_claim_a_report(tmp_path, capsys):
+    (tmp_path / "base.toml").write_text(DSCENE)
+    (tmp_path / "d.toml").write_text(DESIGN)
+    rc, out, err = call(["design", str(tmp_path / "d.toml"), "--out", str(tmp_path / "o"), "--no-render"], capsys)
+    assert rc == 0, err
+    last = out.strip().splitlines()[-1]
+    assert "design: wrote" in last and "design.json" in last and "report.html" not in last
+    assert not (tmp_path / "o" / "report.html").exists()

@@ -175,14 +175,24 @@ def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
     return over, stepping
 
 
+# PETSc error codes an option can cause (petsc/include/petscerror.h)
+_PETSC_ERRORS = {86: "unknown type (misspelt, or a package this PETSc was built without)",
+                 62: "wrong argument", 63: "argument out of range", 56: "not supported", 58: "not supported"}
+
+
 def _petsc_options(text: str) -> None:
-    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix."""
+    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix, each checked first on a
+    throwaway SNES (its KSP and PC) with PETSc's error printing off: a value PETSc does not know
+    (``-pc_type nosuchpc``) is one SettingError naming it, not a PETSc traceback mid-run."""
     import shlex
 
     from petsc4py import PETSc
 
     opts = PETSc.Options()
-    toks = shlex.split(text)
+    try:
+        toks = shlex.split(text)
+    except ValueError as e:
+        raise SettingError("--petsc", f"cannot be split into options ({e})") from None
     i = 0
     while i < len(toks):
         t = toks[i]
@@ -190,8 +200,27 @@ def _petsc_options(text: str) -> None:
             raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
         name = t.lstrip("-")
         val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
+        _petsc_check(PETSc, opts, name, val)
         opts[f"gel_{name}"] = val
         i += 2 if val != "" else 1
+
+
+def _petsc_check(PETSc, opts, name: str, val: str) -> None:
+    key = f"loopgelcheck_{name}"
+    opts[key] = val
+    snes = PETSc.SNES().create(PETSc.COMM_SELF)
+    snes.setOptionsPrefix("loopgelcheck_")
+    PETSc.Sys.pushErrorHandler("ignore")
+    try:
+        snes.setFromOptions()
+    except PETSc.Error as e:
+        why = _PETSC_ERRORS.get(e.ierr, f"PETSc error code {e.ierr}")
+        shown = f"-{name} {val}".strip()
+        raise SettingError("--petsc", f"PETSc refuses {shown!r}: {why}") from None
+    finally:
+        PETSc.Sys.popErrorHandler()
+        snes.destroy()
+        opts.delValue(key)
 
 
 def _flag_errors(args: argparse.Namespace, scene) -> None:
@@ -258,11 +287,54 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _log(msg: str) -> None:
-    print(msg, flush=True)
+    print(printable(msg), flush=True)
+
+
+class _ClosedPipeSafe:
+    """stdout for the commands that write results (run, compare, study, gallery, design): a reader
+    that leaves (``loopgel design ... | head -1``) silences the progress lines, it does not stop the
+    work -- exit 0 would otherwise claim a result that was never written."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._closed()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._closed()
+
+    def _closed(self) -> None:
+        try:
+            self._stream = open(os.devnull, "w")  # noqa: SIM115 - kept open until exit
+        except OSError:
+            pass
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.cmd in ("check", "curves") or isinstance(sys.stdout, _ClosedPipeSafe):
+        return _main(args)
+    saved = sys.stdout
+    sys.stdout = safe = _ClosedPipeSafe(saved)
+    try:
+        return _main(args)
+    finally:
+        if sys.stdout is safe:  # a closed pipe: /dev/null, so that the flush at exit says nothing
+            sys.stdout = safe._stream if safe._stream is not saved else saved
+
+
+def _main(args: argparse.Namespace) -> int:
     _, rank = _mpi_size_rank()
     try:
         signal.signal(signal.SIGTERM, _on_sigterm)
@@ -305,8 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         if rank == 0:
             _error(str(e))
         return e.exit_code
-    except BrokenPipeError:  # e.g. loopgel check ... | head -1: the reader has all it wanted
-        _silence_stdout()
+    except BrokenPipeError:  # loopgel check ... | head -1: the reader has all it wanted (check and curves only:
+        _silence_stdout()    # the other commands' stdout survives a closed pipe)
         return 0
     except OSError as e:  # a file that cannot be written (a full disk, /dev/full, no permission)
         if rank == 0:
@@ -320,7 +392,28 @@ def main(argv: list[str] | None = None) -> int:
         if rank == 0:
             print(f"loopgel: {what}{kept}", file=sys.stderr)
         return 143 if isinstance(e, _Terminated) else 130
+    except Exception as e:  # noqa: BLE001 - the last resort: one line and a traceback file, never a traceback
+        where = _traceback_file(e, args)
+        _error(f"internal error ({type(e).__name__}: {str(e)[:200]}); "
+               + (f"the traceback is in {where}" if where else "no traceback file could be written")
+               + " (please report it)")
+        return 1
     return 1
+
+
+def _traceback_file(e: BaseException, args: argparse.Namespace) -> str | None:
+    """The traceback of ``e`` (and the command line) in a new file under the temporary folder."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, name = tempfile.mkstemp(prefix="loopgel-traceback-", suffix=".txt")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"loopgel {' '.join(sys.argv[1:])}\n{vars(args)!r}\n\n")
+            f.write("".join(traceback.format_exception(e)))
+        return name
+    except OSError:
+        return None
 
 
 def _gallery_only(only: str | None) -> list[str] | None:

@@ -18,6 +18,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +37,13 @@ AXES = {"x": 0, "y": 1, "z": 2}
 FACES = {"x_min": (0, 0), "x_max": (0, 1), "y_min": (1, 0), "y_max": (1, 1), "z_min": (2, 0), "z_max": (2, 1)}
 MAX_ELEMENTS = 5_000_000
 MAX_FILE_BYTES = 16 * 2**20  # a scene is a small text file; anything longer is refused unread
+MAX_INT = 2**63 - 1  # integers beyond int64 (and float's range) are refused where a number is read
+
+
+def _short(v: Any, n: int = 60) -> str:
+    """``repr(v)`` cut to ``n`` characters (a value in a message, never a page of it)."""
+    t = repr(v)
+    return t if len(t) <= n else t[: n - 3] + "..."
 RUPTURE_X = 0.99  # default protocol.rupture_x (docs/stepping.md)
 # sections that define the physics and the protocol (a checkpoint must agree on them)
 PHYSICS_SECTIONS = ("grid", "materials", "layout", "protocol", "boundary", "effects")
@@ -210,6 +219,8 @@ class _Reader:
         v = d[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.fail(full, f"must be a number, got {type(v).__name__} {v!r}")
+        if isinstance(v, int) and abs(v) > MAX_INT:  # (a 401-digit integer: no float holds it)
+            raise self.fail(full, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
         if kind is int:
             if isinstance(v, float) and not v.is_integer():
                 raise self.fail(full, f"must be an integer, got {v!r}")
@@ -253,7 +264,7 @@ class _Reader:
         elif isinstance(v, list) and len(v) == 2 and all(isinstance(q, int) and not isinstance(q, bool) for q in v):
             lo, hi = v
         else:
-            raise self.fail(full, f"must be an integer or [lo, hi], got {v!r}")
+            raise self.fail(full, f"must be an integer or [lo, hi], got {_short(v)}")
         lo = lo + n if lo < 0 else lo
         hi = hi + n if hi < 0 else hi
         if not (0 <= lo <= hi < n):
@@ -273,15 +284,50 @@ class _Reader:
             raise self.fail(e.key, e.problem) from None
 
 
-def read_text(p: str) -> str:
-    """The text of a scene file: at most MAX_FILE_BYTES, UTF-8 (one SceneError otherwise)."""
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def _not_regular(mode: int) -> str | None:
+    """What a file of ``mode`` is when it is not a regular file (None for a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in _KINDS if test(mode)), "not a regular file")
+
+
+def read_bytes(p: str, what: str = "scene", limit: int | None = None) -> bytes:
+    """The bytes of a regular file of at most ``limit`` (MAX_FILE_BYTES) bytes, or one SceneError.
+
+    Anything that is not a regular file (a FIFO, a device, a socket, a directory) is refused
+    from its status, before it is opened (a FIFO would block ``open`` forever, a device never
+    end); the file is then opened without blocking and checked again (it cannot be swapped in
+    between)."""
+    limit = MAX_FILE_BYTES if limit is None else limit
     try:
-        with open(p, "rb") as f:
-            data = f.read(MAX_FILE_BYTES + 1)
+        kind = _not_regular(os.stat(p).st_mode)
+        if kind is not None:
+            raise SceneError(p, "file", f"cannot be read: it is {kind}, not a regular file")
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+        with os.fdopen(fd, "rb") as f:
+            kind = _not_regular(os.fstat(f.fileno()).st_mode)
+            if kind is not None:
+                raise SceneError(p, "file", f"cannot be read: it is {kind}, not a regular file")
+            data = f.read(limit + 1)
     except OSError as e:
-        raise SceneError(p, "file", f"cannot be read ({e.strerror})") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise SceneError(p, "file", f"is longer than {MAX_FILE_BYTES // 2**20} MiB: not a scene file")
+        raise SceneError(p, "file", f"cannot be read ({e.strerror or e})") from None
+    if len(data) > limit:
+        raise SceneError(p, "file", f"is longer than {limit / 2**20:g} MiB: not a {what} file")
+    return data
+
+
+def read_text(p: str) -> str:
+    """The text of a scene file: a regular file of at most MAX_FILE_BYTES, UTF-8 without a
+    byte-order mark (one SceneError otherwise)."""
+    data = read_bytes(p)
+    for bom, enc in ((b"\xef\xbb\xbf", "UTF-8"), (b"\xff\xfe", "UTF-16"), (b"\xfe\xff", "UTF-16")):
+        if data.startswith(bom):
+            raise SceneError(p, "file", f"starts with a byte-order mark ({enc} BOM, bytes "
+                             f"{' '.join(f'{b:02X}' for b in bom)}); save it as UTF-8 without a BOM")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -293,11 +339,17 @@ def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file.  Raises SceneError (one line) on any problem."""
     p = str(path)
     text = read_text(p)
+    return parse_scene(parse_toml(text, p), p)
+
+
+def parse_toml(text: str, p: str) -> dict:
+    """A TOML document, or one SceneError (invalid, or nested deeper than the parser goes)."""
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(p, "toml", f"not valid TOML ({e})") from None
-    return parse_scene(raw, p)
+    except RecursionError:
+        raise SceneError(p, "toml", "arrays or tables nested too deeply to read") from None
 
 
 def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
@@ -659,6 +711,9 @@ def _node_set(d: dict, key: str, sc: Scene, used: np.ndarray, r: _Reader) -> np.
         r.keys(t, f"{key}.nodes", {"i", "j", "k", "face"})
         if "face" in t:
             f = t["face"]
+            if not isinstance(f, str):
+                raise r.fail(f"{key}.nodes.face", f"must be one face name (one of {', '.join(FACES)}), "
+                             f"got {type(f).__name__} {_short(f)}")
             if f not in FACES:
                 raise r.fail(f"{key}.nodes.face", f"unknown face {f!r} (one of {', '.join(FACES)})")
             ax, side = FACES[f]

@@ -22,6 +22,8 @@ from loopgel.core.errors import SettingError
 
 __all__ = ["Stepping", "GlsmSettings", "FemSettings", "Settings", "setting"]
 
+MAX_INT = 2**63 - 1  # a larger integer is refused (no float holds a 401-digit one)
+
 
 def setting(default: Any, doc: str, *, choices: tuple | None = None, lo: float | None = None,
             hi: float | None = None, lo_open: bool = False) -> Any:
@@ -54,6 +56,8 @@ class Settings:
                 raise SettingError(key, f"must be a string, got {v!r}")
         elif isinstance(v, bool) or not isinstance(v, (int, float)):
             raise SettingError(key, f"must be a number, got {type(v).__name__} {v!r}")
+        elif isinstance(v, int) and abs(v) > MAX_INT:
+            raise SettingError(key, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
         elif typ is int and not float(v).is_integer():
             raise SettingError(key, f"must be an integer, got {v!r}")
         elif typ is float and not math.isfinite(v):
@@ -77,7 +81,7 @@ class Settings:
                 raise SettingError(cls._key(k), f"unknown key (allowed: {', '.join(sorted(names))})")
         kw = {}
         for k, v in table.items():
-            if type(names[k].default) is float and isinstance(v, int) and not isinstance(v, bool):
+            if type(names[k].default) is float and isinstance(v, int) and not isinstance(v, bool) and abs(v) <= MAX_INT:
                 v = float(v)
             kw[k] = v
         return cls(**kw)
@@ -91,7 +95,8 @@ class Settings:
                 continue
             if k not in names:
                 raise SettingError(self._key(k), f"unknown setting (allowed: {', '.join(sorted(names))})")
-            if isinstance(getattr(self, k), float) and isinstance(v, int) and not isinstance(v, bool):
+            if (isinstance(getattr(self, k), float) and isinstance(v, int) and not isinstance(v, bool)
+                    and abs(v) <= MAX_INT):
                 v = float(v)
             kw[k] = v
         return replace(self, **kw)

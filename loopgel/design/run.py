@@ -92,8 +92,9 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
 
 def initial_rho(spec: DesignSpec, n: int) -> np.ndarray:
     if spec.initial_file is not None:
-        with np.load(spec.initial_file) as z:
-            rho = np.asarray(z["rho"], dtype=float)
+        from loopgel.design.spec import npz_array
+
+        rho = npz_array(spec.path, spec.initial_file, "rho", "initial.file")
         if rho.shape != (n,):
             from loopgel.design.spec import DesignError
 
@@ -162,8 +163,8 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
             raise
     finally:
         folder.close()
-    log(f"design: wrote {out / 'design_scene.toml'}, {out / 'report.html'} and {out / 'design.json'} "
-        f"({res['wall_s']:.1f} s)")
+    written = [out / "design_scene.toml"] + ([out / "report.html"] if render else []) + [out / "design.json"]
+    log(f"design: wrote {', '.join(map(str, written[:-1]))} and {written[-1]} ({res['wall_s']:.1f} s)")
     return res
 
 

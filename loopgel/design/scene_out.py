@@ -8,7 +8,6 @@ its layout is replaced by one ASCII pattern per layer (docs/scenes.md): ``L`` th
 
 from __future__ import annotations
 
-import json
 import re
 
 import numpy as np
@@ -21,8 +20,25 @@ __all__ = ["design_scene_raw", "dumps"]
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
+def _string(s: str) -> str:
+    """A TOML basic string that reads back as ``s``: quotes and backslashes escaped, and every
+    character that is not printable (controls, DEL U+007F, zero-width and other format
+    characters) written as a \\uXXXX escape -- TOML refuses a raw DEL, and an invisible
+    character would make the file lie about its names."""
+    out = []
+    for ch in s:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ch.isprintable():
+            out.append(ch)
+        else:
+            c = ord(ch)
+            out.append(f"\\u{c:04X}" if c <= 0xFFFF else f"\\U{c:08X}")
+    return '"' + "".join(out) + '"'
+
+
 def _key(k: str) -> str:
-    return k if _BARE.match(k) else json.dumps(k)
+    return k if _BARE.match(k) else _string(k)
 
 
 def _value(v) -> str:
@@ -35,7 +51,7 @@ def _value(v) -> str:
             raise ValueError(f"cannot write {v!r} to a scene")
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
+        return _string(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_value(q) for q in v) + "]"
     if isinstance(v, dict):

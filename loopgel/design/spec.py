@@ -49,6 +49,7 @@ __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_desi
 KINDS = ("nodes", "points", "curve", "quadric", "curvature", "delta_z", "fold")
 SOLVERS = ("glsm", "fem")
 MAX_ITERATIONS = 10000
+MAX_INT = 2**63 - 1  # a larger integer is refused (no float holds a 401-digit one)
 
 
 class DesignError(SceneError):
@@ -116,6 +117,8 @@ def load_design(path: str | Path) -> DesignSpec:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise DesignError(p, "toml", f"not valid TOML ({e})") from None
+    except RecursionError:
+        raise DesignError(p, "toml", "arrays or tables nested too deeply to read") from None
     return parse_design(raw, p)
 
 
@@ -125,8 +128,10 @@ def _num(p: str, d: dict, key: str, full: str, default=None, lo=None, hi=None, k
             raise DesignError(p, full, "missing")
         return default
     v = d[key]
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_INT:  # (no float holds it)
+        raise DesignError(p, full, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise DesignError(p, full, f"must be a finite number, got {v!r}")
+        raise DesignError(p, full, f"must be a finite number, got {_short(v)}")
     if kind is int:
         if isinstance(v, float) and not v.is_integer():
             raise DesignError(p, full, f"must be an integer, got {v!r}")
@@ -163,14 +168,46 @@ def _numlist(p: str, d: dict, key: str, full: str, default: list, lo=None, kind=
     return [_num(p, {key: q}, key, f"{full}[{i}]", lo=lo, kind=kind, lo_open=lo_open) for i, q in enumerate(v)]
 
 
+def _short(v: Any, n: int = 60) -> str:
+    t = repr(v)
+    return t if len(t) <= n else t[: n - 3] + "..."
+
+
+def npz_array(p: str, f: str, name: str, full: str) -> np.ndarray:
+    """Array ``name`` of the .npz file ``f`` as floats: data only (no pickle, no object arrays),
+    or one DesignError naming what the file is or lacks."""
+    import zipfile
+
+    what = f"cannot be read as an .npz with an array {name!r}"
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise DesignError(p, full, f"{what} (an .npy array, not an .npz of named arrays)")
+            if name not in z.files:
+                raise DesignError(p, full, f"has no array {name!r} (it holds: {', '.join(z.files) or 'nothing'})")
+            a = z[name]
+    except DesignError:
+        raise
+    except ValueError as e:  # a text file or pickle ("pickled data"), an object array
+        why = "an object array or pickled data: only numbers are read" if "pickle" in str(e) else str(e)
+        raise DesignError(p, full, f"{what} ({why})") from None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:
+        raise DesignError(p, full, f"{what} ({type(e).__name__}: {e})") from None
+    if a.dtype.kind not in "biuf":
+        raise DesignError(p, full, f"array {name!r} holds {a.dtype} values, not numbers")
+    return np.asarray(a, dtype=float)
+
+
 def _path(p: str, value: Any, full: str) -> str:
     if not isinstance(value, str) or not value:
         raise DesignError(p, full, f"must be a file name, got {value!r}")
     q = Path(value)
     if not q.is_absolute():
         q = Path(p).resolve().parent / q
-    if not q.is_file():
+    if not q.exists():
         raise DesignError(p, full, f"no such file {str(q)!r}")
+    if not q.is_file():  # a FIFO or a device would block or never end
+        raise DesignError(p, full, f"{str(q)!r} is not a regular file")
     return str(q)
 
 
@@ -220,12 +257,7 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
                               if kind == "nodes" else "needs file (an .npz with 'points')")
         if "file" in t:
             f = _path(p, t["file"], f"{key}.file")
-            try:
-                with np.load(f) as z:
-                    arr = np.asarray(z["x" if kind == "nodes" else "points"], dtype=float)
-            except Exception as e:  # noqa: BLE001 - any unreadable file is one message
-                raise DesignError(p, f"{key}.file", f"cannot be read as an .npz with "
-                                  f"{'x' if kind == 'nodes' else 'points'} ({e})") from None
+            arr = npz_array(p, f, "x" if kind == "nodes" else "points", f"{key}.file")
             if arr.ndim != 2 or arr.shape[1] != 3 or not np.all(np.isfinite(arr)):
                 raise DesignError(p, f"{key}.file", f"must hold finite (n, 3) positions, got shape {arr.shape}")
             par["y"] = arr
@@ -307,6 +339,10 @@ def parse_design(raw: dict, p: str = "<design>") -> DesignSpec:
     spec.seed = _num(p, ini, "seed", "initial.seed", default=0, lo=0, kind=int)
     if "file" in ini:
         spec.initial_file = _path(p, ini["file"], "initial.file")
+        rho = npz_array(p, spec.initial_file, "rho", "initial.file")
+        if rho.ndim != 1 or not np.all(np.isfinite(rho)):
+            raise DesignError(p, "initial.file", f"'rho' must be finite numbers, one per design element, "
+                              f"got shape {rho.shape}")
     rb = _table(p, raw.get("robust", {}), "robust")
     _keys(p, rb, "robust", {"K"})
     spec.robust_K = _numlist(p, rb, "K", "robust.K", [], lo=0.0, lo_open=True) if "K" in rb else []

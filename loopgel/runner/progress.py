@@ -10,6 +10,8 @@ from __future__ import annotations
 import sys
 import time
 
+from loopgel.core.errors import printable
+
 
 def _hms(s: float) -> str:
     if s != s or s == float("inf"):
@@ -24,7 +26,7 @@ class Progress:
     """``update(fraction, info)`` with fraction in [0, 1]; ``close()`` ends the line."""
 
     def __init__(self, label: str, enabled: bool = True, stream=None, unit: str = "point") -> None:
-        self.label, self.enabled, self.unit = label, enabled, unit
+        self.label, self.enabled, self.unit = printable(label), enabled, unit  # (a scene's name: escaped)
         self.stream = stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.t0 = time.perf_counter()
@@ -51,14 +53,15 @@ class Progress:
             if now - self._last_draw < 0.25 and frac < 1.0:
                 return
             bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-            line = f"\r{self.label} [{bar}] {100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)} {self.rate()} {info}"
+            line = (f"\r{self.label} [{bar}] {100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)} {self.rate()} "
+                    f"{printable(info)}")
             self.stream.write(line[:200].ljust(80))
             self._drawn = True
         else:
             if frac - self._last_frac < 0.1 and now - self._last_draw < 30.0 and frac < 1.0:
                 return
             self.stream.write(f"{self.label}: {100 * frac:5.1f}% after {_hms(el)}, ETA {_hms(eta)}, {self.rate()}; "
-                              f"{info}\n")
+                              f"{printable(info)}\n")
             self._last_frac = frac
         self._last_draw = now
         self.stream.flush()
@@ -70,7 +73,7 @@ class Progress:
         if self.tty and self._drawn:
             self.stream.write("\n")
             self._drawn = False
-        self.stream.write(f"{self.label}: {text}\n")
+        self.stream.write(f"{self.label}: {printable(text)}\n")
         self.stream.flush()
 
     def close(self) -> None:
