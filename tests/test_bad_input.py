@@ -785,3 +785,43 @@ def test_no_render_does_not_claim_a_report(tmp_path, capsys):
     last = out.strip().splitlines()[-1]
     assert "design: wrote" in last and "design.json" in last and "report.html" not in last
     assert not (tmp_path / "o" / "report.html").exists()
+
+
+# --- 8. bounded work (issue 24) ---------------------------------------------------------------------
+def test_a_lattice_too_large_for_memory_is_refused_before_allocation(tmp_path):
+    """1e6 elements: the gLSM's estimate (28 kB per element with the compiled kernels, 64 kB with
+    numpy) against the budget (LOOPGEL_MEMORY_BUDGET, here 16 GB: the same on every machine), one
+    line and exit 3 before the tangent's pattern is built (a numpy MemoryError traceback after 34 s)."""
+    scene = tmp_path / "big.toml"
+    scene.write_text(BASE.replace("[2, 2, 2]", "[100, 100, 100]"))
+    env = dict(os.environ, LOOPGEL_MEMORY_BUDGET="16e9")
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True,
+                       text=True, timeout=300, env=env)
+    assert_one_line(r.returncode, r.stderr, 3, "glsm: 1000000 elements need about", "more than the 16 GB available")
+
+
+def test_fire_without_progress_ends(tmp_path):
+    """A gel collapsing to phi -> 1 (chi1 = 15): Newton stalls at a residual round-off holds above
+    tol, and FIRE makes no progress either; the bursts end after FIRE_PATIENCE steps without a 10 %
+    drop (before: 8 bursts of 20000 steps per try, no progress in 300 s) and the run fails with one
+    line, exit 3 (as the FEM does)."""
+    from loopgel.glsm.solver import FIRE_BURST_STEPS, FIRE_PATIENCE
+
+    scene = tmp_path / "collapse.toml"
+    scene.write_text(BASE.replace("l = 5", "l = 5\nchi1 = 15.0"))
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True,
+                       text=True, timeout=600)
+    line = assert_one_line(r.returncode, r.stderr, 3, "Newton stalled at residual", "FIRE made no progress in")
+    steps = int(line.split("FIRE made no progress in ")[1].split()[0])
+    assert FIRE_PATIENCE <= steps < FIRE_BURST_STEPS
+
+
+def test_curvature_pieces_beyond_the_grid_are_refused(tmp_path):
+    (tmp_path / "base.toml").write_text(DSCENE)
+    d = DESIGN.replace('kind = "delta_z"\nvalue = 0.1', "kind = \"curve\"\ncurvature = [" + ", ".join(["0.01"] * 200000)
+                       + "]")
+    (tmp_path / "d.toml").write_text(d)
+    r = subprocess.run([LOOPGEL, "design", str(tmp_path / "d.toml"), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=120)
+    assert_one_line(r.returncode, r.stderr, 2, "target[0].curvature: 200000 pieces, more than the sample's 2 element")
+    assert not (tmp_path / "o").exists()

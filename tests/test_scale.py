@@ -79,3 +79,22 @@ def test_glsm_rupture_force_is_scale_invariant():
     assert F[1.0] > 10.0
     for s, f in F.items():
         assert f == pytest.approx(F[1.0], rel=1e-8), s
+
+
+@pytest.mark.fem
+@pytest.mark.skipif(not HAVE_DOLFINX, reason="dolfinx missing")
+def test_fem_bilayer_is_scale_free_from_1e_minus_11_to_1e11():
+    """Issue 24: PETSc's absolute knobs (the line search's step cap 1e8, LU's zero pivot 100 eps)
+    are set relative to the node spacing and the stiffness unit c0v0 h: the same Delta z / size to
+    1e-8 and the same Newton iterations within 2, with no failed attempt, from 1e-11 to 1e11 (before:
+    a failed linear solve at 1e-11, 5 failed attempts at 1e9, 218 and 6211 iterations at 1e11)."""
+    res = {}
+    for s in (1e-11, 1.0, 1e8, 1e11):
+        sol = solve("fem", bilayer(s))
+        z = sol.x[:, 2]
+        res[s] = ((z.max() - z.min()) / s, sum(r.iterations for r in sol.records), len(sol.failed_attempts))
+    dz1, its1, _ = res[1.0]
+    assert dz1 > 1.0  # bent
+    for s, (dz, its, failed) in res.items():
+        assert dz == pytest.approx(dz1, rel=1e-8), s
+        assert abs(its - its1) <= 2 and failed == 0, (s, its, its1, failed)

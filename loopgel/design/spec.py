@@ -49,6 +49,7 @@ __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_desi
 KINDS = ("nodes", "points", "curve", "quadric", "curvature", "delta_z", "fold")
 SOLVERS = ("glsm", "fem")
 MAX_ITERATIONS = 10000
+MAX_ROBUST = 16  # robust.K values (forward models)
 MAX_INT = 2**63 - 1  # a larger integer is refused (no float holds a 401-digit one)
 
 
@@ -240,6 +241,10 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
         par["kappa"] = _numlist(p, t, "curvature", f"{key}.curvature", [])
         if not par["kappa"]:
             raise DesignError(p, f"{key}.curvature", "missing (1/length, one value per equal piece along x)")
+        if len(par["kappa"]) > scene.shape[0]:  # (the target's cost grows with the pieces: 200k took minutes)
+            raise DesignError(p, f"{key}.curvature", f"{len(par['kappa'])} pieces, more than the sample's "
+                              f"{scene.shape[0]} element columns along x (a piece shorter than an element "
+                              "bends nothing)")
     elif kind == "quadric":
         par["kx"] = _num(p, t, "kx", f"{key}.kx")
         par["ky"] = _num(p, t, "ky", f"{key}.ky")
@@ -346,5 +351,8 @@ def parse_design(raw: dict, p: str = "<design>") -> DesignSpec:
     rb = _table(p, raw.get("robust", {}), "robust")
     _keys(p, rb, "robust", {"K"})
     spec.robust_K = _numlist(p, rb, "K", "robust.K", [], lo=0.0, lo_open=True) if "K" in rb else []
+    if len(spec.robust_K) > MAX_ROBUST:  # one forward model (a whole solve per evaluation) per value
+        raise DesignError(p, "robust.K", f"{len(spec.robust_K)} values, more than {MAX_ROBUST} (each is a forward "
+                          "solve per evaluation)")
     spec.raw = raw
     return spec

@@ -42,6 +42,7 @@ from loopgel.fem.energy import UflLaw, kinematics
 from loopgel.fem.mesh import FemMesh
 
 PETSc = compat.PETSc
+LINESEARCH_MAXSTEP = 1e8  # PETSc's default cap of a Newton step (2-norm), here in units of the node spacing
 KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/fem.md)
 # solver.fem.linear = "auto": MUMPS below this many (global) dofs, GMRES + GAMG from it on, per degree
 # (bench/fem_linear_bench.py, docs/fem.md "Linear solvers": Q1 per Newton iteration MUMPS/GAMG 0.87 at
@@ -369,6 +370,9 @@ class GelProblem:
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_max_it"] = self.opts.max_it
+        # PETSc's line-search step cap is absolute (1e8 in the 2-norm): relative to the node spacing h
+        # it is the same at every grid.size (at size 1e9 it cut every Newton step: 5 failed attempts)
+        o[f"{prefix}snes_linesearch_maxstep"] = LINESEARCH_MAXSTEP * self._spacing()
         o.set_linear(prefix, self.linear)
         # GMRES + GAMG (solver.fem.pc_reuse): GAMG's hierarchy is built from P, a copy of the Jacobian taken
         # when the preconditioner is stale; GMRES always runs on the current Jacobian A
@@ -391,7 +395,22 @@ class GelProblem:
         snes.setLineSearchPreCheck(self._precheck)
         snes.setConvergenceTest(self._converged)
         self.snes = snes
+        self._scale_free_pivot()
         self.history: list[float] = []
+
+    def _spacing(self) -> float:
+        """The node spacing h = size / (refine degree)."""
+        return self.fm.lattice.size / (self.fm.refine * self.opts.degree)
+
+    def _scale_free_pivot(self) -> None:
+        """PETSc LU's zero-pivot test is absolute (100 eps): relative to the stiffness unit c0v0 h
+        of the tangent it means the same at every grid.size (at size 1e-11 every pivot was "zero")."""
+        pc = self.snes.getKSP().getPC()
+        prefix = self.snes.getOptionsPrefix() or ""
+        if pc.getType() in ("lu", "cholesky", "ilu", "icc") and not _DefaultOptions(PETSc.Options()).users(
+                f"{prefix}pc_factor_zeropivot"):
+            stiffness = float(self.fm.lattice.laws[0].mat.c0v0) * self._spacing()
+            pc.setFactorPivot(zeropivot=100.0 * np.finfo(float).eps * stiffness)
 
     def _converged(self, snes: Any, it: int, norms: tuple) -> int:
         """SNES convergence test: max |R_free| / (c0v0 h^2) < tol (scale-free; module docstring)."""
@@ -587,6 +606,7 @@ class GelProblem:
         pc.setType("none")  # a new factor context: PETSc LU's RCM ordering would stay in the old one
         ksp.setFromOptions()
         self.linear = linear
+        self._scale_free_pivot()
 
     # --- dynamics: friction of eq. (15) ---------------------------------------------------------
     def friction(self) -> Any:

@@ -106,6 +106,21 @@ def available_memory() -> int:
     return 1 << 50
 
 
+def memory_budget() -> float:
+    """Memory (bytes) a gLSM solve may use: the environment variable LOOPGEL_MEMORY_BUDGET
+    (bytes), else MEMORY_FRACTION of MemAvailable."""
+    env = os.environ.get("LOOPGEL_MEMORY_BUDGET", "").strip()
+    if env:
+        try:
+            v = float(env)
+        except ValueError:
+            v = float("nan")
+        if not v > 0 or v == float("inf"):
+            raise MemoryLimitError(f"LOOPGEL_MEMORY_BUDGET: not a number of bytes: {env!r}")
+        return v
+    return MEMORY_FRACTION * available_memory()
+
+
 # --- long C calls without blocking signal handlers -----------------------------------------
 _abandoned: list[threading.Event] = []  # the "done" events of workers left running by an interrupt
 _exit_code = [130]
@@ -583,17 +598,10 @@ class LinearSolver:
         s["krylov_its"] += its
 
     def budget(self) -> float:
-        """Memory (bytes) the solver may use: ``memory_budget``, else the environment variable
-        LOOPGEL_MEMORY_BUDGET (bytes), else MEMORY_FRACTION of MemAvailable."""
+        """Memory (bytes) the solver may use: ``memory_budget``, else :func:`memory_budget`."""
         if self.memory_budget is not None:
             return float(self.memory_budget)
-        env = os.environ.get("LOOPGEL_MEMORY_BUDGET", "").strip()
-        if env:
-            try:
-                return float(env)
-            except ValueError:
-                raise MemoryLimitError(f"LOOPGEL_MEMORY_BUDGET: not a number of bytes: {env!r}") from None
-        return MEMORY_FRACTION * available_memory()
+        return memory_budget()
 
     def _describe(self, n: int, nnz: int) -> str:
         what = f"{n} free dofs, {nnz} tangent entries"

@@ -20,7 +20,7 @@ import scipy.sparse as sp
 
 from loopgel.core import chains
 from loopgel.core.energy import FractionLaw, GelLaw
-from loopgel.core.errors import EXIT_BAD_INPUT, LoopgelError
+from loopgel.core.errors import EXIT_BAD_INPUT, LoopgelError, MemoryLimitError
 from loopgel.core.lattice import Lattice
 from loopgel.glsm import fastkernel
 from loopgel.glsm.element import Geometry, HexKernel
@@ -61,6 +61,25 @@ def _scatter_matrix(rows: np.ndarray, n_rows: int) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(n_rows, rows.size))
 
 
+# peak memory of a solve per element (the tangent's pattern and values, kinematics, forces, the
+# linear solver), measured with tracemalloc on a 16^3 gel (4096 elements, GAMG): numpy kernels
+# 64 kB, the compiled ones 28 kB; the pattern grows linearly in the elements
+BYTES_PER_ELEMENT = {"numpy": 64e3, "numba": 28e3}
+
+
+def check_memory(n_elements: int, compiled: bool) -> None:
+    """Refuse (MemoryLimitError, before anything is allocated) a lattice whose solve needs more
+    memory than the budget of :func:`loopgel.glsm.linear.memory_budget`."""
+    from loopgel.glsm.linear import memory_budget
+
+    need = BYTES_PER_ELEMENT["numba" if compiled else "numpy"] * n_elements
+    budget = memory_budget()
+    if need > budget:
+        raise MemoryLimitError(
+            f"glsm: {n_elements} elements need about {need / 1e9:.3g} GB, more than the {budget / 1e9:.3g} GB "
+            "available (a coarser grid, or LOOPGEL_MEMORY_BUDGET in bytes on a larger machine)")
+
+
 class GelEnergy:
     """Energy, forces and tangent of the lattice ``lat`` in evaluation ``mode``.
 
@@ -79,6 +98,7 @@ class GelEnergy:
         self.lat, self.mode = lat, mode
         self.kernel = HexKernel(lat.size)
         self.N, self.E = lat.n_nodes, lat.n_cells
+        check_memory(self.E, kernel != "numpy" and lat.frac is None and fastkernel.available())
         self.cells = np.ascontiguousarray(lat.cells)
         # (material, its elements); with a loop fraction (lat.frac) one group -1 of every element
         # whose law and pre are per element, shaped like the invariants ((E,) or (E, 1))

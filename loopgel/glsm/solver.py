@@ -59,6 +59,10 @@ FIRE_BURSTS, FIRE_BURST_STEPS = 8, 20000  # second remedy: FIRE bursts (at most 
 FRICTION_ROUNDOFF = 100.0  # a time step's residual floor: 100 eps max(friction / dt) max|x| (friction_floor)
 # FIRE (Bitzek et al. 2006; ``GLSMProblem._fire``)
 FIRE_N_MIN, FIRE_F_INC, FIRE_F_ALPHA, FIRE_ALPHA0, FIRE_DT0 = 5, 1.1, 0.99, 0.1, 0.25
+# a FIRE run that has not lowered its best residual by 10 % in 5000 steps makes no progress: it
+# ends there (a residual held above tol by round-off, e.g. a gel collapsing to phi -> 1, would
+# otherwise run every burst to its end: minutes for nothing)
+FIRE_PATIENCE, FIRE_PROGRESS = 5000, 0.9
 
 
 @dataclass
@@ -75,6 +79,7 @@ class SolveRecord:
     wall_time_s: float = 0.0
     dt: float | None = None
     history: list[float] = field(default_factory=list)
+    stalled: bool = False  # FIRE ended for want of progress (FIRE_PATIENCE)
 
     def to_dict(self) -> dict:
         keys = ("method", "iterations", "residual", "converged", "force_evals", "cuts", "fallbacks")
@@ -352,12 +357,16 @@ class GLSMProblem:
                 raise SolverError(f"Newton stalled at residual {r:.3g} (T = {self.T:g}, force = {self.force:g})")
             # (at a fold the state must snap to another branch: the residual first grows, so
             # the FIRE end state is taken whatever its residual, and Newton restarts there)
+            r_before = r
             x, sub = self._fire(x, tol, FIRE_BURST_STEPS, raise_on_fail=False)
             self._rec = rec
             rec.cuts += sub.cuts
             geo, pU, F = self._eval(x)
             r = self.residual(F)
             rec.history.append(r)
+            if sub.stalled and r > FIRE_PROGRESS * r_before:  # neither Newton nor FIRE gets anywhere
+                raise SolverError(f"Newton stalled at residual {r_before:.3g} and FIRE made no progress in "
+                                  f"{sub.iterations} steps (T = {self.T:g}, force = {self.force:g}, tol {tol:g})")
             mu = 0.0
             since = 0
         rec.residual, rec.converged = r, True
@@ -376,11 +385,20 @@ class GLSMProblem:
         v = np.zeros_like(x)
         rec.dt = dt_max
         best = (r, x)
+        mark, mark_at = r, 0  # the best residual FIRE_PATIENCE steps ago must have fallen by FIRE_PROGRESS
         while r >= tol:
             if rec.iterations >= max_iter:
                 if raise_on_fail:
                     raise SolverError(f"FIRE did not converge in {max_iter} steps (residual {r:.3g}, tol {tol:g})")
                 break
+            if rec.iterations - mark_at >= FIRE_PATIENCE:
+                if best[0] > FIRE_PROGRESS * mark:
+                    rec.stalled = True
+                    if raise_on_fail:
+                        raise SolverError(f"FIRE made no progress in {FIRE_PATIENCE} steps (residual {r:.3g}, "
+                                          f"best {best[0]:.3g}, tol {tol:g})")
+                    break
+                mark, mark_at = best[0], rec.iterations
             rec.iterations += 1
             P = float(np.sum(F * v))
             if P > 0.0:
