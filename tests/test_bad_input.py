@@ -825,3 +825,35 @@ def test_curvature_pieces_beyond_the_grid_are_refused(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert_one_line(r.returncode, r.stderr, 2, "target[0].curvature: 200000 pieces, more than the sample's 2 element")
     assert not (tmp_path / "o").exists()
+
+
+# --- 9. small hardening (issue 24) ----------------------------------------------------------------------
+def test_a_symlinked_lock_file_is_refused_and_its_target_untouched(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    target = tmp_path / "elsewhere" / "victim"
+    target.parent.mkdir()
+    (out / ".loopgel.lock").symlink_to(target)
+    scene = tmp_path / "base.toml"
+    scene.write_text(BASE)
+    rc, _, err = call(["run", str(scene), "--out", str(out), "--quiet"], capsys)
+    assert_one_line(rc, err, 2, ".loopgel.lock is a symbolic link")
+    assert not target.exists() and (out / ".loopgel.lock").is_symlink()
+
+
+def test_written_files_have_the_usual_permissions_without_touching_the_umask(tmp_path, monkeypatch):
+    """0666 minus the umask, given by the kernel at creation: os.umask (process-wide, racing with
+    other threads) is never called."""
+    from loopgel.core.results import atomic_write_text
+
+    def no_umask(mask):
+        raise AssertionError("os.umask called")
+
+    old = os.umask(0o027)
+    try:
+        monkeypatch.setattr(os, "umask", no_umask)
+        atomic_write_text(tmp_path / "a.txt", "x")
+    finally:
+        monkeypatch.undo()
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640

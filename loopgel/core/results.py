@@ -17,9 +17,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
-import tempfile
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,17 +32,20 @@ from loopgel.core.lattice import Lattice
 SCHEMA = "loopgel.result/1"
 
 
-def _umask() -> int:
-    m = os.umask(0)
-    os.umask(m)
-    return m
-
-
 def _tmp_name(path: Path, suffix: str = ".tmp") -> Path:
-    """A fresh temporary name next to ``path`` (``.NAME.XXXXXXXX.tmp``), created empty."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
-    return Path(tmp)
+    """A fresh temporary name next to ``path`` (``.NAME.XXXXXXXX.tmp``), created empty with the
+    usual permissions: mode 0666, which the kernel reduces by the process's umask (never read or
+    changed here: ``os.umask`` is process-wide, and other threads may create files meanwhile)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}{suffix}"
+        try:
+            fd = os.open(tmp, flags, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return tmp
+    raise FileExistsError(errno.EEXIST, "no free temporary name", str(path))
 
 
 class FileSet:
@@ -70,7 +74,6 @@ class FileSet:
         tmp = _tmp_name(path, suffix)
         try:
             write(tmp)
-            os.chmod(tmp, 0o666 & ~_umask())
         except OSError as e:  # named by the file meant, not its temporary
             tmp.unlink(missing_ok=True)
             raise OSError(e.errno, e.strerror or str(e), str(path)) from None

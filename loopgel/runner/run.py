@@ -96,9 +96,12 @@ class RunFolder:
 
     def open(self) -> None:
         out = ensure_folder(self.out)
-        try:
-            fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # never through a symbolic link (a planted .loopgel.lock would create or lock its target)
+            fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | os.O_CLOEXEC, 0o644)
         except OSError as e:
+            if e.errno == errno.ELOOP or (out / LOCK).is_symlink():
+                raise OutputError(f"{out}: {LOCK} is a symbolic link, not loopgel's lock file; remove it or use "
+                                  "another --out") from None
             raise OutputError(f"{out}: cannot write there ({e.strerror})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
