@@ -245,11 +245,54 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _log(msg: str) -> None:
-    print(msg, flush=True)
+    print(printable(msg), flush=True)
+
+
+class _ClosedPipeSafe:
+    """stdout for the commands that write results (run, compare, study, gallery, design): a reader
+    that leaves (``loopgel design ... | head -1``) silences the progress lines, it does not stop the
+    work -- exit 0 would otherwise claim a result that was never written."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._closed()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._closed()
+
+    def _closed(self) -> None:
+        try:
+            self._stream = open(os.devnull, "w")  # noqa: SIM115 - kept open until exit
+        except OSError:
+            pass
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.cmd in ("check", "curves") or isinstance(sys.stdout, _ClosedPipeSafe):
+        return _main(args)
+    saved = sys.stdout
+    sys.stdout = safe = _ClosedPipeSafe(saved)
+    try:
+        return _main(args)
+    finally:
+        if sys.stdout is safe:  # a closed pipe: /dev/null, so that the flush at exit says nothing
+            sys.stdout = safe._stream if safe._stream is not saved else saved
+
+
+def _main(args: argparse.Namespace) -> int:
     _, rank = _mpi_size_rank()
     try:
         signal.signal(signal.SIGTERM, _on_sigterm)
@@ -297,8 +340,8 @@ def main(argv: list[str] | None = None) -> int:
         if rank == 0:
             _error(str(e))
         return e.exit_code
-    except BrokenPipeError:  # e.g. loopgel check ... | head -1: the reader has all it wanted
-        _silence_stdout()
+    except BrokenPipeError:  # loopgel check ... | head -1: the reader has all it wanted (check and curves only:
+        _silence_stdout()    # the other commands' stdout survives a closed pipe)
         return 0
     except OSError as e:  # a file that cannot be written (a full disk, /dev/full, no permission)
         if rank == 0:
@@ -312,7 +355,28 @@ def main(argv: list[str] | None = None) -> int:
         if rank == 0:
             print(f"loopgel: {what}{kept}", file=sys.stderr)
         return 143 if isinstance(e, _Terminated) else 130
+    except Exception as e:  # noqa: BLE001 - the last resort: one line and a traceback file, never a traceback
+        where = _traceback_file(e, args)
+        _error(f"internal error ({type(e).__name__}: {str(e)[:200]}); "
+               + (f"the traceback is in {where}" if where else "no traceback file could be written")
+               + " (please report it)")
+        return 1
     return 1
+
+
+def _traceback_file(e: BaseException, args: argparse.Namespace) -> str | None:
+    """The traceback of ``e`` (and the command line) in a new file under the temporary folder."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, name = tempfile.mkstemp(prefix="loopgel-traceback-", suffix=".txt")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"loopgel {' '.join(sys.argv[1:])}\n{vars(args)!r}\n\n")
+            f.write("".join(traceback.format_exception(e)))
+        return name
+    except OSError:
+        return None
 
 
 def _gallery_only(only: str | None) -> list[str] | None:

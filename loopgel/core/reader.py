@@ -10,6 +10,14 @@ from typing import Any
 
 from loopgel.core.errors import SceneError
 
+MAX_INT = 2**63 - 1  # integers beyond int64 (and float's range) are refused where a number is read
+
+
+def short(v: Any, n: int = 60) -> str:
+    """``repr(v)`` cut to ``n`` characters (a value in a message, never a page of it)."""
+    t = repr(v)
+    return t if len(t) <= n else t[: n - 3] + "..."
+
 
 class Reader:
     """Typed values of one input file (``path``): a bad one is ``error(path, key, problem)``."""
@@ -42,7 +50,9 @@ class Reader:
     def number(self, v: Any, full: str, kind=float, lo=None, hi=None, lo_open=False):
         """``v`` as a finite float (or an int, ``kind=int``) within [lo, hi] (``lo_open``: > lo)."""
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(full, f"must be a number, got {type(v).__name__} {v!r}")
+            raise self.fail(full, f"must be a number, got {type(v).__name__} {short(v)}")
+        if isinstance(v, int) and abs(v) > MAX_INT:  # (a 401-digit integer: no float holds it)
+            raise self.fail(full, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
         if kind is int:
             if isinstance(v, float) and not v.is_integer():
                 raise self.fail(full, f"must be an integer, got {v!r}")
@@ -97,7 +107,7 @@ class Reader:
         elif isinstance(v, list) and len(v) == 2 and all(isinstance(q, int) and not isinstance(q, bool) for q in v):
             lo, hi = v
         else:
-            raise self.fail(full, f"must be an integer or [lo, hi], got {v!r}")
+            raise self.fail(full, f"must be an integer or [lo, hi], got {short(v)}")
         lo = lo + n if lo < 0 else lo
         hi = hi + n if hi < 0 else hi
         if not (0 <= lo <= hi < n):

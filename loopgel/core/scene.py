@@ -19,6 +19,8 @@ import copy
 import hashlib
 import json
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +31,7 @@ import numpy as np
 from loopgel.core.effects import Effects
 from loopgel.core.errors import ParameterError, SceneError, SettingError, printable
 from loopgel.core.params import Material
-from loopgel.core.reader import Reader
+from loopgel.core.reader import Reader, short
 from loopgel.core.settings import FemSettings, GlsmSettings, Settings, Stepping
 
 VOID = "void"
@@ -198,15 +200,50 @@ class _Reader(Reader):
             raise self.fail(e.key, e.problem) from None
 
 
-def read_text(p: str) -> str:
-    """The text of a scene file: at most MAX_FILE_BYTES, UTF-8 (one SceneError otherwise)."""
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def _not_regular(mode: int) -> str | None:
+    """What a file of ``mode`` is when it is not a regular file (None for a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in _KINDS if test(mode)), "not a regular file")
+
+
+def read_bytes(p: str, what: str = "scene", limit: int | None = None) -> bytes:
+    """The bytes of a regular file of at most ``limit`` (MAX_FILE_BYTES) bytes, or one SceneError.
+
+    Anything that is not a regular file (a FIFO, a device, a socket, a directory) is refused
+    from its status, before it is opened (a FIFO would block ``open`` forever, a device never
+    end); the file is then opened without blocking and checked again (it cannot be swapped in
+    between)."""
+    limit = MAX_FILE_BYTES if limit is None else limit
     try:
-        with open(p, "rb") as f:
-            data = f.read(MAX_FILE_BYTES + 1)
+        kind = _not_regular(os.stat(p).st_mode)
+        if kind is not None:
+            raise SceneError(p, "file", f"cannot be read: it is {kind}, not a regular file")
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
+        with os.fdopen(fd, "rb") as f:
+            kind = _not_regular(os.fstat(f.fileno()).st_mode)
+            if kind is not None:
+                raise SceneError(p, "file", f"cannot be read: it is {kind}, not a regular file")
+            data = f.read(limit + 1)
     except OSError as e:
-        raise SceneError(p, "file", f"cannot be read ({e.strerror})") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise SceneError(p, "file", f"is longer than {MAX_FILE_BYTES // 2**20} MiB: not a scene file")
+        raise SceneError(p, "file", f"cannot be read ({e.strerror or e})") from None
+    if len(data) > limit:
+        raise SceneError(p, "file", f"is longer than {limit / 2**20:g} MiB: not a {what} file")
+    return data
+
+
+def read_text(p: str) -> str:
+    """The text of a scene file: a regular file of at most MAX_FILE_BYTES, UTF-8 without a
+    byte-order mark (one SceneError otherwise)."""
+    data = read_bytes(p)
+    for bom, enc in ((b"\xef\xbb\xbf", "UTF-8"), (b"\xff\xfe", "UTF-16"), (b"\xfe\xff", "UTF-16")):
+        if data.startswith(bom):
+            raise SceneError(p, "file", f"starts with a byte-order mark ({enc} BOM, bytes "
+                             f"{' '.join(f'{b:02X}' for b in bom)}); save it as UTF-8 without a BOM")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -218,11 +255,17 @@ def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene file.  Raises SceneError (one line) on any problem."""
     p = str(path)
     text = read_text(p)
+    return parse_scene(parse_toml(text, p), p)
+
+
+def parse_toml(text: str, p: str) -> dict:
+    """A TOML document, or one SceneError (invalid, or nested deeper than the parser goes)."""
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SceneError(p, "toml", f"not valid TOML ({e})") from None
-    return parse_scene(raw, p)
+    except RecursionError:
+        raise SceneError(p, "toml", "arrays or tables nested too deeply to read") from None
 
 
 def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
@@ -584,6 +627,9 @@ def _node_set(d: dict, key: str, sc: Scene, used: np.ndarray, r: _Reader) -> np.
         r.keys(t, f"{key}.nodes", {"i", "j", "k", "face"})
         if "face" in t:
             f = t["face"]
+            if not isinstance(f, str):
+                raise r.fail(f"{key}.nodes.face", f"must be one face name (one of {', '.join(FACES)}), "
+                             f"got {type(f).__name__} {short(f)}")
             if f not in FACES:
                 raise r.fail(f"{key}.nodes.face", f"unknown face {f!r} (one of {', '.join(FACES)})")
             ax, side = FACES[f]

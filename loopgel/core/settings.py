@@ -18,12 +18,13 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar
 
 from loopgel.core.errors import SettingError
-from loopgel.core.reader import Reader
+from loopgel.core.reader import MAX_INT, Reader
 
 # settings have no file of their own: a bad value is SettingError(key, problem) (the scene adds the file)
 _READER = Reader("", lambda _path, key, problem: SettingError(key, problem))
 
 __all__ = ["Stepping", "GlsmSettings", "FemSettings", "Settings", "setting"]
+
 
 
 def setting(default: Any, doc: str, *, choices: tuple | None = None, lo: float | None = None,
@@ -74,7 +75,7 @@ class Settings:
                 raise SettingError(cls._key(k), f"unknown key (allowed: {', '.join(sorted(names))})")
         kw = {}
         for k, v in table.items():
-            if type(names[k].default) is float and isinstance(v, int) and not isinstance(v, bool):
+            if type(names[k].default) is float and isinstance(v, int) and not isinstance(v, bool) and abs(v) <= MAX_INT:
                 v = float(v)
             kw[k] = v
         return cls(**kw)
@@ -88,7 +89,8 @@ class Settings:
                 continue
             if k not in names:
                 raise SettingError(self._key(k), f"unknown setting (allowed: {', '.join(sorted(names))})")
-            if isinstance(getattr(self, k), float) and isinstance(v, int) and not isinstance(v, bool):
+            if (isinstance(getattr(self, k), float) and isinstance(v, int) and not isinstance(v, bool)
+                    and abs(v) <= MAX_INT):
                 v = float(v)
             kw[k] = v
         return replace(self, **kw)

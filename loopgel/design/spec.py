@@ -51,6 +51,7 @@ __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_desi
 KINDS = ("nodes", "points", "curve", "quadric", "curvature", "delta_z", "fold")
 SOLVERS = ("glsm", "fem")
 MAX_ITERATIONS = 10000
+MAX_ROBUST = 16  # robust.K values (forward models)
 
 
 class DesignError(SceneError):
@@ -113,6 +114,8 @@ def load_design(path: str | Path) -> DesignSpec:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise DesignError(p, "toml", f"not valid TOML ({e})") from None
+    except RecursionError:
+        raise DesignError(p, "toml", "arrays or tables nested too deeply to read") from None
     return parse_design(raw, p)
 
 
@@ -132,14 +135,42 @@ def _numlist(p: str, d: dict, key: str, full: str, default: list, lo=None, kind=
     return Reader(p, DesignError).numlist(d, key, full, default, lo=lo, kind=kind, lo_open=lo_open)
 
 
+
+def npz_array(p: str, f: str, name: str, full: str) -> np.ndarray:
+    """Array ``name`` of the .npz file ``f`` as floats: data only (no pickle, no object arrays),
+    or one DesignError naming what the file is or lacks."""
+    import zipfile
+
+    what = f"cannot be read as an .npz with an array {name!r}"
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise DesignError(p, full, f"{what} (an .npy array, not an .npz of named arrays)")
+            if name not in z.files:
+                raise DesignError(p, full, f"has no array {name!r} (it holds: {', '.join(z.files) or 'nothing'})")
+            a = z[name]
+    except DesignError:
+        raise
+    except ValueError as e:  # a text file or pickle ("pickled data"), an object array
+        why = "an object array or pickled data: only numbers are read" if "pickle" in str(e) else str(e)
+        raise DesignError(p, full, f"{what} ({why})") from None
+    except (OSError, EOFError, zipfile.BadZipFile) as e:
+        raise DesignError(p, full, f"{what} ({type(e).__name__}: {e})") from None
+    if a.dtype.kind not in "biuf":
+        raise DesignError(p, full, f"array {name!r} holds {a.dtype} values, not numbers")
+    return np.asarray(a, dtype=float)
+
+
 def _path(p: str, value: Any, full: str) -> str:
     if not isinstance(value, str) or not value:
         raise DesignError(p, full, f"must be a file name, got {value!r}")
     q = Path(value)
     if not q.is_absolute():
         q = Path(p).resolve().parent / q
-    if not q.is_file():
+    if not q.exists():
         raise DesignError(p, full, f"no such file {str(q)!r}")
+    if not q.is_file():  # a FIFO or a device would block or never end
+        raise DesignError(p, full, f"{str(q)!r} is not a regular file")
     return str(q)
 
 
@@ -172,6 +203,10 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
         par["kappa"] = _numlist(p, t, "curvature", f"{key}.curvature", [])
         if not par["kappa"]:
             raise DesignError(p, f"{key}.curvature", "missing (1/length, one value per equal piece along x)")
+        if len(par["kappa"]) > scene.shape[0]:  # (the target's cost grows with the pieces: 200k took minutes)
+            raise DesignError(p, f"{key}.curvature", f"{len(par['kappa'])} pieces, more than the sample's "
+                              f"{scene.shape[0]} element columns along x (a piece shorter than an element "
+                              "bends nothing)")
     elif kind == "quadric":
         par["kx"] = _num(p, t, "kx", f"{key}.kx")
         par["ky"] = _num(p, t, "ky", f"{key}.ky")
@@ -189,12 +224,7 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
                               if kind == "nodes" else "needs file (an .npz with 'points')")
         if "file" in t:
             f = _path(p, t["file"], f"{key}.file")
-            try:
-                with np.load(f) as z:
-                    arr = np.asarray(z["x" if kind == "nodes" else "points"], dtype=float)
-            except Exception as e:  # noqa: BLE001 - any unreadable file is one message
-                raise DesignError(p, f"{key}.file", f"cannot be read as an .npz with "
-                                  f"{'x' if kind == 'nodes' else 'points'} ({e})") from None
+            arr = npz_array(p, f, "x" if kind == "nodes" else "points", f"{key}.file")
             if arr.ndim != 2 or arr.shape[1] != 3 or not np.all(np.isfinite(arr)):
                 raise DesignError(p, f"{key}.file", f"must hold finite (n, 3) positions, got shape {arr.shape}")
             par["y"] = arr
@@ -275,8 +305,15 @@ def parse_design(raw: dict, p: str = "<design>") -> DesignSpec:
     spec.seed = _num(p, ini, "seed", "initial.seed", default=0, lo=0, kind=int)
     if "file" in ini:
         spec.initial_file = _path(p, ini["file"], "initial.file")
+        rho = npz_array(p, spec.initial_file, "rho", "initial.file")
+        if rho.ndim != 1 or not np.all(np.isfinite(rho)):
+            raise DesignError(p, "initial.file", f"'rho' must be finite numbers, one per design element, "
+                              f"got shape {rho.shape}")
     rb = _table(p, raw.get("robust", {}), "robust")
     _keys(p, rb, "robust", {"K"})
     spec.robust_K = _numlist(p, rb, "K", "robust.K", [], lo=0.0, lo_open=True) if "K" in rb else []
+    if len(spec.robust_K) > MAX_ROBUST:  # one forward model (a whole solve per evaluation) per value
+        raise DesignError(p, "robust.K", f"{len(spec.robust_K)} values, more than {MAX_ROBUST} (each is a forward "
+                          "solve per evaluation)")
     spec.raw = raw
     return spec

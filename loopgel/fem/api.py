@@ -105,10 +105,20 @@ def compile_note(note: Callable[[str], None] | None) -> None:
     jitcache.set_note(note)
 
 
+# PETSc error codes an option can cause (petsc/include/petscerror.h)
+_PETSC_ERRORS = {86: "unknown type (misspelt, or a package this PETSc was built without)",
+                 62: "wrong argument", 63: "argument out of range", 56: "not supported", 58: "not supported"}
+
+
 def petsc_options(text: str) -> None:
-    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix (``--petsc``)."""
+    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix (``--petsc``), each checked
+    first on a throwaway SNES (its KSP and PC) with PETSc's error printing off: a value PETSc does
+    not know (``-pc_type nosuchpc``) is one SettingError naming it, not a PETSc traceback mid-run."""
     opts = compat.PETSc.Options()
-    toks = shlex.split(text)
+    try:
+        toks = shlex.split(text)
+    except ValueError as e:
+        raise SettingError("--petsc", f"cannot be split into options ({e})") from None
     i = 0
     while i < len(toks):
         t = toks[i]
@@ -116,8 +126,27 @@ def petsc_options(text: str) -> None:
             raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
         name = t.lstrip("-")
         val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
+        _petsc_check(compat.PETSc, opts, name, val)
         opts[f"gel_{name}"] = val
         i += 2 if val != "" else 1
+
+
+def _petsc_check(PETSc, opts, name: str, val: str) -> None:  # noqa: N803 - the petsc4py module
+    key = f"loopgelcheck_{name}"
+    opts[key] = val
+    snes = PETSc.SNES().create(PETSc.COMM_SELF)
+    snes.setOptionsPrefix("loopgelcheck_")
+    PETSc.Sys.pushErrorHandler("ignore")
+    try:
+        snes.setFromOptions()
+    except PETSc.Error as e:
+        why = _PETSC_ERRORS.get(e.ierr, f"PETSc error code {e.ierr}")
+        shown = f"-{name} {val}".strip()
+        raise SettingError("--petsc", f"PETSc refuses {shown!r}: {why}") from None
+    finally:
+        PETSc.Sys.popErrorHandler()
+        snes.destroy()
+        opts.delValue(key)
 
 
 def fraction_solver(scene: Scene, settings: FemSettings | None = None, loops: str | None = None,
