@@ -1,6 +1,8 @@
 # loopgel: the two commands of the README.
 #   make demo   set up, then run the main job (the default cross-check, writing its report)
-#   make test   set up, then run the test suite; then the pip route (make test-pip)
+#   make test   set up, then run the test suite; then the pip route (make test-pip), also when
+#               the suite failed (the exit status is non-zero when either failed)
+#   make test-baseline   the suite with numpy/OpenBLAS/numba on baseline x86-64 code paths
 # The install route without Debian packages (pip, any Linux with Python 3.12):
 #   make test-pip   set up .venv312 (scripts/setup_dolfinx011.sh), then the FEM tests on it
 #                   and a smoke run of its `loopgel` command; a note without Python 3.12
@@ -12,7 +14,7 @@ export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 export OMPI_MCA_rmaps_base_oversubscribe := 1
 
-.PHONY: setup setup-pip demo demo-pip test test-pip test-fem011 lint bench
+.PHONY: setup setup-pip demo demo-pip test test-baseline test-pip test-fem011 lint bench
 
 setup:
 	@bash scripts/setup.sh
@@ -28,9 +30,22 @@ demo-pip: setup-pip
 	.venv312/bin/loopgel curves all --out out/curves
 	.venv312/bin/loopgel compare --out out/compare
 
+# the pip route runs also when the suite failed; the exit status is the suite's, else the pip route's
 test: setup
-	$(PY) -m pytest -q
-	@$(MAKE) --no-print-directory test-pip
+	@rc=0; $(PY) -m pytest -q || rc=$$?; \
+	$(MAKE) --no-print-directory test-pip || { r=$$?; [ $$rc -ne 0 ] || rc=$$r; }; \
+	[ $$rc -eq 0 ] || echo "make test: FAILED (exit $$rc; the pytest summary above names the tests)" >&2; \
+	exit $$rc
+
+# The suite on a baseline x86-64 code path (docs/testing.md): numpy's SIMD dispatch limited to
+# its SSE/SSE2/SSE3 baseline, OpenBLAS's Nehalem kernels, numba compiled for a generic CPU.
+# Tolerances come from the methods, so nothing may move; TESTS= narrows it (default: all).
+NPY_NO_SIMD := SSSE3 SSE41 POPCNT SSE42 AVX F16C FMA3 AVX2 AVX512F AVX512CD AVX512_KNL AVX512_KNM \
+  AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL
+BASELINE_ENV := NPY_DISABLE_CPU_FEATURES="$(NPY_NO_SIMD)" OPENBLAS_CORETYPE=Nehalem NUMBA_CPU_NAME=generic
+TESTS ?=
+test-baseline: setup
+	$(BASELINE_ENV) LOOPGEL_BASELINE_CHECK=1 $(PY) -m pytest -q $(TESTS)
 
 # The pip route: PyPI's dolfinx-solver-real (dolfinx 0.11, Python 3.12, its own MPICH).
 # The set-up script exits 10 when there is no Python 3.12: a note, not a failure.

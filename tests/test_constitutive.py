@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from fdcheck import assert_fd
 
 from loopgel.core import chains, mixing
 from loopgel.core.effects import Effects
@@ -12,33 +13,25 @@ from loopgel.core.params import Material
 MAT = Material(l=5.0)
 
 
-def _fd(f, x, h):
-    return (f(x + h) - f(x - h)) / (2 * h)
-
-
 @pytest.mark.parametrize("N", [4.0, 9.0])
 def test_dW_dI1_is_half_c0v0_zeta(N):
     I1 = np.linspace(2.0, 0.95 * 3 * N, 25)
     h = 1e-5 * I1
-    fd = _fd(lambda v: chains.fjc_energy(v, 1.3, N, MAT.c0v0), I1, h)
-    ex = chains.fjc_dI1(I1, N, MAT.c0v0)
-    # central differences: truncation ~ h^2 W''' and round-off ~ eps W / h
-    assert np.allclose(fd, ex, rtol=1e-7)
+    # central differences to their own error: truncation ~ h^2 W''' and round-off ~ eps W / h
+    assert_fd(lambda v: chains.fjc_energy(v, 1.3, N, MAT.c0v0), I1, h, chains.fjc_dI1(I1, N, MAT.c0v0))
 
 
 def test_dW_FH_dJ_is_minus_pi_FH_to_round_off():
     J = np.linspace(0.35, 12.0, 50)
     for T in (15.0, 30.0, 33.5):
         h = 1e-6 * J
-        fd = _fd(lambda v, T=T: mixing.fh_energy(v, T, MAT), J, h)
         ex = -mixing.pi_fh(MAT.phi0_eff / J, T, MAT)
         # central-difference error: h^2 W'''/6 (truncation) + eps |W| / h (round-off)
-        roundoff = 4 * np.finfo(float).eps * np.abs(mixing.fh_energy(J, T, MAT)) / h
-        assert np.all(np.abs(fd - ex) <= 1e-8 * np.abs(ex) + roundoff)
+        assert_fd(lambda v, T=T: mixing.fh_energy(v, T, MAT), J, h, ex)
         assert np.allclose(mixing.fh_dJ(J, T, MAT), ex, rtol=1e-14)
-        # second derivative
-        fd2 = _fd(lambda v, T=T: mixing.fh_dJ(v, T, MAT), J, h)
-        assert np.allclose(fd2, mixing.fh_d2J(J, T, MAT), rtol=1e-6, atol=1e-12)
+        # second derivative; pi_FH = -(log(1 - phi) + phi + chi phi^2) is a difference of terms of
+        # size phi (its value ~ phi^2): round-off in units of phi
+        assert_fd(lambda v, T=T: mixing.fh_dJ(v, T, MAT), J, h, mixing.fh_d2J(J, T, MAT), scale=MAT.phi0_eff / J)
 
 
 def test_chi_relation_of_model_notes():
@@ -68,10 +61,8 @@ def test_total_energy_derivatives_match_GelLaw():
     I1, J, T = np.array([4.5, 6.0, 9.0]), np.array([1.5, 2.5, 4.0]), 20.0
     pU = law.pU_steady(I1)
     h = 1e-6
-    fd1 = (law.energy(I1 + h, J, T, pU) - law.energy(I1 - h, J, T, pU)) / (2 * h)
-    fdJ = (law.energy(I1, J + h, T, pU) - law.energy(I1, J - h, T, pU)) / (2 * h)
-    assert np.allclose(fd1, law.dI1(I1, pU), rtol=1e-6)
-    assert np.allclose(fdJ, law.dJ(J, T, pU), rtol=1e-6)
+    assert_fd(lambda v: law.energy(v, J, T, pU), I1, h, law.dI1(I1, pU))
+    assert_fd(lambda v: law.energy(I1, v, T, pU), J, h, law.dJ(J, T, pU))
 
 
 def test_log_Pn_finite_to_the_pole_and_normalised_at_zero():
@@ -116,23 +107,6 @@ def _trapezoid(y, x):
 
 
 # --- exact second derivatives and the slope of p_U (issue 14) --------------------------------
-EPS = np.finfo(float).eps
-
-
-def _assert_fd(f, x, h, exact, scale=0.0):
-    """Central differences D(h) of f at x against ``exact``, to within their own error: twice the
-    truncation c h^2, estimated from the step-doubled difference D(2h) - D(h) = 3 c h^2, plus the
-    round-off of f (64 ulps of max(|f|, scale): a few tens of operations in log space, and
-    ``scale`` = 1 for p_U = (1 - tanh(A/2))/2, whose error is absolute) over h."""
-    x, h = np.asarray(x, float), np.asarray(h, float)
-    fp, fm = f(x + h), f(x - h)
-    d1 = (fp - fm) / (2 * h)
-    d2 = (f(x + 2 * h) - f(x - 2 * h)) / (4 * h)
-    noise = 64 * EPS * np.maximum(np.maximum(np.abs(fp), np.abs(fm)), scale)
-    tol = 2.0 * np.abs(d2 - d1) / 3.0 + noise / h
-    err = np.abs(d1 - exact)
-    assert np.all(err <= tol + 1e-13 * np.abs(exact)), (err / np.maximum(tol, 1e-300)).max()
-    return err, tol
 
 
 def _xs():
@@ -146,7 +120,7 @@ def test_zeta_slope_is_the_derivative_of_zeta():
     x = _xs()
     x2 = x * x
     h = np.minimum(1e-4 * x2, 1e-2 * (1.0 - x2))
-    _assert_fd(lambda s: zeta(np.sqrt(s)), x2, h, chains.zeta_slope(x, inverse_langevin(x)))
+    assert_fd(lambda s: zeta(np.sqrt(s)), x2, h, chains.zeta_slope(x, inverse_langevin(x)))
     # the limits: zeta = 1 + 3/5 x^2 + 99/175 x^4 + ..., and +inf at the pole
     assert chains.zeta_slope(np.array([0.0]), np.array([0.0]))[0] == pytest.approx(0.6, rel=1e-15)
     x0 = np.array([1e-3])
@@ -158,11 +132,11 @@ def test_zeta_slope_is_the_derivative_of_zeta():
 def test_fjc_second_derivatives(N):
     I1 = 3 * N * _xs() ** 2
     h = np.minimum(1e-5 * I1, 1e-2 * (3 * N - I1))
-    _assert_fd(lambda v: chains.fjc_dI1(v, N, MAT.c0v0), I1, h, chains.fjc_d2I1(I1, N, MAT.c0v0))
+    assert_fd(lambda v: chains.fjc_dI1(v, N, MAT.c0v0), I1, h, chains.fjc_d2I1(I1, N, MAT.c0v0))
     from loopgel.core.langevin import zeta0
 
     J = np.linspace(0.3, 8.0, 20)  # dW_chain/dJ = -(c0v0/2) zeta0(N)/J (eq. 10)
-    _assert_fd(lambda v: -0.5 * MAT.c0v0 * float(zeta0(N)) / v, J, 1e-5 * J, chains.fjc_d2J(J, N, MAT.c0v0))
+    assert_fd(lambda v: -0.5 * MAT.c0v0 * float(zeta0(N)) / v, J, 1e-5 * J, chains.fjc_d2J(J, N, MAT.c0v0))
 
 
 def test_fjc_curvature_tends_to_the_gaussian_limit():
@@ -178,7 +152,7 @@ def test_fjc_curvature_tends_to_the_gaussian_limit():
 def test_dlog_Pn_dx(N):
     x = _xs()
     h = np.minimum(1e-5 * x, 1e-2 * (1.0 - x))
-    _assert_fd(lambda v: chains.log_Pn(v * N, N), x, h, chains.dlog_Pn_dx(x, N))
+    assert_fd(lambda v: chains.log_Pn(v * N, N), x, h, chains.dlog_Pn_dx(x, N))
     # small x: d ln P_N/dx = 3x - 3N x + O(x^3) (series of eq. 5)
     assert chains.dlog_Pn_dx(np.array([1e-6]), N)[0] == pytest.approx(3e-6 * (1 - N), rel=1e-9)
 
@@ -190,7 +164,7 @@ def test_pU_slope_of_eq6(K):
     p, dp = chains.pU_steady_and_slope(lam, mat)
     np.testing.assert_allclose(p, chains.pU_steady(lam, mat), rtol=1e-14, atol=1e-16)
     h = np.minimum(1e-5 * lam, 1e-2 * (2.0 - lam))
-    _assert_fd(lambda v: chains.pU_steady(v, mat), lam, h, dp, scale=1.0)
+    assert_fd(lambda v: chains.pU_steady(v, mat), lam, h, dp, scale=1.0)
     # p_U = 1 at and past the folded strand's pole, where its slope is 0 (and tends to it)
     p1, d1 = chains.pU_steady_and_slope(np.array([2.0, 2.3]), mat)
     assert np.all(p1 == 1.0) and np.all(d1 == 0.0)
@@ -214,12 +188,12 @@ def test_gellaw_second_derivatives_and_pU_terms(mat, effects):
     J = rng.uniform(0.4, 6.0, 40)
     pU = rng.uniform(0.0, 1.0, 40) if law.loops else 0.0
     T = 22.0
-    _assert_fd(lambda v: law.dI1(v, pU), I1, 1e-5 * I1, law.d2I1(I1, pU))
-    _assert_fd(lambda v: law.dJ(v, T, pU), J, 1e-5 * J, law.d2J(J, T, pU))
+    assert_fd(lambda v: law.dI1(v, pU), I1, 1e-5 * I1, law.d2I1(I1, pU))
+    assert_fd(lambda v: law.dJ(v, T, pU), J, 1e-5 * J, law.d2J(J, T, pU))
     # linear in p_U: the difference quotient over the whole interval is exact to round-off
     np.testing.assert_allclose(law.dI1(I1, 1.0) - law.dI1(I1, 0.0), law.dI1_dpU(I1), rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(law.dJ(J, T, 1.0) - law.dJ(J, T, 0.0), law.dJ_dpU(J), rtol=1e-12, atol=1e-18)
-    _assert_fd(law.pU_steady, I1, 1e-5 * I1, law.dpU_dI1(I1), scale=1.0)
+    assert_fd(law.pU_steady, I1, 1e-5 * I1, law.dpU_dI1(I1), scale=1.0)
 
 
 @pytest.mark.parametrize("mat,effects", LAWS, ids=["fjc_loops", "fjc", "gaussian"])
@@ -239,9 +213,9 @@ def test_lattice_coefficients_are_the_derivatives_of_the_steady_residual(mat, ef
     def ab(i1, j):
         return law.lattice_derivs(i1, j, T, law.pU_steady(pre**2 * i1), pre)
 
-    _assert_fd(lambda v: ab(v, J)[0], I1, 1e-5 * I1, c.a_I)
-    _assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
-    _assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
+    assert_fd(lambda v: ab(v, J)[0], I1, 1e-5 * I1, c.a_I)
+    assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
+    assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
     assert np.all(np.isfinite([c.a_I, c.b_I, c.b_J]))
     if law.loops:
         assert c.pU.min() < 0.05 and c.pU.max() > 0.95  # both sides of the loop opening sampled
@@ -252,7 +226,7 @@ def test_lattice_coefficients_are_the_derivatives_of_the_steady_residual(mat, ef
     # a kinetic p_U (an internal variable) is held fixed: no p_U terms
     ck = law.lattice_coefficients(I1, J, T, pre, pU=pss)
     np.testing.assert_allclose(ck.a, c.a, rtol=1e-14)
-    _assert_fd(lambda v: law.lattice_derivs(v, J, T, pss, pre)[0], I1, 1e-5 * I1, ck.a_I)
+    assert_fd(lambda v: law.lattice_derivs(v, J, T, pss, pre)[0], I1, 1e-5 * I1, ck.a_I)
     assert np.all(ck.b_I == 0.0)
 
 
@@ -262,7 +236,7 @@ def test_lattice_coefficients_past_the_folded_strands_pole():
     pre = 2.0  # reference I1 = 16, 18, 24 >= 12: the folded strand (n = 4) at or past full extension
     c = law.lattice_coefficients(I1, np.full(3, 1.0), 25.0, pre)
     assert np.all(c.pU == 1.0) and np.all(c.b_I == 0.0)
-    _assert_fd(lambda v: law.lattice_derivs(v, 1.0, 25.0, 1.0, pre)[0], I1, 1e-6 * I1, c.a_I)
+    assert_fd(lambda v: law.lattice_derivs(v, 1.0, 25.0, 1.0, pre)[0], I1, 1e-6 * I1, c.a_I)
 
 
 @pytest.mark.parametrize("dt", [1e-2, 1.0, 1e3])
@@ -275,7 +249,7 @@ def test_pU_step_slope_of_eq1(dt):
     p, dp = chains.pU_step_and_slope(p0, lam, mat, dt)
     np.testing.assert_allclose(p, chains.pU_step(p0, lam, mat, dt), rtol=1e-14, atol=1e-16)
     h = np.minimum(1e-5 * lam, 1e-2 * (2.0 - lam))
-    _assert_fd(lambda v: chains.pU_step(p0, v, mat, dt), lam, h, dp, scale=1.0)
+    assert_fd(lambda v: chains.pU_step(p0, v, mat, dt), lam, h, dp, scale=1.0)
     if dt >= 1e3:  # k dt >> 1 everywhere here: the steady state's slope (eq. 6)
         _, dss = chains.pU_steady_and_slope(lam, mat)
         np.testing.assert_allclose(dp, dss, rtol=1e-6, atol=1e-12)
@@ -305,9 +279,9 @@ def test_lattice_coefficients_of_an_implicit_kinetic_step():
     a0, b0 = ab(I1, J)
     np.testing.assert_allclose(c.a, a0, rtol=1e-14)
     np.testing.assert_allclose(c.b, b0, rtol=1e-14, atol=1e-18)
-    _assert_fd(lambda v: ab(v, J)[0], I1, 1e-5 * I1, c.a_I)
-    _assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
-    _assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
+    assert_fd(lambda v: ab(v, J)[0], I1, 1e-5 * I1, c.a_I)
+    assert_fd(lambda v: ab(v, J)[1], I1, 1e-5 * I1, c.b_I, scale=np.abs(law.dJ_dpU(J)))
+    assert_fd(lambda v: ab(I1, v)[1], J, 1e-5 * J, c.b_J)
     assert np.max(np.abs(c.b_I)) > 0.0
 
 

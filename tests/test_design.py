@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from conftest import ROOT, bilayer_raw
+from fdcheck import assert_fd
 
 from loopgel.core.contract import StepRecord
 from loopgel.core.energy import FractionLaw, GelLaw
@@ -58,10 +59,12 @@ def test_fraction_law_f_derivative_against_differences():
     loop = GelLaw(Material(l=5.0))
     da, db = FractionLaw.bound(loop, f).lattice_df(I1, J, 22.0, pU, pre)
     h = 1e-6
-    ap, bp = FractionLaw.bound(loop, f + h).lattice_derivs(I1, J, 22.0, pU, pre)
-    am, bm = FractionLaw.bound(loop, f - h).lattice_derivs(I1, J, 22.0, pU, pre)
-    np.testing.assert_allclose(da, (ap - am) / (2 * h), rtol=1e-7, atol=1e-14)
-    np.testing.assert_allclose(db, (bp - bm) / (2 * h), rtol=1e-7, atol=1e-14)
+    # to the differences' own error (tests/fdcheck.py): truncation measured by step doubling,
+    # round-off in units of the coefficients' size (u_J is a difference of pressures)
+    size = np.abs(FractionLaw.bound(loop, f).lattice_derivs(I1, J, 22.0, pU, pre)).max()
+    for k, exact in ((0, da), (1, db)):
+        assert_fd(lambda ff, k=k: FractionLaw.bound(loop, ff).lattice_derivs(I1, J, 22.0, pU, pre)[k], f, h, exact,
+                  scale=size)
 
 
 def test_fraction_stretch_ends_and_derivative():
@@ -74,9 +77,9 @@ def test_fraction_stretch_ends_and_derivative():
     pre, d = fraction_stretch(sc, loop, f)
     assert abs(pre[0] - initial_stretch(sc, lat.laws[0])) < 1e-13
     assert abs(pre[1] - initial_stretch(sc, loop)) < 1e-13
-    h = 1e-6
-    fd = (fraction_stretch(sc, loop, f[2:] + h)[0] - fraction_stretch(sc, loop, f[2:] - h)[0]) / (2 * h)
-    np.testing.assert_allclose(d[2:], fd, rtol=1e-6)
+    # pre(f) is polished by Newton to the round-off of eq. (11); d itself divides by a central
+    # difference ds/dlam of the same step, so both carry the error class of tests/fdcheck.py
+    assert_fd(lambda ff: fraction_stretch(sc, loop, ff)[0], f[2:], 1e-6, d[2:])
     assert np.all(np.diff(pre[[0, 2, 3, 4, 5, 6, 1]]) > 0)  # more loops swell more
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fdcheck import assert_fd
 
 # fem.compat imports the dolfinx-solver wheel's bootstrap (when present) before dolfinx
 pytest.importorskip("loopgel.fem.compat")
@@ -108,9 +109,8 @@ def test_pU_jacobian_is_finite_at_the_folded_strands_pole(cube):
     vals = _eval(cube, ufl.as_vector([pU, ufl.diff(pU, I1)]), pts)
     assert np.all(np.isfinite(vals)), vals
     np.testing.assert_allclose(vals[:, 0], law.pU_steady(I1n), rtol=1e-12, atol=0.0)
-    h = 1e-7 * I1n
-    fd = (law.pU_steady(I1n + h) - law.pU_steady(I1n - h)) / (2.0 * h)
-    np.testing.assert_allclose(vals[:, 1], fd, rtol=1e-4, atol=1e-12)
+    # to the differences' own error (tests/fdcheck.py; p_U's round-off is absolute: scale 1)
+    assert_fd(law.pU_steady, I1n, 1e-7 * I1n, vals[:, 1], scale=1.0)
 
 
 def _fig4(l: float) -> dict:  # noqa: E741
@@ -215,7 +215,7 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
     # the XDMF series written by both ranks: one time step per accepted point, phi as in result.json
     # (read in a fresh process: h5py's HDF5 and dolfinx's clash in one)
-    code = ("import json, sys; import numpy as np; from loopgel.results import read_xdmf_series; "
+    code = ("import json, sys; import numpy as np; from loopgel.core.results import read_xdmf_series; "
             "s = read_xdmf_series(sys.argv[1]); c = s[-1][2]; "
             "print(json.dumps([len(s), [float(np.mean(c['phi'][c['material'] == k])) for k in (0, 1)]]))")
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "fem_series.xdmf")], capture_output=True,

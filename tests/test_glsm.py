@@ -33,15 +33,25 @@ def _bilayer_small():
     return build_lattice(parse_scene(raw))
 
 
-def _fd_forces(ge: GelEnergy, x, T, pU, h=1e-6):
-    Fd = np.zeros_like(x)
-    for n in range(x.shape[0]):
-        for i in range(3):
-            xp, xm = x.copy(), x.copy()
-            xp[n, i] += h
-            xm[n, i] -= h
-            Fd[n, i] = -(ge.energy(xp, T, pU) - ge.energy(xm, T, pU)) / (2 * h)
-    return Fd
+def _fd_columns(f, x, h):
+    """Central differences of f (an array) along every coordinate of x, at steps h and 2h."""
+    out = []
+    for hh in (h, 2 * h):
+        cols = []
+        for n in range(x.shape[0]):
+            for i in range(3):
+                xp, xm = x.copy(), x.copy()
+                xp[n, i] += hh
+                xm[n, i] -= hh
+                cols.append((np.asarray(f(xp)) - np.asarray(f(xm))) / (2 * hh))
+        out.append(np.array(cols))
+    return out
+
+
+def _fd_tol(d1, d2, size, h):
+    """The differences' own error (tests/fdcheck.py): twice the truncation, measured by step
+    doubling, plus 64 ulps of the differenced quantity's size over h."""
+    return 2.0 * np.abs(d2 - d1) / 3.0 + 64 * np.finfo(float).eps * size / h
 
 
 @pytest.mark.parametrize("mode", ["average", "gauss"])
@@ -54,8 +64,13 @@ def test_forces_match_finite_differences(mode):
     loops = (lat.cell_mat == 1).reshape((-1,) + (1,) * (len(ge.pU_shape()) - 1))
     pU = np.clip(ge.pU_steady(geo) + 0.2, 0, 1) * loops  # p_U held fixed, not steady
     F = ge.forces(x, 24.0, pU)
-    Fd = _fd_forces(ge, x, 24.0, pU)
-    assert np.max(np.abs(F - Fd)) < 1e-6 * np.max(np.abs(F))
+    h = 1e-5  # truncation ~ h^2 and round-off ~ eps E / h (E ~ 1, F ~ 1e-3) balance near here
+    d1, d2 = _fd_columns(lambda v: ge.energy(v, 24.0, pU), x, h)
+    # round-off in units of the element energies summed (the total is their signed sum)
+    size = np.sum(np.abs(ge.element_energy(geo, 24.0, pU)))
+    tol = _fd_tol(d1, d2, size, h)
+    assert np.all(np.abs(F.ravel() + d1) <= tol), np.max(np.abs(F.ravel() + d1) / tol)
+    assert np.max(tol) < 1e-4 * np.max(np.abs(F))  # sharp: a wrong term is an O(1) error
 
 
 @pytest.mark.parametrize("mode", ["average", "gauss"])
@@ -69,17 +84,18 @@ def test_tangent_matches_finite_differences(mode):
     pU = ge.pU_steady(geo)
     assert np.any((pU > 0.05) & (pU < 0.95))  # loops partly open: the d p_U/d I1 term matters
     K = ge.tangent(geo, 25.0, pU, ge.dpU_dI1_steady(geo)).toarray()
-    h = 1e-6
-    Kd = np.zeros_like(K)
-    for n in range(x.shape[0]):
-        for i in range(3):
-            xp, xm = x.copy(), x.copy()
-            xp[n, i] += h
-            xm[n, i] -= h
-            fp = ge.forces(xp, 25.0, ge.pU_steady(ge.geometry(xp)))
-            fm = ge.forces(xm, 25.0, ge.pU_steady(ge.geometry(xm)))
-            Kd[:, 3 * n + i] = -(fp - fm).ravel() / (2 * h)
-    assert np.max(np.abs(K - Kd)) < 1e-6 * np.max(np.abs(K))
+    h = 1e-5
+
+    def forces(v):
+        return ge.forces(v, 25.0, ge.pU_steady(ge.geometry(v))).ravel()
+
+    d1, d2 = _fd_columns(forces, x, h)  # row j: d F / d x_j = -K[:, j]
+    # a nodal force is a signed sum of element contributions of size (element energy / element
+    # size), far above the net force where they cancel: round-off in those units
+    size = np.sum(np.abs(ge.element_energy(geo, 25.0, pU))) / lat.size
+    tol = _fd_tol(d1, d2, size, h)
+    assert np.all(np.abs(K.T + d1) <= tol), np.max(np.abs(K.T + d1) / tol)
+    assert np.max(tol) < 1e-4 * np.max(np.abs(K))  # sharp: a wrong term is an O(1) error
 
 
 def test_element_invariants_exact_for_affine_maps():

@@ -203,7 +203,7 @@ def test_scene_key_selects_the_strategy(tmp_path):
             sc.glsm.replace(linear=v)
     with pytest.raises(SettingError, match=msg):
         LinearSolver("cholesky")
-    r = subprocess.run([PY, "-m", "loopgel_cli", "check", str(bad)], capture_output=True, text=True, cwd=ROOT,
+    r = subprocess.run([PY, "-m", "loopgel", "check", str(bad)], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "solver.glsm.linear: must be one of" in r.stderr
@@ -274,7 +274,7 @@ def test_memory_estimate_refuses_or_switches(thick):
 def test_cli_refuses_a_sample_too_big_for_the_memory(tmp_path):
     scene = write_scene(tmp_path / "big.toml", bilayer((8, 4, 2), T_end=29.0))
     env = dict(os.environ, LOOPGEL_MEMORY_BUDGET="1000")
-    r = subprocess.run([PY, "-m", "loopgel_cli", "run", str(scene), "--solver", "glsm", "--out", str(tmp_path / "out"),
+    r = subprocess.run([PY, "-m", "loopgel", "run", str(scene), "--solver", "glsm", "--out", str(tmp_path / "out"),
                         "--quiet"], capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
     assert r.returncode == 3
     lines = r.stderr.strip().splitlines()
@@ -315,7 +315,7 @@ def test_signal_inside_a_long_solve_ends_the_run_at_once(tmp_path, strategy, sig
     time, so that a loaded machine does not decide the test)."""
     scene = write_scene(tmp_path / "s.toml", bilayer((32, 32, 4), T_end=15.0, linear=strategy))
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-    cmd = [PY, "-m", "loopgel_cli", "run", str(scene), "--solver", "glsm", "--out", str(tmp_path / "out"), "--quiet"]
+    cmd = [PY, "-m", "loopgel", "run", str(scene), "--solver", "glsm", "--out", str(tmp_path / "out"), "--quiet"]
     # the child gets SIGINT's default disposition whatever the test's own (a shell's background job
     # starts with SIGINT ignored, which Python then leaves ignored)
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env,
