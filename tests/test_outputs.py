@@ -96,6 +96,14 @@ def test_fem_xdmf_time_series_and_load_result(tmp_path):
                                rtol=1e-12)
     np.testing.assert_allclose(ser[-1]["x_extent"], res["extent"], rtol=1e-12)
     assert ser[0]["phi_by_material"] != ser[-1]["phi_by_material"]  # the fields change over the series
+    # in this process (dolfinx loaded: h5py would meet a second HDF5) load_result reads it too
+    import dolfinx  # noqa: F401
+
+    here = load_result(tmp_path).xdmf_series()
+    assert [t for t, _, _ in here] == [s["t"] for s in ser]
+    cd = here[-1][2]
+    np.testing.assert_allclose([float(np.mean(cd["phi"][cd["material"] == k])) for k in (0, 1)],
+                               ser[-1]["phi_by_material"], rtol=1e-15)
 
 
 # --- curvature sign, stretches per axis -----------------------------------------------------------

@@ -422,8 +422,9 @@ class RunResult:
         return iter(self.steps)
 
     def xdmf_series(self) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
-        """FEM runs: fem_series.xdmf as (time value = index of the accepted point, point data,
-        cell data) per time step (needs h5py); T, force, time of point k: result["steps"][k]."""
+        """FEM runs: fem_series.xdmf as (time value, point data, cell data) per time step (needs
+        h5py; read by a fresh interpreter when dolfinx is loaded here, :func:`read_xdmf_series`);
+        T, force, time of point k: result["steps"][k]."""
         return read_xdmf_series(self.folder / "fem_series.xdmf")
 
 
@@ -463,8 +464,57 @@ def load_result(folder: str | Path) -> RunResult:
     return RunResult(folder, res, X, cells, steps)
 
 
-def read_xdmf_series(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
-    """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py)."""
+# libraries that bring their own HDF5 into the process (Debian's dolfinx: HDF5 1.10; the PyPI
+# wheels: theirs); pip's h5py then finds a second HDF5 and fails ("Not a datatype")
+_HDF5_HOLDERS = ("dolfinx", "petsc4py", "adios2")
+
+
+def read_xdmf_series(path: str | Path, *, isolated: bool | None = None
+                     ) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py).
+
+    When a library with its own HDF5 is loaded in this process (dolfinx, petsc4py) the file is
+    read by a fresh interpreter (``isolated``; the arrays come back through a temporary .npz),
+    since h5py against a second HDF5 in one process fails; ``isolated`` forces either way."""
+    import sys
+
+    if isolated is None:
+        isolated = any(m in sys.modules for m in _HDF5_HOLDERS)
+    if not isolated:
+        return _read_xdmf_here(path)
+    return _read_xdmf_isolated(path)
+
+
+def _read_xdmf_isolated(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    import subprocess
+    import sys
+
+    from loopgel.core.errors import OutputError
+
+    with tempfile.TemporaryDirectory(prefix="loopgel-xdmf-") as tmp:
+        out = Path(tmp) / "series.npz"
+        code = ("import sys; from loopgel.core.results import _xdmf_to_npz; _xdmf_to_npz(sys.argv[1], sys.argv[2])")
+        r = subprocess.run([sys.executable, "-c", code, str(path), str(out)], capture_output=True, text=True)
+        if r.returncode != 0:
+            last = (r.stderr.strip().splitlines() or ["(no message)"])[-1]
+            raise OutputError(f"{path}: unreadable ({last})")
+        with np.load(out, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            return [(float(t), {n: z[f"{k}/p/{n}"] for n in pn}, {n: z[f"{k}/c/{n}"] for n in cn})
+                    for k, (t, pn, cn) in enumerate(meta)]
+
+
+def _xdmf_to_npz(path: str, out: str) -> None:
+    """(the isolated reader's child) the series of ``path`` into ``out``."""
+    series = _read_xdmf_here(path)
+    arrays = {f"{k}/p/{n}": v for k, (_, pd, _) in enumerate(series) for n, v in pd.items()}
+    arrays.update({f"{k}/c/{n}": v for k, (_, _, cd) in enumerate(series) for n, v in cd.items()})
+    meta = [(t, list(pd), list(cd)) for t, pd, cd in series]
+    np.savez(out, meta=np.array(json.dumps(meta)), **arrays)
+
+
+def _read_xdmf_here(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """An XDMF time series read in this process with meshio (h5py)."""
     import meshio
 
     out = []
