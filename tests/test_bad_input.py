@@ -482,7 +482,7 @@ def test_full_disk_keeps_the_steps_before_and_resume_completes(tmp_path, capsys,
     assert states == (["state_000.npz"] if where == "state_001" else ["state_000.npz", "state_001.npz"])
     assert not (out / "result.json").exists()
     if where == "state_001":  # the step's VTU went with its state: all or none
-        assert not (out / "step_001.vtu").exists() and "step_001" not in (out / "series.pvd").read_text()
+        assert not (out / "step_001.vtu").exists()
     monkeypatch.undo()
     rc, _, err = call(["run", str(scene), "--out", str(out), "--quiet", "--resume"], capsys)
     assert rc == 0, err
@@ -491,6 +491,8 @@ def test_full_disk_keeps_the_steps_before_and_resume_completes(tmp_path, capsys,
     assert res["converged"] is True and res["partial"] is False
     np.testing.assert_allclose(res["lambda_axis"], ref["lambda_axis"], rtol=1e-12)
     assert [s["step"] for s in res["snapshots"]] == [-1, 0, 1]
+    # the resumed series.pvd lists every accepted point once, as the uninterrupted run's
+    assert (out / "series.pvd").read_text() == (complete_run / "series.pvd").read_text()
 
 
 def test_full_disk_while_resuming_leaves_the_folder_as_it_was(tmp_path, capsys, monkeypatch, partial_run):

@@ -197,12 +197,12 @@ def test_bilayer_bends_towards_the_plain_layer(tmp_path):
     data = json.loads((tmp_path / "result.json").read_text())
     assert data["solver"] == "glsm" and data["glsm"]["method"] == "newton"
     assert (tmp_path / "step_000.vtu").exists() and (tmp_path / "series.pvd").exists()
-    # the cooling plays forwards in ParaView: increasing timesteps = T0 - T, initial state first
+    # one frame per accepted point, timestep = its temperature, in protocol order (issue 25)
     pvd = (tmp_path / "series.pvd").read_text()
     ts = [float(v) for v in re.findall(r'timestep="([^"]+)"', pvd)]
     files = re.findall(r'file="([^"]+)"', pvd)
-    assert "cooling below T0 = 30 C" in pvd and files[0] == "initial.vtu"
-    assert ts[0] == 0.0 and np.all(np.diff(ts) > 0) and ts[-1] == pytest.approx(15.0)
+    assert "timestep = temperature T [C]" in pvd and files == [f"frame_{k:04d}.vtu" for k in range(len(ts))]
+    assert ts == [s["T"] for s in res["steps"]] and ts[0] == 30.0 and ts[-1] == pytest.approx(15.0)
     # resume: nothing left to do, the result stays as it is
     before = (tmp_path / "result.json").read_bytes()
     res2 = run(sc, "glsm", tmp_path, progress=False, resume=True)
@@ -272,6 +272,7 @@ def test_dynamic_run_resumes_after_the_last_completed_step(tmp_path):
     xa = np.load(tmp_path / "a" / "state_001.npz")["ck_x"]
     xb = np.load(tmp_path / "b" / "state_001.npz")["ck_x"]
     assert np.array_equal(xa, xb)
-    pvd = (tmp_path / "b" / "series.pvd").read_text()
-    assert pvd.count("step_001.vtu") == 1 and pvd.count("step_000.vtu") == 1 and "initial.vtu" in pvd
+    pvd = (tmp_path / "b" / "series.pvd").read_text()  # every accepted point once, as in the full run
+    assert pvd == (tmp_path / "a" / "series.pvd").read_text() and "timestep = time t" in pvd
+    assert len(re.findall("frame_", pvd)) == len(res["steps"])
     assert [s["time"] for s in res["snapshots"]] == pytest.approx([0.0, 3.0, 6.0])

@@ -48,9 +48,38 @@ def _check_load_result(out, res: dict) -> None:
     assert r.X.shape == last.x.shape and r.cells.shape[1] == 8
 
 
+def _check_pvd_frames(out, res: dict, times: list[float]) -> None:
+    """series.pvd: one frame per accepted point, in protocol order, timestep = the protocol's
+    variable; every frame a VTU with p_U (the XDMF's name), material as integers, T/force/time."""
+    import xml.etree.ElementTree as ET
+
+    import meshio
+
+    sets = ET.parse(out / "series.pvd").getroot().find("Collection").findall("DataSet")
+    assert [float(d.get("timestep")) for d in sets] == times
+    assert len(sets) == len(res["steps"])
+    for d, rec in zip(sets, res["steps"]):
+        m = meshio.read(out / d.get("file"))
+        assert sorted(m.cell_data) == ["lam_bar", "material", "p_U", "phi"]
+        assert m.cell_data["material"][0].dtype.kind == "i"
+        text = (out / d.get("file")).read_text()
+        for k, v in (("T", rec["T"]), ("force", rec["force"]), ("time", rec["time"])):
+            assert f'Name="{k}" NumberOfTuples="1" format="ascii">{v:.17g}<' in text
+
+
 def test_load_result_glsm(tmp_path):
     res = run(parse_scene(_small_bilayer(), "small"), "glsm", tmp_path, progress=False)
     _check_load_result(tmp_path, res)
+    _check_pvd_frames(tmp_path, res, [30.0, 29.0, 28.0, 27.0])
+
+
+@pytest.mark.parametrize("name, axis", [("fig4_homogeneous", "temperature"), ("fig7a_bilayer", "temperature"),
+                                        ("fig11a_force_ramp", "force"), ("fig10_force_pattern", "force"),
+                                        ("fig8a_checkerboard", "time"), ("fig9_uniaxial", "path")])
+def test_series_axis_is_the_protocols_variable(name, axis):
+    from loopgel.core.results import series_axis
+
+    assert series_axis(load_scene(ROOT / "scenes" / f"{name}.toml"))[0] == axis
 
 
 _READ_XDMF = """
@@ -85,11 +114,12 @@ def test_fem_xdmf_time_series_and_load_result(tmp_path):
     res = run(parse_scene(_small_bilayer(), "small"), "fem", tmp_path, progress=False)
     _check_load_result(tmp_path, res)
     ser = _read_xdmf(tmp_path / "fem_series.xdmf")
-    # one time step per accepted point (initial state + 3 increments), time value = its index
-    assert [s["t"] for s in ser] == list(range(len(res["steps"]))) and len(ser) == 4
+    # one time step per accepted point (initial state + 3 increments), time value = its temperature
+    assert [s["t"] for s in ser] == [r["T"] for r in res["steps"]] == [30.0, 29.0, 28.0, 27.0]
     for s in ser:
         assert s["point"] == ["displacement"] and s["cell"] == ["lam_bar", "material", "p_U", "phi"]
         assert s["material"] == [0.0, 1.0]
+    _check_pvd_frames(tmp_path, res, [30.0, 29.0, 28.0, 27.0])
     # the last time step is the state of result.json (refine 1: FEM cells = lattice elements)
     names = list(res["parameters"])
     np.testing.assert_allclose(ser[-1]["phi_by_material"], [res["materials"][n]["phi_mean"] for n in names],

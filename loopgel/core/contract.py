@@ -238,3 +238,6 @@ class Observer(Protocol):
     def on_snapshot(self, snapshot: Snapshot, records: list[StepRecord]) -> None:
         """After every completed protocol step (and the initial state)."""
         ...
+
+    # optional: an observer with ``wants_frames = True`` also gets ``on_frame(record, snapshot)``
+    # after every accepted point, with the state there (no checkpoint): the run folder's series

@@ -98,9 +98,17 @@ class FileSet:
         np.savez(buf, **arrays)
         self.add_bytes(path, buf.getvalue())
 
-    def add_vtu(self, path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
+    def add_vtu(self, path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray],
+                field_data: dict[str, float] | None = None) -> None:
+        """A VTU (:func:`write_vtu`); ``field_data``: scalars of the frame (T, force, time)."""
         mesh = _vtu_mesh(lat, x, cell_data)
-        self._stage(path, lambda tmp: mesh.write(str(tmp), file_format="vtu"), suffix=".tmp.vtu")
+
+        def write(tmp: Path) -> None:
+            mesh.write(str(tmp), file_format="vtu")
+            if field_data:
+                _add_vtu_field_data(tmp, field_data)
+
+        self._stage(path, write, suffix=".tmp.vtu")
 
     def add_figure(self, path: str | Path, fig: Any, **savefig: Any) -> None:
         """A matplotlib figure (format from the target's suffix)."""
@@ -352,6 +360,19 @@ def result_dict(solver: str, scene: Any, lat: Lattice, *, records: list, snapsho
 MATERIAL_FIELD_DOC = "material id: index into result.json 'parameters' (order of the scene's [materials])"
 
 
+# the fields' names in the files (VTU and XDMF alike); Snapshot.fields keeps "pU"
+FILE_NAMES = {"pU": "p_U"}
+
+
+def _add_vtu_field_data(path: Path, field_data: dict[str, float]) -> None:
+    """Scalars of the frame as the VTU's FieldData (ParaView: "Field Data"; meshio 5 writes none)."""
+    arrays = "".join(f'<DataArray type="Float64" Name="{k}" NumberOfTuples="1" format="ascii">{float(v):.17g}'
+                     "</DataArray>" for k, v in field_data.items())
+    text = path.read_text()
+    i = text.index("<UnstructuredGrid>") + len("<UnstructuredGrid>")
+    path.write_text(text[:i] + f"<FieldData>{arrays}</FieldData>" + text[i:])
+
+
 def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
     import meshio
 
@@ -359,7 +380,8 @@ def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
         points=np.asarray(lat.X, dtype=float),
         cells=[("hexahedron", lat.cells)],
         point_data={"displacement": np.asarray(x - lat.X, dtype=float)},
-        cell_data={k: [np.asarray(v, dtype=np.int32 if k == "material" else float)] for k, v in cell_data.items()},
+        cell_data={FILE_NAMES.get(k, k): [np.asarray(v, dtype=np.int32 if k == "material" else float)]
+                   for k, v in cell_data.items()},
     )
 
 
@@ -368,6 +390,32 @@ def write_vtu(path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str
     (``material`` as integers; its names in the field data ``material_names``), written atomically."""
     with FileSet() as fs:
         fs.add_vtu(path, lat, x, cell_data)
+
+
+def series_axis(scene: Any) -> tuple[str, str]:
+    """The protocol's variable, the time axis of every series (VTU/PVD and the FEM's XDMF):
+    ``"force"`` for force ramps at constant T (a ramp to rupture, also a dynamic one such as
+    Fig. 11, or strictly monotone force steps); ``"time"`` in other dynamics; ``"temperature"``
+    when the force is constant and T strictly monotone over T_init and the steps (quasi-static
+    temperature steps); otherwise ``"path"``: the index of the accepted point, a monotone path
+    parameter.  Every frame also carries T, force and time as field data.  Returns (key, label)."""
+    T = np.array([scene.T_init] + [s.T for s in scene.steps], dtype=float)
+    F = np.array([0.0] + [s.force for s in scene.steps], dtype=float)
+    dT, dF = np.diff(T), np.diff(F)
+    ramps = [s.until == "rupture" for s in scene.steps]
+    if len(dT) and np.all(dT == 0) and ((ramps[-1] and not any(ramps[:-1]) and np.all(dF[:-1] >= 0))
+                                        or np.all(dF > 0) or np.all(dF < 0)):
+        return "force", "force factor F"
+    if scene.effects.dynamics:
+        return "time", "time t"
+    if len(dT) and not any(ramps) and np.all(dF == 0) and (np.all(dT > 0) or np.all(dT < 0)):
+        return "temperature", "temperature T [C]"
+    return "path", "accepted point index (T, F and t as field data)"
+
+
+def frame_time(axis: str, T: float, force: float, time: float, index: int) -> float:
+    """The time value of a frame on :func:`series_axis`'s ``axis``."""
+    return {"temperature": T, "force": force, "time": time}.get(axis, float(index))
 
 
 def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
@@ -457,6 +505,8 @@ def load_result(folder: str | Path) -> RunResult:
         X = np.asarray(m.points, dtype=float)
         cells = m.cells_dict["hexahedron"]
         fields = {k: np.asarray(v[0]) for k, v in m.cell_data.items()}
+        if "p_U" in fields:  # the file's name; "pU" as in Snapshot.fields
+            fields["pU"] = fields["p_U"]
         steps.append(StepState(int(s["step"]), float(s["T"]), float(s["force"]), float(s["time"]), s["file"],
                                X + np.asarray(m.point_data["displacement"], dtype=float), fields))
     if X is None:

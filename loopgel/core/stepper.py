@@ -96,6 +96,8 @@ class _Walker:
         self.records.append(rec)
         if self.obs is not None:
             self.obs.on_record(rec, min(max(progress, 0.0), 1.0))
+            if getattr(self.obs, "wants_frames", False):  # the state of every accepted point (run folders)
+                self.obs.on_frame(rec, self.b.snapshot(self.k, self.T, self.F, self.t, checkpoint=False))
         return rec
 
     def _fail_attempt(self, T: float, F: float, t: float, att: Attempt, what: str) -> dict[str, Any]:

@@ -76,7 +76,10 @@ def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Steppi
         from loopgel.fem.output import XdmfObserver, XdmfSeries
 
         series = XdmfSeries(be, xdmf)
-        observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records))
+        from loopgel.core.results import series_axis
+
+        observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records),
+                                axis=series_axis(scene)[0])
     try:
         w = walk(NAME, scene, be, stepping, resume=resume, observer=observer)
     except SolveFailure as e:

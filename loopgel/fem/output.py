@@ -13,8 +13,10 @@ interpolated to the mesh's Q1 nodes) and the cell fields
   id is the index into result.json's "parameters", i.e. the order of the scene's
   ``[materials]`` (docs/output.md has the legend of every bundled scene).
 
-The XDMF time value is the index of the accepted point (0 = initial state): T, force and time
-of point k are ``steps.json``'s ``steps[k]`` (also returned by ``loopgel.load_result``).  phi,
+The XDMF time value is the protocol's variable (:func:`loopgel.core.results.series_axis`:
+temperature for temperature steps, force for ramps, time in dynamics, else the point's index),
+the same as series.pvd's; every time step also carries T, force and time as ``Information``
+elements (``T``, ``force``, ``time``), and point k is ``steps.json``'s ``steps[k]``.  phi,
 p_U, lam_bar are the means of the FEM's quadrature-point values over each cell.  The file is
 written collectively (every rank) as the run goes; a resumed run writes it afresh from the
 resume point on.
@@ -56,13 +58,15 @@ class XdmfSeries:
         self.u1 = pb.u
         if pb.opts.degree != 1:
             self.u1 = dfem.Function(compat.vector_space(msh, 1), name="displacement")
+        self.meta: list[dict[str, float]] = []  # T, force, time of every time step written
         self.f = XDMFFile(msh.comm, str(self.path), "w")
         self.f.write_mesh(msh)
         el = pb.fm.cell_element[:n_own]
         self.funcs["material"].x.array[self.dofs] = backend.lat.cell_mat[el].astype(float)
         compat.scatter_function(self.funcs["material"])
 
-    def write(self, index: float) -> None:
+    def write(self, t: float) -> None:
+        """Append the current state as time value ``t``."""
         lat = self.b.lat
         el, v = self.b.cell_values()
         I1, J = lat.reference_invariants(v[:, 1], v[:, 0], cells=el)
@@ -73,7 +77,7 @@ class XdmfSeries:
             compat.scatter_function(fn)
         if self.u1 is not self.b.pb.u:
             self.u1.interpolate(self.b.pb.u)
-        t = float(index)
+        t = float(t)
         self.f.write_function(self.u1, t)
         for name in CELL_FIELDS:
             self.f.write_function(self.funcs[name], t)
@@ -85,12 +89,13 @@ class XdmfSeries:
             self.f = None
             comm.barrier()
             if comm.rank == 0:
-                merge_collections(self.path)
+                merge_collections(self.path, self.meta)
 
 
-def merge_collections(path: str | Path) -> None:
+def merge_collections(path: str | Path, meta: list[dict[str, float]] | None = None) -> None:
     """dolfinx writes one temporal collection per function; merge them into one collection with
-    every field at each time step (one grid for ParaView and for meshio's TimeSeriesReader)."""
+    every field at each time step (one grid for ParaView and for meshio's TimeSeriesReader);
+    ``meta[k]`` (T, force, time) becomes ``Information`` elements of time step k."""
     import xml.etree.ElementTree as ET
 
     from loopgel.core.results import atomic_write_text
@@ -116,7 +121,9 @@ def merge_collections(path: str | Path) -> None:
         dom.remove(c)
     merged = ET.SubElement(dom, "Grid", {"Name": "fem_series", "GridType": "Collection",
                                           "CollectionType": "Temporal"})
-    for g in steps.values():
+    for k, g in enumerate(steps.values()):
+        for i, (name, v) in enumerate((meta[k] if meta is not None and k < len(meta) else {}).items()):
+            g.insert(i, ET.Element("Information", {"Name": name, "Value": f"{v:.17g}"}))
         merged.append(g)
     ET.indent(tree, "  ")
     atomic_write_text(path, '<?xml version="1.0"?>\n' + ET.tostring(tree.getroot(), encoding="unicode") + "\n")
@@ -125,11 +132,21 @@ def merge_collections(path: str | Path) -> None:
 class XdmfObserver:
     """An observer that writes every accepted point to an :class:`XdmfSeries`, then passes it on."""
 
-    def __init__(self, inner: Any, series: XdmfSeries, start: int = 0) -> None:
-        self.inner, self.series, self.k = inner, series, start
+    def __init__(self, inner: Any, series: XdmfSeries, start: int = 0, axis: str = "path") -> None:
+        self.inner, self.series, self.k, self.axis = inner, series, start, axis
+
+    @property
+    def wants_frames(self) -> bool:
+        return bool(getattr(self.inner, "wants_frames", False))
+
+    def on_frame(self, record: Any, snapshot: Any) -> None:
+        self.inner.on_frame(record, snapshot)
 
     def on_record(self, record: Any, progress: float) -> None:
-        self.series.write(self.k)
+        from loopgel.core.results import frame_time
+
+        self.series.meta.append({"T": record.T, "force": record.force, "time": record.time})
+        self.series.write(frame_time(self.axis, record.T, record.force, record.time, self.k))
         self.k += 1
         if self.inner is not None:
             self.inner.on_record(record, progress)

@@ -4,7 +4,12 @@ Files in ``--out`` (all written atomically: a temporary name, then a rename):
 
 * ``result.json``: the schema of ``loopgel.results.result_dict`` (same keys for both solvers);
 * ``initial.vtu``, ``step_XXX.vtu`` (initial lattice points + ``displacement``, per-element
-  phi, p_U, lam_bar, material) and ``series.pvd`` (timestep = temperature, cooling T0 - T, or time in dynamics);
+  phi, p_U, lam_bar, material) at the end of every protocol step;
+* ``frame_XXXX.vtu``, one per accepted point (the initial state, every increment / time step),
+  the same fields plus the frame's T, force, time as field data, and ``series.pvd`` listing them
+  in protocol order, timestep = the protocol's variable (``loopgel.core.results.series_axis``:
+  temperature for temperature steps, force for ramps, time in dynamics, else the point's
+  index): the same frames and time values as the FEM's XDMF;
 * ``state_XXX.npz`` after every completed protocol step (the solver's full state, the path so
   far and the run's fingerprint): ``--resume`` continues after the last one;
 * fem: ``fem_series.xdmf`` + ``.h5``, the FEM mesh with displacement and cell fields phi, p_U,
@@ -43,7 +48,7 @@ import numpy as np
 
 from loopgel.core.contract import Resume, Snapshot, Solution, SolveFailure, StepRecord
 from loopgel.core.errors import CheckpointError, LoopgelError, OutputError
-from loopgel.core.results import FileSet, ensure_folder, pvd_text, result_dict
+from loopgel.core.results import FileSet, ensure_folder, frame_time, pvd_text, result_dict, series_axis
 from loopgel.core.scene import Scene
 from loopgel.runner.progress import Progress
 
@@ -51,7 +56,8 @@ __all__ = ["run", "RunFolder", "OutputError", "CheckpointError"]
 
 MANIFEST = ".loopgel-run.json"
 LOCK = ".loopgel.lock"
-OWNED = ("result.json", "steps.json", "series.pvd", "initial.vtu", "step_*.vtu", "state_*.npz", "last_good.vtu",
+OWNED = ("result.json", "steps.json", "series.pvd", "initial.vtu", "step_*.vtu", "frame_*.vtu", "state_*.npz",
+         "last_good.vtu",
          "last_good_state.npz", "fem_series.xdmf", "fem_series.h5", ".*.tmp", ".*.tmp.vtu", MANIFEST)
 
 
@@ -213,7 +219,10 @@ class _Writer:
                  root: bool, comm: Any = None) -> None:
         self.f, self.sc, self.solver, self.fp = folder, scene, solver, fingerprint
         self.bar, self.root, self.comm = progress, root, comm
-        self.series: list[tuple[Snapshot, str]] = []
+        self.series: list[tuple[Snapshot, str]] = []  # the protocol steps' VTU files
+        self.frames: list[tuple[float, str]] = []  # (time value, file) of series.pvd
+        self.axis, self.axis_label = series_axis(scene)
+        self.wants_frames = bool(scene.outputs.get("vtu", True))
         self.files: dict[int, str] = {}
         self.lat = None
         self.xdmf_path: str | None = None  # fem: the FEM's own XDMF series (loopgel/fem/output.py)
@@ -226,17 +235,37 @@ class _Writer:
         self.bar.update(progress, f"{info} its={rec.iterations}")
 
     def on_snapshot(self, snap: Snapshot, records: list[StepRecord]) -> None:
+        self._on_root(lambda: self._write_snapshot(snap, records))
+
+    def on_frame(self, rec: StepRecord, snap: Snapshot) -> None:
+        """Every accepted point: frame_XXXX.vtu and series.pvd (written together)."""
+        self._on_root(lambda: self._write_frame(rec, snap))
+
+    def _on_root(self, write) -> None:
         err: OutputError | None = None
         if self.root:
             with _signals_deferred():  # a protocol step's files are written all or none
                 try:
-                    self._write_snapshot(snap, records)
+                    write()
                 except OutputError as e:
                     err = e
         if self.comm is not None and self.comm.size > 1:
             err = self.comm.bcast(err, root=0)
         if err is not None:
             raise err
+
+    def _write_frame(self, rec: StepRecord, snap: Snapshot) -> None:
+        k = len(self.frames)
+        name = f"frame_{k:04d}.vtu"
+        frames = [*self.frames, (frame_time(self.axis, rec.T, rec.force, rec.time, k), name)]
+
+        def stage(fs: FileSet) -> None:
+            fs.add_vtu(self.f.out / name, self.lat, snap.x, snap.fields,
+                       field_data={"T": rec.T, "force": rec.force, "time": rec.time})
+            fs.add_text(self.f.out / "series.pvd", pvd_text(frames, self.axis_label))
+
+        _write(f"the frame of accepted point {k}", self.f.out, stage)
+        self.frames = frames
 
     def _write_snapshot(self, snap: Snapshot, records: list[StepRecord]) -> None:
         name = "initial.vtu" if snap.step < 0 else f"step_{snap.step:03d}.vtu"
@@ -246,9 +275,9 @@ class _Writer:
 
         def stage(fs: FileSet) -> None:
             if self.sc.outputs.get("vtu", True) and (snap.step < 0 or last or (snap.step + 1) % every == 0):
-                fs.add_vtu(self.f.out / name, self.lat, snap.x, snap.fields)
+                fs.add_vtu(self.f.out / name, self.lat, snap.x, snap.fields,
+                           field_data={"T": snap.T, "force": snap.force, "time": snap.time})
                 series.append((snap, name))
-                fs.add_text(self.f.out / "series.pvd", self._pvd(series))
             if snap.checkpoint is not None:
                 self.f.stage_checkpoint(fs, snap, records, self.fp)
             fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})
@@ -260,21 +289,6 @@ class _Writer:
         if len(series) > len(self.series):
             self.files[snap.step] = name
         self.series = series
-
-    def _pvd(self, series: list[tuple[Snapshot, str]]) -> str:
-        snaps = [s for s, _ in series]
-        if self.sc.effects.dynamics:
-            var, vals = "time", [s.time for s in snaps]
-        else:
-            T = [s.T for s in snaps]
-            d = np.diff(T)
-            if len(T) > 1 and np.all(d > 0):
-                var, vals = "temperature [C]", T
-            elif len(T) > 1 and np.all(d < 0):  # cooling: ParaView plays increasing timesteps
-                var, vals = f"cooling below T0 = {T[0]:g} C [C] (T = {T[0]:g} - timestep)", [T[0] - t for t in T]
-            else:
-                var, vals = "protocol step (T not monotonic)", [float(s.step) for s in snaps]
-        return pvd_text(sorted(zip(vals, [n for _, n in series])), var)
 
 
 def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | None = None,
@@ -331,6 +345,7 @@ def run(scene: Scene, solver_name: str, out: str | Path, *, overrides: dict | No
         if kind == "resume" and root:
             bar.note(f"resuming after protocol step {res.step}")
             writer.series = _earlier_series(folder, res)
+            writer.frames = _earlier_frames(folder, res, writer.axis)
             writer.stale = [folder.out / "result.json"]  # it describes an earlier point of this run
         try:
             sol = mod.solve(scene, settings, stepping=st, resume=res if kind == "resume" else None,
@@ -364,6 +379,20 @@ def _earlier_series(folder: RunFolder, res: Resume) -> list[tuple[Snapshot, str]
         if (folder.out / name).exists() and recs:
             r = recs[-1]
             out.append((Snapshot(k, r.T, r.force, r.time, None, None), name))
+    return out
+
+
+def _earlier_frames(folder: RunFolder, res: Resume, axis: str) -> list[tuple[float, str]]:
+    """series.pvd's frames of the accepted points before a resume point (their files kept)."""
+    out = []
+    for k, r in enumerate(res.records):
+        name = f"frame_{k:04d}.vtu"
+        if not (folder.out / name).exists():
+            break
+        out.append((frame_time(axis, r.T, r.force, r.time, k), name))
+    for stale in folder.out.glob("frame_*.vtu"):  # frames after the checkpoint: written again
+        if stale.name >= f"frame_{len(out):04d}.vtu":
+            stale.unlink(missing_ok=True)
     return out
 
 
