@@ -90,9 +90,9 @@ def _parser() -> argparse.ArgumentParser:
     for flag, name in STEP_FLAGS.items():
         _add_setting(r, flag, Stepping, name, None)
     r.add_argument("--petsc", default=None, metavar="OPTIONS",
-                   help="fem only; PETSc options for the FEM solver, e.g. --petsc='-snes_monitor -ksp_view' "
-                        "(with '=': the value starts with '-'; the solver's option prefix gel_ is added; "
-                        "default: none; docs/output.md)")
+                   help="fem only; PETSc options for the FEM solver, e.g. --petsc '-snes_monitor -ksp_view' "
+                        "(added to the scene's solver.fem.petsc; the solver's option prefix gel_ is added; "
+                        "recorded in result.json; default: none; docs/output.md)")
     r.add_argument("--quiet", action="store_true", help="no progress output (default: progress on stderr, rank 0)")
     m = cmd("compare", "cross-check FEM against gLSM on one scene: the ladder, report.html, metrics.json")
     m.add_argument("scene", nargs="?", default=None, help="scene file (default: scenes/fig5a_bilayer.toml)")
@@ -175,25 +175,6 @@ def _overrides(args: argparse.Namespace) -> tuple[dict, dict]:
     return over, stepping
 
 
-def _petsc_options(text: str) -> None:
-    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix."""
-    import shlex
-
-    from petsc4py import PETSc
-
-    opts = PETSc.Options()
-    toks = shlex.split(text)
-    i = 0
-    while i < len(toks):
-        t = toks[i]
-        if not t.startswith("-") or len(t) < 2:
-            raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
-        name = t.lstrip("-")
-        val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
-        opts[f"gel_{name}"] = val
-        i += 2 if val != "" else 1
-
-
 def _flag_errors(args: argparse.Namespace, scene) -> None:
     """Validate the command-line settings against the scene's; an error names the flag."""
     given = {f"{(GlsmSettings if solver == 'glsm' else FemSettings).table}.{name}": flag
@@ -231,8 +212,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from loopgel.fem import compat
 
         comm = compat.MPI.COMM_WORLD
-        if args.petsc:
-            _petsc_options(args.petsc)
+        if args.petsc:  # after the scene's solver.fem.petsc (PETSc: the last one of a name wins)
+            from loopgel.core.settings import petsc_options
+
+            petsc_options(args.petsc, "--petsc")  # a bad option: one line naming the flag
+            over["petsc"] = f"{scene.fem.petsc} {args.petsc}".strip()
     res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
               progress=not args.quiet, comm=comm, stop_after=args.stop_after)
     if res is not None and rank == 0 and res.get("already_complete"):
@@ -261,8 +245,22 @@ def _log(msg: str) -> None:
     print(msg, flush=True)
 
 
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--petsc -ksp_monitor`` as ``--petsc=-ksp_monitor``: the value of --petsc starts with a
+    dash, which argparse would take for an option of its own."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--petsc" and i + 1 < len(argv):
+            out.append(f"--petsc={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_joined_values(sys.argv[1:] if argv is None else list(argv)))
     _, rank = _mpi_size_rank()
     try:
         signal.signal(signal.SIGTERM, _on_sigterm)

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from loopgel.core.lattice import Lattice
+from loopgel.core.provenance import provenance
 
 SCHEMA = "loopgel.result/1"
 
@@ -305,7 +306,7 @@ RESULT_KEYS = (
     "grid", "initial_state", "T_init", "rupture_x", "settings", "final", "rupture", "resumed_from_step",
     "failed_step", "last_good", "steps", "failed_attempts", "snapshots", "wall_time_s",
     "extent", "extent_initial", "lambda_axis", "stretch_from_initial", "delta_z", "curvature_sign", "materials",
-    "finite", "chain_extension_max", "pU_mean", "partial",
+    "finite", "chain_extension_max", "pU_mean", "partial", "provenance",
 )
 
 
@@ -346,6 +347,7 @@ def result_dict(solver: str, scene: Any, lat: Lattice, *, records: list, snapsho
         "wall_time_s": wall_s,
         "chain_extension_max": max((r.chain_extension for r in records), default=None),
         "partial": False,
+        "provenance": provenance(),
     }
     if final is not None and final.x is not None:
         out.update(summary_of_state(lat, final.x, final.fields))

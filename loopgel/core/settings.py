@@ -23,6 +23,35 @@ from loopgel.core.errors import SettingError
 __all__ = ["Stepping", "GlsmSettings", "FemSettings", "Settings", "setting"]
 
 
+def petsc_options(text: str, key: str = "solver.fem.petsc") -> list[tuple[str, str]]:
+    """``"-name value -flag ..."`` as [(name, value)] (name without the dash, value "" for a
+    flag); anything else is a SettingError naming ``key``."""
+    import shlex
+
+    try:
+        toks = shlex.split(text)
+    except ValueError as e:
+        raise SettingError(key, f"cannot be split into options ({e})") from None
+    out, i = [], 0
+    while i < len(toks):
+        t = toks[i]
+        if not t.startswith("-") or len(t) < 2 or t[1:2].isdigit():
+            raise SettingError(key, f"expected an option like -ksp_monitor, got {t!r}")
+        nxt = toks[i + 1] if i + 1 < len(toks) else None
+        val = nxt if nxt is not None and (not nxt.startswith("-") or _is_number(nxt)) else ""
+        out.append((t.lstrip("-"), val))
+        i += 2 if val != "" else 1
+    return out
+
+
+def _is_number(t: str) -> bool:
+    try:
+        float(t)
+    except ValueError:
+        return False
+    return True
+
+
 def setting(default: Any, doc: str, *, choices: tuple | None = None, lo: float | None = None,
             hi: float | None = None, lo_open: bool = False) -> Any:
     """A dataclass field with its documentation and range (see :class:`Settings`)."""
@@ -38,6 +67,8 @@ class Settings:
     def __post_init__(self) -> None:
         for f in fields(self):
             self._check(f, getattr(self, f.name))
+        if "petsc" in {f.name for f in fields(self)}:
+            petsc_options(self.petsc, self._key("petsc"))
 
     @classmethod
     def _key(cls, name: str) -> str:
@@ -178,6 +209,9 @@ class FemSettings(Settings):
     kernel: str = setting("quadrature", "constitutive kernel: the numpy law at the quadrature points (fem/qkernel.py; "
                           "one compile for every scene) or the UFL energy (the tested reference)",
                           choices=("quadrature", "ufl"))
+    petsc: str = setting("", "PETSc options for the FEM's solvers, e.g. \"-ksp_monitor -snes_rtol 1e-12\", given "
+                         "without the solver's prefix (gel_); they win over loopgel's defaults; the command line's "
+                         "--petsc adds to them; result.json's fem.petsc_options lists every option used")
     law: str = setting("auto", "the law at the quadrature points (kernel = quadrature): numpy on arrays, or the same "
                        "loopgel kernels compiled on scalars (numba, fem/qlaw.py: 2.5x per update at refine 1, none "
                        "from refine 2; 0.5 s to load per process); auto: numba below 8000 quadrature points per rank "

@@ -88,6 +88,8 @@ def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Steppi
     finally:
         if series is not None:
             series.close()
+        pb.options_used = pb.petsc_options()  # as the solves read them, before the user's are released
+        pb.release_user_options()
     return _solution(scene, pb, settings, stepping, w.records, w.snapshots, w.rupture, w.failed_attempts, t0,
                      resume)
 
@@ -114,6 +116,7 @@ def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed
         "linear_its": t.ksp_its,  # GMRES iterations (GAMG; 1 per solve with LU)
         "pc_builds": t.pc_builds,  # GAMG preconditioners built (solver.fem.pc_reuse)
         "relaxations": sum(1 for r in records if r.kind == "relaxation"),
+        "petsc_options": getattr(pb, "options_used", None) or pb.petsc_options(),  # under the solver's prefix
     }
     return Solution(NAME, scene, pb.fm.lattice, {"stepping": stepping.to_dict(), NAME: settings.to_dict()},
                     records, snapshots, rupture, failed, info, time.perf_counter() - t0,

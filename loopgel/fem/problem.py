@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import ufl
 
-from loopgel.core.settings import FemSettings
+from loopgel.core.settings import FemSettings, petsc_options
 from loopgel.fem import compat
 from loopgel.fem.energy import UflLaw, kinematics
 from loopgel.fem.mesh import FemMesh
@@ -365,7 +365,10 @@ class GelProblem:
         self.x = compat.petsc_vec(self.u).copy()
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(prefix)
-        o = _DefaultOptions(PETSc.Options())  # options given by the user (PETSC_OPTIONS, argv) win
+        db = PETSc.Options()
+        for name, val in petsc_options(self.opts.petsc):  # solver.fem.petsc / --petsc: the user's
+            db[f"{prefix}{name}"] = val
+        o = _DefaultOptions(db)  # options given by the user (PETSC_OPTIONS, argv, solver.fem.petsc) win
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_max_it"] = self.opts.max_it
@@ -392,6 +395,21 @@ class GelProblem:
         snes.setConvergenceTest(self._converged)
         self.snes = snes
         self.history: list[float] = []
+
+    def release_user_options(self) -> None:
+        """Remove solver.fem.petsc's options from PETSc's (process-wide) database, so that they do
+        not reach the next problem of this process (the Python API, the test suite)."""
+        prefix = self.snes.getOptionsPrefix() or ""
+        db = PETSc.Options()
+        for name, _ in petsc_options(self.opts.petsc):
+            db.delValue(f"{prefix}{name}")
+
+    def petsc_options(self) -> dict[str, str]:
+        """Every option in PETSc's database under this solver's prefix (loopgel's defaults and the
+        user's), as the solvers read them: result.json's fem.petsc_options."""
+        prefix = self.snes.getOptionsPrefix() or ""
+        return {k[len(prefix):]: "" if v in (None, True) else str(v)  # a flag: ""
+                for k, v in sorted(PETSc.Options().getAll().items()) if k.startswith(prefix)}
 
     def _converged(self, snes: Any, it: int, norms: tuple) -> int:
         """SNES convergence test: max |R_free| / (c0v0 h^2) < tol (scale-free; module docstring)."""
