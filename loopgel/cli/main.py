@@ -10,7 +10,9 @@ continues).  Every message is one line on stderr, with control characters of nam
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import signal
 import sys
 from dataclasses import fields
@@ -54,8 +56,28 @@ def _add_setting(p: argparse.ArgumentParser, flag: str, cls, name: str, solver: 
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error (usage on --help, not with every mistake)."""
 
+    def __init__(self, *a, **kw) -> None:
+        kw.setdefault("allow_abbrev", False)  # --sol is not --solver: a typo is an error, not a guess
+        super().__init__(*a, **kw)
+        self.commands: dict[str, argparse.ArgumentParser] = {}
+        self.argv: list[str] = []
+
     def error(self, message: str):  # type: ignore[override]
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {printable(message)} (see {self.prog} --help)\n")
+        prog, hint = self.prog, ""
+        cmd = next((a for a in self.argv if a in self.commands), None)
+        if cmd is not None:
+            prog = self.commands[cmd].prog
+        m = re.match(r"unrecognized arguments: (.*)", message)
+        if m and cmd is not None:
+            known = [o for a in self.commands[cmd]._actions for o in a.option_strings]
+            for bad in m.group(1).split():
+                word = bad.split("=")[0]
+                close = [o for o in known if o.startswith(word) and len(word) > 2] \
+                    or difflib.get_close_matches(word, known, n=1, cutoff=0.6)
+                if bad.startswith("-") and close:
+                    hint = f"; did you mean {close[0]}?"
+                    break
+        self.exit(EXIT_BAD_INPUT, f"{prog}: error: {printable(message)}{hint} (see {prog} --help)\n")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -63,11 +85,16 @@ def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="loopgel", formatter_class=fmt,
                                  description="Polymer gels patterned with loops: a gel lattice spring model (glsm) "
                                  "and a finite-element model (fem), cross-checked.", epilog=__doc__)
+    import loopgel
+
+    ap.add_argument("--version", action="version", version=f"loopgel {loopgel.__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     def cmd(name: str, help_: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=help_, description=help_, formatter_class=fmt,
-                              epilog=f"example:\n  {EXAMPLES[name]}")
+        p = sub.add_parser(name, help=help_, description=help_, formatter_class=fmt,
+                           epilog=f"example:\n  {EXAMPLES[name]}")
+        ap.commands[name] = p
+        return p
 
     c = cmd("curves", "the paper's homogeneous curves (Figs. 2, 3, 4, 9) as CSV and PNG")
     c.add_argument("which", choices=["fig2", "fig3", "fig4", "fig9", "all"], help="which figure")
@@ -260,7 +287,9 @@ def _joined_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(_joined_values(sys.argv[1:] if argv is None else list(argv)))
+    ap = _parser()
+    ap.argv = _joined_values(sys.argv[1:] if argv is None else list(argv))
+    args = ap.parse_args(ap.argv)
     _, rank = _mpi_size_rank()
     try:
         signal.signal(signal.SIGTERM, _on_sigterm)

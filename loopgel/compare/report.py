@@ -196,19 +196,37 @@ def step2_every_increment(scene: Scene) -> dict:
             "max_rms_rel_partly_open": max((r["rms_rel"] for r in rows if r["partly_open"]), default=None)}
 
 
-def run_ladder(scene: Scene, ks=LADDER_Q1, q2_ks=LADDER_Q2, progress: bool = True) -> dict:
-    """Solve the scene by every rung and collect metrics and solutions."""
+# the progress of the ladder counts rungs by their cost: a gLSM solve 1, FEM Q_deg k (k deg)^3 (its
+# dofs), step 2 at every increment 2 (a gLSM and an FEM k = 1 run), the report's renders 2
+RENDER_COST = 2.0
+WALL_PLACEHOLDER = "@@WALL_TOTAL_S@@"  # the total, known once the report is built
+
+
+def rung_costs(ks, q2_ks) -> list[float]:
+    """The progress weights of the ladder's rungs in order (gLSM Gauss, gLSM average, FEM Q1 k=1,
+    step 2 at every increment, the refined FEM rungs), then the renders (:data:`RENDER_COST`)."""
+    return [1.0, 1.0, 1.0, 2.0] + [float((k * deg) ** 3) for deg, kl in ((1, ks), (2, q2_ks)) for k in kl] \
+        + [RENDER_COST]
+
+
+def run_ladder(scene: Scene, ks=LADDER_Q1, q2_ks=LADDER_Q2, progress: bool = True, bar=None) -> dict:
+    """Solve the scene by every rung and collect metrics and solutions.  ``bar``: a Progress the
+    caller closes (the renders follow: they are the last rung_costs entry), else one of its own."""
     from loopgel.runner.progress import Progress
 
     t = time.perf_counter()
-    n_rungs = 4 + len(ks) + len(q2_ks)
-    bar = Progress(f"compare {scene.name}", enabled=progress, unit="solve")
+    costs = rung_costs(ks, q2_ks)
+    own = bar is None
+    if own:
+        costs = costs[:-1]
+        bar = Progress(f"compare {scene.name}", enabled=progress, unit="solve")
+    total = sum(costs)
     done = 0
 
     def tick(what: str) -> None:
         nonlocal done
         done += 1
-        bar.update(done / n_rungs, what)
+        bar.update(sum(costs[:done]) / total, what)
 
     g = solve("glsm", scene, mode="gauss")
     tick("gLSM (Gauss points)")
@@ -232,7 +250,8 @@ def run_ladder(scene: Scene, ks=LADDER_Q1, q2_ks=LADDER_Q2, progress: bool = Tru
             m.update({"refine": k, "degree": deg, "dofs": sk.info["dofs"], "wall_s": sk.wall_s})
             gap.append(m)
             sols[(k, deg)] = (sk.x, sk.pU)
-    bar.close()
+    if own:
+        bar.close()
     out = {
         "scene": scene.name,
         "ladder": {"q1": list(ks), "q2": list(q2_ks)},
@@ -272,12 +291,25 @@ def compare_scene(path: str | None, out: str | Path, ks=None, q2_ks=None, full: 
     scene = load_scene(path or DEFAULT_SCENE)
     refuse(scene)  # what the cross-check cannot compare, before minutes of solves
     out = ensure_folder(out)
-    res = run_ladder(scene, ks, q2_ks)
-    sols = res.pop("_solutions")
-    res["verdicts"] = verdicts(res)
+    from loopgel.runner.progress import Progress
+
+    t0 = time.perf_counter()
+    bar = Progress(f"compare {scene.name}", unit="rung")
+    costs = rung_costs(ks, q2_ks)
+    try:
+        res = run_ladder(scene, ks, q2_ks, bar=bar)
+        sols = res.pop("_solutions")
+        res["verdicts"] = verdicts(res)
+        bar.update(1.0 - costs[-1] / sum(costs) + 1e-9, "rendering the report's pictures")
+        html = build_html(scene, res, sols, defer_total=True)
+        res["wall_total_s"] = time.perf_counter() - t0  # the command's: solves, renders, the report
+        html = html.replace(WALL_PLACEHOLDER, f"{res['wall_total_s']:.1f}")
+        bar.update(1.0, "report written")
+    finally:
+        bar.close()
     with FileSet() as fs:
         fs.add_json(out / "metrics.json", res)
-        fs.add_text(out / "report.html", build_html(scene, res, sols))
+        fs.add_text(out / "report.html", html)
     print(f"compare: wrote {out / 'report.html'} and {out / 'metrics.json'}")
     s2 = res["step2_gauss_vs_fem_q1"]
     print(f"  gLSM (Gauss) vs FEM Q1 k=1: node RMS {s2['rms_rel']:.3g}, max {s2['max_rel']:.3g} (relative)")
@@ -304,7 +336,9 @@ def _fixed_clim(lo: float, hi: float) -> tuple[float, float]:
     return (lo, hi)
 
 
-def build_html(scene: Scene, res: dict, sols: dict) -> str:
+def build_html(scene: Scene, res: dict, sols: dict, defer_total: bool = False) -> str:
+    """The report; its total wall time is res["wall_total_s"], or with ``defer_total`` the
+    placeholder WALL_PLACEHOLDER for the caller to fill in once the report is built."""
     from loopgel.compare.render import figure_bytes, render_lattice
 
     lat = sols["lat"]
@@ -432,7 +466,7 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
         f"<h1>Cross-check: {html.escape(scene.name)}</h1><p>{html.escape(scene.description)}</p>",
         f"<p>Effects: {', '.join(scene.effects.names())}. Protocol: T_init = {scene.T_init} C, "
         + ", ".join(f"T = {s.T} C" for s in scene.steps)
-        + f". Total wall time {res['wall_total_s']:.1f} s.</p>",
+        + f". Total wall time {WALL_PLACEHOLDER} s (the command's: solves, renders and this report).</p>",
         "<p><b>Legend.</b> gLSM = the gel lattice spring model (glsm/), FEM = the finite-element model (fem/). "
         "In the tables a quantity marked gLSM is solution a, FEM solution b: in step 2 a = gLSM with p_U per "
         "Gauss point, b = FEM Q1, k = 1; in step 3 a = gLSM with element averages (as published), b = FEM "
@@ -464,4 +498,5 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
         parts += ["<h2>Ladder step 1: analytic</h2>", _badge(vd["step1"]),
                   _table([res["step1_analytic"]], list(res["step1_analytic"]))]
     parts.append("</body></html>")
-    return "\n".join(parts)
+    text = "\n".join(parts)
+    return text if defer_total else text.replace(WALL_PLACEHOLDER, f"{res['wall_total_s']:.1f}")

@@ -33,6 +33,19 @@ class Progress:
         self._drawn = False
         self.n = 0  # updates so far (accepted points): the rate
 
+    def width(self) -> int:
+        """The terminal's width in columns (COLUMNS, else the stream's terminal, else 80)."""
+        import os
+        import shutil
+
+        try:
+            cols = os.get_terminal_size(self.stream.fileno()).columns
+        except (AttributeError, ValueError, OSError):
+            cols = shutil.get_terminal_size((80, 24)).columns
+        if os.environ.get("COLUMNS", "").isdigit():
+            cols = int(os.environ["COLUMNS"])
+        return max(cols, 20)
+
     def rate(self) -> str:
         """Seconds per update (per increment / time step / rung) so far."""
         if self.n == 0:
@@ -50,9 +63,16 @@ class Progress:
         if self.tty:
             if now - self._last_draw < 0.25 and frac < 1.0:
                 return
-            bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-            line = f"\r{self.label} [{bar}] {100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)} {self.rate()} {info}"
-            self.stream.write(line[:200].ljust(80))
+            width = self.width()
+            bar = "[" + "#" * int(24 * frac) + "-" * (24 - int(24 * frac)) + "] "
+            rate = f" {self.rate()}"
+            for b, r in ((bar, rate), ("", rate), ("", "")):  # what fits: the bar and the rate go first
+                line = f"{self.label} {b}{100 * frac:5.1f}% {_hms(el)} ETA {_hms(eta)}{r} {info}"
+                if len(line) < width:
+                    break
+            # one column short of the terminal (no wrap), padded to it: a shorter redraw leaves
+            # nothing of the longer one before it
+            self.stream.write("\r" + line[:width - 1].ljust(width - 1))
             self._drawn = True
         else:
             if frac - self._last_frac < 0.1 and now - self._last_draw < 30.0 and frac < 1.0:
