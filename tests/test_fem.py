@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fdcheck import assert_fd
 
 # fem.compat imports the dolfinx-solver wheel's bootstrap (when present) before dolfinx
 pytest.importorskip("loopgel.fem.compat")
@@ -108,9 +109,8 @@ def test_pU_jacobian_is_finite_at_the_folded_strands_pole(cube):
     vals = _eval(cube, ufl.as_vector([pU, ufl.diff(pU, I1)]), pts)
     assert np.all(np.isfinite(vals)), vals
     np.testing.assert_allclose(vals[:, 0], law.pU_steady(I1n), rtol=1e-12, atol=0.0)
-    h = 1e-7 * I1n
-    fd = (law.pU_steady(I1n + h) - law.pU_steady(I1n - h)) / (2.0 * h)
-    np.testing.assert_allclose(vals[:, 1], fd, rtol=1e-4, atol=1e-12)
+    # to the differences' own error (tests/fdcheck.py; p_U's round-off is absolute: scale 1)
+    assert_fd(law.pU_steady, I1n, 1e-7 * I1n, vals[:, 1], scale=1.0)
 
 
 def _fig4(l: float) -> dict:  # noqa: E741

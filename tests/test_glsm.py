@@ -33,15 +33,25 @@ def _bilayer_small():
     return build_lattice(parse_scene(raw))
 
 
-def _fd_forces(ge: GelEnergy, x, T, pU, h=1e-6):
-    Fd = np.zeros_like(x)
-    for n in range(x.shape[0]):
-        for i in range(3):
-            xp, xm = x.copy(), x.copy()
-            xp[n, i] += h
-            xm[n, i] -= h
-            Fd[n, i] = -(ge.energy(xp, T, pU) - ge.energy(xm, T, pU)) / (2 * h)
-    return Fd
+def _fd_columns(f, x, h):
+    """Central differences of f (an array) along every coordinate of x, at steps h and 2h."""
+    out = []
+    for hh in (h, 2 * h):
+        cols = []
+        for n in range(x.shape[0]):
+            for i in range(3):
+                xp, xm = x.copy(), x.copy()
+                xp[n, i] += hh
+                xm[n, i] -= hh
+                cols.append((np.asarray(f(xp)) - np.asarray(f(xm))) / (2 * hh))
+        out.append(np.array(cols))
+    return out
+
+
+def _fd_tol(d1, d2, size, h):
+    """The differences' own error (tests/fdcheck.py): twice the truncation, measured by step
+    doubling, plus 64 ulps of the differenced quantity's size over h."""
+    return 2.0 * np.abs(d2 - d1) / 3.0 + 64 * np.finfo(float).eps * size / h
 
 
 @pytest.mark.parametrize("mode", ["average", "gauss"])
@@ -54,8 +64,13 @@ def test_forces_match_finite_differences(mode):
     loops = (lat.cell_mat == 1).reshape((-1,) + (1,) * (len(ge.pU_shape()) - 1))
     pU = np.clip(ge.pU_steady(geo) + 0.2, 0, 1) * loops  # p_U held fixed, not steady
     F = ge.forces(x, 24.0, pU)
-    Fd = _fd_forces(ge, x, 24.0, pU)
-    assert np.max(np.abs(F - Fd)) < 1e-6 * np.max(np.abs(F))
+    h = 1e-5  # truncation ~ h^2 and round-off ~ eps E / h (E ~ 1, F ~ 1e-3) balance near here
+    d1, d2 = _fd_columns(lambda v: ge.energy(v, 24.0, pU), x, h)
+    # round-off in units of the element energies summed (the total is their signed sum)
+    size = np.sum(np.abs(ge.element_energy(geo, 24.0, pU)))
+    tol = _fd_tol(d1, d2, size, h)
+    assert np.all(np.abs(F.ravel() + d1) <= tol), np.max(np.abs(F.ravel() + d1) / tol)
+    assert np.max(tol) < 1e-4 * np.max(np.abs(F))  # sharp: a wrong term is an O(1) error
 
 
 @pytest.mark.parametrize("mode", ["average", "gauss"])
@@ -69,17 +84,18 @@ def test_tangent_matches_finite_differences(mode):
     pU = ge.pU_steady(geo)
     assert np.any((pU > 0.05) & (pU < 0.95))  # loops partly open: the d p_U/d I1 term matters
     K = ge.tangent(geo, 25.0, pU, ge.dpU_dI1_steady(geo)).toarray()
-    h = 1e-6
-    Kd = np.zeros_like(K)
-    for n in range(x.shape[0]):
-        for i in range(3):
-            xp, xm = x.copy(), x.copy()
-            xp[n, i] += h
-            xm[n, i] -= h
-            fp = ge.forces(xp, 25.0, ge.pU_steady(ge.geometry(xp)))
-            fm = ge.forces(xm, 25.0, ge.pU_steady(ge.geometry(xm)))
-            Kd[:, 3 * n + i] = -(fp - fm).ravel() / (2 * h)
-    assert np.max(np.abs(K - Kd)) < 1e-6 * np.max(np.abs(K))
+    h = 1e-5
+
+    def forces(v):
+        return ge.forces(v, 25.0, ge.pU_steady(ge.geometry(v))).ravel()
+
+    d1, d2 = _fd_columns(forces, x, h)  # row j: d F / d x_j = -K[:, j]
+    # a nodal force is a signed sum of element contributions of size (element energy / element
+    # size), far above the net force where they cancel: round-off in those units
+    size = np.sum(np.abs(ge.element_energy(geo, 25.0, pU))) / lat.size
+    tol = _fd_tol(d1, d2, size, h)
+    assert np.all(np.abs(K.T + d1) <= tol), np.max(np.abs(K.T + d1) / tol)
+    assert np.max(tol) < 1e-4 * np.max(np.abs(K))  # sharp: a wrong term is an O(1) error
 
 
 def test_element_invariants_exact_for_affine_maps():
@@ -181,12 +197,12 @@ def test_bilayer_bends_towards_the_plain_layer(tmp_path):
     data = json.loads((tmp_path / "result.json").read_text())
     assert data["solver"] == "glsm" and data["glsm"]["method"] == "newton"
     assert (tmp_path / "step_000.vtu").exists() and (tmp_path / "series.pvd").exists()
-    # the cooling plays forwards in ParaView: increasing timesteps = T0 - T, initial state first
+    # one frame per accepted point, timestep = its temperature, in protocol order (issue 25)
     pvd = (tmp_path / "series.pvd").read_text()
     ts = [float(v) for v in re.findall(r'timestep="([^"]+)"', pvd)]
     files = re.findall(r'file="([^"]+)"', pvd)
-    assert "cooling below T0 = 30 C" in pvd and files[0] == "initial.vtu"
-    assert ts[0] == 0.0 and np.all(np.diff(ts) > 0) and ts[-1] == pytest.approx(15.0)
+    assert "timestep = temperature T [C]" in pvd and files == [f"frame_{k:04d}.vtu" for k in range(len(ts))]
+    assert ts == [s["T"] for s in res["steps"]] and ts[0] == 30.0 and ts[-1] == pytest.approx(15.0)
     # resume: nothing left to do, the result stays as it is
     before = (tmp_path / "result.json").read_bytes()
     res2 = run(sc, "glsm", tmp_path, progress=False, resume=True)
@@ -256,6 +272,7 @@ def test_dynamic_run_resumes_after_the_last_completed_step(tmp_path):
     xa = np.load(tmp_path / "a" / "state_001.npz")["ck_x"]
     xb = np.load(tmp_path / "b" / "state_001.npz")["ck_x"]
     assert np.array_equal(xa, xb)
-    pvd = (tmp_path / "b" / "series.pvd").read_text()
-    assert pvd.count("step_001.vtu") == 1 and pvd.count("step_000.vtu") == 1 and "initial.vtu" in pvd
+    pvd = (tmp_path / "b" / "series.pvd").read_text()  # every accepted point once, as in the full run
+    assert pvd == (tmp_path / "a" / "series.pvd").read_text() and "timestep = time t" in pvd
+    assert len(re.findall("frame_", pvd)) == len(res["steps"])
     assert [s["time"] for s in res["snapshots"]] == pytest.approx([0.0, 3.0, 6.0])

@@ -10,7 +10,9 @@ continues).  Every message is one line on stderr, with control characters of nam
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import signal
 import sys
 from dataclasses import fields
@@ -55,8 +57,28 @@ def _add_setting(p: argparse.ArgumentParser, flag: str, cls, name: str, solver: 
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error (usage on --help, not with every mistake)."""
 
+    def __init__(self, *a, **kw) -> None:
+        kw.setdefault("allow_abbrev", False)  # --sol is not --solver: a typo is an error, not a guess
+        super().__init__(*a, **kw)
+        self.commands: dict[str, argparse.ArgumentParser] = {}
+        self.argv: list[str] = []
+
     def error(self, message: str):  # type: ignore[override]
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {printable(message)} (see {self.prog} --help)\n")
+        prog, hint = self.prog, ""
+        cmd = next((a for a in self.argv if a in self.commands), None)
+        if cmd is not None:
+            prog = self.commands[cmd].prog
+        m = re.match(r"unrecognized arguments: (.*)", message)
+        if m and cmd is not None:
+            known = [o for a in self.commands[cmd]._actions for o in a.option_strings]
+            for bad in m.group(1).split():
+                word = bad.split("=")[0]
+                close = [o for o in known if o.startswith(word) and len(word) > 2] \
+                    or difflib.get_close_matches(word, known, n=1, cutoff=0.6)
+                if bad.startswith("-") and close:
+                    hint = f"; did you mean {close[0]}?"
+                    break
+        self.exit(EXIT_BAD_INPUT, f"{prog}: error: {printable(message)}{hint} (see {prog} --help)\n")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -68,8 +90,10 @@ def _parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
 
     def cmd(name: str, help_: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=help_, description=help_, formatter_class=fmt,
-                              epilog=f"example:\n  {EXAMPLES[name]}")
+        p = sub.add_parser(name, help=help_, description=help_, formatter_class=fmt,
+                           epilog=f"example:\n  {EXAMPLES[name]}")
+        ap.commands[name] = p
+        return p
 
     c = cmd("curves", "the paper's homogeneous curves (Figs. 2, 3, 4, 9) as CSV and PNG")
     c.add_argument("which", choices=["fig2", "fig3", "fig4", "fig9", "all"], help="which figure")
@@ -92,9 +116,9 @@ def _parser() -> argparse.ArgumentParser:
     for flag, name in STEP_FLAGS.items():
         _add_setting(r, flag, Stepping, name, None)
     r.add_argument("--petsc", default=None, metavar="OPTIONS",
-                   help="fem only; PETSc options for the FEM solver, e.g. --petsc='-snes_monitor -ksp_view' "
-                        "(with '=': the value starts with '-'; the solver's option prefix gel_ is added; "
-                        "default: none; docs/output.md)")
+                   help="fem only; PETSc options for the FEM solver, e.g. --petsc '-snes_monitor -ksp_view' "
+                        "(added to the scene's solver.fem.petsc; the solver's option prefix gel_ is added; "
+                        "recorded in result.json; default: none; docs/output.md)")
     r.add_argument("--quiet", action="store_true", help="no progress output (default: progress on stderr, rank 0)")
     m = cmd("compare", "cross-check FEM against gLSM on one scene: the ladder, report.html, metrics.json")
     m.add_argument("scene", nargs="?", default=None, help="scene file (default: scenes/fig5a_bilayer.toml)")
@@ -211,8 +235,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise OutputError("--out: is empty (give an output folder)")
     scene = load_scene(args.scene)
     comm = mod.world() if hasattr(mod, "world") else None
-    if args.petsc:
+    if args.petsc:  # each option checked by PETSc first (a bad one: one line naming --petsc); they
+        # follow the scene's solver.fem.petsc (PETSc: the last one of a name wins)
         mod.petsc_options(args.petsc)
+        over["petsc"] = f"{scene.fem.petsc} {args.petsc}".strip()
     try:  # run checks the settings (once, before the folder is touched); a flag's error names the flag
         res = run(scene, args.solver, args.out, overrides=over, stepping=stepping, resume=args.resume,
                   progress=not args.quiet, comm=comm, stop_after=args.stop_after)
@@ -279,8 +305,24 @@ class _ClosedPipeSafe:
         return getattr(self._stream, name)
 
 
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--petsc -ksp_monitor`` as ``--petsc=-ksp_monitor``: the value of --petsc starts with a
+    dash, which argparse would take for an option of its own."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--petsc" and i + 1 < len(argv):
+            out.append(f"--petsc={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    ap = _parser()
+    ap.argv = _joined_values(sys.argv[1:] if argv is None else list(argv))
+    args = ap.parse_args(ap.argv)
     if args.cmd in ("check", "curves") or isinstance(sys.stdout, _ClosedPipeSafe):
         return _main(args)
     saved = sys.stdout

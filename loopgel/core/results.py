@@ -22,6 +22,9 @@ import io
 import json
 import os
 import secrets
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +33,7 @@ import numpy as np
 
 from loopgel.core.errors import OutputError
 from loopgel.core.lattice import Lattice
+from loopgel.core.provenance import provenance
 
 SCHEMA = "loopgel.result/1"
 
@@ -101,9 +105,17 @@ class FileSet:
         np.savez(buf, **arrays)
         self.add_bytes(path, buf.getvalue())
 
-    def add_vtu(self, path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]) -> None:
+    def add_vtu(self, path: str | Path, lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray],
+                field_data: dict[str, float] | None = None) -> None:
+        """A VTU (:func:`write_vtu`); ``field_data``: scalars of the frame (T, force, time)."""
         mesh = _vtu_mesh(lat, x, cell_data)
-        self._stage(path, lambda tmp: mesh.write(str(tmp), file_format="vtu"), suffix=".tmp.vtu")
+
+        def write(tmp: Path) -> None:
+            mesh.write(str(tmp), file_format="vtu")
+            if field_data:
+                _add_vtu_field_data(tmp, field_data)
+
+        self._stage(path, write, suffix=".tmp.vtu")
 
     def add_figure(self, path: str | Path, fig: Any, **savefig: Any) -> None:
         """A matplotlib figure (format from the target's suffix)."""
@@ -290,7 +302,7 @@ RESULT_KEYS = (
     "grid", "initial_state", "T_init", "rupture_x", "settings", "final", "rupture", "resumed_from_step",
     "failed_step", "last_good", "steps", "failed_attempts", "snapshots", "wall_time_s",
     "extent", "extent_initial", "lambda_axis", "stretch_from_initial", "delta_z", "curvature_sign", "materials",
-    "finite", "chain_extension_max", "pU_mean", "partial",
+    "finite", "chain_extension_max", "pU_mean", "partial", "provenance",
 )
 
 
@@ -331,6 +343,7 @@ def result_dict(solver: str, scene: Any, lat: Lattice, *, records: list, snapsho
         "wall_time_s": wall_s,
         "chain_extension_max": max((r.chain_extension for r in records), default=None),
         "partial": False,
+        "provenance": provenance(),
     }
     if final is not None and final.x is not None:
         out.update(summary_of_state(lat, final.x, final.fields))
@@ -345,6 +358,19 @@ def result_dict(solver: str, scene: Any, lat: Lattice, *, records: list, snapsho
 MATERIAL_FIELD_DOC = "material id: index into result.json 'parameters' (order of the scene's [materials])"
 
 
+# the fields' names in the files (VTU and XDMF alike); Snapshot.fields keeps "pU"
+FILE_NAMES = {"pU": "p_U"}
+
+
+def _add_vtu_field_data(path: Path, field_data: dict[str, float]) -> None:
+    """Scalars of the frame as the VTU's FieldData (ParaView: "Field Data"; meshio 5 writes none)."""
+    arrays = "".join(f'<DataArray type="Float64" Name="{k}" NumberOfTuples="1" format="ascii">{float(v):.17g}'
+                     "</DataArray>" for k, v in field_data.items())
+    text = path.read_text()
+    i = text.index("<UnstructuredGrid>") + len("<UnstructuredGrid>")
+    path.write_text(text[:i] + f"<FieldData>{arrays}</FieldData>" + text[i:])
+
+
 def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
     # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
@@ -353,8 +379,35 @@ def _vtu_mesh(lat: Lattice, x: np.ndarray, cell_data: dict[str, np.ndarray]):
         points=np.asarray(lat.X, dtype=float),
         cells=[("hexahedron", lat.cells)],
         point_data={"displacement": np.asarray(x - lat.X, dtype=float)},
-        cell_data={k: [np.asarray(v, dtype=np.int32 if k == "material" else float)] for k, v in cell_data.items()},
+        cell_data={FILE_NAMES.get(k, k): [np.asarray(v, dtype=np.int32 if k == "material" else float)]
+                   for k, v in cell_data.items()},
     )
+
+
+def series_axis(scene: Any) -> tuple[str, str]:
+    """The protocol's variable, the time axis of every series (VTU/PVD and the FEM's XDMF):
+    ``"force"`` for force ramps at constant T (a ramp to rupture, also a dynamic one such as
+    Fig. 11, or strictly monotone force steps); ``"time"`` in other dynamics; ``"temperature"``
+    when the force is constant and T strictly monotone over T_init and the steps (quasi-static
+    temperature steps); otherwise ``"path"``: the index of the accepted point, a monotone path
+    parameter.  Every frame also carries T, force and time as field data.  Returns (key, label)."""
+    T = np.array([scene.T_init] + [s.T for s in scene.steps], dtype=float)
+    F = np.array([0.0] + [s.force for s in scene.steps], dtype=float)
+    dT, dF = np.diff(T), np.diff(F)
+    ramps = [s.until == "rupture" for s in scene.steps]
+    if len(dT) and np.all(dT == 0) and ((ramps[-1] and not any(ramps[:-1]) and np.all(dF[:-1] >= 0))
+                                        or np.all(dF > 0) or np.all(dF < 0)):
+        return "force", "force factor F"
+    if scene.effects.dynamics:
+        return "time", "time t"
+    if len(dT) and not any(ramps) and np.all(dF == 0) and (np.all(dT > 0) or np.all(dT < 0)):
+        return "temperature", "temperature T [C]"
+    return "path", "accepted point index (T, F and t as field data)"
+
+
+def frame_time(axis: str, T: float, force: float, time: float, index: int) -> float:
+    """The time value of a frame on :func:`series_axis`'s ``axis``."""
+    return {"temperature": T, "force": force, "time": time}.get(axis, float(index))
 
 
 def pvd_text(entries: list[tuple[float, str]], variable: str) -> str:
@@ -404,8 +457,9 @@ class RunResult:
         return iter(self.steps)
 
     def xdmf_series(self) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
-        """FEM runs: fem_series.xdmf as (time value = index of the accepted point, point data,
-        cell data) per time step (needs h5py); T, force, time of point k: result["steps"][k]."""
+        """FEM runs: fem_series.xdmf as (time value, point data, cell data) per time step (needs
+        h5py; read by a fresh interpreter when dolfinx is loaded here, :func:`read_xdmf_series`);
+        T, force, time of point k: result["steps"][k]."""
         return read_xdmf_series(self.folder / "fem_series.xdmf")
 
 
@@ -437,6 +491,8 @@ def load_result(folder: str | Path) -> RunResult:
         X = np.asarray(m.points, dtype=float)
         cells = m.cells_dict["hexahedron"]
         fields = {k: np.asarray(v[0]) for k, v in m.cell_data.items()}
+        if "p_U" in fields:  # the file's name; "pU" as in Snapshot.fields
+            fields["pU"] = fields["p_U"]
         steps.append(StepState(int(s["step"]), float(s["T"]), float(s["force"]), float(s["time"]), s["file"],
                                X + np.asarray(m.point_data["displacement"], dtype=float), fields))
     if X is None:
@@ -444,8 +500,50 @@ def load_result(folder: str | Path) -> RunResult:
     return RunResult(folder, res, X, cells, steps)
 
 
-def read_xdmf_series(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
-    """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py)."""
+# libraries that bring their own HDF5 into the process (Debian's dolfinx: HDF5 1.10; the PyPI
+# wheels: theirs); pip's h5py then finds a second HDF5 and fails ("Not a datatype")
+_HDF5_HOLDERS = ("dolfinx", "petsc4py", "adios2")
+
+
+def read_xdmf_series(path: str | Path, *, isolated: bool | None = None
+                     ) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """An XDMF time series (dolfinx's layout) as [(t, point_data, cell_data)] with meshio (h5py).
+
+    When a library with its own HDF5 is loaded in this process (dolfinx, petsc4py) the file is
+    read by a fresh interpreter (``isolated``; the arrays come back through a temporary .npz),
+    since h5py against a second HDF5 in one process fails; ``isolated`` forces either way."""
+    if isolated is None:
+        isolated = any(m in sys.modules for m in _HDF5_HOLDERS)
+    if not isolated:
+        return _read_xdmf_here(path)
+    return _read_xdmf_isolated(path)
+
+
+def _read_xdmf_isolated(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    with tempfile.TemporaryDirectory(prefix="loopgel-xdmf-") as tmp:
+        out = Path(tmp) / "series.npz"
+        code = ("import sys; from loopgel.core.results import _xdmf_to_npz; _xdmf_to_npz(sys.argv[1], sys.argv[2])")
+        r = subprocess.run([sys.executable, "-c", code, str(path), str(out)], capture_output=True, text=True)
+        if r.returncode != 0:
+            last = (r.stderr.strip().splitlines() or ["(no message)"])[-1]
+            raise OutputError(f"{path}: unreadable ({last})")
+        with np.load(out, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            return [(float(t), {n: z[f"{k}/p/{n}"] for n in pn}, {n: z[f"{k}/c/{n}"] for n in cn})
+                    for k, (t, pn, cn) in enumerate(meta)]
+
+
+def _xdmf_to_npz(path: str, out: str) -> None:
+    """(the isolated reader's child) the series of ``path`` into ``out``."""
+    series = _read_xdmf_here(path)
+    arrays = {f"{k}/p/{n}": v for k, (_, pd, _) in enumerate(series) for n, v in pd.items()}
+    arrays.update({f"{k}/c/{n}": v for k, (_, _, cd) in enumerate(series) for n, v in cd.items()})
+    meta = [(t, list(pd), list(cd)) for t, pd, cd in series]
+    np.savez(out, meta=np.array(json.dumps(meta)), **arrays)
+
+
+def _read_xdmf_here(path: str | Path) -> list[tuple[float, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+    """An XDMF time series read in this process with meshio (h5py)."""
     # lazy: start-up time (meshio loads only when a VTU file is read or written)
     import meshio
 

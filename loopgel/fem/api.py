@@ -18,7 +18,6 @@ forward model).
 from __future__ import annotations
 
 import logging
-import shlex
 import time
 from collections.abc import Callable
 from typing import Any
@@ -28,6 +27,7 @@ from loopgel.core.errors import SettingError
 from loopgel.core.lattice import Lattice, build_lattice
 from loopgel.core.scene import Scene
 from loopgel.core.settings import FemSettings, Stepping
+from loopgel.core.settings import petsc_options as parse_petsc_options
 from loopgel.fem import compat, jitcache
 from loopgel.fem.adjoint import FractionSolver
 from loopgel.fem.backend import FemBackend
@@ -87,12 +87,17 @@ def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Steppi
     xdmf = getattr(observer, "xdmf_path", None)  # the run folder asks for the series of SERIES (loopgel/fem/output.py)
     if xdmf is not None:
         series = XdmfSeries(be, xdmf)
-        observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records))
+        from loopgel.core.results import series_axis
+
+        observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records),
+                                axis=series_axis(scene)[0])
     try:
         return run_protocol(scene, pb, settings, stepping, backend=be, resume=resume, observer=observer, t0=t0)
     finally:
         if series is not None:
             series.close()
+        pb.options_used = pb.petsc_options()  # as the solves read them, before the user's are released
+        pb.release_user_options()
 
 
 def world() -> Any:
@@ -111,24 +116,13 @@ _PETSC_ERRORS = {86: "unknown type (misspelt, or a package this PETSc was built 
 
 
 def petsc_options(text: str) -> None:
-    """Pass ``-name value`` pairs to PETSc under the FEM solver's prefix (``--petsc``), each checked
-    first on a throwaway SNES (its KSP and PC) with PETSc's error printing off: a value PETSc does
-    not know (``-pc_type nosuchpc``) is one SettingError naming it, not a PETSc traceback mid-run."""
+    """Check ``-name value`` pairs for the FEM solver (``--petsc``; they reach PETSc as the setting
+    solver.fem.petsc, under the solver's prefix): each is tried first on a throwaway SNES (its KSP
+    and PC) with PETSc's error printing off, so that a value PETSc does not know (``-pc_type
+    nosuchpc``) is one SettingError naming it, not a PETSc traceback mid-run."""
     opts = compat.PETSc.Options()
-    try:
-        toks = shlex.split(text)
-    except ValueError as e:
-        raise SettingError("--petsc", f"cannot be split into options ({e})") from None
-    i = 0
-    while i < len(toks):
-        t = toks[i]
-        if not t.startswith("-") or len(t) < 2:
-            raise SettingError("--petsc", f"expected an option like -snes_monitor, got {t!r}")
-        name = t.lstrip("-")
-        val = toks[i + 1] if i + 1 < len(toks) and not toks[i + 1].startswith("-") else ""
+    for name, val in parse_petsc_options(text, "--petsc"):
         _petsc_check(compat.PETSc, opts, name, val)
-        opts[f"gel_{name}"] = val
-        i += 2 if val != "" else 1
 
 
 def _petsc_check(PETSc, opts, name: str, val: str) -> None:  # noqa: N803 - the petsc4py module
