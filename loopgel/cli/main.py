@@ -15,6 +15,8 @@ import os
 import re
 import signal
 import sys
+import tempfile
+import traceback
 from dataclasses import fields
 
 from loopgel import __version__
@@ -408,8 +410,6 @@ def _main(args: argparse.Namespace) -> int:
 
 def _traceback_file(e: BaseException, args: argparse.Namespace) -> str | None:
     """The traceback of ``e`` (and the command line) in a new file under the temporary folder."""
-    import tempfile
-    import traceback
 
     try:
         fd, name = tempfile.mkstemp(prefix="loopgel-traceback-", suffix=".txt")

@@ -293,7 +293,6 @@ def compare_scene(path: str | None, out: str | Path, ks=None, q2_ks=None, full: 
     scene = load_scene(path or DEFAULT_SCENE)
     refuse(scene)  # what the cross-check cannot compare, before minutes of solves
     out = ensure_folder(out)
-    from loopgel.runner.progress import Progress
 
     t0 = time.perf_counter()
     bar = Progress(f"compare {scene.name}", unit="rung")

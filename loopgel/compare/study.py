@@ -57,7 +57,7 @@ from loopgel.compare.study_scene import coarse_nodes, prolong_checkpoint, refine
 from loopgel.core.contract import Resume
 from loopgel.core.errors import LoopgelError, SceneError, SettingError, printable
 from loopgel.core.lattice import build_lattice
-from loopgel.core.results import FileSet, ensure_folder
+from loopgel.core.results import FileSet, atomic_write_text, ensure_folder
 from loopgel.core.scene import Scene, load_scene
 from loopgel.runner.progress import Progress
 from loopgel.runner.registry import check, solve
@@ -286,7 +286,6 @@ def _record_sum(rec: dict) -> str:
 
 def write_record(path: Path, rec: dict) -> None:
     """A point's record with its sha256, written atomically (temporary file, then rename)."""
-    from loopgel.core.results import atomic_write_text
 
     atomic_write_text(path, json.dumps({"schema": RECORD_SCHEMA, "sha256": _record_sum(rec), "record": rec}))
 

@@ -11,6 +11,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy
+
+import loopgel
+
 
 def _dist_version(*names: str) -> str | None:
     for n in names:
@@ -51,9 +55,7 @@ def _petsc_version() -> str | None:
 
 def provenance() -> dict[str, Any]:
     """The versions and the commit of this run (keys documented in docs/output.md)."""
-    import numpy
 
-    import loopgel
 
     dolfinx = sys.modules.get("dolfinx")
     git = git_state()

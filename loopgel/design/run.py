@@ -42,7 +42,7 @@ from loopgel.design.objectives import Target
 from loopgel.design.optimize import Design
 from loopgel.design.report import build_html, convergence_figure, overlay_of
 from loopgel.design.scene_out import design_scene_raw, dumps
-from loopgel.design.spec import DesignError, DesignSpec, load_design
+from loopgel.design.spec import DesignError, DesignSpec, load_design, npz_array
 from loopgel.runner.registry import solve
 from loopgel.runner.run import MANIFEST, RunFolder, _signals_deferred, _write
 
@@ -92,7 +92,6 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
 
 def initial_rho(spec: DesignSpec, n: int) -> np.ndarray:
     if spec.initial_file is not None:
-        from loopgel.design.spec import npz_array
 
         rho = npz_array(spec.path, spec.initial_file, "rho", "initial.file")
         if rho.shape != (n,):

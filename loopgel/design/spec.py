@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
+import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -139,7 +140,6 @@ def _numlist(p: str, d: dict, key: str, full: str, default: list, lo=None, kind=
 def npz_array(p: str, f: str, name: str, full: str) -> np.ndarray:
     """Array ``name`` of the .npz file ``f`` as floats: data only (no pickle, no object arrays),
     or one DesignError naming what the file is or lacks."""
-    import zipfile
 
     what = f"cannot be read as an .npz with an array {name!r}"
     try:

@@ -25,6 +25,7 @@ from typing import Any
 from loopgel.core.contract import Observer, Resume, Solution
 from loopgel.core.errors import SettingError
 from loopgel.core.lattice import Lattice, build_lattice
+from loopgel.core.results import series_axis
 from loopgel.core.scene import Scene
 from loopgel.core.settings import FemSettings, Stepping
 from loopgel.core.settings import petsc_options as parse_petsc_options
@@ -87,7 +88,6 @@ def solve(scene: Scene, settings: FemSettings | None = None, *, stepping: Steppi
     xdmf = getattr(observer, "xdmf_path", None)  # the run folder asks for the series of SERIES (loopgel/fem/output.py)
     if xdmf is not None:
         series = XdmfSeries(be, xdmf)
-        from loopgel.core.results import series_axis
 
         observer = XdmfObserver(observer, series, start=0 if resume is None else len(resume.records),
                                 axis=series_axis(scene)[0])

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from loopgel.core.results import atomic_write_text
+from loopgel.core.results import atomic_write_text, frame_time
 from loopgel.fem import compat
 
 CELL_FIELDS = ("phi", "p_U", "lam_bar", "material")
@@ -142,7 +142,6 @@ class XdmfObserver:
         self.inner.on_frame(record, snapshot)
 
     def on_record(self, record: Any, progress: float) -> None:
-        from loopgel.core.results import frame_time
 
         self.series.meta.append({"T": record.T, "force": record.force, "time": record.time})
         self.series.write(frame_time(self.axis, record.T, record.force, record.time, self.k))

@@ -25,6 +25,7 @@ from loopgel.core.lattice import Lattice
 from loopgel.glsm import fastkernel
 from loopgel.glsm.domain import InvalidState
 from loopgel.glsm.element import Geometry, HexKernel
+from loopgel.glsm.linear import memory_budget
 
 __all__ = ["GelEnergy", "InvalidState", "MODES", "KERNELS", "KernelUnavailable"]
 
@@ -66,7 +67,6 @@ BYTES_PER_ELEMENT = {"numpy": 64e3, "numba": 28e3}
 def check_memory(n_elements: int, compiled: bool) -> None:
     """Refuse (MemoryLimitError, before anything is allocated) a lattice whose solve needs more
     memory than the budget of :func:`loopgel.glsm.linear.memory_budget`."""
-    from loopgel.glsm.linear import memory_budget
 
     need = BYTES_PER_ELEMENT["numba" if compiled else "numpy"] * n_elements
     budget = memory_budget()

@@ -7,6 +7,8 @@ run reports (the caller passes ``enabled``).
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 import time
 
@@ -37,8 +39,6 @@ class Progress:
 
     def width(self) -> int:
         """The terminal's width in columns (COLUMNS, else the stream's terminal, else 80)."""
-        import os
-        import shutil
 
         try:
             cols = os.get_terminal_size(self.stream.fileno()).columns

@@ -38,7 +38,9 @@ import numpy as np
 from loopgel.core.contract import Rupture, Snapshot, Solution, StepRecord
 from loopgel.core.datafile import DataFileError, pack, unpack
 from loopgel.core.errors import LoopgelError, SettingError, printable
+from loopgel.core.lattice import build_lattice
 from loopgel.core.resources import scenes_dir
+from loopgel.core.results import atomic_write_bytes
 from loopgel.core.scene import Scene, parse_scene
 from loopgel.core.settings import FemSettings
 from loopgel.runner import registry
@@ -239,7 +241,6 @@ def _need(cond: bool, what: str) -> None:
 def run_from_data(data: bytes, variant: str, scene: Scene) -> Run:
     """The :class:`Run` of :func:`run_to_data`'s bytes for ``scene``; :class:`DataFileError` when
     the bytes fail their checksum or do not hold a run of this variant and scene."""
-    from loopgel.core.lattice import build_lattice
 
     head, arrays = unpack(data)
     _need(head.get("schema") == RUN_SCHEMA, f"not a {RUN_SCHEMA} entry")
@@ -306,7 +307,6 @@ class RunStore:
             return None
 
     def put(self, r: Run) -> None:
-        from loopgel.core.results import atomic_write_bytes
 
         p = self.path(r.variant, r.scene, r.settings)
         try:
