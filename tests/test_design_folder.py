@@ -64,8 +64,9 @@ def test_failed_design_keeps_the_earlier_files(tmp_path, monkeypatch):
     monkeypatch.setattr(registry, "solve", broken)
     with pytest.raises(SolverError, match="test"):
         run_design(_files(tmp_path, [3]), out, log=lambda m: None, render=False)
-    after = {k: v for k, v in digest(out).items() if k != ".loopgel-run.json"}
-    assert after == before
+    # (the failed design's checkpoint after its last stage stays, for --resume: tests/test_design_resume.py)
+    after = {k: v for k, v in digest(out).items() if k not in (".loopgel-run.json", "design_checkpoint.npz")}
+    assert after == before and (out / "design_checkpoint.npz").is_file()
 
 
 def test_second_design_into_a_busy_folder_is_refused(tmp_path):

@@ -132,6 +132,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="skip the re-run of the binary design by the check solver (default: re-run it)")
     d.add_argument("--no-render", action="store_true",
                    help="no renders, report.html without pictures (default: render)")
+    d.add_argument("--resume", action="store_true",
+                   help="continue after the last completed continuation stage (beta) of the design in --out "
+                        "(design_checkpoint.npz; default: start afresh)")
     d.add_argument("--quiet", action="store_true", help="no progress output (default: progress lines)")
     return ap
 
@@ -366,7 +369,7 @@ def _main(args: argparse.Namespace) -> int:
             from loopgel.design.run import run_design
 
             run_design(args.design, args.out, log=(lambda m: None) if args.quiet else _log,
-                       check=not args.no_check, render=not args.no_render, solver=args.solver)
+                       check=not args.no_check, render=not args.no_render, solver=args.solver, resume=args.resume)
             return 0
         if args.cmd == "gallery":
             from loopgel.compare.gallery import gallery

@@ -32,7 +32,15 @@ from loopgel.design.filter import binarise, density_filter, neighbour_pairs, pro
 from loopgel.design.forward import ForwardFailed, NotDifferentiable
 from loopgel.design.objectives import Target
 
-__all__ = ["Design", "Evaluation"]
+__all__ = ["Design", "Evaluation", "NonFiniteObjective"]
+
+
+class NonFiniteObjective(ForwardFailed):
+    """The objective or its gradient is not a finite number (a target or penalty beyond floating
+    point, e.g. a target of 1e300): at the start of the design a bad input (exit 2), at a trial
+    point of the line search a refused point."""
+
+    exit_code = 2
 
 
 @dataclass
@@ -113,7 +121,10 @@ class Design:
             inf = []
             err = None
             for q, t in enumerate(tlist):
-                Jt, gt, info = t.value_grad(x)
+                try:
+                    Jt, gt, info = t.value_grad(x)
+                except (OverflowError, FloatingPointError):  # Python float arithmetic raises where numpy gives inf
+                    Jt, gt, info = float("inf"), np.zeros_like(x), {}
                 J += Jt / nm
                 terms[f"{q}:{t.kind}"] = terms.get(f"{q}:{t.kind}", 0.0) + Jt / nm
                 dJdx += gt / nm
@@ -130,6 +141,9 @@ class Design:
         J += sum(pt.values())
         gf += pg
         self.n_evals += 1
+        if not (np.isfinite(J) and (not gradient or np.all(np.isfinite(gf)))):
+            raise NonFiniteObjective(f"design: the objective is not finite (J = {J:g}, or its gradient): a target "
+                                     "or penalty value too large for floating point?")
         err = None if any(e is None for e in errs) else float(np.mean(errs))
         return Evaluation(J, terms, err, gf if gradient else None, f, xs, infos, time.perf_counter() - t0)
 
@@ -141,15 +155,22 @@ class Design:
         return ev
 
     # --- the loop -----------------------------------------------------------------------------
-    def run(self, rho0: np.ndarray, betas: list[float], iterations: list[int]) -> tuple[np.ndarray, Evaluation]:
+    def run(self, rho0: np.ndarray, betas: list[float], iterations: list[int], start: int = 0,
+            on_stage: Callable[[int, np.ndarray], None] | None = None) -> tuple[np.ndarray, Evaluation]:
         """Continuation over ``betas`` with ``iterations`` L-BFGS-B iterations each; returns the
-        final rho and its evaluation (at the last beta)."""
+        final rho and its evaluation (at the last beta).  ``start``: resume at that stage with
+        ``rho0`` the design after stage ``start - 1`` (``scale``, ``history``, ``n_evals``,
+        ``refused`` and ``final_beta`` restored by the caller); ``on_stage(stage, rho)`` after every
+        completed stage (a checkpoint)."""
         rho = np.clip(np.asarray(rho0, dtype=float), 0.0, 1.0)
-        it_total = 0
+        it_total = int(self.history[-1]["iteration"]) if start and self.history else 0
         t_start = time.perf_counter()
         last: Evaluation | None = None
-        self.final_beta = None
+        if not start:
+            self.final_beta = None
         for stage, (beta, nit) in enumerate(zip(betas, iterations)):
+            if stage < start:
+                continue
             cache: dict[bytes, Evaluation] = {}
             bad: set[bytes] = set()
             anchor: list[tuple[np.ndarray, Evaluation]] = []  # the stage's accepted points (rho, evaluation)
@@ -221,6 +242,8 @@ class Design:
             self.final_beta = beta
             if self.log is not None:
                 self.log(f"design: stage {stage} (beta {beta:g}) ends after {res.nit} iterations: {res.message}")
+            if on_stage is not None:
+                on_stage(stage, rho)
         beta_end = self.final_beta if self.final_beta is not None else betas[0]
         if last is None or not np.array_equal(last.f, self.physical(rho, beta_end)):
             last = self.evaluate(rho, beta_end)

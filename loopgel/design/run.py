@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from loopgel.core.errors import LoopgelError as LoopgelErrorType
 from loopgel.core.lattice import build_lattice
 from loopgel.core.results import FileSet
 from loopgel.core.scene import load_scene, parse_scene
@@ -126,10 +127,82 @@ def _errors(targets: list[Target], x: np.ndarray) -> tuple[float, float | None, 
     return J, err, infos
 
 
+CHECKPOINT = "design_checkpoint.npz"  # the design after its last completed stage (removed at the end)
+CHECKPOINT_SCHEMA = "loopgel.design-checkpoint/1"
+
+
+def design_fingerprint(spec: DesignSpec) -> str:
+    """What a checkpoint must match to be resumed: the design file's content, the sample, the solver."""
+    import hashlib
+    import json
+
+    key = json.dumps({"raw": spec.raw, "scene": spec.scene.fingerprint(), "solver": spec.solver,
+                      "settings": spec.settings}, sort_keys=True, default=str)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _own_folder(folder, out: Path) -> None:
+    """A design writes only into an empty folder or an earlier design's: a folder holding a
+    ``loopgel run`` (its manifest says so) or foreign files is refused, nothing touched."""
+    from loopgel.core.errors import OutputError
+    from loopgel.runner.run import LOCK, MANIFEST
+
+    others = sorted(p.name for p in out.iterdir() if p.name != LOCK)
+    if not others:
+        return
+    man = folder._manifest()
+    if man is None:
+        why = f"its {MANIFEST} is unreadable" if (out / MANIFEST).exists() else "was not written by loopgel design"
+        raise OutputError(f"{out}: the folder is not empty and {why} ({others[0]}, ...); use an empty or new --out")
+    if man.get("command") != "design":
+        raise OutputError(f"{out}: holds a loopgel run (scene {man.get('scene', '?')!r} with "
+                          f"{man.get('solver', '?')}), not a design; use another --out (its files are kept)")
+
+
+def _read_checkpoint(out: Path, spec: DesignSpec, n: int, log) -> dict | None:
+    """The checkpoint of this design in ``out`` (rho after a completed stage and the loop's state),
+    or None (with one line) when there is none or it does not fit."""
+    from loopgel.core.datafile import DataFileError, unpack
+    from loopgel.core.scene import read_bytes
+
+    f = out / CHECKPOINT
+    if not f.exists():
+        log(f"design: no checkpoint in {out}: starting afresh")
+        return None
+    try:
+        head, arrays = unpack(read_bytes(str(f), "checkpoint", limit=2**31))
+        ok = (head.get("schema") == CHECKPOINT_SCHEMA and head.get("fingerprint") == design_fingerprint(spec)
+              and arrays["rho"].shape == (n,) and np.all(np.isfinite(arrays["rho"])))
+    except (DataFileError, KeyError, LoopgelErrorType) as e:
+        log(f"design: {f}: not used ({e}); starting afresh")
+        return None
+    if not ok:
+        log(f"design: {f}: belongs to another design, sample or solver; starting afresh")
+        return None
+    return {**head, "rho": arrays["rho"]}
+
+
+def _checkpoint_writer(out: Path, spec: DesignSpec, dsg):
+    from loopgel.core.datafile import pack
+    from loopgel.core.results import atomic_write_bytes
+    from loopgel.runner.run import _signals_deferred
+
+    fp = design_fingerprint(spec)
+
+    def write(stage: int, rho: np.ndarray) -> None:
+        head = {"schema": CHECKPOINT_SCHEMA, "fingerprint": fp, "stage": stage, "scale": dsg.scale,
+                "history": dsg.history, "n_evals": dsg.n_evals, "refused": dsg.refused, "final_beta": dsg.final_beta}
+        with _signals_deferred():
+            atomic_write_bytes(out / CHECKPOINT, pack(head, {"rho": np.asarray(rho, dtype=float)}))
+
+    return write
+
+
 def run_design(path: str | Path, out: str | Path, log=print, check: bool = True, render: bool = True,
-               solver: str | None = None) -> dict:
+               solver: str | None = None, resume: bool = False) -> dict:
     """The whole design run of a design file (module docstring); returns design.json's content.
-    ``solver``: design with this solver instead of the file's (the check solver is then the other)."""
+    ``solver``: design with this solver instead of the file's (the check solver is then the other).
+    ``resume``: continue after the last completed stage of the checkpoint in ``out``."""
     import json
     import os
 
@@ -144,12 +217,14 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
     folder.open()  # the lock: a second design / run into this folder is refused here, before any work
     try:
         out = folder.out
+        _own_folder(folder, out)
         man = {"scene": spec.name, "design_file": str(path), "command": "design", "solver": spec.solver,
                "pid": os.getpid(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
         _write(MANIFEST, out, lambda fs: fs.add_text(out / MANIFEST, json.dumps(man, indent=2)))
         fs = FileSet()
         try:
-            res = _design(spec, path, out, fs, log, check, render, t0)
+            with np.errstate(all="ignore"):  # overflow in a projection of beta 1e4 ...: checked as non-finite J
+                res = _design(spec, path, out, fs, log, check, render, t0, resume)
             with _signals_deferred():
                 fs.commit()
         except OSError as e:
@@ -168,16 +243,35 @@ def run_design(path: str | Path, out: str | Path, log=print, check: bool = True,
     return res
 
 
-def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, render: bool, t0: float) -> dict:
+def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, render: bool, t0: float,
+            resume: bool = False) -> dict:
     """Optimise, binarise, re-solve, stage every output file in ``fs`` (committed by the caller)."""
     import tomllib
+
+    from loopgel.core.errors import SolverError
+    from loopgel.design.optimize import NonFiniteObjective
+    from loopgel.design.spec import DesignError
 
     dsg = make_design(spec, log)
     n = dsg.forwards[0].n_design
     rho0 = initial_rho(spec, n)
     log(f"design: {spec.name}: {n} design elements, solver {spec.solver}, targets: "
         + "; ".join(_describe(t) for t in spec.targets))
-    rho, ev = dsg.run(rho0, spec.betas, spec.iterations)
+    start = 0
+    ck = _read_checkpoint(out, spec, n, log) if resume else None
+    if ck is not None:
+        rho0, start = ck["rho"], int(ck["stage"]) + 1
+        dsg.scale, dsg.history, dsg.n_evals = ck["scale"], list(ck["history"]), int(ck["n_evals"])
+        dsg.refused, dsg.final_beta = list(ck["refused"]), ck["final_beta"]
+        log(f"design: resumed after stage {start - 1} (iteration {dsg.history[-1]['iteration']}, "
+            f"{dsg.n_evals} evaluations)")
+    try:
+        rho, ev = dsg.run(rho0, spec.betas, spec.iterations, start=start, on_stage=_checkpoint_writer(out, spec, dsg))
+    except NonFiniteObjective as e:
+        if dsg.history:
+            raise SolverError(str(e)) from None
+        raise DesignError(spec.path, "target", f"{str(e).split(': ', 1)[-1]} (at the first evaluation)") from None
+    fs.remove(out / CHECKPOINT)  # the design's files replace it
     t_opt = time.perf_counter() - t0
     lat = dsg.forwards[0].lat
     f_cont = ev.f

@@ -50,6 +50,7 @@ KINDS = ("nodes", "points", "curve", "quadric", "curvature", "delta_z", "fold")
 SOLVERS = ("glsm", "fem")
 MAX_ITERATIONS = 10000
 MAX_ROBUST = 16  # robust.K values (forward models)
+MAX_BETA = 1e4  # tanh(beta (f - eta)) is +-1 in double precision for |f - eta| > 19 / beta
 MAX_INT = 2**63 - 1  # a larger integer is refused (no float holds a 401-digit one)
 
 
@@ -331,6 +332,13 @@ def parse_design(raw: dict, p: str = "<design>") -> DesignSpec:
     if spec.eta >= 1.0:
         raise DesignError(p, "projection.eta", "must be < 1")
     spec.betas = _numlist(p, pr, "beta", "projection.beta", [1.0, 4.0, 16.0], lo=0.0)
+    for i, (a, b) in enumerate(zip(spec.betas, spec.betas[1:])):
+        if b < a:  # a continuation sharpens the projection; a smaller beta undoes the binarisation so far
+            raise DesignError(p, f"projection.beta[{i + 1}]", f"must not decrease (continuation sharpens the "
+                              f"projection towards 0/1), got {b:g} after {a:g}")
+    if max(spec.betas) > MAX_BETA:
+        raise DesignError(p, "projection.beta", f"must be <= {MAX_BETA:g} (beyond it the projection is a 0/1 step "
+                          f"in floating point, its gradient 0 or overflowing), got {max(spec.betas):g}")
     spec.iterations = _numlist(p, pr, "iterations", "projection.iterations", [30, 15, 15], lo=1, kind=int)
     if len(spec.iterations) != len(spec.betas):
         raise DesignError(p, "projection.iterations", f"needs one count per beta ({len(spec.betas)}), "
