@@ -857,3 +857,27 @@ def test_written_files_have_the_usual_permissions_without_touching_the_umask(tmp
         monkeypatch.undo()
         os.umask(old)
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
+
+
+# --- 10. checkpoints that help (issue 24) --------------------------------------------------------------
+@pytest.mark.parametrize("spoil", ["truncated", "garbage"])
+def test_a_damaged_last_checkpoint_falls_back_to_the_one_before(tmp_path, capsys, complete_run, spoil):
+    """A kill or a full disk while the newest state file was written: --resume warns in one line and
+    continues from the state before it, to the end state of an uninterrupted run."""
+    out = tmp_path / "out"
+    shutil.copytree(complete_run, out)
+    (out / "result.json").unlink()
+    f = out / "state_001.npz"
+    f.write_bytes(f.read_bytes()[:300] if spoil == "truncated" else b"\x00garbage" * 10)
+    scene = tmp_path / "base.toml"
+    scene.write_text(BASE)
+    rc, _, err = call(["run", str(scene), "--out", str(out), "--quiet", "--resume"], capsys)
+    line = assert_one_line(rc, err.replace("Warning", "warning"), 0, "state_001.npz: not a readable loopgel checkpoint",
+                           "resuming from state_000.npz, the one before it")
+    assert line.startswith("loopgel: warning: ")
+    res = json.loads((out / "result.json").read_text())
+    ref = json.loads((complete_run / "result.json").read_text())
+    assert res["resumed_from_step"] == 1 and res["converged"]
+    np.testing.assert_allclose(res["lambda_axis"], ref["lambda_axis"], rtol=1e-12)
+    with np.load(f) as d:  # rewritten, readable
+        assert "meta" in d.files

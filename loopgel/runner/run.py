@@ -34,6 +34,7 @@ import json
 import math
 import os
 import signal
+import sys
 import time
 import zipfile
 from pathlib import Path
@@ -42,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from loopgel.core.contract import Resume, Snapshot, Solution, SolveFailure, StepRecord
-from loopgel.core.errors import CheckpointError, LoopgelError, OutputError
+from loopgel.core.errors import CheckpointError, LoopgelError, OutputError, printable
 from loopgel.core.results import FileSet, ensure_folder, pvd_text, result_dict
 from loopgel.core.scene import Scene
 from loopgel.runner.progress import Progress
@@ -85,6 +86,14 @@ def _write(what: str, folder: Path, stage) -> None:
         fs.abort()
         raise OutputError(f"{folder}: {what} could not be written ({e.strerror or e}); the files of the "
                           "steps before it are kept") from None
+
+
+class _Unreadable(CheckpointError):
+    """A checkpoint file that cannot be read (truncated, damaged, incomplete): an older one may do."""
+
+    def __init__(self, message: str, why: str) -> None:
+        super().__init__(message)
+        self.why = why
 
 
 class RunFolder:
@@ -166,14 +175,26 @@ class RunFolder:
         fs.add_npz(self.out / f"state_{snap.step:03d}.npz", meta=np.array(json.dumps(meta)), **arrays)
 
     def last_checkpoint(self, fingerprint: str, n_steps: int) -> Resume | None:
+        """The newest checkpoint to resume from.  When the newest is unreadable (truncated by a
+        kill or a full disk, damaged) and the one before it is good, that one, after a warning
+        line; a checkpoint of another scene or discretisation is refused whatever its age."""
         files = sorted(self.out.glob("state_*.npz"))
         if not files:
             return None
-        f = files[-1]
+        for i in range(len(files) - 1, -1, -1):
+            try:
+                return self._checkpoint(files[i], fingerprint, n_steps)
+            except _Unreadable as e:
+                if i == 0 or files[i - 1].name != f"state_{int(files[i].stem[6:]) - 1:03d}.npz":
+                    raise CheckpointError(str(e)) from None
+                print(f"loopgel: warning: {printable(e.why)}; resuming from {files[i - 1].name}, the one before it",
+                      file=sys.stderr, flush=True)
+        return None
 
+    def _checkpoint(self, f: Path, fingerprint: str, n_steps: int) -> Resume:
         def bad(why: str) -> CheckpointError:
-            return CheckpointError(f"{f}: not a readable loopgel checkpoint ({why}); run without --resume to start "
-                                   "afresh")
+            return _Unreadable(f"{f}: not a readable loopgel checkpoint ({why}); run without --resume to start "
+                               "afresh", f"{f}: not a readable loopgel checkpoint ({why})")
 
         try:
             with np.load(f) as d:
