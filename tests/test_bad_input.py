@@ -881,3 +881,41 @@ def test_a_damaged_last_checkpoint_falls_back_to_the_one_before(tmp_path, capsys
     np.testing.assert_allclose(res["lambda_axis"], ref["lambda_axis"], rtol=1e-12)
     with np.load(f) as d:  # rewritten, readable
         assert "meta" in d.files
+
+
+def test_a_kill_inside_a_long_step_loses_at_most_one_increment(tmp_path):
+    """One protocol step of 12 increments (as fig5a's 15 in one step): a checkpoint after every
+    increment (partial_000.npz); kill -9 mid-step, --resume continues inside the step from the
+    last increment kept and ends at the uninterrupted run's state; the step's own state file
+    replaces the partial one."""
+    text = _slow_scene(tmp_path).read_text()
+    head, _, tail = text.partition("[[protocol.step]]")
+    tail = tail[tail.index("[[boundary.fix]]"):]
+    scene = tmp_path / "long.toml"
+    scene.write_text(head + "[[protocol.step]]\nT = 14.0\nincrements = 12\n" + tail)
+    ref = tmp_path / "ref"
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(ref), "--quiet"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert not (ref / "partial_000.npz").exists() and (ref / "state_000.npz").exists()
+    out = tmp_path / "out"
+    p = _start(scene, out)
+    _wait_for(out / "partial_000.npz", p)
+    time.sleep(0.3)
+    p.send_signal(signal.SIGKILL)
+    p.communicate(timeout=60)
+    if (out / "state_000.npz").exists():
+        pytest.skip("the run finished its step before the kill (a very fast machine)")
+    with np.load(out / "partial_000.npz") as d:
+        kept = json.loads(str(d["meta"]))["records"]
+    assert 1 < len(kept) < 13  # the initial state and at least one increment
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(out), "--quiet", "--resume"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    res = json.loads((out / "result.json").read_text())
+    refres = json.loads((ref / "result.json").read_text())
+    assert res["resumed_from_step"] == 0 and len(res["steps"]) == len(refres["steps"])
+    assert [s["fraction"] for s in res["steps"]] == [s["fraction"] for s in refres["steps"]]
+    assert not (out / "partial_000.npz").exists()
+    with np.load(ref / "state_000.npz") as a, np.load(out / "state_000.npz") as b:
+        np.testing.assert_allclose(b["ck_x"], a["ck_x"], rtol=0, atol=1e-10)

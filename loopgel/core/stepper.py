@@ -86,6 +86,7 @@ class _Walker:
         self._hist: tuple[Any, Any, float] | None = None
         self._dt_next: float | None = None
         self._t_wall = time.perf_counter()
+        self._part: tuple[float, float, float, float] | None = None  # resumed inside a step: (s, h, T0, F0)
 
     # --- bookkeeping ---------------------------------------------------------------------
     def _record(self, kind: str, att: Attempt, fraction: float, cuts: int, progress: float) -> StepRecord:
@@ -116,6 +117,9 @@ class _Walker:
         return out
 
     def _load_stepper_state(self, ck: dict[str, Any]) -> dict[str, Any]:
+        if "stepper_partial" in ck:
+            s, h, T0, F0 = (float(v) for v in np.asarray(ck["stepper_partial"]).ravel()[:4])
+            self._part = (s, h, T0, F0)
         if "stepper_dt_next" in ck:
             self._dt_next = float(ck["stepper_dt_next"])
         if "stepper_x_prev" in ck:
@@ -130,6 +134,19 @@ class _Walker:
         self.snapshots.append(snap)
         if self.obs is not None:
             self.obs.on_snapshot(snap, self.records)
+
+    def _increment_checkpoint(self, s: float, h: float, T0: float, F0: float) -> None:
+        """Inside a quasi-static step, after an accepted increment: the state and where the step
+        stands (fraction s, next increment h, the step's start T0, F0) for an observer that keeps
+        such checkpoints (``on_increment``; every rank calls the backend's snapshot)."""
+        on = getattr(self.obs, "on_increment", None)
+        if on is None:
+            return
+        snap = self.b.snapshot(self.k, self.T, self.F, self.t, checkpoint=True)
+        if snap.checkpoint is not None:
+            snap.checkpoint.update(self._stepper_state())
+            snap.checkpoint["stepper_partial"] = np.array([s, h, T0, F0])
+        on(snap, self.records)
 
     def _give_up(self, msg: str, attempts: list[dict[str, Any]]) -> SolveFailure:
         last = self.b.snapshot(self.k - 1, self.T, self.F, self.t, checkpoint=False)
@@ -181,6 +198,9 @@ class _Walker:
         T0, F0 = self.T, self.F
         nominal = 1.0 / max(int(step.increments), 1)
         s, h, fails = 0.0, nominal, 0
+        if self._part is not None:  # resumed after an increment of this step
+            s, h, T0, F0 = self._part
+            self._part = None
         attempts: list[dict[str, Any]] = []
         while s < 1.0 - _S_EPS:
             s_new = 1.0 if s + h >= 1.0 - 1e-9 else s + h
@@ -202,6 +222,8 @@ class _Walker:
             self._record(kind, att, s_new, fails, (self.k + s_new) / self.n)
             s, fails = s_new, 0
             h = min(2.0 * h, nominal)
+            if s < 1.0 - _S_EPS:
+                self._increment_checkpoint(s, h, T0, F0)
 
     def _try_point(self, T: float, F: float, fails: int, final: bool, attempts: list, relax_only: bool = False
                    ) -> tuple[Attempt, str]:

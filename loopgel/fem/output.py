@@ -137,3 +137,9 @@ class XdmfObserver:
     def on_snapshot(self, snapshot: Any, records: list) -> None:
         if self.inner is not None:
             self.inner.on_snapshot(snapshot, records)
+
+    def on_increment(self, snapshot: Any, records: list) -> None:
+        """A checkpoint inside a protocol step (loopgel.core.stepper), passed on."""
+        on = getattr(self.inner, "on_increment", None)
+        if on is not None:
+            on(snapshot, records)

@@ -52,7 +52,8 @@ __all__ = ["run", "RunFolder", "OutputError", "CheckpointError"]
 
 MANIFEST = ".loopgel-run.json"
 LOCK = ".loopgel.lock"
-OWNED = ("result.json", "steps.json", "series.pvd", "initial.vtu", "step_*.vtu", "state_*.npz", "last_good.vtu",
+OWNED = ("result.json", "steps.json", "series.pvd", "initial.vtu", "step_*.vtu", "state_*.npz", "partial_*.npz",
+         "last_good.vtu",
          "last_good_state.npz", "fem_series.xdmf", "fem_series.h5", ".*.tmp", ".*.tmp.vtu", MANIFEST)
 
 
@@ -168,30 +169,42 @@ class RunFolder:
         _write(MANIFEST, self.out, lambda fs: fs.add_json(self.out / MANIFEST, man))
 
     # --- checkpoints -------------------------------------------------------------------------
-    def stage_checkpoint(self, fs: FileSet, snap: Snapshot, records: list[StepRecord], fingerprint: str) -> None:
+    def stage_checkpoint(self, fs: FileSet, snap: Snapshot, records: list[StepRecord], fingerprint: str,
+                         partial: bool = False) -> None:
+        """``state_KKK.npz`` after protocol step KKK, or (``partial``) ``partial_KKK.npz`` after an
+        increment inside it (replaced by each later increment, removed with the step's state)."""
         meta = {"fingerprint": fingerprint, "step": snap.step, "T": snap.T, "force": snap.force, "time": snap.time,
                 "records": [r.to_dict() for r in records]}
         arrays = {f"ck_{k}": v for k, v in (snap.checkpoint or {}).items()}
-        fs.add_npz(self.out / f"state_{snap.step:03d}.npz", meta=np.array(json.dumps(meta)), **arrays)
+        name = f"partial_{snap.step:03d}.npz" if partial else f"state_{snap.step:03d}.npz"
+        fs.add_npz(self.out / name, meta=np.array(json.dumps(meta)), **arrays)
 
     def last_checkpoint(self, fingerprint: str, n_steps: int) -> Resume | None:
         """The newest checkpoint to resume from.  When the newest is unreadable (truncated by a
         kill or a full disk, damaged) and the one before it is good, that one, after a warning
         line; a checkpoint of another scene or discretisation is refused whatever its age."""
         files = sorted(self.out.glob("state_*.npz"))
-        if not files:
-            return None
+        full = None
         for i in range(len(files) - 1, -1, -1):
             try:
-                return self._checkpoint(files[i], fingerprint, n_steps)
+                full = self._checkpoint(files[i], fingerprint, n_steps)
+                break
             except _Unreadable as e:
                 if i == 0 or files[i - 1].name != f"state_{int(files[i].stem[6:]) - 1:03d}.npz":
                     raise CheckpointError(str(e)) from None
                 print(f"loopgel: warning: {printable(e.why)}; resuming from {files[i - 1].name}, the one before it",
                       file=sys.stderr, flush=True)
-        return None
+        nxt = 0 if full is None else full.step + 1
+        part = self.out / f"partial_{nxt:03d}.npz"
+        if nxt < n_steps and part.is_file():  # increments of the next step were kept: resume inside it
+            try:
+                return self._checkpoint(part, fingerprint, n_steps, partial=True)
+            except _Unreadable as e:
+                where = f"from {files[-1].name}" if full is not None else "from the start"
+                print(f"loopgel: warning: {printable(e.why)}; resuming {where}", file=sys.stderr, flush=True)
+        return full
 
-    def _checkpoint(self, f: Path, fingerprint: str, n_steps: int) -> Resume:
+    def _checkpoint(self, f: Path, fingerprint: str, n_steps: int, partial: bool = False) -> Resume:
         def bad(why: str) -> CheckpointError:
             return _Unreadable(f"{f}: not a readable loopgel checkpoint ({why}); run without --resume to start "
                                "afresh", f"{f}: not a readable loopgel checkpoint ({why})")
@@ -214,8 +227,10 @@ class RunFolder:
             recs = [StepRecord(**r) for r in meta["records"]]
         except (KeyError, TypeError, ValueError) as e:
             raise bad(f"incomplete metadata: {type(e).__name__} {e}") from None
-        if not (isinstance(step, int) and f.name == f"state_{step:03d}.npz"):
+        if not (isinstance(step, int) and f.name == f"{'partial' if partial else 'state'}_{step:03d}.npz"):
             raise bad(f"it says it holds protocol step {step!r}")
+        if partial != ("stepper_partial" in ck):
+            raise bad("a partial checkpoint without the step's position" if partial else "a partial checkpoint")
         if not all(map(math.isfinite, (T, F, t))):
             raise bad("non-finite T, force or time")
         if step >= n_steps:
@@ -224,7 +239,7 @@ class RunFolder:
         for k, v in ck.items():
             if not (np.issubdtype(v.dtype, np.number) and np.all(np.isfinite(v))):
                 raise bad(f"array {k!r} is not finite numbers")
-        return Resume(step, T, F, t, ck, recs)
+        return Resume(step - 1 if partial else step, T, F, t, ck, recs)
 
 
 class _Writer:
@@ -249,12 +264,22 @@ class _Writer:
             info += f" t={rec.time:.4g}"
         self.bar.update(progress, f"{info} its={rec.iterations}")
 
-    def on_snapshot(self, snap: Snapshot, records: list[StepRecord]) -> None:
+    def on_increment(self, snap: Snapshot, records: list[StepRecord]) -> None:
+        """After an increment inside a quasi-static step: ``partial_KKK.npz`` (and steps.json), so
+        that a kill inside a long step (fig5a: 15 increments in one) loses at most one increment."""
+        self.on_snapshot(snap, records, partial=True)
+
+    def on_snapshot(self, snap: Snapshot, records: list[StepRecord], partial: bool = False) -> None:
         err: OutputError | None = None
         if self.root:
             with _signals_deferred():  # a protocol step's files are written all or none
                 try:
-                    self._write_snapshot(snap, records)
+                    if partial:
+                        _write(f"the checkpoint inside protocol step {snap.step}", self.f.out, lambda fs: (
+                            self.f.stage_checkpoint(fs, snap, records, self.fp, partial=True),
+                            fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})))
+                    else:
+                        self._write_snapshot(snap, records)
                 except OutputError as e:
                     err = e
         if self.comm is not None and self.comm.size > 1:
@@ -275,6 +300,8 @@ class _Writer:
                 fs.add_text(self.f.out / "series.pvd", self._pvd(series))
             if snap.checkpoint is not None:
                 self.f.stage_checkpoint(fs, snap, records, self.fp)
+            if snap.step >= 0:
+                fs.remove(self.f.out / f"partial_{snap.step:03d}.npz")  # the step's increments are in its state
             fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})
             for p in self.stale:
                 fs.remove(p)
