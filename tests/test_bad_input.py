@@ -919,3 +919,22 @@ def test_a_kill_inside_a_long_step_loses_at_most_one_increment(tmp_path):
     assert not (out / "partial_000.npz").exists()
     with np.load(ref / "state_000.npz") as a, np.load(out / "state_000.npz") as b:
         np.testing.assert_allclose(b["ck_x"], a["ck_x"], rtol=0, atol=1e-10)
+
+
+def test_a_design_with_invisible_material_names_reads_its_scene_back(tmp_path):
+    """Material names U+007F and U+200B (zero width): the design runs to its end and its
+    design_scene.toml reads back (a raw DEL made it unreadable after the whole optimisation)."""
+    import tomllib
+
+    scene = DSCENE.replace("[materials.plain]", '[materials."\\u007f"]').replace(
+        "[materials.loops]", '[materials."\\u200b"]').replace('default = "plain"', 'default = "\\u007f"').replace(
+        'material = "loops"', 'material = "\\u200b"')
+    (tmp_path / "base.toml").write_text(scene)
+    (tmp_path / "d.toml").write_text(DESIGN)
+    r = subprocess.run([LOOPGEL, "design", str(tmp_path / "d.toml"), "--out", str(tmp_path / "o"), "--no-render"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert "\x7f" not in r.stdout and "\u200b" not in r.stdout  # escaped in the log lines
+    text = (tmp_path / "o" / "design_scene.toml").read_text()
+    assert "\x7f" not in text and "\u200b" not in text and "\\u007F" in text
+    assert set(tomllib.loads(text)["materials"]) == {"\x7f", "\u200b"}
