@@ -797,7 +797,8 @@ def test_a_lattice_too_large_for_memory_is_refused_before_allocation(tmp_path):
     env = dict(os.environ, LOOPGEL_MEMORY_BUDGET="16e9")
     r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True,
                        text=True, timeout=300, env=env)
-    assert_one_line(r.returncode, r.stderr, 3, "glsm: 1000000 elements need about", "more than the 16 GB available")
+    assert_one_line(r.returncode, r.stderr, 3, "glsm: the 100x100x100 lattice (1000000 elements) needs about",
+                    "more than the 16 GB available")
 
 
 def test_fire_without_progress_ends(tmp_path):

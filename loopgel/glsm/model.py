@@ -67,7 +67,7 @@ def _scatter_matrix(rows: np.ndarray, n_rows: int) -> sp.csr_matrix:
 BYTES_PER_ELEMENT = {"numpy": 64e3, "numba": 28e3}
 
 
-def check_memory(n_elements: int, compiled: bool) -> None:
+def check_memory(n_elements: int, compiled: bool, shape: str = "") -> None:
     """Refuse (MemoryLimitError, before anything is allocated) a lattice whose solve needs more
     memory than the budget of :func:`loopgel.glsm.linear.memory_budget`."""
     from loopgel.glsm.linear import memory_budget
@@ -75,8 +75,9 @@ def check_memory(n_elements: int, compiled: bool) -> None:
     need = BYTES_PER_ELEMENT["numba" if compiled else "numpy"] * n_elements
     budget = memory_budget()
     if need > budget:
+        what = f"the {shape} lattice ({n_elements} elements)" if shape else f"{n_elements} elements"
         raise MemoryLimitError(
-            f"glsm: {n_elements} elements need about {need / 1e9:.3g} GB, more than the {budget / 1e9:.3g} GB "
+            f"glsm: {what} needs about {need / 1e9:.3g} GB, more than the {budget / 1e9:.3g} GB "
             "available (a coarser grid, or LOOPGEL_MEMORY_BUDGET in bytes on a larger machine)")
 
 
@@ -98,7 +99,8 @@ class GelEnergy:
         self.lat, self.mode = lat, mode
         self.kernel = HexKernel(lat.size)
         self.N, self.E = lat.n_nodes, lat.n_cells
-        check_memory(self.E, kernel != "numpy" and lat.frac is None and fastkernel.available())
+        check_memory(self.E, kernel != "numpy" and lat.frac is None and fastkernel.available(),
+                     "x".join(map(str, lat.scene.shape)))
         self.cells = np.ascontiguousarray(lat.cells)
         # (material, its elements); with a loop fraction (lat.frac) one group -1 of every element
         # whose law and pre are per element, shaped like the invariants ((E,) or (E, 1))
