@@ -939,3 +939,15 @@ def test_a_design_with_invisible_material_names_reads_its_scene_back(tmp_path):
     text = (tmp_path / "o" / "design_scene.toml").read_text()
     assert "\x7f" not in text and "\u200b" not in text and "\\u007F" in text
     assert set(tomllib.loads(text)["materials"]) == {"\x7f", "\u200b"}
+
+
+def test_escape_codes_in_a_scene_name_are_escaped_in_progress_lines(tmp_path):
+    """The progress lines (stderr, not a terminal here) and the final line name the scene escaped:
+    a name cannot clear the screen or forge an error line."""
+    p = tmp_path / "named.toml"
+    p.write_text('name = "\\u001b[2J\\nloopgel: error: forged"\n' + BASE.split("\n", 1)[1])
+    r = subprocess.run([LOOPGEL, "run", str(p), "--out", str(tmp_path / "o")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "\x1b" not in r.stderr + r.stdout and "\\x1b[2J\\nloopgel: error: forged" in r.stderr
+    assert not any(line.startswith("loopgel: error") for line in r.stderr.splitlines())
