@@ -220,7 +220,7 @@ class _Reader:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.fail(full, f"must be a number, got {type(v).__name__} {v!r}")
         if isinstance(v, int) and abs(v) > MAX_INT:  # (a 401-digit integer: no float holds it)
-            raise self.fail(full, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
+            raise self.fail(full, f"must be below 2^63 in magnitude, got an integer of {len(str(abs(v)))} digits")
         if kind is int:
             if isinstance(v, float) and not v.is_integer():
                 raise self.fail(full, f"must be an integer, got {v!r}")

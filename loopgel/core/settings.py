@@ -57,7 +57,7 @@ class Settings:
         elif isinstance(v, bool) or not isinstance(v, (int, float)):
             raise SettingError(key, f"must be a number, got {type(v).__name__} {v!r}")
         elif isinstance(v, int) and abs(v) > MAX_INT:
-            raise SettingError(key, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
+            raise SettingError(key, f"must be below 2^63 in magnitude, got an integer of {len(str(abs(v)))} digits")
         elif typ is int and not float(v).is_integer():
             raise SettingError(key, f"must be an integer, got {v!r}")
         elif typ is float and not math.isfinite(v):

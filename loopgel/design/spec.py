@@ -131,7 +131,7 @@ def _num(p: str, d: dict, key: str, full: str, default=None, lo=None, hi=None, k
         return default
     v = d[key]
     if isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_INT:  # (no float holds it)
-        raise DesignError(p, full, f"must be a number of at most 18 digits, got one of {len(str(abs(v)))} digits")
+        raise DesignError(p, full, f"must be below 2^63 in magnitude, got an integer of {len(str(abs(v)))} digits")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
         raise DesignError(p, full, f"must be a finite number, got {_short(v)}")
     if kind is int:
