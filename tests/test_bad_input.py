@@ -625,18 +625,18 @@ def _npz_object(p: Path) -> None:
 #  exit code, words in the one line)
 HOSTILE = [
     ("size_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE.replace("[2, 2, 2]", f"[2, 2, 2]\nsize = {BIG}")},
-     2, "grid.size: must be a number of at most 18 digits, got one of 401 digits"),
+     2, "grid.size: must be below 2^63 in magnitude, got an integer of 401 digits"),
     ("T_401_digits", ["run", "{d}/s.toml", "--out", "{d}/o", "--quiet"], {"s.toml": BASE.replace("T = 28.0", f"T = {BIG}")},
-     2, "protocol.step[1].T: must be a number of at most 18 digits"),
+     2, "protocol.step[1].T: must be below 2^63 in magnitude"),
     ("n_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE.replace("l = 5", f"l = 5\nn = {BIG}")},
-     2, "materials.gel.n: must be a number of at most 18 digits"),
+     2, "materials.gel.n: must be below 2^63 in magnitude"),
     ("max_iter_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE + f"[solver.glsm]\nmax_iter = {BIG}\n"},
-     2, "solver.glsm.max_iter: must be a number of at most 18 digits"),
+     2, "solver.glsm.max_iter: must be below 2^63 in magnitude"),
     ("max_cuts_401_digits", ["check", "{d}/s.toml"], {"s.toml": BASE + f"[solver.stepping]\nmax_cuts = {BIG}\n"},
-     2, "solver.stepping.max_cuts: must be a number of at most 18 digits"),
+     2, "solver.stepping.max_cuts: must be below 2^63 in magnitude"),
     ("design_iterations_401_digits", ["design", "{d}/d.toml", "--out", "{d}/o"],
      {"base.toml": DSCENE, "d.toml": DESIGN.replace("iterations = [2]", f"iterations = [{BIG}]")},
-     2, "projection.iterations[0]: must be a number of at most 18 digits"),
+     2, "projection.iterations[0]: must be below 2^63 in magnitude"),
     ("face_as_list", ["check", "{d}/s.toml"], {"s.toml": BASE.replace('nodes = "z_min"', 'nodes = { face = ["z_min"] }')},
      2, "boundary.fix[2].nodes.face: must be one face name"),
     ("face_as_table", ["run", "{d}/s.toml", "--out", "{d}/o"],
@@ -778,7 +778,8 @@ def test_a_lattice_too_large_for_memory_is_refused_before_allocation(tmp_path):
     env = dict(os.environ, LOOPGEL_MEMORY_BUDGET="16e9")
     r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True,
                        text=True, timeout=300, env=env)
-    assert_one_line(r.returncode, r.stderr, 3, "glsm: 1000000 elements need about", "more than the 16 GB available")
+    assert_one_line(r.returncode, r.stderr, 3, "glsm: the 100x100x100 lattice (1000000 elements) needs about",
+                    "more than the 16 GB available")
 
 
 def test_fire_without_progress_ends(tmp_path):
@@ -838,3 +839,96 @@ def test_written_files_have_the_usual_permissions_without_touching_the_umask(tmp
         monkeypatch.undo()
         os.umask(old)
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
+
+
+# --- 10. checkpoints that help (issue 24) --------------------------------------------------------------
+@pytest.mark.parametrize("spoil", ["truncated", "garbage"])
+def test_a_damaged_last_checkpoint_falls_back_to_the_one_before(tmp_path, capsys, complete_run, spoil):
+    """A kill or a full disk while the newest state file was written: --resume warns in one line and
+    continues from the state before it, to the end state of an uninterrupted run."""
+    out = tmp_path / "out"
+    shutil.copytree(complete_run, out)
+    (out / "result.json").unlink()
+    f = out / "state_001.npz"
+    f.write_bytes(f.read_bytes()[:300] if spoil == "truncated" else b"\x00garbage" * 10)
+    scene = tmp_path / "base.toml"
+    scene.write_text(BASE)
+    rc, _, err = call(["run", str(scene), "--out", str(out), "--quiet", "--resume"], capsys)
+    line = assert_one_line(rc, err.replace("Warning", "warning"), 0, "state_001.npz: not a readable loopgel checkpoint",
+                           "resuming from state_000.npz, the one before it")
+    assert line.startswith("loopgel: warning: ")
+    res = json.loads((out / "result.json").read_text())
+    ref = json.loads((complete_run / "result.json").read_text())
+    assert res["resumed_from_step"] == 1 and res["converged"]
+    np.testing.assert_allclose(res["lambda_axis"], ref["lambda_axis"], rtol=1e-12)
+    with np.load(f) as d:  # rewritten, readable
+        assert "meta" in d.files
+
+
+def test_a_kill_inside_a_long_step_loses_at_most_one_increment(tmp_path):
+    """One protocol step of 12 increments (as fig5a's 15 in one step): a checkpoint after every
+    increment (partial_000.npz); kill -9 mid-step, --resume continues inside the step from the
+    last increment kept and ends at the uninterrupted run's state; the step's own state file
+    replaces the partial one."""
+    text = _slow_scene(tmp_path).read_text()
+    head, _, tail = text.partition("[[protocol.step]]")
+    tail = tail[tail.index("[[boundary.fix]]"):]
+    scene = tmp_path / "long.toml"
+    scene.write_text(head + "[[protocol.step]]\nT = 14.0\nincrements = 12\n" + tail)
+    ref = tmp_path / "ref"
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(ref), "--quiet"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert not (ref / "partial_000.npz").exists() and (ref / "state_000.npz").exists()
+    out = tmp_path / "out"
+    p = _start(scene, out)
+    _wait_for(out / "partial_000.npz", p)
+    time.sleep(0.3)
+    p.send_signal(signal.SIGKILL)
+    p.communicate(timeout=60)
+    if (out / "state_000.npz").exists():
+        pytest.skip("the run finished its step before the kill (a very fast machine)")
+    with np.load(out / "partial_000.npz") as d:
+        kept = json.loads(str(d["meta"]))["records"]
+    assert 1 < len(kept) < 13  # the initial state and at least one increment
+    r = subprocess.run([LOOPGEL, "run", str(scene), "--out", str(out), "--quiet", "--resume"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    res = json.loads((out / "result.json").read_text())
+    refres = json.loads((ref / "result.json").read_text())
+    assert res["resumed_from_step"] == 0 and len(res["steps"]) == len(refres["steps"])
+    assert [s["fraction"] for s in res["steps"]] == [s["fraction"] for s in refres["steps"]]
+    assert not (out / "partial_000.npz").exists()
+    with np.load(ref / "state_000.npz") as a, np.load(out / "state_000.npz") as b:
+        np.testing.assert_allclose(b["ck_x"], a["ck_x"], rtol=0, atol=1e-10)
+
+
+def test_a_design_with_invisible_material_names_reads_its_scene_back(tmp_path):
+    """Material names U+007F and U+200B (zero width): the design runs to its end and its
+    design_scene.toml reads back (a raw DEL made it unreadable after the whole optimisation)."""
+    import tomllib
+
+    scene = DSCENE.replace("[materials.plain]", '[materials."\\u007f"]').replace(
+        "[materials.loops]", '[materials."\\u200b"]').replace('default = "plain"', 'default = "\\u007f"').replace(
+        'material = "loops"', 'material = "\\u200b"')
+    (tmp_path / "base.toml").write_text(scene)
+    (tmp_path / "d.toml").write_text(DESIGN)
+    r = subprocess.run([LOOPGEL, "design", str(tmp_path / "d.toml"), "--out", str(tmp_path / "o"), "--no-render"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert "\x7f" not in r.stdout and "\u200b" not in r.stdout  # escaped in the log lines
+    text = (tmp_path / "o" / "design_scene.toml").read_text()
+    assert "\x7f" not in text and "\u200b" not in text and "\\u007F" in text
+    assert set(tomllib.loads(text)["materials"]) == {"\x7f", "\u200b"}
+
+
+def test_escape_codes_in_a_scene_name_are_escaped_in_progress_lines(tmp_path):
+    """The progress lines (stderr, not a terminal here) and the final line name the scene escaped:
+    a name cannot clear the screen or forge an error line."""
+    p = tmp_path / "named.toml"
+    p.write_text('name = "\\u001b[2J\\nloopgel: error: forged"\n' + BASE.split("\n", 1)[1])
+    r = subprocess.run([LOOPGEL, "run", str(p), "--out", str(tmp_path / "o")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "\x1b" not in r.stderr + r.stdout and "\\x1b[2J\\nloopgel: error: forged" in r.stderr
+    assert not any(line.startswith("loopgel: error") for line in r.stderr.splitlines())

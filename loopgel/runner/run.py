@@ -40,6 +40,7 @@ import json
 import math
 import os
 import signal
+import sys
 import time
 import zipfile
 from pathlib import Path
@@ -48,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from loopgel.core.contract import Resume, Snapshot, Solution, SolveFailure, StepRecord
-from loopgel.core.errors import CheckpointError, LoopgelError, OutputError
+from loopgel.core.errors import CheckpointError, LoopgelError, OutputError, printable
 from loopgel.core.lattice import build_lattice, check_protocol_states
 from loopgel.core.results import FileSet, ensure_folder, frame_time, pvd_text, result_dict, series_axis
 from loopgel.core.scene import Scene, check_settings, given_settings
@@ -61,6 +62,7 @@ __all__ = ["run", "RunFolder", "OutputError", "CheckpointError"]
 MANIFEST = ".loopgel-run.json"
 LOCK = ".loopgel.lock"
 OWNED = ("result.json", "steps.json", "series.pvd", "initial.vtu", "step_*.vtu", "frame_*.vtu", "state_*.npz",
+         "partial_*.npz",
          "last_good.vtu",
          "last_good_state.npz", "fem_series.xdmf", "fem_series.h5", ".*.tmp", ".*.tmp.vtu", MANIFEST)
 
@@ -95,6 +97,14 @@ def _write(what: str, folder: Path, stage) -> None:
         fs.abort()
         raise OutputError(f"{folder}: {what} could not be written ({e.strerror or e}); the files of the "
                           "steps before it are kept") from None
+
+
+class _Unreadable(CheckpointError):
+    """A checkpoint file that cannot be read (truncated, damaged, incomplete): an older one may do."""
+
+    def __init__(self, message: str, why: str) -> None:
+        super().__init__(message)
+        self.why = why
 
 
 class RunFolder:
@@ -169,21 +179,45 @@ class RunFolder:
         _write(MANIFEST, self.out, lambda fs: fs.add_json(self.out / MANIFEST, man))
 
     # --- checkpoints -------------------------------------------------------------------------
-    def stage_checkpoint(self, fs: FileSet, snap: Snapshot, records: list[StepRecord], fingerprint: str) -> None:
+    def stage_checkpoint(self, fs: FileSet, snap: Snapshot, records: list[StepRecord], fingerprint: str,
+                         partial: bool = False) -> None:
+        """``state_KKK.npz`` after protocol step KKK, or (``partial``) ``partial_KKK.npz`` after an
+        increment inside it (replaced by each later increment, removed with the step's state)."""
         meta = {"fingerprint": fingerprint, "step": snap.step, "T": snap.T, "force": snap.force, "time": snap.time,
                 "records": [r.to_dict() for r in records]}
         arrays = {f"ck_{k}": v for k, v in (snap.checkpoint or {}).items()}
-        fs.add_npz(self.out / f"state_{snap.step:03d}.npz", meta=np.array(json.dumps(meta)), **arrays)
+        name = f"partial_{snap.step:03d}.npz" if partial else f"state_{snap.step:03d}.npz"
+        fs.add_npz(self.out / name, meta=np.array(json.dumps(meta)), **arrays)
 
     def last_checkpoint(self, fingerprint: str, n_steps: int) -> Resume | None:
+        """The newest checkpoint to resume from.  When the newest is unreadable (truncated by a
+        kill or a full disk, damaged) and the one before it is good, that one, after a warning
+        line; a checkpoint of another scene or discretisation is refused whatever its age."""
         files = sorted(self.out.glob("state_*.npz"))
-        if not files:
-            return None
-        f = files[-1]
+        full = None
+        for i in range(len(files) - 1, -1, -1):
+            try:
+                full = self._checkpoint(files[i], fingerprint, n_steps)
+                break
+            except _Unreadable as e:
+                if i == 0 or files[i - 1].name != f"state_{int(files[i].stem[6:]) - 1:03d}.npz":
+                    raise CheckpointError(str(e)) from None
+                print(f"loopgel: warning: {printable(e.why)}; resuming from {files[i - 1].name}, the one before it",
+                      file=sys.stderr, flush=True)
+        nxt = 0 if full is None else full.step + 1
+        part = self.out / f"partial_{nxt:03d}.npz"
+        if nxt < n_steps and part.is_file():  # increments of the next step were kept: resume inside it
+            try:
+                return self._checkpoint(part, fingerprint, n_steps, partial=True)
+            except _Unreadable as e:
+                where = f"from {files[-1].name}" if full is not None else "from the start"
+                print(f"loopgel: warning: {printable(e.why)}; resuming {where}", file=sys.stderr, flush=True)
+        return full
 
+    def _checkpoint(self, f: Path, fingerprint: str, n_steps: int, partial: bool = False) -> Resume:
         def bad(why: str) -> CheckpointError:
-            return CheckpointError(f"{f}: not a readable loopgel checkpoint ({why}); run without --resume to start "
-                                   "afresh")
+            return _Unreadable(f"{f}: not a readable loopgel checkpoint ({why}); run without --resume to start "
+                               "afresh", f"{f}: not a readable loopgel checkpoint ({why})")
 
         try:
             with np.load(f) as d:
@@ -203,8 +237,10 @@ class RunFolder:
             recs = [StepRecord(**r) for r in meta["records"]]
         except (KeyError, TypeError, ValueError) as e:
             raise bad(f"incomplete metadata: {type(e).__name__} {e}") from None
-        if not (isinstance(step, int) and f.name == f"state_{step:03d}.npz"):
+        if not (isinstance(step, int) and f.name == f"{'partial' if partial else 'state'}_{step:03d}.npz"):
             raise bad(f"it says it holds protocol step {step!r}")
+        if partial != ("stepper_partial" in ck):
+            raise bad("a partial checkpoint without the step's position" if partial else "a partial checkpoint")
         if not all(map(math.isfinite, (T, F, t))):
             raise bad("non-finite T, force or time")
         if step >= n_steps:
@@ -213,7 +249,7 @@ class RunFolder:
         for k, v in ck.items():
             if not (np.issubdtype(v.dtype, np.number) and np.all(np.isfinite(v))):
                 raise bad(f"array {k!r} is not finite numbers")
-        return Resume(step, T, F, t, ck, recs)
+        return Resume(step - 1 if partial else step, T, F, t, ck, recs)
 
 
 class _Writer:
@@ -243,6 +279,13 @@ class _Writer:
 
     def on_snapshot(self, snap: Snapshot, records: list[StepRecord]) -> None:
         self._on_root(lambda: self._write_snapshot(snap, records))
+
+    def on_increment(self, snap: Snapshot, records: list[StepRecord]) -> None:
+        """After an increment inside a quasi-static step: ``partial_KKK.npz`` (and steps.json), so
+        that a kill inside a long step (fig5a: 15 increments in one) loses at most one increment."""
+        self._on_root(lambda: _write(f"the checkpoint inside protocol step {snap.step}", self.f.out, lambda fs: (
+            self.f.stage_checkpoint(fs, snap, records, self.fp, partial=True),
+            fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]}))))
 
     def on_frame(self, rec: StepRecord, snap: Snapshot) -> None:
         """Every accepted point: frame_XXXX.vtu and series.pvd (written together)."""
@@ -287,6 +330,8 @@ class _Writer:
                 series.append((snap, name))
             if snap.checkpoint is not None:
                 self.f.stage_checkpoint(fs, snap, records, self.fp)
+            if snap.step >= 0:
+                fs.remove(self.f.out / f"partial_{snap.step:03d}.npz")  # the step's increments are in its state
             fs.add_json(self.f.out / "steps.json", {"steps": [r.to_dict() for r in records]})
             for p in self.stale:
                 fs.remove(p)
