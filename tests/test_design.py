@@ -405,3 +405,121 @@ def test_refused_trial_points_are_backed_off_from():
     rho2, ev2 = dsg.run(np.full(3, 0.2), [1.0, 4.0], [15, 5])
     assert dsg.final_beta == 1.0 and 0.4 < rho2[0] <= 0.6 and ev2.terms["beta"] == 1.0, rho2
     assert np.array_equal(ev2.f, rho2)
+
+
+# --- several states along the protocol (issue 27) ------------------------------------------------
+TWO_STATES = [{"T": 28.0, "increments": 2}, {"T": 26.0, "increments": 2}]
+
+
+def two_state_targets(lat, rng):
+    """A curve at the end of the first step (28 C) and a node target plus a quadric at 26 C."""
+    return [Target("curve", lat, kappa=[0.05], step=0),
+            Target("nodes", lat, y=lat.X * 1.2 + 0.3 * rng.standard_normal(lat.X.shape), weight=0.5, step=1),
+            Target("quadric", lat, kx=0.03, ky=-0.02, step=1)]
+
+
+def multi_state_taylor(fw, rng):
+    """Taylor remainders of the multi-state objective of ``Design.evaluate_f`` (the design loop's
+    own sum over the states) along a random direction."""
+    from loopgel.design.optimize import Design
+
+    f0 = rng.uniform(0.25, 0.75, fw.n_design)
+    dsg = Design([fw], [two_state_targets(build_lattice(fw.scene, frac=f0, loops=fw.loops), rng)],
+                 build_lattice(fw.scene).cell_ijk, log=None)
+    ev = dsg.evaluate_f(f0)
+    pU = [s.fields["pU"].max() for s in fw.sol.snapshots[1:]]
+    d = rng.standard_normal(f0.size)
+    d *= 0.2 / np.max(np.abs(d))
+    hs = [0.4, 0.2, 0.1, 0.05]
+    rem = [abs(dsg.evaluate_f(f0 + h * d, gradient=False).J - ev.J - h * float(ev.grad @ d)) for h in hs]
+    return float(np.polyfit(np.log(hs), np.log(rem), 1)[0]), rem, ev, pU
+
+
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_glsm_multi_state_gradient_taylor(mode):
+    """Two states of one path (28 C and 26 C, loops partly open at both): the objective is the sum
+    of the targets at their states, its gradient the sum of each state's adjoint; Taylor remainder
+    of fitted order 1.8-2.2.  The two states' shapes differ (the second is not the first)."""
+    sc = small_scene(step=TWO_STATES)
+    fw = GlsmForward(sc, sc.glsm.replace(mode=mode, tol=1e-12))
+    order, rem, ev, pU = multi_state_taylor(fw, np.random.default_rng(3))
+    assert all(0.01 < p < 0.95 for p in pU), pU
+    assert np.max(np.abs(fw.x_at(0) - fw.x_at(1))) > 1e-3
+    assert set(ev.shape_errors) == {0, 1}  # the curve (28 C) and the nodes (26 C): one error per state
+    assert 1.8 <= order <= 2.2, (order, rem)
+
+
+def test_state_gradient_is_that_states_own():
+    """The gradient at an intermediate state is the adjoint of that state's equilibrium: the same as
+    the gradient of the scene whose protocol stops there."""
+    rng = np.random.default_rng(4)
+    sc = small_scene(step=TWO_STATES)
+    short = small_scene(step=TWO_STATES[:1])
+    a, b = GlsmForward(sc, sc.glsm.replace(tol=1e-12)), GlsmForward(short, short.glsm.replace(tol=1e-12))
+    f = rng.uniform(0.2, 0.8, a.n_design)
+    a.solve(f)
+    b.solve(f)
+    np.testing.assert_allclose(a.x_at(0), b.sol.x, rtol=0, atol=1e-12)
+    t = Target("curve", a.lat, kappa=[0.05])
+    g = t.value_grad(a.x_at(0))[1]
+    ga, gb = a.gradient(g, 0), b.gradient(g)
+    assert np.max(np.abs(ga - gb)) <= 1e-9 * np.max(np.abs(gb))
+    assert np.max(np.abs(a.gradient(g) - ga)) > 1e-3 * np.max(np.abs(ga))  # the end state's differs
+
+
+def test_fold_before_a_state_is_refused_after_it_is_not():
+    """A fold on the path before a state refuses that state's gradient; one after it does not."""
+    sc = small_scene(step=TWO_STATES)
+    fw = GlsmForward(sc)
+    fw.solve(np.full(fw.n_design, 0.5))
+    recs = list(fw.sol.records)
+    bad = StepRecord(1, "relaxation", 27.0, 0.0, 0.0, 0.5, 9, 1e-10, "relaxation")
+    fw.sol.records = recs + [bad]
+    z = np.zeros_like(fw.sol.x)
+    assert fw.gradient(z, 0).shape == (fw.n_design,)
+    with pytest.raises(NotDifferentiable, match="T = 27"):
+        fw.gradient(z, 1)
+    with pytest.raises(NotDifferentiable):
+        fw.gradient(z)
+
+
+def test_target_states_in_the_design_file(tmp_path):
+    """``T`` / ``force`` of a [[target]]: the protocol step ending there; a point that no step ends at
+    is one DesignError naming the key."""
+    raw = copy.deepcopy(SMALL)
+    raw["protocol"]["step"] = TWO_STATES
+    (tmp_path / "small.toml").write_text(dumps(raw))
+    d = _design_raw(tmp_path, target=[{"kind": "curve", "curvature": [0.05], "T": 28.0},
+                                      {"kind": "quadric", "kx": 0.1, "ky": 0.0, "T": 26.0, "force": 0.0},
+                                      {"kind": "delta_z", "value": 1.0}])
+    spec = parse_design(d, str(tmp_path / "d.toml"))
+    assert [t.step for t in spec.targets] == [0, 1, None]
+    assert spec.targets[0].at == "T = 28 C"
+    for bad, key in (({"T": 27.0}, "target[0].T"), ({"force": 2.0}, "target[0].force")):
+        with pytest.raises(DesignError) as e:
+            parse_design(_design_raw(tmp_path, target=[{"kind": "curve", "curvature": [0.05], **bad}]),
+                         str(tmp_path / "d.toml"))
+        assert f": {key}: no protocol step ends at" in str(e.value), str(e.value)
+
+
+def test_two_state_design_run(tmp_path):
+    """A short two-state design run end to end (a curve at 28 C, a quadric at 26 C): the results
+    table has one row per state for the continuous design and for the binary one, the history a
+    shape error per state, the largest of which is the run's shape error."""
+    from loopgel.design.run import run_design
+
+    raw = copy.deepcopy(SMALL)
+    raw["protocol"]["step"] = TWO_STATES
+    (tmp_path / "small.toml").write_text(dumps(raw))
+    d = _design_raw(tmp_path, check="none", solver={"name": "glsm", "glsm": {"tol": 1e-9}},
+                    target=[{"kind": "curve", "curvature": [0.05], "T": 28.0},
+                            {"kind": "quadric", "kx": 0.02, "ky": -0.02, "T": 26.0}],
+                    projection={"beta": [1.0], "iterations": [2]})
+    (tmp_path / "d.toml").write_text(dumps(d))
+    res = run_design(tmp_path / "d.toml", tmp_path / "out", log=lambda m: None, render=False)
+    states = [r["design"] for r in res["table"]]
+    assert states == ["continuous (beta 1)", "continuous, state T = 28 C", "continuous, state T = 26 C",
+                      "binary (design_scene.toml)", "binary, state T = 28 C", "binary, state T = 26 C"], states
+    h = res["history"][-1]
+    assert h["shape_error"] == max(h["shape_error[0]"], h["shape_error[1]"])
+    assert res["target_descriptions"][0].endswith("at T = 28 C")

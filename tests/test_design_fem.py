@@ -66,3 +66,51 @@ def test_glsm_gauss_and_fem_q1_gradients_agree(fem_forward):
     dJdx = sum(t.value_grad(xg)[1] for t in targets)
     gg, gf = g.gradient(dJdx), fem_forward.gradient(dJdx)
     assert np.max(np.abs(gg - gf)) <= 1e-6 * np.max(np.abs(gg))
+
+
+# --- several states along the protocol (issue 27) ------------------------------------------------
+@pytest.fixture(scope="module")
+def fem_two_states():
+    from test_design import TWO_STATES
+
+    from loopgel.design.forward import FemForward
+
+    sc = small_scene(step=TWO_STATES)
+    return FemForward(sc, sc.fem.replace(tol=1e-12))
+
+
+def test_fem_multi_state_gradient_taylor(fem_two_states):
+    """The multi-state objective (28 C and 26 C of one path) in the FEM: Taylor order 1.8-2.2."""
+    from test_design import multi_state_taylor
+
+    order, rem, ev, pU = multi_state_taylor(fem_two_states, np.random.default_rng(3))
+    assert all(0.01 < p < 0.95 for p in pU), pU
+    assert set(ev.shape_errors) == {0, 1}
+    assert 1.8 <= order <= 2.2, (order, rem)
+
+
+def test_multi_state_gradients_glsm_gauss_and_fem_agree(fem_two_states):
+    """The multi-state gradient (each state's adjoint, summed) of gLSM Gauss and FEM Q1 k = 1 agree to
+    1e-6 of the largest entry; so does each state's own."""
+    from test_design import two_state_targets
+
+    from loopgel.core.lattice import build_lattice
+    from loopgel.design.forward import GlsmForward
+    from loopgel.design.optimize import Design
+
+    fw = fem_two_states
+    sc = fw.scene
+    g = GlsmForward(sc, sc.glsm.replace(mode="gauss", tol=1e-12))
+    rng = np.random.default_rng(7)
+    f0 = rng.uniform(0.1, 0.9, g.n_design)
+    targets = two_state_targets(build_lattice(sc, frac=f0), rng)
+    cells = build_lattice(sc).cell_ijk
+    eg = Design([g], [targets], cells, log=None).evaluate_f(f0)
+    ef = Design([fw], [targets], cells, log=None).evaluate_f(f0)
+    for k in (0, 1):
+        assert np.max(np.abs(g.x_at(k) - fw.x_at(k))) < 1e-11
+    assert abs(eg.J - ef.J) <= 1e-9 * abs(eg.J)
+    assert np.max(np.abs(eg.grad - ef.grad)) <= 1e-6 * np.max(np.abs(eg.grad))
+    dJdx = targets[0].value_grad(g.x_at(0))[1]
+    g0, f0g = g.gradient(dJdx, 0), fw.gradient(dJdx, 0)
+    assert np.max(np.abs(g0 - f0g)) <= 1e-6 * np.max(np.abs(g0))

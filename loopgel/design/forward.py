@@ -1,11 +1,15 @@
 """The forward model of a design: loop fraction f -> equilibrium node positions, and dJ/df.
 
 Both solvers walk the scene's whole protocol from the stress-free start at T_init (the path in
-temperature is part of the forward model) and give the adjoint gradient at its end
-(``glsm.adjoint``, ``fem.adjoint``).  The final equilibrium is a smooth function of f unless a
+temperature is part of the forward model) and give the adjoint gradient at the end of any of its
+steps (``glsm.adjoint``, ``fem.adjoint``): a design with several states (one target at 22 C,
+one at 15 C) solves the path once and differentiates each state's equilibrium
+R(x_k, f; T_k, F_k) = 0 on its own (the quasi-static path only selects the branch; x_k is a
+function of f alone).  The final equilibrium is a smooth function of f unless a
 fold is crossed on the way; the path says so (an increment reached by pseudo-transient
 relaxation, kind ``"relaxation"``, or, in the gLSM, by a FIRE burst after Newton found the end
-of a branch): then :class:`NotDifferentiable` is raised and nothing is differentiated.
+of a branch) before the state: then :class:`NotDifferentiable` is raised and nothing is
+differentiated.
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ from loopgel.core.errors import SceneError, SolverError
 from loopgel.core.lattice import Lattice, build_lattice, fraction_pair
 from loopgel.core.scene import Scene
 
-__all__ = ["NotDifferentiable", "ForwardFailed", "GlsmForward", "FemForward", "make_forward", "fold_on_path"]
+__all__ = ["NotDifferentiable", "ForwardFailed", "GlsmForward", "FemForward", "make_forward", "fold_on_path",
+           "state_snapshot"]
 
 
 class NotDifferentiable(SolverError):
@@ -28,14 +33,27 @@ class ForwardFailed(SolverError):
     """The forward solve of a design failed after all step cutting."""
 
 
-def fold_on_path(sol: Solution) -> str | None:
-    """A description of the first fold crossed on the solution's path, or None."""
+def fold_on_path(sol: Solution, step: int | None = None) -> str | None:
+    """A description of the first fold crossed on the solution's path (up to the end of protocol
+    step ``step``; None: the whole path), or None."""
     for r in sol.records:
+        if step is not None and r.step > step:
+            break
         if r.kind == "relaxation":
             return f"T = {r.T:g} C, force {r.force:g}, reached by pseudo-transient relaxation"
         if int(r.extra.get("fallbacks", 0)) > 0:
             return f"T = {r.T:g} C, force {r.force:g}, reached by a FIRE burst past the end of a branch"
     return None
+
+
+def state_snapshot(sol: Solution, step: int | None = None):
+    """The snapshot at the end of protocol step ``step`` (None: the end of the path)."""
+    if step is None:
+        return sol.final
+    for snap in sol.snapshots:
+        if snap.step == step:
+            return snap
+    raise ForwardFailed(f"{sol.solver}: the path did not reach the end of protocol step {step}")
 
 
 class _Forward:
@@ -53,8 +71,12 @@ class _Forward:
         self.lat: Lattice | None = None
         self.n_design = int(np.sum(scene.element_material >= 0))
 
-    def _check(self, sol: Solution) -> None:
-        fold = fold_on_path(sol)
+    def x_at(self, step: int | None = None) -> np.ndarray:
+        """Node positions at the end of protocol step ``step`` (None: the end) of the last solve."""
+        return state_snapshot(self.sol, step).x
+
+    def _check(self, sol: Solution, step: int | None = None) -> None:
+        fold = fold_on_path(sol, step)
         if fold is not None:
             raise NotDifferentiable(f"{self.name}: the path from T_init crosses a fold ({fold}): the final equilibrium "
                                     "is not a differentiable function of the loop fraction there; refusing to "
@@ -80,7 +102,6 @@ class GlsmForward(_Forward):
 
     def solve(self, frac: np.ndarray) -> Solution:
         from loopgel.glsm.api import solve
-        from loopgel.glsm.solver import GLSMProblem
 
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
         try:
@@ -88,17 +109,27 @@ class GlsmForward(_Forward):
         except SolveFailure as e:
             raise self._failed(e) from None
         self.lat, self.sol = lat, sol
-        fin = sol.final
-        pb = GLSMProblem(lat, self.settings.mode, T=fin.T, force=fin.force, kernel=self.settings.kernel)
-        pb.pU = pb.pU_of(pb.model.state(sol.x))
-        self._pb = pb
+        self._pb = None
         return sol
 
-    def gradient(self, dJdx: np.ndarray) -> np.ndarray:
+    def _problem(self, snap):
+        from loopgel.glsm.solver import GLSMProblem
+
+        if self._pb is None:
+            self._pb = GLSMProblem(self.lat, self.settings.mode, T=snap.T, force=snap.force,
+                                   kernel=self.settings.kernel)
+        pb = self._pb
+        pb.T, pb.force = snap.T, snap.force
+        pb.pU = pb.pU_of(pb.model.state(snap.x))
+        return pb
+
+    def gradient(self, dJdx: np.ndarray, step: int | None = None) -> np.ndarray:
+        """dJ/df for dJ/dx at the end of protocol step ``step`` (None: the end of the path)."""
         from loopgel.glsm.adjoint import gradient
 
-        self._check(self.sol)
-        return gradient(self._pb, self.sol.x, dJdx)
+        self._check(self.sol, step)
+        snap = state_snapshot(self.sol, step)
+        return gradient(self._problem(snap), snap.x, dJdx)
 
 
 class FemForward(_Forward):
@@ -120,9 +151,10 @@ class FemForward(_Forward):
         self.lat, self.sol = self.solver.lattice, sol
         return sol
 
-    def gradient(self, dJdx: np.ndarray) -> np.ndarray:
-        self._check(self.sol)
-        return self.solver.gradient(dJdx)
+    def gradient(self, dJdx: np.ndarray, step: int | None = None) -> np.ndarray:
+        """dJ/df for dJ/dx at the end of protocol step ``step`` (None: the end of the path)."""
+        self._check(self.sol, step)
+        return self.solver.gradient(dJdx, step)
 
 
 def make_forward(name: str, scene: Scene, settings=None, loops: str | None = None, stepping=None):

@@ -172,6 +172,7 @@ class Target:
     stretch: float | None = None  # analytic targets: None = fitted
     value: float = 0.0  # curvature H*, delta_z, fold angle (degrees)
     column: int = 0  # fold: the node column i
+    step: int | None = None  # the state: the end of this protocol step (None: the end of the protocol)
 
     def __post_init__(self) -> None:
         self.mid = MidSurface(self.lat)

@@ -3,8 +3,11 @@
 Variables rho in [0, 1], one per kept element; f~ = W rho (density filter), f = H_beta(f~)
 (projection, ``design.filter``); the forward model x(f) (``design.forward``); the objective
 
-    J(rho) = mean over the forward models (one per K sample) of sum_t w_t J_t(x)
+    J(rho) = mean over the forward models (one per K sample) of sum_t w_t J_t(x_{k(t)})
              + volume penalty + perimeter penalty,
+
+x_k the equilibrium at the end of protocol step k (a target's state; one forward solve of the
+path gives them all, each state's adjoint is its own: dJ/df = sum_k -lam_k^T dR_k/df),
 
 scaled by its value at the start so that L-BFGS-B sees J ~ 1; the gradient
 dJ/drho = W^T (H_beta'(f~) dJ/df), dJ/df by the adjoint.  The continuation runs one L-BFGS-B
@@ -41,12 +44,15 @@ class Evaluation:
 
     J: float  # total (unscaled)
     terms: dict[str, float]  # per target (mean over the forward models) and penalties
-    shape_error: float | None  # RMS distance / size of the first position target (mean over models)
+    shape_error: float | None  # RMS distance / size of each state's first position target: the largest
+    #                            over the states (mean over the models)
     grad: np.ndarray | None  # dJ/drho (unscaled)
     f: np.ndarray
-    x: list[np.ndarray]  # node positions per forward model
+    x: list[np.ndarray]  # node positions per forward model (at the end of the path)
     info: list[list[dict]]  # per model, per target
     wall_s: float = 0.0
+    shape_errors: dict[int, float] = field(default_factory=dict)  # target q -> its state's shape error
+    x_states: list[dict] = field(default_factory=list)  # per model: {step: node positions} of the targets' states
 
 
 @dataclass
@@ -104,34 +110,41 @@ class Design:
         J = 0.0
         terms: dict[str, float] = {}
         gf = np.zeros_like(f)
-        xs, infos, errs = [], [], []
+        xs, infos = [], []
         nm = len(self.forwards)
+        errq: dict[int, float] = {}
+        xstates = []
         for fw, tlist in zip(self.forwards, self.targets):
             sol = fw.solve(f)
             x = sol.x
-            dJdx = np.zeros_like(x)
+            steps = list(dict.fromkeys(t.step for t in tlist))  # the states, in the targets' order
+            xs_m = {k: fw.x_at(k) for k in steps}
+            dJdx = {k: np.zeros_like(x) for k in steps}
             inf = []
-            err = None
+            seen: set = set()
             for q, t in enumerate(tlist):
-                Jt, gt, info = t.value_grad(x)
+                Jt, gt, info = t.value_grad(xs_m[t.step])
                 J += Jt / nm
                 terms[f"{q}:{t.kind}"] = terms.get(f"{q}:{t.kind}", 0.0) + Jt / nm
-                dJdx += gt / nm
+                dJdx[t.step] += gt / nm
                 inf.append(info)
-                if err is None and "shape_error" in info:
-                    err = info["shape_error"]
+                if "shape_error" in info and t.step not in seen:  # the state's first position target
+                    seen.add(t.step)
+                    errq[q] = errq.get(q, 0.0) + info["shape_error"] / nm
             if gradient:
-                gf += fw.gradient(dJdx)
+                for k in steps:
+                    gf += fw.gradient(dJdx[k], k)
             xs.append(x)
+            xstates.append(xs_m)
             infos.append(inf)
-            errs.append(err)
         pt, pg = self.penalties(f)
         terms.update(pt)
         J += sum(pt.values())
         gf += pg
         self.n_evals += 1
-        err = None if any(e is None for e in errs) else float(np.mean(errs))
-        return Evaluation(J, terms, err, gf if gradient else None, f, xs, infos, time.perf_counter() - t0)
+        err = max(errq.values()) if errq else None
+        return Evaluation(J, terms, err, gf if gradient else None, f, xs, infos, time.perf_counter() - t0, errq,
+                          xstates)
 
     def evaluate(self, rho: np.ndarray, beta: float) -> Evaluation:
         ft = self.W @ rho
@@ -189,7 +202,9 @@ class Design:
                 row = {"iteration": it_total, "stage": stage, "beta": beta, "J": ev.J, "shape_error": ev.shape_error,
                        "grad_norm": pg, "evals": self.n_evals, "time_s": time.perf_counter() - t_start,
                        "f_mean": float(np.mean(ev.f)), "gray": float(np.mean(4.0 * ev.f * (1.0 - ev.f))),
-                       "refused": len(self.refused), **{f"J[{k}]": v for k, v in ev.terms.items()}}
+                       "refused": len(self.refused), **{f"J[{k}]": v for k, v in ev.terms.items()},
+                       **({f"shape_error[{q}]": v for q, v in ev.shape_errors.items()} if len(ev.shape_errors) > 1
+                          else {})}
                 self.history.append(row)
                 if self.log is not None:
                     se = "" if ev.shape_error is None else f"  shape {100 * ev.shape_error:6.3f} %"

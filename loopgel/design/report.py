@@ -13,8 +13,9 @@ from loopgel.compare.report import _img, _table
 __all__ = ["convergence_figure", "build_html", "overlay_of"]
 
 
-def convergence_figure(history: list[dict]):
-    """J / J_0, the shape error and the projected gradient against the iteration (stages marked)."""
+def convergence_figure(history: list[dict], labels: dict[int, str] | None = None):
+    """J / J_0, the shape error (of every state, ``labels``: target q -> its state's name) and the
+    projected gradient against the iteration (stages marked)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -26,16 +27,24 @@ def convergence_figure(history: list[dict]):
         J = np.array([h["J"] for h in history])
         ax[0].semilogy(it, J / J[0], "o-", ms=3, label="J / J(start)")
         se = [h["shape_error"] for h in history]
-        if all(s is not None for s in se):
+        per = [q for q in (labels or {}) if all(f"shape_error[{q}]" in h for h in history)]
+        if len(per) > 1:
+            for q in per:
+                ax[0].semilogy(it, [100.0 * h[f"shape_error[{q}]"] for h in history], "s-", ms=3,
+                               label=f"shape error (%), {labels[q]}")
+            ax[0].axhline(2.0, c="grey", ls=":", lw=1, label="2 %")
+        elif all(s is not None for s in se):
             ax[0].semilogy(it, np.array(se) * 100.0, "s-", ms=3, label="shape error (%)")
-            ax[0].axhline(2.0, c="grey", ls=":", lw=1)
+            ax[0].axhline(2.0, c="grey", ls=":", lw=1, label="2 %")
         ax[1].semilogy(it, [max(h["grad_norm"], 1e-300) for h in history], "o-", ms=3, c="C2",
                        label="projected gradient |g|_inf")
         ax[1].plot(it, [h["gray"] for h in history], "-", c="C3", label="grayness mean 4f(1-f)")
         for a in ax:
             for q in range(1, len(history)):
                 if history[q]["stage"] != history[q - 1]["stage"]:
-                    a.axvline(it[q] - 0.5, c="k", lw=0.6, ls="--")
+                    a.axvline(it[q] - 0.5, c="k", lw=0.6, ls="--",
+                              label="new stage (beta)" if not any(ln.get_label() == "new stage (beta)"
+                                                                  for ln in a.get_lines()) else None)
     for a in ax:
         a.set_xlabel("L-BFGS-B iteration")
         a.grid(alpha=0.3)
@@ -63,7 +72,18 @@ def overlay_of(target, info: dict, lat) -> tuple[np.ndarray, np.ndarray] | None:
     return y, quads
 
 
-def build_html(spec, res: dict, renders: list[tuple[bytes, str]], conv_png: bytes) -> str:
+def _rows(renders: list[tuple[bytes, str, str]]) -> str:
+    """The renders, one row (a heading and its pictures) per state."""
+    out, cur = [], None
+    for png, alt, row in renders:
+        if row != cur:
+            out.append(f"<h3>{html.escape(row)}</h3>")
+            cur = row
+        out.append(_img(png, alt))
+    return "".join(out)
+
+
+def build_html(spec, res: dict, renders: list[tuple[bytes, str, str]], conv_png: bytes) -> str:
     rows = res["table"]
     cols = ["design", "solver", "J", "shape_error_%", "iterations", "note"]
     parts = [
@@ -83,8 +103,8 @@ def build_html(spec, res: dict, renders: list[tuple[bytes, str]], conv_png: byte
         _table(rows, cols),
         "<p>Shape error: RMS distance to the target after rigid alignment over the target's size (its largest "
         "extent). The binary design is the scene file <code>design_scene.toml</code>.</p>",
-        "<h2>Target (red wireframe) against achieved</h2>",
-        "".join(_img(png, alt) for png, alt in renders),
+        "<h2>Target (red wireframe) against achieved, one row per state</h2>",
+        _rows(renders),
         "<h2>Convergence</h2>",
         _img(conv_png, "convergence", 1100),
         "</body></html>",

@@ -32,7 +32,7 @@ import numpy as np
 from loopgel.core.lattice import build_lattice
 from loopgel.core.results import FileSet
 from loopgel.core.scene import load_scene, parse_scene
-from loopgel.design.forward import make_forward
+from loopgel.design.forward import make_forward, state_snapshot
 from loopgel.design.objectives import Target
 from loopgel.design.optimize import Design
 from loopgel.design.scene_out import design_scene_raw, dumps
@@ -42,6 +42,10 @@ __all__ = ["run_design", "build_targets", "initial_rho"]
 
 
 def _describe(t) -> str:
+    return _describe_kind(t) + (f" at {t.at}" if t.at else "")
+
+
+def _describe_kind(t) -> str:
     p = t.params
     if t.kind == "curve":
         return "curve, curvature " + ", ".join(f"{k:g}" for k in p["kappa"]) + " along x" + _st(p)
@@ -71,13 +75,13 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
             name = solver_name or spec.solver
             sc = load_scene(par.pop("scene"))
             sol = solve(name, sc, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
-            par["y"] = sol.x
+            par["y"] = state_snapshot(sol, ts.step).x
         y = par.get("y")
         if ts.kind == "nodes" and y is not None and y.shape[0] != lat.n_nodes:
             from loopgel.design.spec import DesignError
 
             raise DesignError(spec.path, "target", f"the target has {y.shape[0]} nodes, the sample {lat.n_nodes}")
-        t = Target(ts.kind, lat, weight=ts.weight, **par)
+        t = Target(ts.kind, lat, weight=ts.weight, step=ts.step, **par)
         if ts.kind == "points" and y.shape[0] != t.mid.P:
             from loopgel.design.spec import DesignError
 
@@ -114,15 +118,23 @@ def make_design(spec: DesignSpec, log=print) -> Design:
                   spec.perimeter, log=log)
 
 
-def _errors(targets: list[Target], x: np.ndarray) -> tuple[float, float | None, list[dict]]:
-    J, err, infos = 0.0, None, []
+def _errors(targets: list[Target], sol) -> tuple[float, float | None, list[dict], dict]:
+    """J, the largest of the states' shape errors, every target's info and {step: shape error}
+    (each state's first position target) of a solution's path."""
+    J, infos, per = 0.0, [], {}
     for t in targets:
-        Jt, _, info = t.value_grad(x)
+        Jt, _, info = t.value_grad(state_snapshot(sol, t.step).x)
         J += Jt
         infos.append(info)
-        if err is None and "shape_error" in info:
-            err = info["shape_error"]
-    return J, err, infos
+        if t.step not in per and "shape_error" in info:
+            per[t.step] = info["shape_error"]
+    return J, (max(per.values()) if per else None), infos, per
+
+
+def _state_label(spec: DesignSpec, step) -> str:
+    """The state in words: T (and force) at the end of protocol step ``step`` (None: the last)."""
+    st = spec.scene.steps[-1 if step is None else step]
+    return f"T = {st.T:g} C" + (f", force {st.force:g}" if st.force else "")
 
 
 def run_design(path: str | Path, out: str | Path, log=print, check: bool = True, render: bool = True,
@@ -194,17 +206,27 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
     rows = [{"design": f"continuous (beta {dsg.final_beta:g})", "solver": spec.solver, "J": float(ev.J),
              "shape_error_%": _pct(ev.shape_error), "iterations": dsg.history[-1]["iteration"],
              "note": f"{dsg.n_evals} evaluations"}]
+    if len(ev.shape_errors) > 1:
+        for q, e in ev.shape_errors.items():
+            rows.append({"design": f"continuous, state {_state_label(spec, targets0[q].step)}", "solver": spec.solver,
+                         "J": "", "shape_error_%": _pct(e), "iterations": "", "note": ""})
     solved = {}
     for name in [spec.solver] + ([spec.check] if check and spec.check else []):
         ts = time.perf_counter()
         sol = solve(name, sc_bin, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
-        J, err, infos = _errors(targets0, sol.x)
+        J, err, infos, per = _errors(targets0, sol)
         solved[name] = (sol, infos)
         rows.append({"design": "binary (design_scene.toml)", "solver": name, "J": J, "shape_error_%": _pct(err),
                      "iterations": "", "note": f"{'design solver' if name == spec.solver else 'cross-check'}, "
                      f"{time.perf_counter() - ts:.1f} s"})
+        if len(per) > 1:  # one row per state
+            for k, e in per.items():
+                rows.append({"design": f"binary, state {_state_label(spec, k)}", "solver": name, "J": "",
+                             "shape_error_%": _pct(e), "iterations": "", "note": ""})
         log(f"design: binary design with {name}: J {J:.4e}"
-            + ("" if err is None else f", shape error {100 * err:.3f} %"))
+            + ("" if err is None else f", shape error {100 * err:.3f} %")
+            + ("" if len(per) < 2 else " (" + ", ".join(f"{_state_label(spec, k)}: {100 * e:.3f} %"
+                                                      for k, e in per.items()) + ")"))
     res = {
         "design": spec.name, "design_file": str(path), "scene": spec.scene.path, "solver": spec.solver,
         "check": spec.check if check else None, "elements": n, "loop_fraction_binary": float(np.mean(f_bin)),
@@ -227,7 +249,8 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
     fs.add_text(out / "history.csv", buf.getvalue())
     from loopgel.compare.render import figure_bytes
 
-    conv = figure_bytes(_conv(dsg.history))
+    labels = {q: _state_label(spec, targets0[q].step) for _, q in _states(targets0)}
+    conv = figure_bytes(_conv(dsg.history, labels))
     fs.add_bytes(out / "convergence.png", conv)
     if render:
         renders = _renders(spec, lat, targets0, ev, f_cont, f_bin, solved)
@@ -251,31 +274,49 @@ def _pct(e):
     return "" if e is None else 100.0 * e
 
 
-def _conv(history):
+def _conv(history, labels=None):
     from loopgel.design.report import convergence_figure
 
-    return convergence_figure(history)
+    return convergence_figure(history, labels)
 
 
-def _renders(spec, lat, targets, ev, f_cont, f_bin, solved) -> list[tuple[bytes, str]]:
+def _states(targets: list[Target]) -> list[tuple[int | None, int]]:
+    """(step, q) of every state and its first position target (else its first target), in order."""
+    out: dict = {}
+    for q, t in enumerate(targets):
+        if t.step not in out or (t.positional and not targets[out[t.step]].positional):
+            out[t.step] = q
+    return list(out.items())
+
+
+def _renders(spec, lat, targets, ev, f_cont, f_bin, solved) -> list[tuple[bytes, str, str]]:
+    """(png, alt, row) of the report: the binary pattern (categorical colours), then per state (one
+    row each) the continuous design and the binary design with each solver against the target."""
     from loopgel.compare.render import render_many
+    from loopgel.core.lattice import fraction_pair
     from loopgel.design.report import overlay_of
 
-    t = targets[0]
-    jobs = [(lat.X, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction (binary)", "clim": (0, 1),
-                                "title": "binary design on the sample at T_init"})]
-    alts = ["pattern"]
-    ov = overlay_of(t, ev.info[0][0], lat)
-    jobs.append((ev.x[0], lat.cells, {"cell_scalars": f_cont, "label": "loop fraction f", "clim": (0, 1),
-                                      "title": f"continuous design ({spec.solver})", "overlay": ov}))
-    alts.append("continuous")
-    for name, (sol, infos) in solved.items():
-        jobs.append((sol.x, lat.cells, {"cell_scalars": f_bin, "label": "loop fraction", "clim": (0, 1),
-                                        "title": f"binary design, {name}", "overlay": overlay_of(t, infos[0], lat)}))
-        alts.append(f"binary {name}")
+    ip, il = fraction_pair(spec.scene, spec.loops)
+    names = [spec.scene.material_names[ip], spec.scene.material_names[il]]
+    jobs = [(lat.X, lat.cells, {"cell_scalars": (f_bin >= 0.5).astype(float), "categories": names,
+                                "label": "material", "title": "binary design on the sample at T_init"})]
+    alts = [("pattern", "pattern")]
+    for step, q in _states(targets):
+        t = targets[q]
+        row = _state_label(spec, step)
+        x = ev.x_states[0][step] if ev.x_states else ev.x[0]
+        jobs.append((x, lat.cells, {"cell_scalars": f_cont, "label": "loop fraction f", "clim": (0, 1),
+                                    "title": f"continuous design ({spec.solver}), {row}",
+                                    "overlay": overlay_of(t, ev.info[0][q], lat)}))
+        alts.append((f"continuous, {row}", row))
+        for name, (sol, infos) in solved.items():
+            jobs.append((state_snapshot(sol, step).x, lat.cells,
+                         {"cell_scalars": (f_bin >= 0.5).astype(float), "categories": names, "label": "material",
+                          "title": f"binary design, {name}, {row}", "overlay": overlay_of(t, infos[q], lat)}))
+            alts.append((f"binary {name}, {row}", row))
     try:
         pngs = render_many(jobs)
     except Exception as e:  # noqa: BLE001 - pictures are optional (no GL library, no pyvista)
         print(f"design: renders skipped ({str(e).splitlines()[-1] if str(e) else e})")
         return []
-    return list(zip(pngs, alts))
+    return [(png, alt, row) for png, (alt, row) in zip(pngs, alts)]

@@ -14,6 +14,8 @@
     [[target]]                               # one or more terms, summed with their weights
     kind = "curve"                           # nodes | points | curve | quadric | curvature | delta_z | fold
     curvature = [0.08, -0.08]
+    T = 22.0                                 # optional: the state at the end of the protocol step ending
+    force = 0.0                              # ... at this T (and force); default: the end of the protocol
     [penalty]
     volume = 0.0                             # weight of mean(f) (or of (mean(f) - volume_target)^2)
     perimeter = 0.0                          # weight of the mean squared jump of f between neighbours
@@ -60,6 +62,8 @@ class TargetSpec:
     kind: str
     weight: float = 1.0
     params: dict[str, Any] = field(default_factory=dict)
+    step: int | None = None  # the state: the end of this protocol step (None: the end of the protocol)
+    at: str = ""  # the state in words ("T = 22 C"), empty for the end of the protocol
 
 
 @dataclass
@@ -185,14 +189,35 @@ TARGET_KEYS = {
 }
 
 
+def _state(p: str, t: dict, key: str, scene: Scene) -> tuple[int | None, str]:
+    """The protocol step whose end is the target's state (``T`` and / or ``force`` of the step's
+    end point; the first such step), or None for the end of the protocol."""
+    if "T" not in t and "force" not in t:
+        return None, ""
+    T = _num(p, t, "T", f"{key}.T") if "T" in t else None
+    F = _num(p, t, "force", f"{key}.force") if "force" in t else None
+    what = ", ".join(s for s in (f"T = {T:g} C" if T is not None else "", f"force {F:g}" if F is not None else "") if s)
+    ends = []
+    for k, st in enumerate(scene.steps):
+        if st.until == "rupture":
+            continue
+        ends.append(f"T = {st.T:g} C, force {st.force:g}")
+        if (T is None or abs(st.T - T) <= 1e-9) and (F is None or abs(st.force - F) <= 1e-9):
+            return k, what
+    raise DesignError(p, f"{key}.T" if T is not None else f"{key}.force",
+                      f"no protocol step ends at {what} (the step ends: {'; '.join(ends) or 'none'}; "
+                      "a state is the end of a step: split the step there)")
+
+
 def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
     key = f"target[{q}]"
     t = _table(p, t, key)
     kind = t.get("kind")
     if kind not in KINDS:
         raise DesignError(p, f"{key}.kind", f"must be one of {', '.join(KINDS)}, got {kind!r}")
-    _keys(p, t, key, {"kind", "weight"} | TARGET_KEYS[kind])
+    _keys(p, t, key, {"kind", "weight", "T", "force"} | TARGET_KEYS[kind])
     w = _num(p, t, "weight", f"{key}.weight", default=1.0, lo=0.0, lo_open=True)
+    step, at = _state(p, t, key, scene)
     par: dict[str, Any] = {}
     if kind in ("curve", "quadric"):
         st = t.get("stretch", "free")
@@ -231,7 +256,7 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
             par["y"] = arr
         else:
             par["scene"] = _path(p, t["scene"], f"{key}.scene")
-    return TargetSpec(kind, w, par)
+    return TargetSpec(kind, w, par, step, at)
 
 
 def parse_design(raw: dict, p: str = "<design>") -> DesignSpec:

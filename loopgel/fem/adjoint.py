@@ -20,6 +20,8 @@
 
   summed over the cells of every lattice element (refine > 1).  ``ufl.derivative`` with respect to
   the DG0 Functions f and pre gives the form; p_U(pre^2 I1) inside R carries its pre-dependence.
+  At the end of any protocol step (a design with several states): the solve keeps the dof vector
+  of every step's end, the gradient there sets it back with that step's T and force.
 
 Serial only (the design loop runs on one process).
 """
@@ -205,6 +207,7 @@ class FractionSolver:
         fm = build_mesh(lat, self.settings.refine, compat.MPI.COMM_SELF)
         self.pb = FractionProblem(fm, self.settings, scene.T_init)
         self.backend: FractionBackend | None = None
+        self._states: dict[int, tuple[np.ndarray, float, float]] = {}  # step -> (dofs, T, force)
 
     @property
     def lattice(self) -> Lattice:
@@ -219,23 +222,53 @@ class FractionSolver:
         self.pb.set_lattice(lat)
         self.pb.timers = Timers()
         self.backend = be = FractionBackend(self.pb)
-        w = walk(NAME, self.scene, be, self.stepping, observer=observer)
+        self._states = {}
+        w = walk(NAME, self.scene, be, self.stepping, observer=_StateKeeper(self.pb, self._states, observer))
+        self._last = w.snapshots[-1].step
         return _solution(self.scene, self.pb, self.settings, self.stepping, w.records, w.snapshots, w.rupture,
                          w.failed_attempts, t0, None)
 
-    def gradient(self, dJdx: np.ndarray) -> np.ndarray:
-        """dJ/df per lattice element (E,) at the last solve's equilibrium, for dJ/dx (N, 3) at the
-        lattice nodes."""
+    def gradient(self, dJdx: np.ndarray, step: int | None = None) -> np.ndarray:
+        """dJ/df per lattice element (E,) at the last solve's equilibrium at the end of protocol
+        step ``step`` (None: the end of the path), for dJ/dx (N, 3) at the lattice nodes."""
         pb = self.pb
         nown = compat.owned_blocks(pb.V)
         node = pb.dof_node[:nown]
         rhs = np.zeros((nown, 3))
         sel = node >= 0
         rhs[sel] = np.asarray(dJdx, dtype=float)[node[sel]]
-        g_cell = pb.adjoint_gradient(rhs.ravel())
+        k = self._last if step is None else step
+        if k not in self._states:
+            raise SettingError("fem adjoint", f"the last solve did not reach the end of protocol step {k}")
+        last = self._states[self._last]
+        u, T, F = self._states[k]
+        try:
+            pb.set_state(u)
+            pb.params.value[0], pb.force = T, F
+            g_cell = pb.adjoint_gradient(rhs.ravel())
+        finally:
+            pb.set_state(last[0])
+            pb.params.value[0], pb.force = last[1], last[2]
         out = np.zeros(self.lattice.n_cells)
         np.add.at(out, pb.fm.cell_element[: pb.fm.n_owned_cells], g_cell)
         return out
+
+
+class _StateKeeper:
+    """An observer of the walk that keeps the dof vector at every step's end (and passes every
+    event on)."""
+
+    def __init__(self, pb: FractionProblem, states: dict, inner=None) -> None:
+        self.pb, self.states, self.inner = pb, states, inner
+
+    def on_record(self, record, progress: float) -> None:
+        if self.inner is not None:
+            self.inner.on_record(record, progress)
+
+    def on_snapshot(self, snapshot, records) -> None:
+        self.states[snapshot.step] = (self.pb.state(), float(snapshot.T), float(snapshot.force))
+        if self.inner is not None:
+            self.inner.on_snapshot(snapshot, records)
 
 
 def solve_fraction(scene: Scene, frac, settings: FemSettings | None = None, loops: str | None = None) -> Solution:
