@@ -163,7 +163,17 @@ def test_glsm_gradient_taylor(mode):
 
 
 # --- objectives, filter, scene writer, spec ------------------------------------------------------
-@pytest.mark.parametrize("kind", ["curve", "quadric", "curvature", "fold", "delta_z", "nodes", "points"])
+def dome_surface(radius=16.0, half=11.0, n=24):
+    """A spherical cap as (points, triangles) (scripts/make_dome_target.py)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_dome_target", ROOT / "scripts" / "make_dome_target.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.dome(radius, half, n)
+
+
+@pytest.mark.parametrize("kind", ["curve", "quadric", "curvature", "fold", "delta_z", "nodes", "points", "surface"])
 def test_objective_gradients(kind):
     """dJ/dx of every target kind against central differences on a curled, noisy sheet."""
     sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
@@ -177,6 +187,10 @@ def test_objective_gradients(kind):
     par = {"curve": {"kappa": [0.08, -0.04]}, "quadric": {"kx": 0.05, "ky": -0.03}, "curvature": {"value": 0.04},
            "fold": {"value": 120.0, "column": 9}, "delta_z": {"value": 5.0},
            "nodes": {"y": X + 0.3 * rng.standard_normal(X.shape)}}
+    if kind == "surface":
+        from loopgel.design.surface import HeightField
+
+        par["surface"] = {"surface": HeightField(*dome_surface(30.0, 14.0, 40)), "stretch": None}
     t = Target(kind, lat, **par.get(kind, {}))
     if kind == "points":
         t = Target(kind, lat, y=t.mid.X * 1.1 + 0.2 * rng.standard_normal(t.mid.X.shape))
@@ -523,3 +537,61 @@ def test_two_state_design_run(tmp_path):
     h = res["history"][-1]
     assert h["shape_error"] == max(h["shape_error[0]"], h["shape_error[1]"])
     assert res["target_descriptions"][0].endswith("at T = 28 C")
+
+
+# --- targets from mesh files (issue 27) -------------------------------------------------------------
+@pytest.mark.parametrize("ext", ["stl", "obj", "ply", "vtu"])
+def test_surface_target_from_mesh_files(tmp_path, ext):
+    """A dome written as STL / OBJ / PLY / VTU (meshio) is read back as the same height field; the
+    sheet laid on the dome itself (at the fitted scale, turned and moved) has shape error 0 and the
+    fitted scale; a quadric kx = ky = 1/R is the same target to the mesh's linear interpolation."""
+    import meshio
+
+    from loopgel.design.surface import HeightField, read_surface
+
+    pts, tri = dome_surface(16.0, 11.0, 44)
+    f = tmp_path / f"dome.{ext}"
+    meshio.write(str(f), meshio.Mesh(pts, [("triangle", tri)]), **({"binary": False} if ext in ("stl", "ply") else {}))
+    P, T = read_surface(f)
+    assert len(T) == len(tri)
+    hf = HeightField(P, T, str(f))
+    sc = small_scene()
+    raw = copy.deepcopy(SMALL)
+    raw["grid"]["elements"] = [6, 6, 2]
+    lat = build_lattice(parse_scene(raw, "sq.toml"))
+    t = Target("surface", lat, surface=hf, stretch=None)
+    y = t.layout(1.2)
+    Rz = np.array([[np.cos(0.3), -np.sin(0.3), 0.0], [np.sin(0.3), np.cos(0.3), 0.0], [0.0, 0.0, 1.0]])
+    x = np.zeros_like(lat.X)
+    p = t.mid.points(lat.X)
+    for q in range(t.mid.P):
+        x[(lat.X[:, 0] == p[q, 0]) & (lat.X[:, 1] == p[q, 1])] = y[q] @ Rz.T + 3.0
+    _, _, info = t.value_grad(x)
+    assert info["shape_error"] < 1e-6 and abs(info["stretch"] - 1.2) < 1e-5, info
+    quad = Target("quadric", lat, kx=1 / 16.0, ky=1 / 16.0, stretch=1.2)
+    assert quad.value_grad(x)[2]["shape_error"] < 0.01  # the sphere against its parabola, 7x7 sheet
+    del sc
+
+
+def test_surface_target_errors(tmp_path):
+    """A mesh file that cannot be read, holds no surface, or does not cover the sheet: one DesignError
+    naming the key."""
+    import meshio
+
+    from loopgel.design.run import make_design
+    from loopgel.design.spec import load_design
+
+    (tmp_path / "small.toml").write_text(dumps(SMALL))
+    (tmp_path / "junk.stl").write_text("not a mesh\n")
+    pts, tri = dome_surface(16.0, 11.0, 12)
+    meshio.write(str(tmp_path / "lines.vtu"), meshio.Mesh(pts, [("line", tri[:, :2])]))
+    meshio.write(str(tmp_path / "tiny.obj"), meshio.Mesh(pts * 0.05, [("triangle", tri)]))
+    for fname, key, what in (("junk.stl", "target[0].file", "cannot be read"),
+                             ("lines.vtu", "target[0].file", "no triangles"),
+                             ("missing.obj", "target[0].file", "no such file")):
+        with pytest.raises(DesignError) as e:
+            parse_design(_design_raw(tmp_path, target=[{"kind": "surface", "file": fname}]), str(tmp_path / "d.toml"))
+        assert f": {key}: " in str(e.value) and what in str(e.value), str(e.value)
+    (tmp_path / "d.toml").write_text(dumps(_design_raw(tmp_path, target=[{"kind": "surface", "file": "tiny.obj"}])))
+    with pytest.raises(DesignError, match="does not cover the sheet"):
+        make_design(load_design(tmp_path / "d.toml"), log=None)

@@ -8,8 +8,9 @@ Every target maps x to a dimensionless J >= 0 and its exact gradient (docs/desig
   lattice (at T_init).  The alignment is the Kabsch/Procrustes solution (a proper rotation); by the
   envelope theorem dJ/dp_i = 2 R^T (R p_i + t - y_i) / (P L0^2).  Analytic targets (``curve``, a
   planar curve of piecewise-constant curvature along x extruded along y; ``quadric``,
-  z = (kx u^2 + ky v^2)/2) are laid out on the mid-surface's lattice coordinates times an in-plane
-  stretch s, fitted too (``stretch = "free"``, the envelope theorem again) or given.
+  z = (kx u^2 + ky v^2)/2; ``surface``, a height field from a mesh file, ``design.surface``) are
+  laid out on the mid-surface's lattice coordinates times an in-plane stretch s, fitted too
+  (``stretch = "free"``, the envelope theorem again) or given.
   The *shape error* is the RMS distance over the target's size (its largest extent).
 * ``curvature``: the mean curvature H of the mid-surface (the grid formula below) against a
   target value, J = mean (H - H*)^2 L0^2; gradient by complex-step differentiation (exact to
@@ -28,6 +29,7 @@ H > 0 where the sheet bends towards +z (a cylinder of radius R curling up: H = 1
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -173,19 +175,30 @@ class Target:
     value: float = 0.0  # curvature H*, delta_z, fold angle (degrees)
     column: int = 0  # fold: the node column i
     step: int | None = None  # the state: the end of this protocol step (None: the end of the protocol)
+    surface: object | None = None  # surface: the target height field (design.surface.HeightField)
 
     def __post_init__(self) -> None:
         self.mid = MidSurface(self.lat)
         self.L0 = self.mid.L0
         self._s = 1.0
-        if self.kind in ("curve", "quadric"):
+        self._bounds = STRETCH_BOUNDS
+        if self.kind in ("curve", "quadric", "surface"):
             X = self.mid.X
             self._c = 0.5 * (X.min(axis=0) + X.max(axis=0))
             self._len = float(np.ptp(X[:, 0]))
+        if self.kind == "surface":
+            X = self.mid.X - self._c
+            smax = self.surface.max_scale(X[:, 0], X[:, 1]) * (1.0 - 1e-9)
+            s0 = 1.0 if self.stretch is None else self.stretch
+            if not np.all(np.isfinite(self.surface.z(s0 * X[:, 0], s0 * X[:, 1]))):
+                raise ValueError(f"the target surface {Path(self.surface.path).name} does not cover the sheet's "
+                                 f"mid-surface laid out at scale {s0:g} (the mesh's x-y extent "
+                                 f"{2 * self.surface.half[0]:g} x {2 * self.surface.half[1]:g})")
+            self._bounds = (STRETCH_BOUNDS[0], min(STRETCH_BOUNDS[1], smax))
 
     @property
     def positional(self) -> bool:
-        return self.kind in ("nodes", "points", "curve", "quadric")
+        return self.kind in ("nodes", "points", "curve", "quadric", "surface")
 
     # --- target positions ----------------------------------------------------------------------
     def layout(self, s: float) -> np.ndarray:
@@ -196,11 +209,13 @@ class Target:
             uu, inv = np.unique(u, return_inverse=True)
             cx, cz = curve_xz(uu, self.kappa, s * self._len)
             return np.stack([cx[inv], v, cz[inv]], axis=1)
+        if self.kind == "surface":
+            return np.stack([u, v, self.surface.z(u, v)], axis=1)
         return np.stack([u, v, 0.5 * (self.kx * u * u + self.ky * v * v)], axis=1)
 
     def target_points(self) -> np.ndarray:
         """The target positions at the last fitted stretch (for reports)."""
-        if self.kind in ("curve", "quadric"):
+        if self.kind in ("curve", "quadric", "surface"):
             return self.layout(self._s)
         return self.y
 
@@ -218,9 +233,9 @@ class Target:
         p = self.mid.points(x)
         if k == "points":
             J, gp, info = self._positions(p, self.y)
-        elif k in ("curve", "quadric"):
+        elif k in ("curve", "quadric", "surface"):
             if self.stretch is None:
-                res = minimize_scalar(lambda s: self._procrustes(p, self.layout(s))[0], bounds=STRETCH_BOUNDS,
+                res = minimize_scalar(lambda s: self._procrustes(p, self.layout(s))[0], bounds=self._bounds,
                                       method="bounded", options={"xatol": 1e-10})
                 self._s = float(res.x)
             else:

@@ -51,6 +51,10 @@ def _describe_kind(t) -> str:
         return "curve, curvature " + ", ".join(f"{k:g}" for k in p["kappa"]) + " along x" + _st(p)
     if t.kind == "quadric":
         return f"quadric z = (kx u^2 + ky v^2)/2, kx = {p['kx']:g}, ky = {p['ky']:g}" + _st(p)
+    if t.kind == "surface":
+        sc = p.get("stretch")
+        return f"surface of {Path(p['surface'].path).name}" + (
+            ", scale fitted" if sc is None else ("" if sc == 1.0 else f", scale {sc:g}"))
     if t.kind == "curvature":
         return f"mean curvature H = {p['value']:g}"
     if t.kind == "delta_z":
@@ -81,7 +85,12 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
             from loopgel.design.spec import DesignError
 
             raise DesignError(spec.path, "target", f"the target has {y.shape[0]} nodes, the sample {lat.n_nodes}")
-        t = Target(ts.kind, lat, weight=ts.weight, step=ts.step, **par)
+        try:
+            t = Target(ts.kind, lat, weight=ts.weight, step=ts.step, **par)
+        except ValueError as e:  # a surface that does not cover the sheet
+            from loopgel.design.spec import DesignError
+
+            raise DesignError(spec.path, "target", str(e)) from None
         if ts.kind == "points" and y.shape[0] != t.mid.P:
             from loopgel.design.spec import DesignError
 

@@ -12,7 +12,7 @@
     [solver.glsm]                            # overrides of the scene's solver settings
     tol = 1e-8
     [[target]]                               # one or more terms, summed with their weights
-    kind = "curve"                           # nodes | points | curve | quadric | curvature | delta_z | fold
+    kind = "curve"                           # nodes | points | curve | quadric | surface | curvature | ...
     curvature = [0.08, -0.08]
     T = 22.0                                 # optional: the state at the end of the protocol step ending
     force = 0.0                              # ... at this T (and force); default: the end of the protocol
@@ -48,7 +48,7 @@ from loopgel.core.scene import Scene, load_scene, read_text
 
 __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_design", "KINDS"]
 
-KINDS = ("nodes", "points", "curve", "quadric", "curvature", "delta_z", "fold")
+KINDS = ("nodes", "points", "curve", "quadric", "surface", "curvature", "delta_z", "fold")
 SOLVERS = ("glsm", "fem")
 MAX_ITERATIONS = 10000
 
@@ -183,6 +183,7 @@ TARGET_KEYS = {
     "points": {"file"},
     "curve": {"curvature", "stretch"},
     "quadric": {"kx", "ky", "stretch"},
+    "surface": {"file", "scale"},
     "curvature": {"H"},
     "delta_z": {"value"},
     "fold": {"i", "angle"},
@@ -231,6 +232,20 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
     elif kind == "quadric":
         par["kx"] = _num(p, t, "kx", f"{key}.kx")
         par["ky"] = _num(p, t, "ky", f"{key}.ky")
+    elif kind == "surface":
+        from loopgel.design.surface import HeightField, SurfaceError, read_surface
+
+        if "file" not in t:
+            raise DesignError(p, f"{key}.file", "missing (a mesh file: STL, OBJ, PLY, VTU, ...)")
+        f = _path(p, t["file"], f"{key}.file")
+        try:
+            par["surface"] = HeightField(*read_surface(f), path=f)
+        except SurfaceError as e:
+            raise DesignError(p, f"{key}.file", str(e)) from None
+        sc = t.get("scale", 1.0)
+        if sc != "free":
+            sc = _num(p, t, "scale", f"{key}.scale", default=1.0, lo=0.0, lo_open=True)
+        par["stretch"] = None if sc == "free" else sc
     elif kind == "curvature":
         par["value"] = _num(p, t, "H", f"{key}.H")
     elif kind == "delta_z":
