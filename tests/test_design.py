@@ -595,3 +595,26 @@ def test_surface_target_errors(tmp_path):
     (tmp_path / "d.toml").write_text(dumps(_design_raw(tmp_path, target=[{"kind": "surface", "file": "tiny.obj"}])))
     with pytest.raises(DesignError, match="does not cover the sheet"):
         make_design(load_design(tmp_path / "d.toml"), log=None)
+
+
+def test_warm_start_from_the_previous_path():
+    """The gLSM forward model starts every increment's Newton from the previous solve's equilibrium
+    there (moved by the path's change since): for a nearby f, the same equilibria as a cold solve
+    (to the Newton tolerance), every increment warm-started, and fewer Newton iterations."""
+    sc = small_scene(step=TWO_STATES)
+    st = sc.glsm.replace(tol=1e-11)
+    warm, cold = GlsmForward(sc, st), GlsmForward(sc, st)
+    cold.warm = False
+    rng = np.random.default_rng(8)
+    f = rng.uniform(0.2, 0.8, warm.n_design)
+    warm.solve(f)
+    assert warm.warm_hits == 0  # nothing to start from
+    f2 = np.clip(f + 0.05 * rng.standard_normal(f.size), 0, 1)
+    a, b = warm.solve(f2), cold.solve(f2)
+    n_inc = sum(r.kind == "increment" for r in a.records)
+    assert warm.warm_hits == n_inc  # every increment (the initial state is the stress-free start)
+    L = float(np.max(warm.lat.extent(b.x)))
+    for k in (0, 1):
+        assert np.max(np.abs(warm.x_at(k) - cold.x_at(k))) / L < 1e-9
+    its = [sum(r.iterations for r in s.records) for s in (a, b)]
+    assert its[0] < its[1], its

@@ -86,10 +86,58 @@ class _Forward:
         return ForwardFailed(f"{self.name}: the forward solve of the design failed: {e}")
 
 
+def _point(T: float, F: float) -> tuple[float, float]:
+    return (round(float(T), 12), round(float(F), 12))
+
+
+def warm_backend(lat: Lattice, settings, previous: dict | None):
+    """A gLSM backend whose Newton solve at a point (T, F) of the path starts from the previous
+    design iterate's equilibrium there (``previous``: point -> x, from the last solve), moved by
+    the current path's change since: x_prev(T, F) + (x_now - x_prev(point of x_now)).  Where that
+    start is inadmissible or its Newton fails, the ordinary start (the secant predictor, then the
+    current state).  ``path`` records this solve's equilibria for the next one."""
+    from loopgel.core.errors import ChainRupture
+    from loopgel.glsm.backend import GlsmBackend
+
+    class WarmBackend(GlsmBackend):
+        def __init__(self) -> None:
+            super().__init__(lat, settings)
+            self.previous, self.path, self.last = previous or {}, {}, None
+            self.warm_hits = 0
+
+        def _equilibrium(self, T: float, force: float):
+            key = _point(T, force)
+            x_old = self.previous.get(key)
+            res = None
+            if x_old is not None and self.last in self.previous:
+                guess = self.pb.admissible(x_old + (self.x - self.previous[self.last]))
+                if guess is not None:
+                    try:
+                        res = self.pb.equilibrate(guess, self.set.method, self.set.tol, max_iter=self.max_iter)
+                        self.predictor.accept(T, force, res[0])
+                        self.warm_hits += 1
+                    except (SolverError, ChainRupture):
+                        res = None
+            if res is None:
+                res = super()._equilibrium(T, force)
+            return res
+
+        def reach(self, T, force, dt):
+            att = super().reach(T, force, dt)
+            if att.ok and dt is None:
+                self.last = _point(T, force)
+                self.path[self.last] = self.x.copy()
+            return att
+
+    return WarmBackend()
+
+
 class GlsmForward(_Forward):
-    """The gLSM with the scene's (overridden) settings."""
+    """The gLSM with the scene's (overridden) settings; each solve warm-started from the previous
+    one's path (``warm_backend``; ``warm = False``: from the secant predictor as an ordinary run)."""
 
     name = "glsm"
+    warm = True
 
     def __init__(self, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
         super().__init__(scene, loops)
@@ -99,15 +147,20 @@ class GlsmForward(_Forward):
         self.settings = settings.replace(kernel="numpy") if settings.kernel == "auto" else settings
         self.stepping = stepping or scene.stepping
         self._pb = None
+        self._path: dict | None = None  # the last solve's equilibria (point -> x)
+        self.warm_hits = 0
 
     def solve(self, frac: np.ndarray) -> Solution:
         from loopgel.glsm.api import solve
 
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
+        be = warm_backend(lat, self.settings, self._path) if self.warm else None
         try:
-            sol = solve(self.scene, self.settings, stepping=self.stepping, lattice=lat)
+            sol = solve(self.scene, self.settings, stepping=self.stepping, lattice=lat, backend=be)
         except SolveFailure as e:
             raise self._failed(e) from None
+        if be is not None:
+            self._path, self.warm_hits = be.path, be.warm_hits
         self.lat, self.sol = lat, sol
         self._pb = None
         return sol

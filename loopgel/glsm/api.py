@@ -39,16 +39,17 @@ def check(scene: Scene, settings: GlsmSettings, comm=None) -> None:
 
 def solve(scene: Scene, settings: GlsmSettings | None = None, *, stepping: Stepping | None = None,
           resume: Resume | None = None, observer: Observer | None = None, comm=None,
-          lattice: Lattice | None = None) -> Solution:
+          lattice: Lattice | None = None, backend: GlsmBackend | None = None) -> Solution:
     """Run ``scene``'s protocol with the gLSM; raises SolveFailure (with ``.solution``, the run
     up to the last good state) when a step fails after all cutting.  ``lattice``: the scene's
-    lattice built beforehand (e.g. with a loop fraction, ``build_lattice(scene, frac=f)``)."""
+    lattice built beforehand (e.g. with a loop fraction, ``build_lattice(scene, frac=f)``);
+    ``backend``: a backend built on that lattice beforehand (a design's warm-started one)."""
     t0 = time.perf_counter()
     settings = settings or scene.glsm
     stepping = stepping or scene.stepping
     check(scene, settings, comm)
     lat = build_lattice(scene) if lattice is None else lattice
-    be = GlsmBackend(lat, settings)
+    be = GlsmBackend(lat, settings) if backend is None else backend
     try:
         w = walk(NAME, scene, be, stepping, resume=resume, observer=observer)
     except SolveFailure as e:
