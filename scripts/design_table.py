@@ -18,7 +18,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- design-results -->", "<!-- /design-results -->"
-ORDER = ("curl", "saddle", "s_strip")
+ORDER = ("curl", "saddle", "s_strip", "dome")
 
 
 def _pct(v) -> str:
