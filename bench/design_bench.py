@@ -9,7 +9,7 @@ time), as the ratio the adjoint saves.  Then one whole design run (``loopgel des
 evaluations, seconds; ``--iterations N`` shortens its budget to N iterations spread over the same
 beta stages, default the file's 60).  The machine load (os.getloadavg) is printed with the figures.
 
-``--warm N`` (gLSM): the forward solves of a design iterate sequence (N nearby loop fractions,
+``--warm N``: the forward solves of a design iterate sequence (N nearby loop fractions,
 each 0.02 rms from the last), cold (every solve from the stress-free start with the secant
 predictor, as before) and warm-started from the previous iterate's path (``design.forward``),
 side by side: per-solve seconds min/median and Newton iterations, and their ratios.
@@ -65,16 +65,16 @@ def bench_solver(name: str, repeat: int) -> dict:
     return {"setup": setup, "forward": tf, "adjoint": ta, "newton_its": its, "E": fw.n_design}
 
 
-def bench_warm(n: int) -> dict:
-    """gLSM forward solves along a sequence of nearby f: cold and warm side by side."""
-    from loopgel.design.forward import GlsmForward
+def bench_warm(n: int, name: str = "glsm") -> dict:
+    """Forward solves along a sequence of nearby f: cold and warm side by side."""
+    from loopgel.design.forward import make_forward
     from loopgel.design.spec import load_design
 
     spec = load_design(DESIGN)
-    st = spec.solver_settings("glsm")
+    st = spec.solver_settings(name)
     fws = {}
     for warm in (False, True):
-        fws[warm] = GlsmForward(spec.scene, st, spec.loops, spec.stepping())
+        fws[warm] = make_forward(name, spec.scene, st, spec.loops, spec.stepping())
         fws[warm].warm = warm
     rng = np.random.default_rng(0)
     f = np.clip(0.5 + 0.1 * (2 * rng.random(fws[True].n_design) - 1), 0, 1)
@@ -118,18 +118,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--iterations", type=int, default=0, help="design-run budget (0: the file's)")
     ap.add_argument("--solvers", default="glsm,fem")
-    ap.add_argument("--warm", type=int, default=0, help="only the warm-start comparison, N solves (gLSM)")
+    ap.add_argument("--warm", type=int, default=0, help="only the warm-start comparison, N solves per solver")
     args = ap.parse_args(argv)
     solvers = args.solvers.split(",")
     if args.warm:
-        r = bench_warm(args.warm)
-        (tc, ic), (tw, iw) = r[False], r[True]
-        print(f"gLSM forward along {args.warm} nearby iterates, {DESIGN.name}; {_load()}")
-        print(f"  cold: {min(tc):.2f}s/{statistics.median(tc):.2f}s (min/med), Newton its {ic}")
-        print(f"  warm: {min(tw):.2f}s/{statistics.median(tw):.2f}s (min/med), Newton its {iw}")
-        med = statistics.median(tc) / statistics.median(tw)
-        print(f"  cold/warm: time min {min(tc) / min(tw):.2f}x, median {med:.2f}x; Newton its "
-              f"{sum(ic) / sum(iw):.2f}x   ({_load()})")
+        for name in solvers:
+            r = bench_warm(args.warm, name)
+            (tc, ic), (tw, iw) = r[False], r[True]
+            print(f"{name} forward along {args.warm} nearby iterates, {DESIGN.name}; {_load()}")
+            print(f"  cold: {min(tc):.2f}s/{statistics.median(tc):.2f}s (min/med), Newton its {ic}")
+            print(f"  warm: {min(tw):.2f}s/{statistics.median(tw):.2f}s (min/med), Newton its {iw}")
+            med = statistics.median(tc) / statistics.median(tw)
+            print(f"  cold/warm: time min {min(tc) / min(tw):.2f}x, median {med:.2f}x; Newton its "
+                  f"{sum(ic) / sum(iw):.2f}x   ({_load()})")
         return 0
     print(f"design benchmark, {DESIGN.name} (18x6x2 sheet, 30 -> 15 C in 15 increments); {_load()}")
     print(f"{'solver':>6s} {'forward min/med':>17s} {'adjoint min/med':>17s} {'adj/fwd':>8s} "

@@ -114,3 +114,30 @@ def test_multi_state_gradients_glsm_gauss_and_fem_agree(fem_two_states):
     dJdx = targets[0].value_grad(g.x_at(0))[1]
     g0, f0g = g.gradient(dJdx, 0), fw.gradient(dJdx, 0)
     assert np.max(np.abs(g0 - f0g)) <= 1e-6 * np.max(np.abs(g0))
+
+
+def test_fem_warm_start_from_the_previous_path(fem_two_states):
+    """The FEM forward model starts every increment's Newton from the previous solve's state there:
+    for a nearby f the cold solve's equilibria (to the Newton tolerance), every increment warm,
+    fewer Newton iterations."""
+    from loopgel.core.lattice import build_lattice
+
+    fw = fem_two_states
+    rng = np.random.default_rng(8)
+    f = rng.uniform(0.2, 0.8, fw.n_design)
+    f2 = np.clip(f + 0.05 * rng.standard_normal(f.size), 0, 1)
+    fw.warm = False
+    cold = fw.solve(f2)
+    xc = [fw.x_at(k).copy() for k in (0, 1)]
+    fw.warm = True
+    try:
+        fw.solve(f)
+        warm = fw.solve(f2)
+    finally:
+        fw.warm = True
+    assert fw.warm_hits == sum(r.kind == "increment" for r in warm.records)
+    L = float(np.max(build_lattice(fw.scene).extent(cold.x)))
+    for k in (0, 1):
+        assert np.max(np.abs(fw.x_at(k) - xc[k])) / L < 1e-9
+    its = [sum(r.iterations for r in s.records) for s in (warm, cold)]
+    assert its[0] < its[1], its

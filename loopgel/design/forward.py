@@ -186,7 +186,8 @@ class GlsmForward(_Forward):
 
 
 class FemForward(_Forward):
-    """The FEM (``fem.adjoint.FractionSolver``: compiled once, one process)."""
+    """The FEM (``fem.adjoint.FractionSolver``: compiled once, one process; each solve
+    warm-started from the previous one's path)."""
 
     name = "fem"
 
@@ -208,6 +209,19 @@ class FemForward(_Forward):
         """dJ/df for dJ/dx at the end of protocol step ``step`` (None: the end of the path)."""
         self._check(self.sol, step)
         return self.solver.gradient(dJdx, step)
+
+    @property
+    def warm(self) -> bool:
+        """Each solve warm-started from the previous one's path (``fem.adjoint.FractionBackend``)."""
+        return self.solver.warm
+
+    @warm.setter
+    def warm(self, on: bool) -> None:
+        self.solver.warm = bool(on)
+
+    @property
+    def warm_hits(self) -> int:
+        return self.solver.warm_hits
 
 
 def make_forward(name: str, scene: Scene, settings=None, loops: str | None = None, stepping=None):

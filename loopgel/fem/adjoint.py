@@ -179,7 +179,37 @@ class FractionProblem(GelProblem):
 
 
 class FractionBackend(FemBackend):
-    """:class:`FemBackend` for a :class:`FractionProblem` (p_U from its one expression)."""
+    """:class:`FemBackend` for a :class:`FractionProblem` (p_U from its one expression).
+
+    Warm start (a design's next iterate): with ``previous`` (point (T, F) -> dof vector of the
+    last solve), each quasi-static point's Newton starts from the previous solve's state there,
+    moved by the path's change since (u_prev(T, F) + u_now - u_prev(last point)); where that start
+    is inadmissible or SNES fails from it, from the current state as without it.  ``path`` records
+    this solve's states for the next one."""
+
+    def __init__(self, pb, previous: dict | None = None) -> None:
+        super().__init__(pb)
+        self.previous, self.path, self.last = previous or {}, {}, None
+        self.warm_hits = 0
+
+    def reach(self, T: float, force: float, dt: float | None):
+        key = (round(float(T), 12), round(float(force), 12))
+        if dt is None and key in self.previous and self.last in self.previous:
+            saved = self.pb.state()
+            self.pb.set_state(self.previous[key] + (saved - self.previous[self.last]))
+            if self.pb.admissible(compat.petsc_vec(self.pb.u)):
+                att = super().reach(T, force, dt)
+                if att.ok:
+                    self.warm_hits += 1
+                    return self._record(key, att)
+            self.pb.set_state(saved)
+        att = super().reach(T, force, dt)
+        return self._record(key, att) if att.ok and dt is None else att
+
+    def _record(self, key, att):
+        self.last = key
+        self.path[key] = self.pb.state()
+        return att
 
     def _qp_pU(self, I1q: np.ndarray) -> np.ndarray:
         return compat.eval_expression(self.pb.pU_expr, self.pb.fm.mesh, self.pb.owned_cells).reshape(I1q.shape)
@@ -208,6 +238,9 @@ class FractionSolver:
         self.pb = FractionProblem(fm, self.settings, scene.T_init)
         self.backend: FractionBackend | None = None
         self._states: dict[int, tuple[np.ndarray, float, float]] = {}  # step -> (dofs, T, force)
+        self.warm = True  # each solve warm-started from the previous one's path (FractionBackend)
+        self._path: dict | None = None
+        self.warm_hits = 0
 
     @property
     def lattice(self) -> Lattice:
@@ -221,10 +254,11 @@ class FractionSolver:
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
         self.pb.set_lattice(lat)
         self.pb.timers = Timers()
-        self.backend = be = FractionBackend(self.pb)
+        self.backend = be = FractionBackend(self.pb, self._path if self.warm else None)
         self._states = {}
         w = walk(NAME, self.scene, be, self.stepping, observer=_StateKeeper(self.pb, self._states, observer))
         self._last = w.snapshots[-1].step
+        self._path, self.warm_hits = be.path, be.warm_hits
         return _solution(self.scene, self.pb, self.settings, self.stepping, w.records, w.snapshots, w.rupture,
                          w.failed_attempts, t0, None)
 
