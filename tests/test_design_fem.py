@@ -141,3 +141,67 @@ def test_fem_warm_start_from_the_previous_path(fem_two_states):
         assert np.max(np.abs(fw.x_at(k) - xc[k])) / L < 1e-9
     its = [sum(r.iterations for r in s.records) for s in (warm, cold)]
     assert its[0] < its[1], its
+
+
+MPI_GRADIENT = """
+import json, sys
+import numpy as np
+from mpi4py import MPI
+from loopgel.core.samples import bilayer_raw
+from loopgel.core.scene import parse_scene
+from loopgel.core.lattice import build_lattice
+from loopgel.design.forward import state_snapshot
+from loopgel.design.objectives import Target
+from loopgel.fem.adjoint import FractionSolver
+raw = bilayer_raw((4, 2, 2), T_end=27.0, increments=3)
+raw["protocol"]["step"] = [{"T": 28.0, "increments": 2}, {"T": 26.0, "increments": 2}]
+sc = parse_scene(raw, "small.toml")
+f = np.random.default_rng(7).uniform(0.1, 0.9, int(np.sum(sc.element_material >= 0)))
+fs = FractionSolver(sc, sc.fem.replace(tol=1e-12), frac=f, comm=MPI.COMM_WORLD)
+sol = fs.solve(f)
+out = {}
+for k in (0, 1):
+    x = state_snapshot(sol, k).x
+    dJdx = Target("curve", build_lattice(sc, frac=f), kappa=[0.05]).value_grad(x)[1] if x is not None else None
+    out[k] = fs.gradient(dJdx, k).tolist()
+if MPI.COMM_WORLD.rank == 0:
+    out["ranks"] = MPI.COMM_WORLD.size
+    print("RESULT" + json.dumps(out))
+"""
+
+
+@pytest.mark.mpi
+def test_fem_adjoint_under_mpirun_equals_serial(fem_two_states, tmp_path):
+    """The FEM adjoint gradient (each state of the two-state path) with the mesh distributed over 2
+    ranks equals the serial one to 1e-8 of its largest entry."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from loopgel.core.lattice import build_lattice
+    from loopgel.design.objectives import Target
+    from loopgel.fem import compat
+
+    launcher = compat.mpiexec_command(sys.executable)
+    if launcher is None:
+        pytest.skip("no mpirun/mpiexec")
+    (tmp_path / "grad.py").write_text(MPI_GRADIENT)
+    env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    r = subprocess.run([*launcher, "-n", "2", sys.executable, str(tmp_path / "grad.py")], capture_output=True,
+                       text=True, env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    par = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("RESULT"))[6:])
+    assert par["ranks"] == 2
+    fw = fem_two_states
+    f = np.random.default_rng(7).uniform(0.1, 0.9, fw.n_design)
+    fw.warm = False
+    fw.solve(f)
+    fw.warm = True
+    for k in (0, 1):
+        t = Target("curve", build_lattice(fw.scene, frac=f), kappa=[0.05])
+        g = fw.gradient(t.value_grad(fw.x_at(k))[1], k)
+        gp = np.asarray(par[str(k)])
+        print(f"state {k}: max |g_2 - g_1| / max |g_1| = {np.max(np.abs(gp - g)) / np.max(np.abs(g)):.2e}")
+        assert np.max(np.abs(gp - g)) <= 1e-8 * np.max(np.abs(g)), k

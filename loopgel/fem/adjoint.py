@@ -23,7 +23,9 @@
   At the end of any protocol step (a design with several states): the solve keeps the dof vector
   of every step's end, the gradient there sets it back with that step's T and force.
 
-Serial only (the design loop runs on one process).
+On one process by default; ``FractionSolver(..., comm=MPI.COMM_WORLD)`` distributes the mesh
+(the gradient is summed over the ranks, dJ/dx taken from rank 0; tested under ``mpirun -n 2``
+against the serial gradient); the design loop itself runs on one process.
 """
 
 from __future__ import annotations
@@ -62,8 +64,6 @@ class FractionProblem(GelProblem):
         lat = fm.lattice
         if lat.frac_law is None:
             raise SettingError("fem adjoint", "the lattice has no loop fraction (build_lattice(scene, frac=f))")
-        if fm.mesh.comm.size > 1:
-            raise SettingError("fem adjoint", "the loop-fraction FEM runs on one process (not under mpirun)")
         self._setup_spaces(fm, opts)
         msh, V = fm.mesh, self.V
         law = lat.frac_law
@@ -225,7 +225,7 @@ class FractionSolver:
     """One FEM problem (compiled once) solved for any loop fraction of a scene's sample."""
 
     def __init__(self, scene: Scene, settings: FemSettings | None = None, loops: str | None = None,
-                 stepping: Stepping | None = None, frac=None) -> None:
+                 stepping: Stepping | None = None, frac=None, comm=None) -> None:
         if scene.effects.kinetics or scene.effects.dynamics:
             raise SettingError("effects", "the loop-fraction FEM solves equilibria (no dynamics or kinetics)")
         self.scene, self.loops = scene, loops
@@ -234,7 +234,8 @@ class FractionSolver:
         fraction_pair(scene, loops)
         n = int(np.sum(scene.element_material >= 0))
         lat = build_lattice(scene, frac=np.full(n, 0.5) if frac is None else frac, loops=loops)
-        fm = build_mesh(lat, self.settings.refine, compat.MPI.COMM_SELF)
+        self.comm = compat.MPI.COMM_SELF if comm is None else comm
+        fm = build_mesh(lat, self.settings.refine, self.comm)
         self.pb = FractionProblem(fm, self.settings, scene.T_init)
         self.backend: FractionBackend | None = None
         self._states: dict[int, tuple[np.ndarray, float, float]] = {}  # step -> (dofs, T, force)
@@ -266,6 +267,7 @@ class FractionSolver:
         """dJ/df per lattice element (E,) at the last solve's equilibrium at the end of protocol
         step ``step`` (None: the end of the path), for dJ/dx (N, 3) at the lattice nodes."""
         pb = self.pb
+        dJdx = self.comm.bcast(dJdx if self.comm.rank == 0 else None, root=0)
         nown = compat.owned_blocks(pb.V)
         node = pb.dof_node[:nown]
         rhs = np.zeros((nown, 3))
@@ -285,7 +287,7 @@ class FractionSolver:
             pb.params.value[0], pb.force = last[1], last[2]
         out = np.zeros(self.lattice.n_cells)
         np.add.at(out, pb.fm.cell_element[: pb.fm.n_owned_cells], g_cell)
-        return out
+        return self.comm.allreduce(out, op=compat.MPI.SUM) if self.comm.size > 1 else out
 
 
 class _StateKeeper:
