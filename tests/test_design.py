@@ -166,7 +166,17 @@ def test_glsm_gradient_taylor(mode):
 
 
 # --- objectives, filter, scene writer, spec ------------------------------------------------------
-@pytest.mark.parametrize("kind", ["curve", "quadric", "curvature", "fold", "delta_z", "nodes", "points"])
+def dome_surface(radius=16.0, half=11.0, n=24):
+    """A spherical cap as (points, triangles) (scripts/make_dome_target.py)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_dome_target", ROOT / "scripts" / "make_dome_target.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.dome(radius, half, n)
+
+
+@pytest.mark.parametrize("kind", ["curve", "quadric", "curvature", "fold", "delta_z", "nodes", "points", "surface"])
 def test_objective_gradients(kind):
     """dJ/dx of every target kind against central differences on a curled, noisy sheet."""
     sc = load_scene(ROOT / "scenes" / "fig5a_bilayer.toml")
@@ -180,6 +190,10 @@ def test_objective_gradients(kind):
     par = {"curve": {"kappa": [0.08, -0.04]}, "quadric": {"kx": 0.05, "ky": -0.03}, "curvature": {"value": 0.04},
            "fold": {"value": 120.0, "column": 9}, "delta_z": {"value": 5.0},
            "nodes": {"y": X + 0.3 * rng.standard_normal(X.shape)}}
+    if kind == "surface":
+        from loopgel.design.surface import HeightField
+
+        par["surface"] = {"surface": HeightField(*dome_surface(30.0, 14.0, 40)), "stretch": None}
     t = Target(kind, lat, **par.get(kind, {}))
     if kind == "points":
         t = Target(kind, lat, y=t.mid.X * 1.1 + 0.2 * rng.standard_normal(t.mid.X.shape))
@@ -408,3 +422,202 @@ def test_refused_trial_points_are_backed_off_from():
     rho2, ev2 = dsg.run(np.full(3, 0.2), [1.0, 4.0], [15, 5])
     assert dsg.final_beta == 1.0 and 0.4 < rho2[0] <= 0.6 and ev2.terms["beta"] == 1.0, rho2
     assert np.array_equal(ev2.f, rho2)
+
+
+# --- several states along the protocol (issue 27) ------------------------------------------------
+TWO_STATES = [{"T": 28.0, "increments": 2}, {"T": 26.0, "increments": 2}]
+
+
+def two_state_targets(lat, rng):
+    """A curve at the end of the first step (28 C) and a node target plus a quadric at 26 C."""
+    return [Target("curve", lat, kappa=[0.05], step=0),
+            Target("nodes", lat, y=lat.X * 1.2 + 0.3 * rng.standard_normal(lat.X.shape), weight=0.5, step=1),
+            Target("quadric", lat, kx=0.03, ky=-0.02, step=1)]
+
+
+def multi_state_taylor(fw, rng):
+    """Taylor remainders of the multi-state objective of ``Design.evaluate_f`` (the design loop's
+    own sum over the states) along a random direction."""
+    from loopgel.design.optimize import Design
+
+    f0 = rng.uniform(0.25, 0.75, fw.n_design)
+    dsg = Design([fw], [two_state_targets(build_lattice(fw.scene, frac=f0, loops=fw.loops), rng)],
+                 build_lattice(fw.scene).cell_ijk, log=None)
+    ev = dsg.evaluate_f(f0)
+    pU = [s.fields["pU"].max() for s in fw.sol.snapshots[1:]]
+    d = rng.standard_normal(f0.size)
+    d *= 0.2 / np.max(np.abs(d))
+    hs = [0.4, 0.2, 0.1, 0.05]
+    rem = [abs(dsg.evaluate_f(f0 + h * d, gradient=False).J - ev.J - h * float(ev.grad @ d)) for h in hs]
+    return float(np.polyfit(np.log(hs), np.log(rem), 1)[0]), rem, ev, pU
+
+
+@pytest.mark.parametrize("mode", ["average", "gauss"])
+def test_glsm_multi_state_gradient_taylor(mode):
+    """Two states of one path (28 C and 26 C, loops partly open at both): the objective is the sum
+    of the targets at their states, its gradient the sum of each state's adjoint; Taylor remainder
+    of fitted order 1.8-2.2.  The two states' shapes differ (the second is not the first)."""
+    sc = small_scene(step=TWO_STATES)
+    fw = GlsmForward(sc, sc.glsm.replace(mode=mode, tol=1e-12))
+    order, rem, ev, pU = multi_state_taylor(fw, np.random.default_rng(3))
+    assert all(0.01 < p < 0.95 for p in pU), pU
+    assert np.max(np.abs(fw.x_at(0) - fw.x_at(1))) > 1e-3
+    assert set(ev.shape_errors) == {0, 1}  # the curve (28 C) and the nodes (26 C): one error per state
+    assert 1.8 <= order <= 2.2, (order, rem)
+
+
+def test_state_gradient_is_that_states_own():
+    """The gradient at an intermediate state is the adjoint of that state's equilibrium: the same as
+    the gradient of the scene whose protocol stops there."""
+    rng = np.random.default_rng(4)
+    sc = small_scene(step=TWO_STATES)
+    short = small_scene(step=TWO_STATES[:1])
+    a, b = GlsmForward(sc, sc.glsm.replace(tol=1e-12)), GlsmForward(short, short.glsm.replace(tol=1e-12))
+    f = rng.uniform(0.2, 0.8, a.n_design)
+    a.solve(f)
+    b.solve(f)
+    np.testing.assert_allclose(a.x_at(0), b.sol.x, rtol=0, atol=1e-12)
+    t = Target("curve", a.lat, kappa=[0.05])
+    g = t.value_grad(a.x_at(0))[1]
+    ga, gb = a.gradient(g, 0), b.gradient(g)
+    assert np.max(np.abs(ga - gb)) <= 1e-9 * np.max(np.abs(gb))
+    assert np.max(np.abs(a.gradient(g) - ga)) > 1e-3 * np.max(np.abs(ga))  # the end state's differs
+
+
+def test_fold_before_a_state_is_refused_after_it_is_not():
+    """A fold on the path before a state refuses that state's gradient; one after it does not."""
+    sc = small_scene(step=TWO_STATES)
+    fw = GlsmForward(sc)
+    fw.solve(np.full(fw.n_design, 0.5))
+    recs = list(fw.sol.records)
+    bad = StepRecord(1, "relaxation", 27.0, 0.0, 0.0, 0.5, 9, 1e-10, "relaxation")
+    fw.sol.records = recs + [bad]
+    z = np.zeros_like(fw.sol.x)
+    assert fw.gradient(z, 0).shape == (fw.n_design,)
+    with pytest.raises(NotDifferentiable, match="T = 27"):
+        fw.gradient(z, 1)
+    with pytest.raises(NotDifferentiable):
+        fw.gradient(z)
+
+
+def test_target_states_in_the_design_file(tmp_path):
+    """``T`` / ``force`` of a [[target]]: the protocol step ending there; a point that no step ends at
+    is one DesignError naming the key."""
+    raw = copy.deepcopy(SMALL)
+    raw["protocol"]["step"] = TWO_STATES
+    (tmp_path / "small.toml").write_text(dumps(raw))
+    d = _design_raw(tmp_path, target=[{"kind": "curve", "curvature": [0.05], "T": 28.0},
+                                      {"kind": "quadric", "kx": 0.1, "ky": 0.0, "T": 26.0, "force": 0.0},
+                                      {"kind": "delta_z", "value": 1.0}])
+    spec = parse_design(d, str(tmp_path / "d.toml"))
+    assert [t.step for t in spec.targets] == [0, 1, None]
+    assert spec.targets[0].at == "T = 28 C"
+    for bad, key in (({"T": 27.0}, "target[0].T"), ({"force": 2.0}, "target[0].force")):
+        with pytest.raises(DesignError) as e:
+            parse_design(_design_raw(tmp_path, target=[{"kind": "curve", "curvature": [0.05], **bad}]),
+                         str(tmp_path / "d.toml"))
+        assert f": {key}: no protocol step ends at" in str(e.value), str(e.value)
+
+
+def test_two_state_design_run(tmp_path):
+    """A short two-state design run end to end (a curve at 28 C, a quadric at 26 C): the results
+    table has one row per state for the continuous design and for the binary one, the history a
+    shape error per state, the largest of which is the run's shape error."""
+    from loopgel.design.run import run_design
+
+    raw = copy.deepcopy(SMALL)
+    raw["protocol"]["step"] = TWO_STATES
+    (tmp_path / "small.toml").write_text(dumps(raw))
+    d = _design_raw(tmp_path, check="none", solver={"name": "glsm", "glsm": {"tol": 1e-9}},
+                    target=[{"kind": "curve", "curvature": [0.05], "T": 28.0},
+                            {"kind": "quadric", "kx": 0.02, "ky": -0.02, "T": 26.0}],
+                    projection={"beta": [1.0], "iterations": [2]})
+    (tmp_path / "d.toml").write_text(dumps(d))
+    res = run_design(tmp_path / "d.toml", tmp_path / "out", log=lambda m: None, render=False)
+    states = [r["design"] for r in res["table"]]
+    assert states == ["continuous (beta 1)", "continuous, state T = 28 C", "continuous, state T = 26 C",
+                      "binary (design_scene.toml)", "binary, state T = 28 C", "binary, state T = 26 C"], states
+    h = res["history"][-1]
+    assert h["shape_error"] == max(h["shape_error[0]"], h["shape_error[1]"])
+    assert res["target_descriptions"][0].endswith("at T = 28 C")
+
+
+# --- targets from mesh files (issue 27) -------------------------------------------------------------
+@pytest.mark.parametrize("ext", ["stl", "obj", "ply", "vtu"])
+def test_surface_target_from_mesh_files(tmp_path, ext):
+    """A dome written as STL / OBJ / PLY / VTU (meshio) is read back as the same height field; the
+    sheet laid on the dome itself (at the fitted scale, turned and moved) has shape error 0 and the
+    fitted scale; a quadric kx = ky = 1/R is the same target to the mesh's linear interpolation."""
+    import meshio
+
+    from loopgel.design.surface import HeightField, read_surface
+
+    pts, tri = dome_surface(16.0, 11.0, 44)
+    f = tmp_path / f"dome.{ext}"
+    meshio.write(str(f), meshio.Mesh(pts, [("triangle", tri)]), **({"binary": False} if ext in ("stl", "ply") else {}))
+    P, T = read_surface(f)
+    assert len(T) == len(tri)
+    hf = HeightField(P, T, str(f))
+    sc = small_scene()
+    raw = copy.deepcopy(SMALL)
+    raw["grid"]["elements"] = [6, 6, 2]
+    lat = build_lattice(parse_scene(raw, "sq.toml"))
+    t = Target("surface", lat, surface=hf, stretch=None)
+    y = t.layout(1.2)
+    Rz = np.array([[np.cos(0.3), -np.sin(0.3), 0.0], [np.sin(0.3), np.cos(0.3), 0.0], [0.0, 0.0, 1.0]])
+    x = np.zeros_like(lat.X)
+    p = t.mid.points(lat.X)
+    for q in range(t.mid.P):
+        x[(lat.X[:, 0] == p[q, 0]) & (lat.X[:, 1] == p[q, 1])] = y[q] @ Rz.T + 3.0
+    _, _, info = t.value_grad(x)
+    assert info["shape_error"] < 1e-6 and abs(info["stretch"] - 1.2) < 1e-5, info
+    quad = Target("quadric", lat, kx=1 / 16.0, ky=1 / 16.0, stretch=1.2)
+    assert quad.value_grad(x)[2]["shape_error"] < 0.01  # the sphere against its parabola, 7x7 sheet
+    del sc
+
+
+def test_surface_target_errors(tmp_path):
+    """A mesh file that cannot be read, holds no surface, or does not cover the sheet: one DesignError
+    naming the key."""
+    import meshio
+
+    from loopgel.design.run import make_design
+    from loopgel.design.spec import load_design
+
+    (tmp_path / "small.toml").write_text(dumps(SMALL))
+    (tmp_path / "junk.stl").write_text("not a mesh\n")
+    pts, tri = dome_surface(16.0, 11.0, 12)
+    meshio.write(str(tmp_path / "lines.vtu"), meshio.Mesh(pts, [("line", tri[:, :2])]))
+    meshio.write(str(tmp_path / "tiny.obj"), meshio.Mesh(pts * 0.05, [("triangle", tri)]))
+    for fname, key, what in (("junk.stl", "target[0].file", "cannot be read"),
+                             ("lines.vtu", "target[0].file", "no triangles"),
+                             ("missing.obj", "target[0].file", "no such file")):
+        with pytest.raises(DesignError) as e:
+            parse_design(_design_raw(tmp_path, target=[{"kind": "surface", "file": fname}]), str(tmp_path / "d.toml"))
+        assert f": {key}: " in str(e.value) and what in str(e.value), str(e.value)
+    (tmp_path / "d.toml").write_text(dumps(_design_raw(tmp_path, target=[{"kind": "surface", "file": "tiny.obj"}])))
+    with pytest.raises(DesignError, match="does not cover the sheet"):
+        make_design(load_design(tmp_path / "d.toml"), log=None)
+
+
+def test_warm_start_from_the_previous_path():
+    """The gLSM forward model starts every increment's Newton from the previous solve's equilibrium
+    there (moved by the path's change since): for a nearby f, the same equilibria as a cold solve
+    (to the Newton tolerance), every increment warm-started, and fewer Newton iterations."""
+    sc = small_scene(step=TWO_STATES)
+    st = sc.glsm.replace(tol=1e-11)
+    warm, cold = GlsmForward(sc, st), GlsmForward(sc, st)
+    cold.warm = False
+    rng = np.random.default_rng(8)
+    f = rng.uniform(0.2, 0.8, warm.n_design)
+    warm.solve(f)
+    assert warm.warm_hits == 0  # nothing to start from
+    f2 = np.clip(f + 0.05 * rng.standard_normal(f.size), 0, 1)
+    a, b = warm.solve(f2), cold.solve(f2)
+    n_inc = sum(r.kind == "increment" for r in a.records)
+    assert warm.warm_hits == n_inc  # every increment (the initial state is the stress-free start)
+    L = float(np.max(warm.lat.extent(b.x)))
+    for k in (0, 1):
+        assert np.max(np.abs(warm.x_at(k) - cold.x_at(k))) / L < 1e-9
+    its = [sum(r.iterations for r in s.records) for s in (a, b)]
+    assert its[0] < its[1], its

@@ -1,11 +1,15 @@
 """The forward model of a design: loop fraction f -> equilibrium node positions, and dJ/df.
 
 Both solvers walk the scene's whole protocol from the stress-free start at T_init (the path in
-temperature is part of the forward model) and give the adjoint gradient at its end
-(``glsm.adjoint``, ``fem.adjoint``).  The final equilibrium is a smooth function of f unless a
+temperature is part of the forward model) and give the adjoint gradient at the end of any of its
+steps (``glsm.adjoint``, ``fem.adjoint``): a design with several states (one target at 22 C,
+one at 15 C) solves the path once and differentiates each state's equilibrium
+R(x_k, f; T_k, F_k) = 0 on its own (the quasi-static path only selects the branch; x_k is a
+function of f alone).  The final equilibrium is a smooth function of f unless a
 fold is crossed on the way; the path says so (an increment reached by pseudo-transient
 relaxation, kind ``"relaxation"``, or, in the gLSM, by a FIRE burst after Newton found the end
-of a branch): then :class:`NotDifferentiable` is raised and nothing is differentiated.
+of a branch) before the state: then :class:`NotDifferentiable` is raised and nothing is
+differentiated.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from loopgel.core.lattice import Lattice, fraction_pair
 from loopgel.core.scene import Scene
 from loopgel.runner.registry import SOLVERS, fraction_solver
 
-__all__ = ["NotDifferentiable", "ForwardFailed", "Forward", "GlsmForward", "FemForward", "make_forward", "fold_on_path"]
+__all__ = ["NotDifferentiable", "ForwardFailed", "Forward", "GlsmForward", "FemForward", "make_forward",
+           "fold_on_path", "state_snapshot"]
 
 
 class NotDifferentiable(SolverError):
@@ -29,14 +34,27 @@ class ForwardFailed(SolverError):
     """The forward solve of a design failed after all step cutting."""
 
 
-def fold_on_path(sol: Solution) -> str | None:
-    """A description of the first fold crossed on the solution's path, or None."""
+def fold_on_path(sol: Solution, step: int | None = None) -> str | None:
+    """A description of the first fold crossed on the solution's path (up to the end of protocol
+    step ``step``; None: the whole path), or None."""
     for r in sol.records:
+        if step is not None and r.step > step:
+            break
         if r.kind == "relaxation":
             return f"T = {r.T:g} C, force {r.force:g}, reached by pseudo-transient relaxation"
         if int(r.extra.get("fallbacks", 0)) > 0:
             return f"T = {r.T:g} C, force {r.force:g}, reached by a FIRE burst past the end of a branch"
     return None
+
+
+def state_snapshot(sol: Solution, step: int | None = None):
+    """The snapshot at the end of protocol step ``step`` (None: the end of the path)."""
+    if step is None:
+        return sol.final
+    for snap in sol.snapshots:
+        if snap.step == step:
+            return snap
+    raise ForwardFailed(f"{sol.solver}: the path did not reach the end of protocol step {step}")
 
 
 class _Forward:
@@ -54,8 +72,12 @@ class _Forward:
         self.lat: Lattice | None = None
         self.n_design = int(np.sum(scene.element_material >= 0))
 
-    def _check(self, sol: Solution) -> None:
-        fold = fold_on_path(sol)
+    def x_at(self, step: int | None = None) -> np.ndarray:
+        """Node positions at the end of protocol step ``step`` (None: the end) of the last solve."""
+        return state_snapshot(self.sol, step).x
+
+    def _check(self, sol: Solution, step: int | None = None) -> None:
+        fold = fold_on_path(sol, step)
         if fold is not None:
             raise NotDifferentiable(f"{self.name}: the path from T_init crosses a fold ({fold}): the final equilibrium "
                                     "is not a differentiable function of the loop fraction there; refusing to "
@@ -66,8 +88,9 @@ class _Forward:
 
 
 class Forward(_Forward):
-    """The forward model of solver ``name``: the solver module's ``fraction_solver`` (the gLSM
-    with the numpy kernels; the FEM compiled once, one process), from the registry."""
+    """The forward model of solver ``name``: the solver module's ``fraction_solver``, from the
+    registry (the gLSM with the numpy kernels; the FEM compiled once); each solve warm-started
+    from the previous one's path."""
 
     def __init__(self, name: str, scene: Scene, settings=None, loops: str | None = None, stepping=None) -> None:
         super().__init__(scene, loops)
@@ -83,9 +106,23 @@ class Forward(_Forward):
         self.lat, self.sol = self.solver.lattice, sol
         return sol
 
-    def gradient(self, dJdx: np.ndarray) -> np.ndarray:
-        self._check(self.sol)
-        return self.solver.gradient(dJdx)
+    def gradient(self, dJdx: np.ndarray, step: int | None = None) -> np.ndarray:
+        """dJ/df for dJ/dx at the end of protocol step ``step`` (None: the end of the path)."""
+        self._check(self.sol, step)
+        return self.solver.gradient(dJdx, step)
+
+    @property
+    def warm(self) -> bool:
+        """Each solve warm-started from the previous one's path (the solver's FractionSolver.warm)."""
+        return self.solver.warm
+
+    @warm.setter
+    def warm(self, on: bool) -> None:
+        self.solver.warm = bool(on)
+
+    @property
+    def warm_hits(self) -> int:
+        return self.solver.warm_hits
 
 
 class GlsmForward(Forward):

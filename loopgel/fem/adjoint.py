@@ -20,8 +20,12 @@
 
   summed over the cells of every lattice element (refine > 1).  ``ufl.derivative`` with respect to
   the DG0 Functions f and pre gives the form; p_U(pre^2 I1) inside R carries its pre-dependence.
+  At the end of any protocol step (a design with several states): the solve keeps the dof vector
+  of every step's end, the gradient there sets it back with that step's T and force.
 
-Serial only (the design loop runs on one process).
+On one process by default; ``FractionSolver(..., comm=MPI.COMM_WORLD)`` distributes the mesh
+(the gradient is summed over the ranks, dJ/dx taken from rank 0; tested under ``mpirun -n 2``
+against the serial gradient); the design loop itself runs on one process.
 """
 
 from __future__ import annotations
@@ -62,8 +66,6 @@ class FractionProblem(GelProblem):
         lat = fm.lattice
         if lat.frac_law is None:
             raise SettingError("fem adjoint", "the lattice has no loop fraction (build_lattice(scene, frac=f))")
-        if fm.mesh.comm.size > 1:
-            raise SettingError("fem adjoint", "the loop-fraction FEM runs on one process (not under mpirun)")
         self._setup_spaces(fm, opts)
         msh, V = fm.mesh, self.V
         law = lat.frac_law
@@ -150,7 +152,37 @@ class FractionProblem(GelProblem):
 
 
 class FractionBackend(FemBackend):
-    """:class:`FemBackend` for a :class:`FractionProblem` (p_U from its one expression)."""
+    """:class:`FemBackend` for a :class:`FractionProblem` (p_U from its one expression).
+
+    Warm start (a design's next iterate): with ``previous`` (point (T, F) -> dof vector of the
+    last solve), each quasi-static point's Newton starts from the previous solve's state there,
+    moved by the path's change since (u_prev(T, F) + u_now - u_prev(last point)); where that start
+    is inadmissible or SNES fails from it, from the current state as without it.  ``path`` records
+    this solve's states for the next one."""
+
+    def __init__(self, pb, previous: dict | None = None) -> None:
+        super().__init__(pb)
+        self.previous, self.path, self.last = previous or {}, {}, None
+        self.warm_hits = 0
+
+    def reach(self, T: float, force: float, dt: float | None):
+        key = (round(float(T), 12), round(float(force), 12))
+        if dt is None and key in self.previous and self.last in self.previous:
+            saved = self.pb.state()
+            self.pb.set_state(self.previous[key] + (saved - self.previous[self.last]))
+            if self.pb.admissible(compat.petsc_vec(self.pb.u)):
+                att = super().reach(T, force, dt)
+                if att.ok:
+                    self.warm_hits += 1
+                    return self._record(key, att)
+            self.pb.set_state(saved)
+        att = super().reach(T, force, dt)
+        return self._record(key, att) if att.ok and dt is None else att
+
+    def _record(self, key, att):
+        self.last = key
+        self.path[key] = self.pb.state()
+        return att
 
     def _qp_pU(self, I1q: np.ndarray) -> np.ndarray:
         return compat.eval_expression(self.pb.pU_expr, self.pb.fm.mesh, self.pb.owned_cells).reshape(I1q.shape)
@@ -166,7 +198,7 @@ class FractionSolver:
     """One FEM problem (compiled once) solved for any loop fraction of a scene's sample."""
 
     def __init__(self, scene: Scene, settings: FemSettings | None = None, loops: str | None = None,
-                 stepping: Stepping | None = None, frac=None) -> None:
+                 stepping: Stepping | None = None, frac=None, comm=None) -> None:
         if scene.effects.kinetics or scene.effects.dynamics:
             raise SettingError("effects", "the loop-fraction FEM solves equilibria (no dynamics or kinetics)")
         self.scene, self.loops = scene, loops
@@ -175,9 +207,14 @@ class FractionSolver:
         fraction_pair(scene, loops)
         n = int(np.sum(scene.element_material >= 0))
         lat = build_lattice(scene, frac=np.full(n, 0.5) if frac is None else frac, loops=loops)
-        fm = build_mesh(lat, self.settings.refine, compat.MPI.COMM_SELF)
+        self.comm = compat.MPI.COMM_SELF if comm is None else comm
+        fm = build_mesh(lat, self.settings.refine, self.comm)
         self.pb = FractionProblem(fm, self.settings, scene.T_init)
         self.backend: FractionBackend | None = None
+        self._states: dict[int, tuple[np.ndarray, float, float]] = {}  # step -> (dofs, T, force)
+        self.warm = True  # each solve warm-started from the previous one's path (FractionBackend)
+        self._path: dict | None = None
+        self.warm_hits = 0
 
     @property
     def lattice(self) -> Lattice:
@@ -189,22 +226,56 @@ class FractionSolver:
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
         self.pb.set_lattice(lat)
         self.pb.timers = Timers()
-        self.backend = be = FractionBackend(self.pb)
-        return run_protocol(self.scene, self.pb, self.settings, self.stepping, backend=be, observer=observer, t0=t0)
+        self.backend = be = FractionBackend(self.pb, self._path if self.warm else None)
+        self._states = {}
+        sol = run_protocol(self.scene, self.pb, self.settings, self.stepping, backend=be,
+                           observer=_StateKeeper(self.pb, self._states, observer), t0=t0)
+        self._last = sol.snapshots[-1].step
+        self._path, self.warm_hits = be.path, be.warm_hits
+        return sol
 
-    def gradient(self, dJdx: np.ndarray) -> np.ndarray:
-        """dJ/df per lattice element (E,) at the last solve's equilibrium, for dJ/dx (N, 3) at the
-        lattice nodes."""
+    def gradient(self, dJdx: np.ndarray, step: int | None = None) -> np.ndarray:
+        """dJ/df per lattice element (E,) at the last solve's equilibrium at the end of protocol
+        step ``step`` (None: the end of the path), for dJ/dx (N, 3) at the lattice nodes."""
         pb = self.pb
+        dJdx = self.comm.bcast(dJdx if self.comm.rank == 0 else None, root=0)
         nown = compat.owned_blocks(pb.V)
         node = pb.dof_node[:nown]
         rhs = np.zeros((nown, 3))
         sel = node >= 0
         rhs[sel] = np.asarray(dJdx, dtype=float)[node[sel]]
-        g_cell = pb.adjoint_gradient(rhs.ravel())
+        k = self._last if step is None else step
+        if k not in self._states:
+            raise SettingError("fem adjoint", f"the last solve did not reach the end of protocol step {k}")
+        last = self._states[self._last]
+        u, T, F = self._states[k]
+        try:
+            pb.set_state(u)
+            pb.params.value[0], pb.force = T, F
+            g_cell = pb.adjoint_gradient(rhs.ravel())
+        finally:
+            pb.set_state(last[0])
+            pb.params.value[0], pb.force = last[1], last[2]
         out = np.zeros(self.lattice.n_cells)
         np.add.at(out, pb.fm.cell_element[: pb.fm.n_owned_cells], g_cell)
-        return out
+        return self.comm.allreduce(out, op=compat.MPI.SUM) if self.comm.size > 1 else out
+
+
+class _StateKeeper:
+    """An observer of the walk that keeps the dof vector at every step's end (and passes every
+    event on)."""
+
+    def __init__(self, pb: FractionProblem, states: dict, inner=None) -> None:
+        self.pb, self.states, self.inner = pb, states, inner
+
+    def on_record(self, record, progress: float) -> None:
+        if self.inner is not None:
+            self.inner.on_record(record, progress)
+
+    def on_snapshot(self, snapshot, records) -> None:
+        self.states[snapshot.step] = (self.pb.state(), float(snapshot.T), float(snapshot.force))
+        if self.inner is not None:
+            self.inner.on_snapshot(snapshot, records)
 
 
 def solve_fraction(scene: Scene, frac, settings: FemSettings | None = None, loops: str | None = None) -> Solution:
