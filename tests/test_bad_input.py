@@ -503,7 +503,8 @@ def test_full_disk_while_resuming_leaves_the_folder_as_it_was(tmp_path, capsys, 
     before = digest(out)
     _full_disk_at(monkeypatch, ".vtu")
     rc, _, err = call(["run", str(scene), "--out", str(out), "--quiet", "--resume"], capsys)
-    assert_one_line(rc, err, 2, "the files of protocol step 1 could not be written (No space left on device)")
+    # the first thing the resumed run writes (the next accepted point's frame) finds the disk full
+    assert_one_line(rc, err, 2, "could not be written (No space left on device)", "are kept")
     assert digest(out) == before
 
 
