@@ -103,6 +103,8 @@ def _render_one(
     overlay=None,
     categories: list[str] | None = None,
     colours: list[str] | None = None,
+    frame=None,
+    scale_bar: float | None = None,
 ) -> bytes:
     """Render the deformed lattice, coloured by a cell or point field; returns PNG bytes.
 
@@ -112,7 +114,11 @@ def _render_one(
     (``colours``, default :data:`MATERIAL_COLOURS`); for a uniform field (:func:`uniform_value`)
     one colour and the line "label = value (uniform)".
     ``overlay``: (points, cells) of a second mesh (hexahedra or quadrilaterals) drawn as a red
-    wireframe over it (e.g. a target shape)."""
+    wireframe over it (e.g. a target shape).
+    ``frame``: bounds (xmin, xmax, ymin, ymax, zmin, zmax) the camera is set to instead of the
+    sample's own, the same for every picture of one figure (:func:`common_frame`), with a
+    parallel projection, so that a swollen state is drawn larger by its stretch; ``scale_bar``: a
+    black bar of that length along x at the frame's front bottom edge, labelled with it (lattice length units)."""
     import pyvista as pv
 
     pv.OFF_SCREEN = True
@@ -155,13 +161,33 @@ def _render_one(
     if overlay is not None:
         ox, oc = overlay
         p.add_mesh(_grid(_Cells(np.asarray(oc, dtype=np.int64)), ox), style="wireframe", color="red", line_width=2)
+    if scale_bar is not None and frame is not None:
+        x0, _, y0, y1, z0, z1 = frame  # the front bottom edge of the frame as the view sees it
+        y, z = {"xz": (y0, z0), "xy": (y0, z1)}.get(view, (y1, z0))
+        a, b = np.array([x0, y, z]), np.array([x0 + scale_bar, y, z])
+        p.add_mesh(pv.Line(a, b), color="black", line_width=5)
+        p.add_point_labels([0.5 * (a + b)], [f"{scale_bar:g} (scale)"], font_size=max(12, size[0] // 32), shape=None,
+                           text_color="black", show_points=False, always_visible=True)
+    bounds = None if frame is None else tuple(float(v) for v in frame)
+    if bounds is not None:  # orthographic: one length is one size on every picture of the figure
+        p.enable_parallel_projection()
     if view == "xz":
-        p.view_xz()
+        p.view_xz(bounds=bounds)
     elif view == "xy":
-        p.view_xy()
+        p.view_xy(bounds=bounds)
     else:
-        p.view_isometric()
-    p.camera.zoom(1.15)
+        p.view_isometric(bounds=bounds)
+    if bounds is None:
+        p.camera.zoom(1.15)
+    else:  # the camera of the frame, not of this sample (pyvista's reset keeps the actors' scale)
+        lo, hi = np.array(bounds[0::2]), np.array(bounds[1::2])
+        ctr, r = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+        cam = p.camera
+        d = np.array(cam.position) - np.array(cam.focal_point)
+        d /= np.linalg.norm(d)
+        cam.focal_point, cam.position = tuple(ctr), tuple(ctr + 4.0 * r * d)
+        cam.parallel_scale = 0.95 * r  # the frame's bounding sphere fills the picture's height
+        p.renderer.ResetCameraClippingRange()
     p.subplot(len(rows) - 1, 0)
     strip_px = size[1] * _STRIP / sum(rows)
     x0 = 0.15
@@ -187,6 +213,19 @@ def _render_one(
     img = p.screenshot(return_img=True)
     p.close()
     return png_bytes(img)
+
+
+def common_frame(states: list[np.ndarray], margin: float = 0.04) -> tuple[tuple[float, ...], float]:
+    """One camera frame for the pictures of one figure: the bounds of every state (node positions)
+    with a margin, and a scale-bar length (1, 2 or 5 x 10^k, about a quarter of the widest extent)."""
+    pts = np.concatenate([np.asarray(x, float).reshape(-1, 3) for x in states])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = margin * float(np.max(hi - lo))
+    lo, hi = lo - pad, hi + pad
+    target = 0.25 * float(np.max(hi - lo))
+    k = 10.0 ** np.floor(np.log10(target))
+    bar = max((m * k for m in (1.0, 2.0, 5.0) if m * k <= target), default=k)
+    return (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]), float(bar)
 
 
 def png_bytes(img: np.ndarray) -> bytes:

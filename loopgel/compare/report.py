@@ -349,16 +349,20 @@ def build_html(scene: Scene, res: dict, sols: dict, defer_total: bool = False) -
     ff = element_fields_from_positions(lat, xf, pf)
     clim = _fixed_clim(float(min(fa["phi"].min(), ff["phi"].min())), float(max(fa["phi"].max(), ff["phi"].max())))
     nmat = len(scene.material_names)
+    T_end = scene.steps[-1].T  # the end state's temperature, in every end-state picture's title
     imgs = [
         _img(
-            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material", title="initial (T_init)",
+            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material",
+                           title=f"initial, T = {scene.T_init:g} C",
                            categories=list(scene.material_names), colours=MATERIAL_COLOURS[:nmat]), "initial"
         ),
         _img(
-            render_lattice(lat, xa, cell_scalars=fa["phi"], label="phi", clim=clim, title="gLSM (element averages)"),
+            render_lattice(lat, xa, cell_scalars=fa["phi"], label="phi", clim=clim,
+                           title=f"gLSM (element averages), T = {T_end:g} C"),
             "glsm",
         ),
-        _img(render_lattice(lat, xf, cell_scalars=ff["phi"], label="phi", clim=clim, title="FEM Q1, k = 1"), "fem"),
+        _img(render_lattice(lat, xf, cell_scalars=ff["phi"], label="phi", clim=clim,
+                            title=f"FEM Q1, k = 1, T = {T_end:g} C"), "fem"),
     ]
     d2 = np.linalg.norm(xg - xf, axis=1) / max(lat.extent(xf))
     imgs.append(
@@ -370,7 +374,7 @@ def build_html(scene: Scene, res: dict, sols: dict, defer_total: bool = False) -
                 label="node distance gLSM (Gauss) - FEM / sample size",
                 cmap="YlOrRd",
                 clim=(0.0, max(float(d2.max()), STEP2_TOL)),
-                title="difference, ladder step 2",
+                title=f"difference, ladder step 2, T = {T_end:g} C",
             ),
             "difference step 2",
         )
@@ -387,7 +391,7 @@ def build_html(scene: Scene, res: dict, sols: dict, defer_total: bool = False) -
                 label="node distance gLSM (averages) - FEM / sample size",
                 cmap="YlOrRd",
                 clim=(0.0, max(float(d3.max()), STEP2_TOL)),
-                title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]})",
+                title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]}), T = {T_end:g} C",
             ),
             "difference step 3",
         )

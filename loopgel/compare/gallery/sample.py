@@ -123,8 +123,16 @@ def pictures(s: Sample, start: Run | None, ends: dict[str, Run], *, what: str = 
 
 def render_all(samples: list[Sample]) -> None:
     """Render every queued picture of ``samples`` in one child process (compare.render)."""
-    from loopgel.compare.render import render_many
+    from loopgel.compare.render import common_frame, render_many
 
+    for s in samples:  # one camera and one scale bar for the pictures of a figure, per view
+        views = {job[2].get("view", "iso") for _, job in s.jobs}
+        for view in views:
+            mine = [job for _, job in s.jobs if job[2].get("view", "iso") == view]
+            frame, bar = common_frame([x for x, _, _ in mine])
+            for _, _, kw in mine:
+                kw.setdefault("frame", frame)
+                kw.setdefault("scale_bar", bar)
     queue = [(s, i, job) for s in samples for i, job in s.jobs]
     if not queue:
         return
