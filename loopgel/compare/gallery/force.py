@@ -214,9 +214,11 @@ def _force_plot(s: Sample, ramp: dict[float, dict]) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
     styles = {"glsm": "-", "fem1": "--", "fem2": ":"}
+    handles: dict[str, object] = {}
     for ax, (T, runs) in zip(axes, ramp.items()):
         ax2 = ax.twinx()
         for v, r in runs.items():
@@ -224,18 +226,28 @@ def _force_plot(s: Sample, ramp: dict[float, dict]) -> None:
                 continue
             rec = [q for q in r.sol.records if q.kind in ("time_step", "rupture")]
             t = np.array([q.time for q in rec])
-            ax.plot(t, [q.force for q in rec], styles[v], color="C0", label=f"F, {LABELS[v]}")
-            ax2.plot(t, [q.chain_extension for q in rec], styles[v], color="C3", label=f"x, {LABELS[v]}")
+            (h,) = ax.plot(t, [q.force for q in rec], styles[v], color="C0", label=f"F, {LABELS[v]}")
+            handles.setdefault(h.get_label(), h)
+            (h,) = ax2.plot(t, [q.chain_extension for q in rec], styles[v], color="C3", label=f"x, {LABELS[v]}")
+            handles.setdefault(h.get_label(), h)
             if r.sol.rupture is not None:
-                ax.plot([r.sol.rupture.time], [r.sol.rupture.force], "o", color="C0", mfc="none")
-        ax.set_xlabel("time t")
-        ax.set_ylabel("force factor F (F0 = c0v0 size^2)", color="C0")
-        ax2.set_ylabel("largest chain extension x", color="C3")
+                (h,) = ax.plot([r.sol.rupture.time], [r.sol.rupture.force], "o", color="C0", mfc="none",
+                               label="rupture")
+                handles.setdefault("rupture", h)
+        ax.set_xlabel("time t [the kinetics' time unit, docs/model.md]")
+        ax.set_ylabel("force factor F [F0 = c0v0 size^2]", color="C0")
+        ax2.set_ylabel("largest chain extension x [R / (N b), 1 = full]", color="C3")
         ax2.axhline(r.scene.rupture_x if runs else 0.99, color="C3", lw=0.6, alpha=0.5)
-        ax.set_title(f"{T:g} C: ramp to rupture (o)")
-        h1, l1 = ax.get_legend_handles_labels()
-        h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper left")
+        ax.set_title(f"{T:g} C: force ramp to rupture")
+        for a in (ax, ax2):  # a few readable ticks; large or small numbers with one shared power of ten
+            for axis in (a.xaxis, a.yaxis):
+                axis.set_major_locator(MaxNLocator(5))
+                fmt = ScalarFormatter(useMathText=True)
+                fmt.set_powerlimits((-3, 4))
+                axis.set_major_formatter(fmt)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    # one legend for both panels, under them: never over a curve
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 4), fontsize=8,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     s.images.append(("force and chain extension against time", figure_bytes(fig)))
