@@ -80,7 +80,7 @@ def test_compare_ladder_default_and_full(monkeypatch, tmp_path, argv, ladder):
     class Stop(Exception):
         pass
 
-    def fake(scene, ks, q2_ks):
+    def fake(scene, ks, q2_ks, **kw):
         seen.append((tuple(ks), tuple(q2_ks)))
         raise Stop
 
