@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import LOOPGEL, bilayer_raw
+from helpers import LOOPGEL, bilayer_raw
 
 from loopgel.design.scene_out import dumps
 

@@ -23,6 +23,7 @@ everything is computed; a failure or an interrupt leaves an earlier design's fil
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -33,11 +34,12 @@ from pathlib import Path
 import numpy as np
 
 from loopgel.compare.render import figure_bytes, render_many
+from loopgel.core.datafile import DataFileError, pack, unpack
 from loopgel.core.errors import LoopgelError as LoopgelErrorType
 from loopgel.core.errors import OutputError, SolverError
 from loopgel.core.lattice import build_lattice, fraction_pair
-from loopgel.core.results import FileSet
-from loopgel.core.scene import load_scene, parse_scene
+from loopgel.core.results import FileSet, atomic_write_bytes
+from loopgel.core.scene import load_scene, parse_scene, read_bytes
 from loopgel.design.forward import make_forward, state_snapshot
 from loopgel.design.objectives import Target
 from loopgel.design.optimize import Design, NonFiniteObjective
@@ -45,7 +47,7 @@ from loopgel.design.report import build_html, convergence_figure, overlay_of
 from loopgel.design.scene_out import design_scene_raw, dumps
 from loopgel.design.spec import DesignError, DesignSpec, load_design, npz_array
 from loopgel.runner.registry import solve
-from loopgel.runner.run import MANIFEST, RunFolder, _signals_deferred, _write
+from loopgel.runner.run import LOCK, MANIFEST, RunFolder, _signals_deferred, _write
 
 __all__ = ["run_design", "build_targets", "initial_rho"]
 
@@ -149,8 +151,6 @@ CHECKPOINT_SCHEMA = "loopgel.design-checkpoint/1"
 
 def design_fingerprint(spec: DesignSpec) -> str:
     """What a checkpoint must match to be resumed: the design file's content, the sample, the solver."""
-    import hashlib
-    import json
 
     key = json.dumps({"raw": spec.raw, "scene": spec.scene.fingerprint(), "solver": spec.solver,
                       "settings": spec.settings}, sort_keys=True, default=str)
@@ -160,8 +160,6 @@ def design_fingerprint(spec: DesignSpec) -> str:
 def _own_folder(folder, out: Path) -> None:
     """A design writes only into an empty folder or an earlier design's: a folder holding a
     ``loopgel run`` (its manifest says so) or foreign files is refused, nothing touched."""
-    from loopgel.core.errors import OutputError
-    from loopgel.runner.run import LOCK, MANIFEST
 
     others = sorted(p.name for p in out.iterdir() if p.name != LOCK)
     if not others:
@@ -178,8 +176,6 @@ def _own_folder(folder, out: Path) -> None:
 def _read_checkpoint(out: Path, spec: DesignSpec, n: int, log) -> dict | None:
     """The checkpoint of this design in ``out`` (rho after a completed stage and the loop's state),
     or None (with one line) when there is none or it does not fit."""
-    from loopgel.core.datafile import DataFileError, unpack
-    from loopgel.core.scene import read_bytes
 
     f = out / CHECKPOINT
     if not f.exists():
@@ -199,9 +195,6 @@ def _read_checkpoint(out: Path, spec: DesignSpec, n: int, log) -> dict | None:
 
 
 def _checkpoint_writer(out: Path, spec: DesignSpec, dsg):
-    from loopgel.core.datafile import pack
-    from loopgel.core.results import atomic_write_bytes
-    from loopgel.runner.run import _signals_deferred
 
     fp = design_fingerprint(spec)
 

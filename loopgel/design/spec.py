@@ -48,6 +48,7 @@ from loopgel.core.errors import SceneError, SettingError
 from loopgel.core.lattice import fraction_pair
 from loopgel.core.reader import Reader
 from loopgel.core.scene import Scene, load_scene, read_text
+from loopgel.design.surface import HeightField, SurfaceError, read_surface
 
 __all__ = ["DesignError", "DesignSpec", "TargetSpec", "load_design", "parse_design", "KINDS"]
 
@@ -238,7 +239,6 @@ def _target(p: str, t: Any, q: int, scene: Scene) -> TargetSpec:
         par["kx"] = _num(p, t, "kx", f"{key}.kx")
         par["ky"] = _num(p, t, "ky", f"{key}.ky")
     elif kind == "surface":
-        from loopgel.design.surface import HeightField, SurfaceError, read_surface
 
         if "file" not in t:
             raise DesignError(p, f"{key}.file", "missing (a mesh file: STL, OBJ, PLY, VTU, ...)")

@@ -29,6 +29,7 @@ class SurfaceError(ValueError):
 def read_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(points (V, 3), triangles (T, 3)) of the surface in a mesh file (triangles and quadrilaterals;
     a quadrilateral is split along its first diagonal)."""
+    # lazy: optional dependency (meshio reads the target mesh only when one is given)
     import meshio
 
     try:
@@ -59,6 +60,7 @@ class HeightField:
     """z(x, y) of a triangulated surface, linear on every triangle; ``path`` for reports."""
 
     def __init__(self, pts: np.ndarray, tri: np.ndarray, path: str = "") -> None:
+        # lazy: start-up time (matplotlib loads only when a mesh target is interpolated)
         from matplotlib.tri import LinearTriInterpolator, Triangulation
 
         self.path = path
