@@ -46,7 +46,7 @@ from loopgel.design.optimize import Design, NonFiniteObjective
 from loopgel.design.report import build_html, convergence_figure, overlay_of
 from loopgel.design.scene_out import design_scene_raw, dumps
 from loopgel.design.spec import DesignError, DesignSpec, load_design, npz_array
-from loopgel.runner.registry import solve
+from loopgel.runner import registry
 from loopgel.runner.run import LOCK, MANIFEST, RunFolder, _signals_deferred, _write
 
 __all__ = ["run_design", "build_targets", "initial_rho"]
@@ -87,7 +87,7 @@ def build_targets(spec: DesignSpec, lat, solver_name: str | None = None) -> list
         if ts.kind == "nodes" and "scene" in par:
             name = solver_name or spec.solver
             sc = load_scene(par.pop("scene"))
-            sol = solve(name, sc, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
+            sol = registry.solve(name, sc, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
             par["y"] = state_snapshot(sol, ts.step).x
         y = par.get("y")
         if ts.kind == "nodes" and y is not None and y.shape[0] != lat.n_nodes:
@@ -292,7 +292,7 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
     solved = {}
     for name in [spec.solver] + ([spec.check] if check and spec.check else []):
         ts = time.perf_counter()
-        sol = solve(name, sc_bin, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
+        sol = registry.solve(name, sc_bin, stepping=spec.settings.get("stepping"), **spec.settings.get(name, {}))
         J, err, infos, per = _errors(targets0, sol)
         solved[name] = (sol, infos)
         rows.append({"design": "binary (design_scene.toml)", "solver": name, "J": J, "shape_error_%": _pct(err),
