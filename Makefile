@@ -28,8 +28,15 @@ demo-pip: setup-pip
 	.venv312/bin/loopgel curves all --out out/curves
 	.venv312/bin/loopgel compare --out out/compare
 
+# Two steps: the default suite (-m "not slow", <= 10 min on 2 cores with a cold FFCx cache), then
+# the slow tests (the suite's gallery figures, the UFL-energy compiles, dt-convergence studies);
+# each step's wall time is printed; both run, the target fails if either failed.
 test: setup
-	$(PY) -m pytest -q
+	@t0=$$(date +%s); $(PY) -m pytest -q -m "not slow"; rc1=$$?; t1=$$(date +%s); \
+	echo "make test: step 1 (default suite, not slow): $$((t1 - t0)) s, exit $$rc1"; \
+	$(PY) -m pytest -q -m slow; rc2=$$?; t2=$$(date +%s); \
+	echo "make test: step 2 (slow): $$((t2 - t1)) s, exit $$rc2"; \
+	[ $$rc1 -eq 0 ] && [ $$rc2 -eq 0 ]
 	@$(MAKE) --no-print-directory test-pip
 
 # The pip route: PyPI's dolfinx-solver-real (dolfinx 0.11, Python 3.12, its own MPICH).

@@ -127,7 +127,7 @@ def _vtu_x(path) -> np.ndarray:
     return m.points + m.point_data["displacement"]
 
 
-@pytest.mark.parametrize("kernel", ["quadrature", "ufl"])
+@pytest.mark.parametrize("kernel", ["quadrature", pytest.param("ufl", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("l", [0.0, 5.0])
 def test_homogeneous_matches_isotropic_roots(l, kernel):  # noqa: E741
     sc = parse_scene(_fig4(l))

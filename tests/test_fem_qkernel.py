@@ -111,6 +111,7 @@ def test_quadrature_point_order(degree):
         assert a == pytest.approx(b, rel=1e-13)
 
 
+@pytest.mark.slow  # compiles the UFL energy of every law set: minutes with a cold FFCx cache
 @pytest.mark.parametrize("degree", [1, 2], ids=["Q1", "Q2"])
 @pytest.mark.parametrize("key", list(LAW_SETS))
 def test_residual_and_jacobian_match_the_ufl_energy(key, degree):

@@ -88,7 +88,8 @@ def test_overall_column():
 
 SLOW = [pytest.mark.slow, pytest.mark.skipif(not os.environ.get("LOOPGEL_GALLERY_TESTS"),
                                               reason="minutes per figure: set LOOPGEL_GALLERY_TESTS=1")]
-CASES = [pytest.param(k, SUITE[k], id=f"{k}-{'+'.join(SUITE[k])}") for k in MAKERS]
+# the suite's figures: minutes together, the second (slow) step of make test (README, Tests)
+CASES = [pytest.param(k, SUITE[k], id=f"{k}-{'+'.join(SUITE[k])}", marks=pytest.mark.slow) for k in MAKERS]
 CASES += [pytest.param(k, rest, id=f"{k}-{'+'.join(rest)}", marks=SLOW) for k in MAKERS
           if (rest := tuple(v for v in QUICK if v not in SUITE[k]))]
 

@@ -324,6 +324,7 @@ def fast_dynamic_ramp(n=(1, 1, 1)) -> dict:
     return raw
 
 
+@pytest.mark.slow
 def test_glsm_dynamic_rupture_force_converges_at_first_order_in_dt():
     """Issue 12: the rupture force converges with dt.  Backward Euler with fixed steps dt, the
     rupture located inside the last step (regula falsi in time, to rupture_xtol = 1e-10, so the

@@ -59,6 +59,7 @@ def test_fem_bilayer_is_scale_invariant():
     _assert_same({s: stretches("fem", bilayer(s, dynamics=True)) for s in (1e-9, 1.0)})
 
 
+@pytest.mark.slow
 def test_glsm_dynamics_is_scale_invariant_down_to_tiny_samples():
     """Adaptive backward Euler with the step's time scaled by size^2: the same stretches, also
     at size 1e-9, where the whole step lasts 5e-16 (an absolute end-of-step test stopped it

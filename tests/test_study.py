@@ -252,6 +252,7 @@ def test_prolong_checkpoint_is_exact_for_cubics_and_fills_holes():
 
 
 @pytest.mark.fem
+@pytest.mark.slow
 def test_warm_start_reaches_the_cold_end_state_in_fewer_newton_steps():
     """A study point warm-started from the coarser refinement's end state (nested iteration)
     converges to the same discrete solution as from the flat sheet (Delta z within the Newton
