@@ -48,4 +48,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ constraints.txt -nt
 fi
 .venv/bin/python -c "import numpy, dolfinx; assert int(numpy.__version__.split('.')[0]) < 2, numpy.__version__" \
   || { echo "setup: numpy/dolfinx check failed"; exit 1; }
+# the compiled kernels into numba's cache once (the auto kernels of short runs take them only from there)
+.venv/bin/python -c "from loopgel.glsm import fastkernel as f; from loopgel.fem import qlaw as q
+if f.available() and not (f.cached() and q.cached()):
+    print('setup: compiling the numba kernels (once) ...', flush=True); f.warm(); q.warm()" \
+  || echo "setup: note: compiling the numba kernels failed (the numpy kernels are used)"
 echo "setup: ok ($(.venv/bin/python -c 'import dolfinx, numpy; print("dolfinx", dolfinx.__version__, "numpy", numpy.__version__)'))"

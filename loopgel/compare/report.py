@@ -305,7 +305,7 @@ def _fixed_clim(lo: float, hi: float) -> tuple[float, float]:
 
 
 def build_html(scene: Scene, res: dict, sols: dict) -> str:
-    from loopgel.compare.render import figure_bytes, render_lattice
+    from loopgel.compare.render import figure_bytes, render_many
 
     lat = sols["lat"]
     xg, pg = sols["gauss"]
@@ -315,49 +315,24 @@ def build_html(scene: Scene, res: dict, sols: dict) -> str:
     ff = element_fields_from_positions(lat, xf, pf)
     clim = _fixed_clim(float(min(fa["phi"].min(), ff["phi"].min())), float(max(fa["phi"].max(), ff["phi"].max())))
     nmat = len(scene.material_names)
-    imgs = [
-        _img(
-            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material", title="initial (T_init)",
-                           categories=list(scene.material_names), colours=MATERIAL_COLOURS[:nmat]), "initial"
-        ),
-        _img(
-            render_lattice(lat, xa, cell_scalars=fa["phi"], label="phi", clim=clim, title="gLSM (element averages)"),
-            "glsm",
-        ),
-        _img(render_lattice(lat, xf, cell_scalars=ff["phi"], label="phi", clim=clim, title="FEM Q1, k = 1"), "fem"),
-    ]
     d2 = np.linalg.norm(xg - xf, axis=1) / max(lat.extent(xf))
-    imgs.append(
-        _img(
-            render_lattice(
-                lat,
-                xf,
-                point_scalars=d2,
-                label="node distance gLSM (Gauss) - FEM / sample size",
-                cmap="YlOrRd",
-                clim=(0.0, max(float(d2.max()), STEP2_TOL)),
-                title="difference, ladder step 2",
-            ),
-            "difference step 2",
-        )
-    )
     kbest = max(sols["fem"], key=lambda kd: (kd[1], kd[0]))
     xk, _ = sols["fem"][kbest]
     d3 = np.linalg.norm(xa - xk, axis=1) / max(lat.extent(xk))
-    imgs.append(
-        _img(
-            render_lattice(
-                lat,
-                xk,
-                point_scalars=d3,
-                label="node distance gLSM (averages) - FEM / sample size",
-                cmap="YlOrRd",
-                clim=(0.0, max(float(d3.max()), STEP2_TOL)),
-                title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]})",
-            ),
-            "difference step 3",
-        )
-    )
+    # the report's five images in one render subprocess (each costs ~2 s to start)
+    jobs = [
+        (lat.X, dict(cell_scalars=lat.cell_mat, label="material", title="initial (T_init)",
+                     categories=list(scene.material_names), colours=MATERIAL_COLOURS[:nmat]), "initial"),
+        (xa, dict(cell_scalars=fa["phi"], label="phi", clim=clim, title="gLSM (element averages)"), "glsm"),
+        (xf, dict(cell_scalars=ff["phi"], label="phi", clim=clim, title="FEM Q1, k = 1"), "fem"),
+        (xf, dict(point_scalars=d2, label="node distance gLSM (Gauss) - FEM / sample size", cmap="YlOrRd",
+                  clim=(0.0, max(float(d2.max()), STEP2_TOL)), title="difference, ladder step 2"), "difference step 2"),
+        (xk, dict(point_scalars=d3, label="node distance gLSM (averages) - FEM / sample size", cmap="YlOrRd",
+                  clim=(0.0, max(float(d3.max()), STEP2_TOL)),
+                  title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]})"), "difference step 3"),
+    ]
+    pngs = render_many([(x, lat.cells, kw) for x, kw, _ in jobs])
+    imgs = [_img(png, alt) for png, (_, _, alt) in zip(pngs, jobs)]
     import matplotlib
 
     matplotlib.use("Agg")

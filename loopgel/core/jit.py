@@ -18,7 +18,7 @@ import numpy as np
 from loopgel.core import energy as _energy  # noqa: F401 - every kernel module is imported (KERNELS complete)
 from loopgel.core import kernel as _lk
 
-__all__ = ["numba_kernels", "available"]
+__all__ = ["numba_kernels", "available", "is_warm", "mark_warm"]
 
 _REGISTERED = False
 
@@ -53,3 +53,37 @@ def numba_kernels() -> Any:
             register_jitable(fn)
         _REGISTERED = True
     return numba
+
+
+def _stamp(dispatcher: Any, name: str, key: str):
+    """The file that says ``name``'s kernels (source hash ``key``) were compiled into numba's
+    cache: beside numba's own index of ``dispatcher`` (NUMBA_CACHE_DIR, or the package's
+    __pycache__), keyed on numba's version too; None where numba cannot cache."""
+    from pathlib import Path
+
+    import numba
+
+    cache = getattr(dispatcher, "_cache", None)
+    path = getattr(cache, "_cache_path", None)
+    if not path:
+        return None
+    return Path(path) / f"loopgel-{name}-{key[:16]}-numba{numba.__version__}.warm"
+
+
+def is_warm(dispatcher: Any, name: str, key: str) -> bool:
+    """``name``'s compiled kernels are in numba's cache (:func:`mark_warm` ran after compiling
+    them), so that using them costs a load (~1-2 s), not a compile (~4-60 s): the ``auto``
+    kernels of short runs take them only then (a cold run is never slower than 1.5x a warm one)."""
+    p = _stamp(dispatcher, name, key)
+    return p is not None and p.exists()
+
+
+def mark_warm(dispatcher: Any, name: str, key: str) -> None:
+    """Record that ``name``'s kernels were compiled (or loaded) for every type the solvers pass."""
+    p = _stamp(dispatcher, name, key)
+    if p is not None:
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.touch()
+        except OSError:  # a read-only cache: numba compiles in memory, nothing to record
+            pass

@@ -143,7 +143,8 @@ class GlsmSettings(Settings):
     tol: float = setting(1e-7, "equilibrium: max nodal force / (c0v0 size^2)", lo=0.0, hi=1.0, lo_open=True)
     max_iter: int = setting(0, "iterations per equilibrium solve (0: the method's default)", lo=0, hi=10**8)
     kernel: str = setting("auto", "element kernels: compiled (numba, loopgel/glsm/fastkernel.py) or numpy; auto: numba "
-                          "where forces are the work (explicit dynamics, fire, explicit), numpy for Newton",
+                          "where forces are the work (explicit dynamics, fire, explicit) and for Newton from 200 "
+                          "elements when they are in numba's cache (scripts/setup.sh compiles them), numpy otherwise",
                           choices=("auto", "numpy", "numba"))
     linear: str = setting("auto", "Newton's linear solves: SuperLU (scipy), MUMPS or GMRES + GAMG (PETSc via "
                           "petsc4py); auto: SuperLU below 2000 free dofs, GAMG above (loopgel/glsm/linear.py)",
@@ -181,5 +182,5 @@ class FemSettings(Settings):
     law: str = setting("auto", "the law at the quadrature points (kernel = quadrature): numpy on arrays, or the same "
                        "loopgel kernels compiled on scalars (numba, fem/qlaw.py: 2.5x per update at refine 1, none "
                        "from refine 2; 0.5 s to load per process); auto: numba below 8000 quadrature points per rank "
-                       "where numba is installed (fem.qlaw.MAX_POINTS; default auto)",
+                       "where numba is installed and the law is in numba's cache (fem.qlaw.MAX_POINTS; default auto)",
                        choices=("auto", "numpy", "numba"))

@@ -90,8 +90,9 @@ class QuadratureKernel:
         self._key: tuple | None = None
         self._u_seen: np.ndarray | None = None
         #: the law's backend at the quadrature points: "numpy" (loopgel, on arrays) or "numba" (loopgel/fem/qlaw.py);
-        #: auto: numba below qlaw.MAX_POINTS owned points (where it is faster), numpy from there on
-        auto = law == "auto" and owned * self.nq < qlaw.MAX_POINTS and qlaw.available()
+        #: auto: numba below qlaw.MAX_POINTS owned points (where it is faster) when it is in numba's cache
+        #: (a compile costs more than a short run; scripts/setup.sh compiles it), numpy otherwise
+        auto = law == "auto" and owned * self.nq < qlaw.MAX_POINTS and qlaw.available() and qlaw.cached()
         self.law = "numba" if law == "numba" or auto else "numpy"
         self.warm_s = qlaw.warm() if self.law == "numba" else 0.0  # compiled or loaded now, not in the solve
         self.I1 = np.zeros((owned, self.nq))

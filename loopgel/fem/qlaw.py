@@ -30,7 +30,7 @@ from loopgel.core import kernel as _lk
 from loopgel.core.energy import PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N
 from loopgel.core.jit import available
 
-__all__ = ["available", "coefficients", "warm", "LAWS"]
+__all__ = ["available", "cached", "coefficients", "warm", "LAWS"]
 
 LAWS = ("auto", "numpy", "numba")  # solver.fem.law
 # Measured (bench/qkernel_bench.py --skip newton glsm compile): one update at the bilayer's state after
@@ -89,8 +89,19 @@ def _compiled():
         import sys
 
         key = _lk.source_hash() + inspect.getsource(sys.modules[__name__])
-        _FUNC = _build(hashlib.sha256(key.encode()).hexdigest())
+        _KEY[0] = hashlib.sha256(key.encode()).hexdigest()
+        _FUNC = _build(_KEY[0])
     return _FUNC
+
+
+_KEY = [""]
+
+
+def cached() -> bool:
+    """The compiled law is in numba's cache (:func:`warm` ran since the last edit of the law)."""
+    from loopgel.core.jit import is_warm
+
+    return is_warm(_compiled(), "qlaw", _KEY[0])
 
 
 def coefficients(I1: np.ndarray, J: np.ndarray, pU: np.ndarray | None, pre: float,
@@ -114,4 +125,7 @@ def warm() -> float:
     prm = _energy.GelLaw(_energy.Material(l=5.0)).params(25.0)
     coefficients(np.full(1, 3.0), np.ones(1), None, 1.0, prm)
     coefficients(np.full(1, 3.0), np.ones(1), np.zeros(1), 1.0, prm)
+    from loopgel.core.jit import mark_warm
+
+    mark_warm(_compiled(), "qlaw", _KEY[0])
     return time.perf_counter() - t0

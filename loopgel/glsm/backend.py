@@ -37,12 +37,19 @@ def kernel_for(scene, settings: GlsmSettings) -> str:
     where force evaluations are the work (explicit dynamics, ``fire``, ``explicit``: 4-10x faster
     whole runs, docs/glsm.md) and, since the tangent is compiled too, for Newton on lattices of
     NEWTON_NUMBA_FROM elements or more (the 18x6x2 bilayer, 216 elements: 3.2x faster whole runs
-    with the kernels loaded, which costs 1-2 s per process); numpy for smaller Newton runs."""
+    with the kernels loaded, which costs 1-2 s per process) when they are in numba's cache
+    (compiling them costs more than such a run: 30-60 s on a loaded 2-core machine;
+    scripts/setup.sh compiles them); numpy for smaller Newton runs."""
     if settings.kernel != "auto":
         return settings.kernel
     explicit_dyn = scene.effects.dynamics and settings.integrator == "explicit"
-    big = int(np.prod(scene.shape)) >= NEWTON_NUMBA_FROM
-    return "auto" if explicit_dyn or settings.method in ("fire", "explicit") or big else "numpy"
+    if explicit_dyn or settings.method in ("fire", "explicit"):
+        return "auto"
+    if int(np.prod(scene.shape)) < NEWTON_NUMBA_FROM:
+        return "numpy"
+    from loopgel.glsm import fastkernel
+
+    return "auto" if fastkernel.available() and fastkernel.cached() else "numpy"
 
 
 def _failed(e: Exception, what: str) -> Attempt:
