@@ -35,7 +35,7 @@ FLAGS = {
     "--refine": ("fem", "refine"), "--degree": ("fem", "degree"), "--quadrature": ("fem", "quadrature"),
     "--linear": ("fem", "linear"),
 }
-STEP_FLAGS = {"--dt": "dt", "--dt-tol": "dt_tol", "--max-cuts": "max_cuts"}
+STEP_FLAGS = {"--dt": "dt", "--dt-tol": "dt_tol", "--scheme": "scheme", "--max-cuts": "max_cuts"}
 
 
 def _doc(cls, name: str) -> tuple[str, object, tuple | None]:

@@ -126,6 +126,10 @@ class Stepping(Settings):
     dt_tol: float = setting(1e-3, "adaptive dynamics: local error per time step, max node displacement error "
                             "relative to the lattice spacing", lo=1e-12, hi=1.0, lo_open=True)
     dt_max: float = setting(0.0, "largest time step (0: no limit)", lo=0.0)
+    scheme: str = setting("backward_euler", "time integration of the dynamics (eqs. 15 and 1): backward Euler "
+                          "(first order) or variable-step BDF2 (second order, its local error estimated from the "
+                          "last four states and kept below dt_tol; loopgel/core/integrators.py, docs/stepping.md)",
+                          choices=("backward_euler", "bdf2"))
     max_steps: int = setting(100000, "time steps of one dynamic protocol step at most", lo=1, hi=10**8)
 
 

@@ -19,6 +19,8 @@ whenever neither has to cut:
   the local error of backward Euler, dt/(dt + dt_prev) |x_{n+1} - x_n - dt/dt_prev (x_n -
   x_{n-1})| (max over lattice nodes, relative to the spacing), is kept below ``dt_tol``
   (step rejected and shortened otherwise; growth at most 2x).  A failed step is halved.
+* **second order** (``solver.stepping.scheme = "bdf2"``): the dynamic steps by variable-step
+  BDF2 with Milne's error estimate against ``dt_tol`` (:mod:`loopgel.core.integrators`).
 * **dynamic ramp to rupture**: F = F_prev + force_rate (t - t_0) (``force_rate`` per unit
   time) until the chain extension passes ``rupture_x``; the crossing is located in time by
   bisection of the last step.
@@ -47,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from loopgel.core.contract import Attempt, Backend, Observer, Resume, Rupture, Snapshot, SolveFailure, StepRecord
+from loopgel.core.integrators import dynamic_bdf2
 from loopgel.core.settings import Stepping
 
 __all__ = ["walk", "Walk"]
@@ -165,7 +168,9 @@ class _Walker:
         for k in range(start, self.n):
             self.k = k
             step = self.sc.steps[k]
-            if self.sc.effects.dynamics:
+            if self.sc.effects.dynamics and self.st.scheme == "bdf2":
+                dynamic_bdf2(self, step)  # second order, loopgel/core/integrators.py
+            elif self.sc.effects.dynamics:
                 self._dynamic(step)
             elif step.until == "rupture":
                 self._ramp(step)
@@ -292,12 +297,14 @@ class _Walker:
             h = min(2.0 * h, dF_nom)
 
     def _locate(self, trial, p_lo: float, x_lo: float, state: Any, p_hi: float, x_hi: float, attempts: list,
-                var: str) -> None:
+                var: str, reach=None) -> None:
         """Locate where the chain extension reaches rupture_x between the accepted state at
         parameter ``p_lo`` (chain extension ``x_lo``, backend state ``state``) and a trial at
         ``p_hi`` (``x_hi`` > rupture_x), by Illinois regula falsi.  ``trial(p_from, p_to)`` gives
         the (T, F, dt) of a try from the state at p_from to p_to (p: the force factor or the
-        time).  Trial points below the target are accepted as ordinary points of the path."""
+        time), ``reach(T, F, dt)`` makes it (default: the backend's).  Trial points below the
+        target are accepted as ordinary points of the path."""
+        reach = reach or self.b.reach
         target, tol = self.rupture_x, self.st.rupture_xtol
         side = 0
         for _ in range(_LOCATE_MAX):
@@ -307,7 +314,7 @@ class _Walker:
                 p = 0.5 * (p_lo + p_hi)
             self.b.restore(state)
             T, F, dt = trial(p_lo, p)
-            att = self.b.reach(T, F, dt)
+            att = reach(T, F, dt)
             if not att.ok:  # no state there: shrink the bracket from above
                 attempts.append(self._fail_attempt(T, F, self.t + (dt or 0.0), att, "locating rupture"))
                 p_hi, x_hi, side = p, target + 1.0, 1

@@ -111,6 +111,39 @@ class FemBackend:
         return Attempt(False, its, r, f"Newton diverged ({why}, SNES reason {reason}, {its} iterations)", hist,
                        extra={"snes_reason": int(reason)})
 
+    # --- the second-order integrator (loopgel/core/integrators.py) ------------------------------
+    implicit_dynamics = True
+
+    def vector(self) -> np.ndarray:
+        """The unknowns of the dynamics on this rank, flat: the local dof array (as
+        ``GelProblem.state``), then p_U per quadrature point with loop kinetics."""
+        if self.pb.kinetic:
+            return np.concatenate([self.pb.state(), self.pb.qkernel.pU_internal.ravel()])
+        return self.pb.state()
+
+    def reach_implicit(self, T: float, force: float, h: float, anchor: np.ndarray, start: np.ndarray) -> Attempt:
+        """One step m (u - anchor) / h + R(u) = 0 ending at (T, F) (and eq. 1 from anchor's p_U),
+        Newton from ``start`` with the friction there (the current state where ``start`` is not
+        admissible); ``anchor``, ``start`` as :meth:`vector` gives them."""
+        pb = self.pb
+        nu = pb.state().size
+        saved = pb.state()
+        pb.set_state(np.ascontiguousarray(start[:nu]))
+        if not pb.admissible(compat.petsc_vec(pb.u)):
+            pb.set_state(saved)
+        pb.set_dynamics(h, anchor=np.ascontiguousarray(anchor[:nu]),
+                        pU_anchor=np.ascontiguousarray(anchor[nu:]) if pb.kinetic else None)
+        try:
+            ok, its, reason, r = pb.solve_at(float(T), float(force))
+        finally:
+            pb.set_dynamics(None)
+        hist = list(pb.history)
+        if ok:
+            return Attempt(True, its, r, method="bdf2", history=hist, extra={"snes_reason": int(reason)})
+        why = SNES_REASONS.get(int(reason), f"SNES reason {reason}")
+        return Attempt(False, its, r, f"Newton diverged ({why}, SNES reason {reason}, {its} iterations)", hist,
+                       extra={"snes_reason": int(reason)})
+
     def residual(self, T: float, force: float) -> float:
         return self.pb.residual_scaled(float(T), float(force))
 

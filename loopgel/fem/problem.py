@@ -630,8 +630,12 @@ class GelProblem:
         compat.ghost_update_forward(m)
         return m
 
-    def set_dynamics(self, dt: float | None) -> None:
-        """Switch the backward-Euler friction term on (from the current state, step dt) or off."""
+    def set_dynamics(self, dt: float | None, anchor: np.ndarray | None = None,
+                     pU_anchor: np.ndarray | None = None) -> None:
+        """Switch the backward-Euler friction term on (from the current state, step dt) or off.
+        ``anchor`` (a local dof array, as :meth:`state`; and ``pU_anchor``): the term m (u -
+        anchor) / dt with m at the current state, the step of BDF2 written as a backward-Euler
+        step (loopgel/core/integrators.py)."""
         if dt is None:
             self._ptc = None
             self._tol_floor = 0.0
@@ -639,9 +643,13 @@ class GelProblem:
                 self.qkernel.kinetic = None
             return
         if self.kinetic:  # p_U in the step's residual: eq. (1) over dt from p_U(t_n), rates of the new state
-            self.qkernel.kinetic = (self.qkernel.pU_internal.copy(), float(dt))
+            p0 = self.qkernel.pU_internal if pU_anchor is None else pU_anchor.reshape(self.qkernel.pU_internal.shape)
+            self.qkernel.kinetic = (p0.copy(), float(dt))
         m = self.friction()
         xprev = compat.petsc_vec(self.u).copy()
+        if anchor is not None:
+            xprev.setArray(anchor)
+            compat.ghost_update_forward(xprev)
         self._ptc = (1.0 / dt, xprev, m, xprev.duplicate())
         # the residual floor of the friction term's round-off (the gLSM's friction_floor)
         cmax = self.comm.allreduce(float(m.max()[1]) if m.getSize() else 0.0, op=compat.MPI.MAX) / dt

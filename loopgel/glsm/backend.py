@@ -116,6 +116,39 @@ class GlsmBackend:
                        history=list(rec.history), extra={"cuts": rec.cuts, "fallbacks": rec.fallbacks,
                                                          "force_evals": rec.force_evals})
 
+    # --- the second-order integrator (loopgel/core/integrators.py) ------------------------------
+    @property
+    def implicit_dynamics(self) -> bool:
+        """Time steps are implicit (the second-order integrator can drive them)."""
+        return self.set.integrator == "implicit"
+
+    def vector(self) -> np.ndarray:
+        """The unknowns of the dynamics, flat: node positions, then p_U with loop kinetics."""
+        if self.pb.steady:
+            return self.x.ravel().copy()
+        return np.concatenate([self.x.ravel(), self.pb.pU.ravel()])
+
+    def reach_implicit(self, T: float, force: float, h: float, anchor: np.ndarray, start: np.ndarray) -> Attempt:
+        """One step m (x - anchor) / h = F(x) of eq. (15) ending at (T, F) (and of eq. 1 from p_U
+        = anchor's), Newton from ``start`` with the mobility there (the current state where
+        ``start`` is not admissible); ``anchor``, ``start`` as :meth:`vector` gives them."""
+        pb = self.pb
+        pb.T, pb.force = float(T), float(force)
+        nx = self.x.size
+        xs = pb.admissible(np.asarray(start[:nx], dtype=float).reshape(self.x.shape).copy())
+        if xs is None:
+            xs = self.x
+        try:
+            x, rec = pb.implicit_step(xs, float(h), self.set.tol, max_iter=self.max_iter, anchor=anchor[:nx],
+                                      pU_anchor=None if pb.steady else anchor[nx:])
+        except ChainRupture as e:
+            return _failed(e, "a chain reached full extension")
+        except SolverError as e:
+            return _failed(e, "no convergence")
+        self.x = x
+        return Attempt(True, rec.iterations, rec.residual, method="bdf2", history=list(rec.history),
+                       extra={"cuts": rec.cuts, "fallbacks": rec.fallbacks, "force_evals": rec.force_evals})
+
     def _equilibrium(self, T: float, force: float):
         """Equilibrium at (T, force) from the secant predictor's start (loopgel/glsm/predictor.py) when it is
         admissible; if that solve fails, from the current state (as without the predictor)."""

@@ -490,14 +490,20 @@ class GLSMProblem:
         (a short step makes c large).  Both solvers use this floor (fem.problem)."""
         return FRICTION_ROUNDOFF * np.finfo(float).eps * float(np.max(c)) * float(np.max(np.abs(x))) / self.scale
 
-    def implicit_step(self, x: np.ndarray, dt: float, tol: float, max_iter: int | None = None):
+    def implicit_step(self, x: np.ndarray, dt: float, tol: float, max_iter: int | None = None,
+                      anchor: np.ndarray | None = None, pU_anchor: np.ndarray | None = None):
         """One backward-Euler step of eq. (15) (and of eq. 1 with kinetics) from x: Newton on
-        F(x') - (x' - x) / (dt M(x)) = 0 (module docstring).  Returns (x', SolveRecord)."""
+        F(x') - (x' - x) / (dt M(x)) = 0 (module docstring).  Returns (x', SolveRecord).
+
+        ``anchor`` (and ``pU_anchor``): F(x') - (x' - anchor) / (dt M(x)) = 0 instead, Newton
+        from x with the mobility at x (and p_U from ``pU_anchor``): the step of BDF2 written as a
+        backward-Euler step (loopgel/core/integrators.py), x its predicted state."""
         M = self.mobility(x)
         c = np.repeat((1.0 / (dt * M))[:, None], 3, axis=1)
-        self.dyn = (x.copy(), c)
+        self.dyn = (x.copy() if anchor is None else np.asarray(anchor, dtype=float).reshape(x.shape), c)
         if not self.steady:
-            self.kin = (self.pU.copy(), dt)
+            p0 = self.pU if pU_anchor is None else np.asarray(pU_anchor, dtype=float).reshape(self.pU.shape)
+            self.kin = (p0.copy(), dt)
         try:
             x_new, rec = self.equilibrate(x, "newton", max(tol, self.friction_floor(x, c)), max_iter=max_iter)
         finally:
