@@ -11,7 +11,8 @@ extension alone moves the located force by up to ~1e-4 of itself, the error to b
 Prints one row per run (rupture force, its error relative to the reference, accepted records,
 wall time) and, per solver, the cheapest run of each scheme whose error is at most ``--target``
 (default 1e-4) and the ratio of their wall times.  Wall times depend on the machine's load,
-printed at the start and the end; nothing is asserted.
+printed at the start and the end (on a loaded machine compare the accepted records too); nothing
+is asserted.  bench/results/integrator_bench_glsm.txt: a run on a loaded machine (load 15-26).
 
     .venv/bin/python bench/integrator_bench.py [--solvers glsm fem] [--target 1e-4]
 """
@@ -45,9 +46,9 @@ def run(solver: str, scheme: str, dt_tol: float, xtol: float) -> tuple[float, fl
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--solvers", nargs="+", default=["glsm", "fem"], choices=["glsm", "fem"])
-    ap.add_argument("--be-tols", nargs="+", type=float, default=[3e-2, 1e-2, 3e-3])
-    ap.add_argument("--bdf2-tols", nargs="+", type=float, default=[1e-1, 3e-2, 1e-2])
-    ap.add_argument("--ref-tol", type=float, default=1e-5, help="BDF2's tolerance of the reference run")
+    ap.add_argument("--be-tols", nargs="+", type=float, default=[3e-1, 1e-1, 3e-2, 1e-2])
+    ap.add_argument("--bdf2-tols", nargs="+", type=float, default=[1.0, 3e-1, 1e-1])
+    ap.add_argument("--ref-tol", type=float, default=1e-4, help="BDF2's tolerance of the reference run")
     ap.add_argument("--xtol", type=float, default=1e-9, help="solver.stepping.rupture_xtol of every run")
     ap.add_argument("--target", type=float, default=1e-4, help="relative error of the compared runs")
     a = ap.parse_args()
