@@ -11,7 +11,7 @@ import pytest
 from conftest import fem_only, solve
 from test_design import SMALL, _taylor, small_scene, taylor_targets
 
-pytestmark = fem_only
+pytestmark = [*fem_only, pytest.mark.slow]  # the design forms compile: 746 s cold at load 20 (make test step 2)
 
 
 @pytest.fixture(scope="module")

@@ -228,6 +228,7 @@ def test_serial_and_mpirun_agree(bilayer_serial, tmp_path):
 
 
 @pytest.mark.mpi
+@pytest.mark.slow  # GAMG at refine 2 on two ranks: 441 s at load 20
 def test_gamg_at_two_ranks_from_the_flat_sheet_in_one_increment(tmp_path):
     """GMRES + GAMG under mpirun -n 2, Q1 k = 2, the bilayer cooled 30 -> 15 C in one increment from
     the flat sheet (the accuracy study's protocol): converges (with PETSc's default coarse limit of
