@@ -30,11 +30,17 @@ demo-pip: setup-pip
 	.venv312/bin/loopgel curves all --out out/curves
 	.venv312/bin/loopgel compare --out out/compare
 
-# the pip route runs also when the suite failed; the exit status is the suite's, else the pip route's
+# Two steps: the default suite (-m "not slow", <= 10 min on 2 cores with a cold FFCx cache), then
+# the slow tests (the suite's gallery figures, the UFL-energy compiles, dt-convergence studies);
+# each step's wall time is printed. The pip route runs also when a step failed; the exit status is
+# the first failure's.
 test: setup
-	@rc=0; $(PY) -m pytest -q || rc=$$?; \
+	@rc=0; t0=$$(date +%s); $(PY) -m pytest -q -m "not slow" || rc=$$?; t1=$$(date +%s); \
+	echo "make test: step 1 (default suite, not slow): $$((t1 - t0)) s, exit $$rc"; \
+	rc2=0; $(PY) -m pytest -q -m slow || rc2=$$?; t2=$$(date +%s); \
+	echo "make test: step 2 (slow): $$((t2 - t1)) s, exit $$rc2"; [ $$rc -ne 0 ] || rc=$$rc2; \
 	$(MAKE) --no-print-directory test-pip || { r=$$?; [ $$rc -ne 0 ] || rc=$$r; }; \
-	[ $$rc -eq 0 ] || echo "make test: FAILED (exit $$rc; the pytest summary above names the tests)" >&2; \
+	[ $$rc -eq 0 ] || echo "make test: FAILED (exit $$rc; the pytest summaries above name the tests)" >&2; \
 	exit $$rc
 
 # The suite on a baseline x86-64 code path (docs/testing.md): numpy's SIMD dispatch limited to

@@ -23,7 +23,7 @@ from loopgel.compare.metrics import compare_solutions, element_fields_from_posit
 from loopgel.compare.render import (
     MATERIAL_COLOURS,  # the renders' legend colours (imports numpy only)
     figure_bytes,
-    render_lattice,
+    render_many,
 )
 from loopgel.compare.study import refuse
 from loopgel.core.analytic import isotropic_roots
@@ -349,52 +349,27 @@ def build_html(scene: Scene, res: dict, sols: dict, defer_total: bool = False) -
     clim = _fixed_clim(float(min(fa["phi"].min(), ff["phi"].min())), float(max(fa["phi"].max(), ff["phi"].max())))
     nmat = len(scene.material_names)
     T_end = scene.steps[-1].T  # the end state's temperature, in every end-state picture's title
-    imgs = [
-        _img(
-            render_lattice(lat, lat.X, cell_scalars=lat.cell_mat, label="material",
-                           title=f"initial, T = {scene.T_init:g} C",
-                           categories=list(scene.material_names), colours=MATERIAL_COLOURS[:nmat]), "initial"
-        ),
-        _img(
-            render_lattice(lat, xa, cell_scalars=fa["phi"], label="phi", clim=clim,
-                           title=f"gLSM (element averages), T = {T_end:g} C"),
-            "glsm",
-        ),
-        _img(render_lattice(lat, xf, cell_scalars=ff["phi"], label="phi", clim=clim,
-                            title=f"FEM Q1, k = 1, T = {T_end:g} C"), "fem"),
-    ]
     d2 = np.linalg.norm(xg - xf, axis=1) / max(lat.extent(xf))
-    imgs.append(
-        _img(
-            render_lattice(
-                lat,
-                xf,
-                point_scalars=d2,
-                label="node distance gLSM (Gauss) - FEM / sample size",
-                cmap="YlOrRd",
-                clim=(0.0, max(float(d2.max()), STEP2_TOL)),
-                title=f"difference, ladder step 2, T = {T_end:g} C",
-            ),
-            "difference step 2",
-        )
-    )
     kbest = max(sols["fem"], key=lambda kd: (kd[1], kd[0]))
     xk, _ = sols["fem"][kbest]
     d3 = np.linalg.norm(xa - xk, axis=1) / max(lat.extent(xk))
-    imgs.append(
-        _img(
-            render_lattice(
-                lat,
-                xk,
-                point_scalars=d3,
-                label="node distance gLSM (averages) - FEM / sample size",
-                cmap="YlOrRd",
-                clim=(0.0, max(float(d3.max()), STEP2_TOL)),
-                title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]}), T = {T_end:g} C",
-            ),
-            "difference step 3",
-        )
-    )
+    # the report's five images in one render subprocess (each costs ~2 s to start)
+    jobs = [
+        (lat.X, dict(cell_scalars=lat.cell_mat, label="material", title=f"initial, T = {scene.T_init:g} C",
+                     categories=list(scene.material_names), colours=MATERIAL_COLOURS[:nmat]), "initial"),
+        (xa, dict(cell_scalars=fa["phi"], label="phi", clim=clim,
+                  title=f"gLSM (element averages), T = {T_end:g} C"), "glsm"),
+        (xf, dict(cell_scalars=ff["phi"], label="phi", clim=clim, title=f"FEM Q1, k = 1, T = {T_end:g} C"), "fem"),
+        (xf, dict(point_scalars=d2, label="node distance gLSM (Gauss) - FEM / sample size", cmap="YlOrRd",
+                  clim=(0.0, max(float(d2.max()), STEP2_TOL)), title=f"difference, ladder step 2, T = {T_end:g} C"),
+         "difference step 2"),
+        (xk, dict(point_scalars=d3, label="node distance gLSM (averages) - FEM / sample size", cmap="YlOrRd",
+                  clim=(0.0, max(float(d3.max()), STEP2_TOL)),
+                  title=f"difference, ladder step 3 (Q{kbest[1]}, k = {kbest[0]}), T = {T_end:g} C"),
+         "difference step 3"),
+    ]
+    pngs = render_many([(x, lat.cells, kw) for x, kw, _ in jobs])
+    imgs = [_img(png, alt) for png, (_, _, alt) in zip(pngs, jobs)]
     # lazy: start-up time (matplotlib loads only when a figure is drawn)
     import matplotlib
 

@@ -148,6 +148,10 @@ class Stepping(Settings):
     dt_tol: float = setting(1e-3, "adaptive dynamics: local error per time step, max node displacement error "
                             "relative to the lattice spacing", lo=1e-12, hi=1.0, lo_open=True)
     dt_max: float = setting(0.0, "largest time step (0: no limit)", lo=0.0)
+    scheme: str = setting("backward_euler", "time integration of the dynamics (eqs. 15 and 1): backward Euler "
+                          "(first order) or variable-step BDF2 (second order, its local error estimated from the "
+                          "last four states and kept below dt_tol; loopgel/core/integrators.py, docs/stepping.md)",
+                          choices=("backward_euler", "bdf2"))
     max_steps: int = setting(100000, "time steps of one dynamic protocol step at most", lo=1, hi=10**8)
 
 
@@ -167,7 +171,8 @@ class GlsmSettings(Settings):
     tol: float = setting(1e-7, "equilibrium: max nodal force / (c0v0 size^2)", lo=0.0, hi=1.0, lo_open=True)
     max_iter: int = setting(0, "iterations per equilibrium solve (0: the method's default, MAX_ITER)", lo=0, hi=10**8)
     kernel: str = setting("auto", "element kernels: compiled (numba, loopgel/glsm/fastkernel.py) or numpy; auto: numba "
-                          "where forces are the work (explicit dynamics, fire, explicit), numpy for Newton",
+                          "where forces are the work (explicit dynamics, fire, explicit) and for Newton from 200 "
+                          "elements when they are in numba's cache (scripts/setup.sh compiles them), numpy otherwise",
                           choices=("auto", "numpy", "numba"))
     linear: str = setting("auto", "Newton's linear solves: SuperLU (scipy), MUMPS or GMRES + GAMG (PETSc via "
                           "petsc4py); auto: SuperLU below 2000 free dofs, GAMG above (loopgel/glsm/linear.py)",
@@ -212,5 +217,5 @@ class FemSettings(Settings):
     law: str = setting("auto", "the law at the quadrature points (kernel = quadrature): numpy on arrays, or the same "
                        "loopgel kernels compiled on scalars (numba, fem/qlaw.py: 2.5x per update at refine 1, none "
                        "from refine 2; 0.5 s to load per process); auto: numba below 8000 quadrature points per rank "
-                       "where numba is installed (fem.qlaw.MAX_POINTS; default auto)",
+                       "where numba is installed and the law is in numba's cache (fem.qlaw.MAX_POINTS; default auto)",
                        choices=("auto", "numpy", "numba"))

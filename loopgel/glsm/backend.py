@@ -37,12 +37,19 @@ def kernel_for(scene, settings: GlsmSettings) -> str:
     where force evaluations are the work (explicit dynamics, ``fire``, ``explicit``: 4-10x faster
     whole runs, docs/glsm.md) and, since the tangent is compiled too, for Newton on lattices of
     NEWTON_NUMBA_FROM elements or more (the 18x6x2 bilayer, 216 elements: 3.2x faster whole runs
-    with the kernels loaded, which costs 1-2 s per process); numpy for smaller Newton runs."""
+    with the kernels loaded, which costs 1-2 s per process) when they are in numba's cache
+    (compiling them costs more than such a run: 30-60 s on a loaded 2-core machine;
+    scripts/setup.sh compiles them); numpy for smaller Newton runs."""
     if settings.kernel != "auto":
         return settings.kernel
     explicit_dyn = scene.effects.dynamics and settings.integrator == "explicit"
-    big = int(np.prod(scene.shape)) >= NEWTON_NUMBA_FROM
-    return "auto" if explicit_dyn or settings.method in ("fire", "explicit") or big else "numpy"
+    if explicit_dyn or settings.method in ("fire", "explicit"):
+        return "auto"
+    if int(np.prod(scene.shape)) < NEWTON_NUMBA_FROM:
+        return "numpy"
+    from loopgel.glsm import fastkernel
+
+    return "auto" if fastkernel.available() and fastkernel.cached() else "numpy"
 
 
 def _failed(e: Exception, what: str) -> Attempt:
@@ -108,6 +115,39 @@ class GlsmBackend:
         return Attempt(True, rec.iterations, rec.residual, method=rec.method if dt is None else "implicit",
                        history=list(rec.history), extra={"cuts": rec.cuts, "fallbacks": rec.fallbacks,
                                                          "force_evals": rec.force_evals})
+
+    # --- the second-order integrator (loopgel/core/integrators.py) ------------------------------
+    @property
+    def implicit_dynamics(self) -> bool:
+        """Time steps are implicit (the second-order integrator can drive them)."""
+        return self.set.integrator == "implicit"
+
+    def vector(self) -> np.ndarray:
+        """The unknowns of the dynamics, flat: node positions, then p_U with loop kinetics."""
+        if self.pb.steady:
+            return self.x.ravel().copy()
+        return np.concatenate([self.x.ravel(), self.pb.pU.ravel()])
+
+    def reach_implicit(self, T: float, force: float, h: float, anchor: np.ndarray, start: np.ndarray) -> Attempt:
+        """One step m (x - anchor) / h = F(x) of eq. (15) ending at (T, F) (and of eq. 1 from p_U
+        = anchor's), Newton from ``start`` with the mobility there (the current state where
+        ``start`` is not admissible); ``anchor``, ``start`` as :meth:`vector` gives them."""
+        pb = self.pb
+        pb.T, pb.force = float(T), float(force)
+        nx = self.x.size
+        xs = pb.admissible(np.asarray(start[:nx], dtype=float).reshape(self.x.shape).copy())
+        if xs is None:
+            xs = self.x
+        try:
+            x, rec = pb.implicit_step(xs, float(h), self.set.tol, max_iter=self.max_iter, anchor=anchor[:nx],
+                                      pU_anchor=None if pb.steady else anchor[nx:])
+        except ChainRupture as e:
+            return _failed(e, "a chain reached full extension")
+        except SolverError as e:
+            return _failed(e, "no convergence")
+        self.x = x
+        return Attempt(True, rec.iterations, rec.residual, method="bdf2", history=list(rec.history),
+                       extra={"cuts": rec.cuts, "fallbacks": rec.fallbacks, "force_evals": rec.force_evals})
 
     def _equilibrium(self, T: float, force: float):
         """Equilibrium at (T, force) from the secant predictor's start (loopgel/glsm/predictor.py) when it is
