@@ -12,6 +12,7 @@ else in loopgel: importing loopgel never imports numba.
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,8 +61,8 @@ def _stamp(dispatcher: Any, name: str, key: str):
     """The file that says ``name``'s kernels (source hash ``key``) were compiled into numba's
     cache: beside numba's own index of ``dispatcher`` (NUMBA_CACHE_DIR, or the package's
     __pycache__), keyed on numba's version too; None where numba cannot cache."""
-    from pathlib import Path
 
+    # lazy: optional dependency (numba, the fast extra)
     import numba
 
     cache = getattr(dispatcher, "_cache", None)

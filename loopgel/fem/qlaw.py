@@ -31,7 +31,7 @@ import numpy as np
 from loopgel.core import energy as _energy
 from loopgel.core import kernel as _lk
 from loopgel.core.energy import PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N
-from loopgel.core.jit import available, numba_kernels
+from loopgel.core.jit import available, is_warm, mark_warm, numba_kernels
 
 __all__ = ["available", "cached", "coefficients", "warm", "LAWS"]
 
@@ -96,7 +96,6 @@ _KEY = [""]
 
 def cached() -> bool:
     """The compiled law is in numba's cache (:func:`warm` ran since the last edit of the law)."""
-    from loopgel.core.jit import is_warm
 
     return is_warm(_compiled(), "qlaw", _KEY[0])
 
@@ -122,7 +121,6 @@ def warm() -> float:
     prm = _energy.GelLaw(_energy.Material(l=5.0)).params(25.0)
     coefficients(np.full(1, 3.0), np.ones(1), None, 1.0, prm)
     coefficients(np.full(1, 3.0), np.ones(1), np.zeros(1), 1.0, prm)
-    from loopgel.core.jit import mark_warm
 
     mark_warm(_compiled(), "qlaw", _KEY[0])
     return time.perf_counter() - t0

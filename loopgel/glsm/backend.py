@@ -47,6 +47,7 @@ def kernel_for(scene, settings: GlsmSettings) -> str:
         return "auto"
     if int(np.prod(scene.shape)) < NEWTON_NUMBA_FROM:
         return "numpy"
+    # lazy: optional dependency and start-up time (the compiled kernels load numba)
     from loopgel.glsm import fastkernel
 
     return "auto" if fastkernel.available() and fastkernel.cached() else "numpy"

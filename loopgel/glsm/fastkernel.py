@@ -43,6 +43,8 @@ from loopgel.core.energy import PRM_C0V0, PRM_FINITE, PRM_L, PRM_LOOPS, PRM_N, P
 from loopgel.core.errors import ChainRupture
 from loopgel.core.jit import (
     available,  # noqa: F401 - numba can be imported (re-exported)
+    is_warm,
+    mark_warm,
     numba_kernels,
 )
 from loopgel.core.langevin import linv_k, zeta_of_k
@@ -713,7 +715,6 @@ _KEY = [""]
 def cached() -> bool:
     """Every kernel is in numba's cache (a :func:`warm` ran in some process since the last edit):
     loading them costs ~1-2 s, compiling them 30-60 s on a loaded 2-core machine."""
-    from loopgel.core.jit import is_warm
 
     funcs = compiled()
     return is_warm(funcs["avg_forces"], "glsm", _KEY[0])
@@ -746,7 +747,6 @@ def warm() -> float:
         funcs["tangent"](X, cells, mat, prm, pre, pU[:, None], pU[:, None], dpmode, loops, np.ascontiguousarray(k.dN),
                          np.ascontiguousarray(k.Gq), np.ascontiguousarray(k.A), k.w, 1.0, False, slot.astype(np.int32),
                          np.empty(576), I1max)
-    from loopgel.core.jit import mark_warm
 
     mark_warm(funcs["avg_forces"], "glsm", _KEY[0])
     return time.perf_counter() - t0
