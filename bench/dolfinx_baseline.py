@@ -41,7 +41,7 @@ def baseline_case(refine: int = 1, degree: int = 1, linear: str = "mumps", optio
     import dolfinx.nls.petsc as nls
 
     from loopgel.fem.api import make_problem
-    from loopgel.fem.problem import linear_options
+    from loopgel.fem.linear import linear_options
 
     sc = short_protocol()
     gp = make_problem(sc, sc.fem.replace(refine=refine, degree=degree, linear="mumps", kernel="ufl"))  # forms, BCs

@@ -242,7 +242,7 @@ def lu_table(repeats: int) -> None:
     from petsc4py import PETSc
 
     from loopgel.fem.api import make_problem, walk_problem
-    from loopgel.fem.problem import linear_options
+    from loopgel.fem.linear import linear_options
 
     print(f"-- 4. direct solvers on one Jacobian: refactorisation + solve (ms), min/median of {repeats}; "
           f"{_load()}", flush=True)

@@ -98,7 +98,7 @@ def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed
         "refine": pb.fm.refine,
         "degree": settings.degree,
         "quadrature": pb.quadrature,
-        "linear": pb.linear,  # the solver run ("auto" resolved by size)
+        "linear": pb.linear_initial,  # the solver run ("auto" resolved by size)
         "kernel": settings.kernel,
         "law": pb.qkernel.law if pb.qkernel is not None else "ufl",  # solver.fem.law resolved (numpy / numba)
         "law_load_s": pb.qkernel.warm_s if pb.qkernel is not None else 0.0,  # loading the compiled law
@@ -110,6 +110,8 @@ def _solution(scene, pb, settings, stepping, records, snapshots, rupture, failed
         "linear_s": t.linear,
         "linear_its": t.ksp_its,  # GMRES iterations (GAMG; 1 per solve with LU)
         "pc_builds": t.pc_builds,  # GAMG preconditioners built (solver.fem.pc_reuse)
+        "linear_fallbacks": t.fallbacks,  # GAMG solves redone with MUMPS (fem.linear; the steps' extra)
+        "linear_final": pb.linear,  # the solver at the end ("mumps" after fem.linear.FALLBACK_STICKY fallbacks)
         "relaxations": sum(1 for r in records if r.kind == "relaxation"),
     }
     return Solution(NAME, scene, pb.fm.lattice, {"stepping": stepping.to_dict(), NAME: settings.to_dict()},

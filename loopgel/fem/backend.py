@@ -102,14 +102,21 @@ class FemBackend:
         finally:
             pb.set_dynamics(None)
         hist = list(pb.history)
+        extra: dict[str, Any] = {"snes_reason": int(reason), "linear": pb.last_linear}
+        if pb.last_fallback is not None:  # GAMG failed: redone with MUMPS (fem.linear.FALLBACK_REASONS)
+            extra["linear_fallback"] = pb.last_fallback
+            extra["gmres_its"] = list(pb.gamg_ksp_history)
+        elif pb.last_linear == "gamg":
+            extra["gmres_its"] = list(pb.ksp_history)  # GMRES iterations per Newton step
         if ok:
-            return Attempt(True, its, r, method="newton" if dt is None else "implicit", history=hist,
-                           extra={"snes_reason": int(reason)})
+            return Attempt(True, its, r, method="newton" if dt is None else "implicit", history=hist, extra=extra)
         why = SNES_REASONS.get(int(reason), f"SNES reason {reason}")
         if not pb.jacobian_finite:  # the law's tangent, not the step: cutting dt cannot help
             why += "; the Jacobian has NaN/inf entries"
+        if pb.last_fallback is not None:
+            why += f"; with MUMPS after GAMG failed ({pb.last_fallback})"
         return Attempt(False, its, r, f"Newton diverged ({why}, SNES reason {reason}, {its} iterations)", hist,
-                       extra={"snes_reason": int(reason)})
+                       extra=extra)
 
     def residual(self, T: float, force: float) -> float:
         return self.pb.residual_scaled(float(T), float(force))

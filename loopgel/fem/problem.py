@@ -39,10 +39,17 @@ import ufl
 from loopgel.core.settings import FemSettings
 from loopgel.fem import compat
 from loopgel.fem.energy import UflLaw, kinematics
+from loopgel.fem.linear import (
+    FALLBACK_REASONS,
+    FALLBACK_STICKY,
+    KSP_RTOL,
+    DefaultOptions,
+    ksp_reason,
+    rigid_body_modes,
+)
 from loopgel.fem.mesh import FemMesh
 
 PETSc = compat.PETSc
-KSP_RTOL = 1e-8  # GMRES + GAMG: relative tolerance of the linear solves (docs/fem.md)
 # solver.fem.linear = "auto": MUMPS below this many (global) dofs, GMRES + GAMG from it on, per degree
 # (bench/fem_linear_bench.py, docs/fem.md "Linear solvers": Q1 per Newton iteration MUMPS/GAMG 0.87 at
 # 1.2k dofs, 1.50 at 7.2k, 3.75 at 22k, the power-law fits cross at 1.9k; auto switches at 6k, where the
@@ -54,13 +61,6 @@ GAMG_MIN_DOFS = {1: 6000, 2: 20000}
 # at 1 197 dofs (Q1 k = 1), 210 vs 290 ms at 7 215 (Q1 k = 2), 252 vs 273 ms at 7 215 (Q2 k = 1).
 # A failed Newton solve with it switches the problem to MUMPS (threshold pivoting) for the rest of the run.
 LU_MAX_DOFS = 6000
-# GAMG's coarsest level: at most this many equations (PETSc's default 50).  With 50 the bilayer at Q1 k = 2
-# under mpirun -n 2 got a fourth level (24 equations, one rank's block) and every solve from the flat state
-# in one increment stopped with DIVERGED_PC_FAILED / SUBPC_ERROR (coarse shift, SVD or Jacobi smoothing did
-# not help); 500 or 1000 converge (38 / 26 Newton iterations).  Serial k = 2, 3: the same time per
-# iteration within the noise (128-148 vs 132-144 ms, 473-480 vs 460-498 ms).
-GAMG_COARSE_EQ = 1000
-MUMPS_WORKSPACE = 100  # ICNTL(14): +100 % workspace (delayed pivots near instabilities)
 GUARD_HALVINGS = 40  # the step guard halves a Newton step at most this often
 # inexact Newton on the GAMG path (solver.fem.inexact, docs/fem.md "Linear solvers"): the GMRES relative
 # tolerance of Newton step k is eta_k = min(FORCING_MAX, max(FORCING_GAMMA (|R_k|/|R_k-1|)^FORCING_ALPHA,
@@ -86,26 +86,6 @@ def linear_solver(choice: str, dofs: int, degree: int = 1, ranks: int = 1) -> st
     return choice
 
 
-def linear_options(linear: str) -> dict[str, Any]:
-    """PETSc options (without prefix) of a resolved linear solver: "mumps" preonly + LU (MUMPS,
-    ICNTL(14) workspace), "lu" preonly + PETSc's own LU with reverse Cuthill-McKee ordering
-    (serial), "gamg" GMRES(100) + GAMG (agg, coarsest level <= GAMG_COARSE_EQ equations, one SOR sweep
-    (Richardson) before and after each coarse correction; the rigid-body near-nullspace is set on the
-    matrix apart)."""
-    if linear == "mumps":
-        return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
-                "mat_mumps_icntl_14": MUMPS_WORKSPACE}
-    if linear == "lu":
-        return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "petsc",
-                "pc_factor_mat_ordering_type": "rcm"}
-    if linear == "gamg":
-        return {"ksp_type": "gmres", "ksp_rtol": KSP_RTOL, "ksp_gmres_restart": 100, "ksp_max_it": 1000,
-                "pc_type": "gamg", "pc_gamg_type": "agg", "pc_gamg_threshold": 0.01,
-                "pc_gamg_coarse_eq_limit": GAMG_COARSE_EQ,
-                "mg_levels_ksp_type": "richardson", "mg_levels_pc_type": "sor", "mg_levels_ksp_max_it": 1}
-    raise ValueError(f"unknown linear solver {linear!r}")
-
-
 def quadrature_degree(settings: FemSettings) -> int:
     """The quadrature degree used: the setting, at least 4 (3x3x3 Gauss) for Q2."""
     return max(settings.quadrature, 4) if settings.degree == 2 else settings.quadrature
@@ -122,6 +102,7 @@ class Timers:
     newton_its: int = 0
     ksp_its: int = 0
     pc_builds: int = 0  # GAMG hierarchies built (GMRES + GAMG)
+    fallbacks: int = 0  # GAMG solves redone with MUMPS (fem.linear.FALLBACK_REASONS)
 
     @property
     def linear(self) -> float:
@@ -129,39 +110,7 @@ class Timers:
         return max(self.solve_total - self.assembly_F - self.assembly_J - self.guard, 0.0)
 
 
-class _DefaultOptions:
-    """Set PETSc options unless the user has set them (PETSC_OPTIONS, command line).
-
-    Options this code set for an earlier problem (same prefix, same process) are not the
-    user's: they are overwritten."""
-
-    ours: set[str] = set()
-
-    def __init__(self, opts: Any) -> None:
-        self.opts = opts
-
-    def __setitem__(self, key: str, value: Any) -> None:
-        if self.opts.hasName(key) and key not in self.ours:
-            return
-        self.opts[key] = value
-        self.ours.add(key)
-
-    def users(self, key: str) -> bool:
-        """Whether the user has set ``key`` (not this code)."""
-        return bool(self.opts.hasName(key)) and key not in self.ours
-
-    def set_linear(self, prefix: str, linear: str) -> None:
-        """The options of the resolved linear solver ``linear`` (:func:`linear_options`) under
-        ``prefix``; the linear options this code set there before (an earlier problem, or before a
-        switch) are deleted first, e.g. PETSc LU's ordering, which MUMPS would otherwise take as its
-        own (30x the fill on the flower)."""
-        lin = {f"{prefix}{key}": value for key, value in linear_options(linear).items()}
-        groups = tuple(prefix + g for g in ("pc_", "mat_", "ksp_", "mg_"))
-        for key in [k for k in self.ours if k.startswith(groups) and k not in lin]:
-            self.opts.delValue(key)
-            self.ours.discard(key)
-        for key, value in lin.items():
-            self[key] = value
+_DefaultOptions = DefaultOptions  # (the old name)
 
 
 class GelProblem:
@@ -250,6 +199,10 @@ class GelProblem:
         self.u = dfem.Function(self.V, name="displacement")
         self.dofs = int(self.V.dofmap.index_map.size_global * self.V.dofmap.index_map_bs)
         self.linear = linear_solver(opts.linear, self.dofs, opts.degree, self.comm.size)  # "auto" by size
+        self.linear_initial = self.linear
+        self.last_linear, self.last_fallback = self.linear, None  # what the last solve_at ran, why MUMPS
+        self.ksp_history: list[int] = []
+        self.gamg_ksp_history: list[int] = []
         self.w = dfem.Function(self.V)  # work function for the step guard
 
     def _measure(self, **kw: Any) -> tuple[int, Any]:
@@ -365,7 +318,7 @@ class GelProblem:
         self.x = compat.petsc_vec(self.u).copy()
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(prefix)
-        o = _DefaultOptions(PETSc.Options())  # options given by the user (PETSC_OPTIONS, argv) win
+        o = DefaultOptions(PETSc.Options())  # options given by the user (PETSC_OPTIONS, argv) win
         o[f"{prefix}snes_type"] = "newtonls"
         o[f"{prefix}snes_linesearch_type"] = "bt"
         o[f"{prefix}snes_max_it"] = self.opts.max_it
@@ -384,14 +337,27 @@ class GelProblem:
                 self.forcing = (FORCING_GAMMA, FORCING_ALPHA, FORCING_MAX, FORCING_FIRST)
             self._nullspace = self._rigid_body_modes()
             self.A.setNearNullSpace(self._nullspace)
+        self._prefix = prefix
+        self._configure(snes)
+        self.snes = snes
+        self._direct: Any = None  # the MUMPS SNES of the fallback (made at the first GAMG failure)
+        self.fallbacks = 0  # GAMG solves redone with MUMPS in this run
+        self.history: list[float] = []
+        self.ksp_history: list[int] = []  # GMRES iterations of each Newton step of the last solve
+
+    def _is_main(self, snes: Any) -> bool:
+        """Whether a callback's ``snes`` is the main SNES, not the fallback's (petsc4py hands callbacks
+        new wrappers: compare the PETSc objects)."""
+        return snes.handle == self.snes.handle
+
+    def _configure(self, snes: Any) -> None:
+        """Callbacks and options of a SNES of this problem (the main one, or the fallback's)."""
         snes.setFunction(self._F, self.b)
         snes.setJacobian(self._J, self.A)
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
         snes.setLineSearchPreCheck(self._precheck)
         snes.setConvergenceTest(self._converged)
-        self.snes = snes
-        self.history: list[float] = []
 
     def _converged(self, snes: Any, it: int, norms: tuple) -> int:
         """SNES convergence test: max |R_free| / (c0v0 h^2) < tol (scale-free; module docstring)."""
@@ -400,7 +366,10 @@ class GelProblem:
             return -4  # SNES_DIVERGED_FNORM_NAN
         r = float(snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)) / self.force_scale
         self.history.append(r)
-        if it > 0 and self.P is not None:  # the GMRES iterations of this step judge the kept preconditioner
+        main = self._is_main(snes)
+        if it > 0:
+            self.ksp_history.append(int(snes.getKSP().getIterationNumber()))
+        if it > 0 and main and self.P is not None:  # the GMRES iterations of this step judge the kept preconditioner
             rate = max(snes.getKSP().getIterationNumber(), 1) / self._decades()
             if self._pc_base > 0.0 and rate > self.pc_growth * self._pc_base:
                 self._pc_stale = True
@@ -409,7 +378,7 @@ class GelProblem:
             return 3  # SNES_CONVERGED_FNORM_ABS
         if it >= self.opts.max_it:
             return -5  # SNES_DIVERGED_MAX_IT
-        if self.forcing is not None:
+        if self.forcing is not None and main:
             snes.getKSP().setTolerances(rtol=self._forcing_term(it, fnorm))
         return 0
 
@@ -429,22 +398,9 @@ class GelProblem:
         return float(min(eta_max, max(eta_q, 0.1 * target / max(fnorm, 1e-300), KSP_RTOL)))
 
     def _rigid_body_modes(self) -> Any:
-        """The six rigid-body modes on the dof coordinates (GAMG near-nullspace)."""
-        V = self.V
-        nown = compat.owned_blocks(V)
-        X = V.tabulate_dof_coordinates()[:nown]
-        vecs = [compat.create_vector(self.R_form) for _ in range(6)]
-        arrs = [np.zeros((nown, 3)) for _ in range(6)]
-        for d in range(3):
-            arrs[d][:, d] = 1.0
-        x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
-        arrs[3][:, 0], arrs[3][:, 1] = -x1, x0
-        arrs[4][:, 0], arrs[4][:, 2] = x2, -x0
-        arrs[5][:, 1], arrs[5][:, 2] = -x2, x1
-        for vv, a in zip(vecs, arrs):
-            vv.setArray(a.ravel())
-        compat.orthonormalize(vecs)
-        return PETSc.NullSpace().create(vectors=vecs, comm=self.comm)
+        """The six rigid-body modes at the current configuration X + u (GAMG near-nullspace,
+        :func:`fem.linear.rigid_body_modes`)."""
+        return rigid_body_modes(self.V, self.u, self.b, self.comm)
 
     def _set_u(self, x: Any) -> None:
         compat.ghost_update_forward(x)
@@ -484,7 +440,7 @@ class GelProblem:
             m.copy(work)
             work.scale(c)
             A.setDiagonal(work, addv=PETSc.InsertMode.ADD_VALUES)
-        if snes is not None and self.linear == "gamg":
+        if snes is not None and self.linear == "gamg" and self._is_main(snes):
             self._pc_update(A)
         self.timers.assembly_J += time.perf_counter() - t0
         self.timers.n_J += 1
@@ -493,17 +449,20 @@ class GelProblem:
         """GAMG's matrix: a copy of this Jacobian when the preconditioner is stale (a new hierarchy),
         else left alone (PETSc keeps the hierarchy of an unchanged preconditioning matrix)."""
         if self.pc_growth <= 0.0:  # GAMG on the Jacobian itself: a new hierarchy per Jacobian
+            self._nullspace = self._rigid_body_modes()  # at this Jacobian's configuration
+            A.setNearNullSpace(self._nullspace)
             self.timers.pc_builds += 1
             return
         if not self._pc_stale:
             return
+        self._nullspace = self._rigid_body_modes()  # the new hierarchy's: at this Jacobian's configuration
         if self.P is None:
             self.P = A.duplicate(copy=True)
-            self.P.setNearNullSpace(self._nullspace)
             self.snes.setJacobian(self._J, self.A, self.P)  # SNES hands (A, P) to the KSP after this call
         else:
             A.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-            self.P.assemble()  # (MatCopy keeps the cached (block) diagonal inverse SOR uses: refresh it)
+            self.P.assemble()  # (MatCopy keeps cached diagonal inverses: refresh them)
+        self.P.setNearNullSpace(self._nullspace)
         self._pc_stale, self._pc_base = False, 0.0
         self.timers.pc_builds += 1
 
@@ -540,27 +499,67 @@ class GelProblem:
         return changed
 
     # --- solving ----------------------------------------------------------------------------------
-    def solve_at(self, T: float, force: float) -> tuple[bool, int, int, float]:
-        """Newton from the current state at (T, force): (converged, iterations, reason, residual
-        relative to c0v0 h^2); with :meth:`set_dynamics` on, one backward-Euler step."""
-        self.params.value[0] = T
-        self.force = force
+    def _snes_solve(self, snes: Any) -> tuple[int, int, float]:
+        """One SNES solve from the current state u: (reason, iterations, scaled residual)."""
         self.history = []
+        self.ksp_history = []
         self._fnorm_prev = 0.0
         self.jacobian_finite = True
         compat.petsc_vec(self.u).copy(self.x)
         t0 = time.perf_counter()
         try:
-            self.snes.solve(None, self.x)
-            reason = self.snes.getConvergedReason()
-            its = self.snes.getIterationNumber()
+            snes.solve(None, self.x)
+            reason = snes.getConvergedReason()
+            its = snes.getIterationNumber()
             fnorm = self.history[-1] if self.history else float("nan")
-            self.timers.ksp_its += int(self.snes.getLinearSolveIterations())
+            self.timers.ksp_its += int(snes.getLinearSolveIterations())
         except PETSc.Error:
-            reason, its, fnorm = -100, self.snes.getIterationNumber(), float("nan")
+            reason, its, fnorm = -100, snes.getIterationNumber(), float("nan")
         self.timers.solve_total += time.perf_counter() - t0
         self.timers.newton_its += its
+        return int(reason), int(its), fnorm
+
+    def direct_snes(self) -> Any:
+        """The fallback's SNES: the same problem factorised with MUMPS (options prefix
+        ``<prefix>direct_``; made once)."""
+        if self._direct is None:
+            prefix = f"{self._prefix}direct_"
+            o = DefaultOptions(PETSc.Options())
+            for key in ("snes_type", "snes_linesearch_type", "snes_max_it"):
+                o[f"{prefix}{key}"] = PETSc.Options().getString(f"{self._prefix}{key}")
+            o.set_linear(prefix, "mumps")
+            snes = PETSc.SNES().create(self.comm)
+            snes.setOptionsPrefix(prefix)
+            self._configure(snes)
+            self._direct = snes
+        return self._direct
+
+    def solve_at(self, T: float, force: float) -> tuple[bool, int, int, float]:
+        """Newton from the current state at (T, force): (converged, iterations, reason, residual
+        relative to c0v0 h^2); with :meth:`set_dynamics` on, one backward-Euler step.  A GMRES + GAMG
+        solve that fails on its linear solves (FALLBACK_REASONS) is redone with MUMPS from the same
+        start (``last_linear``: what ran, ``last_fallback``: why, None when GAMG did; after
+        FALLBACK_STICKY fallbacks the problem stays on MUMPS)."""
+        self.params.value[0] = T
+        self.force = force
+        self.last_fallback: str | None = None
+        self.last_linear = self.linear
+        reason, its, fnorm = self._snes_solve(self.snes)
         ok = reason > 0 and math.isfinite(fnorm)
+        if not ok and self.linear == "gamg" and reason in FALLBACK_REASONS and self.jacobian_finite:
+            why = f"SNES reason {reason}" + (f", {ksp_reason(self.snes.getKSP())}" if reason == -3 else "")
+            self.gamg_ksp_history = list(self.ksp_history)
+            self._pc_stale = True
+            self.fallbacks += 1
+            self.timers.fallbacks += 1
+            self.last_fallback, self.last_linear = why, "mumps"
+            reason2, its2, fnorm = self._snes_solve(self.direct_snes())
+            reason, its = reason2, its + its2
+            ok = reason > 0 and math.isfinite(fnorm)
+            if not ok:  # (as for MUMPS below: no reuse of a failed factorization)
+                self._direct.getKSP().getPC().reset()
+            if self.fallbacks >= FALLBACK_STICKY:
+                self.switch_linear("mumps")
         if ok:
             self._set_u(self.x)
             if self.kinetic and self.qkernel.kinetic is not None:  # p_U at t_{n+1}: eq. (1) at the new state
@@ -580,12 +579,15 @@ class GelProblem:
 
     def switch_linear(self, linear: str) -> None:
         """Factorise with ``linear`` ("mumps" or "lu") from the next Newton solve on (a fresh PC)."""
-        _DefaultOptions(PETSc.Options()).set_linear(self.snes.getOptionsPrefix() or "", linear)
+        DefaultOptions(PETSc.Options()).set_linear(self.snes.getOptionsPrefix() or "", linear)
         ksp = self.snes.getKSP()
         pc = ksp.getPC()
         pc.reset()
         pc.setType("none")  # a new factor context: PETSc LU's RCM ordering would stay in the old one
         ksp.setFromOptions()
+        if self.linear == "gamg":  # GMRES's operators (A, P) and forcing terms are GAMG's: a direct solve of A
+            self.snes.setJacobian(self._J, self.A)
+            self.forcing, self.P = None, None
         self.linear = linear
 
     # --- dynamics: friction of eq. (15) ---------------------------------------------------------
