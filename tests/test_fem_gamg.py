@@ -241,3 +241,16 @@ dofs = ["y", "z"]
 nodes = {{ i = {i}, j = 2, k = 0 }}
 dofs = ["z"]
 """
+
+
+def test_auto_takes_gamg_from_the_measured_crossover_at_both_degrees():
+    """solver.fem.linear = "auto" (docs/fem.md "Crossover re-measured"): PETSc's LU in serial below
+    LU_MAX_DOFS, MUMPS there under MPI, GMRES + GAMG from GAMG_MIN_DOFS on at Q1 and Q2 (the bilayer's
+    Q2 k = 1, 7 215 dofs, and issue 26's strips: 29 403 dofs at Q2 k = 1, 91 767 at Q1 k = 3)."""
+    from loopgel.fem.problem import GAMG_MIN_DOFS, LU_MAX_DOFS, linear_solver
+
+    assert GAMG_MIN_DOFS[2] <= 7215 and GAMG_MIN_DOFS[1] <= 7215
+    for dofs, degree in ((7215, 1), (7215, 2), (29403, 2), (91767, 1)):
+        assert linear_solver("auto", dofs, degree) == "gamg" == linear_solver("auto", dofs, degree, ranks=2)
+    assert linear_solver("auto", LU_MAX_DOFS - 1, 2) == "lu"
+    assert linear_solver("auto", min(GAMG_MIN_DOFS.values()) - 1, 2, ranks=2) == "mumps"

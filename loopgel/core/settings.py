@@ -160,9 +160,9 @@ class FemSettings(Settings):
     degree: int = setting(1, "Lagrange degree of the displacement (Q1 or Q2)", choices=(1, 2))
     quadrature: int = setting(2, "quadrature degree (2: 2x2x2 Gauss; Q2 uses at least 4)", lo=2, hi=12)
     linear: str = setting("auto", "linear solver: LU (MUMPS; lu: PETSc's own, serial, MUMPS after a failure) or "
-                          "GMRES + GAMG with rigid-body modes; auto: lu below 6000 dofs in serial, MUMPS below 6000 "
-                          "dofs under MPI (Q2: 20000), GAMG from there on (fem.problem.GAMG_MIN_DOFS, LU_MAX_DOFS, "
-                          "docs/fem.md)",
+                          "GMRES + GAMG with rigid-body modes (MUMPS after a failed GAMG solve); auto: lu below "
+                          "6000 dofs in serial, MUMPS below 6000 dofs under MPI, GAMG from there on "
+                          "(fem.problem.GAMG_MIN_DOFS, LU_MAX_DOFS, docs/fem.md)",
                           choices=("auto", "mumps", "gamg", "lu"))
     pc_reuse: float = setting(1.5, "GMRES + GAMG: keep the GAMG preconditioner over Newton iterations and increments "
                               "until GMRES needs more than this x its fewest iterations per decade of residual "

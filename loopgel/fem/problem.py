@@ -51,11 +51,12 @@ from loopgel.fem.mesh import FemMesh
 
 PETSc = compat.PETSc
 # solver.fem.linear = "auto": MUMPS below this many (global) dofs, GMRES + GAMG from it on, per degree
-# (bench/fem_linear_bench.py, docs/fem.md "Linear solvers": Q1 per Newton iteration MUMPS/GAMG 0.87 at
-# 1.2k dofs, 1.50 at 7.2k, 3.75 at 22k, the power-law fits cross at 1.9k; auto switches at 6k, where the
-# gain is >= 1.4x, keeping every k = 1 scene but the slabs on the exact solver. Q2: MUMPS 1.5x faster
-# at 7.2k; 20k is the fits' extrapolated crossover, not measured)
-GAMG_MIN_DOFS = {1: 6000, 2: 20000}
+# (bench/fem_linear_bench.py, docs/fem.md "Crossover measured", re-measured 2026-12-22 with the GAMG of
+# fem.linear, load ~25: Q1 per Newton iteration MUMPS/GAMG 1.36 at 1.2k dofs, 3.70 at 7.2k, the power-law
+# fits cross at 0.7k; Q2 1.29 at 7.2k (0.65 with the previous SOR smoother), the 60x4x4 strip at Q2 k = 1
+# (29k) 1.7x on the wall.  Both at 6000: below it serial runs PETSc's LU (2x MUMPS at 1.2k dofs), and
+# under MPI MUMPS stays exact where the gain is small)
+GAMG_MIN_DOFS = {1: 6000, 2: 6000}
 # serial, below this many dofs: PETSc's own LU (RCM ordering, no pivoting) instead of MUMPS.  Measured
 # (bench/fem_linear_bench.py --lu): the refactorisation of the bilayer's Jacobian 5.0 ms vs MUMPS 9.1 ms
 # at 1 197 dofs (Q1 k = 1), 210 vs 290 ms at 7 215 (Q1 k = 2), 252 vs 273 ms at 7 215 (Q2 k = 1).
