@@ -10,10 +10,10 @@
    that size and the same PETSc options (fem.problem.linear_options): per Newton iteration and
    its split (assembly vs linear solve), min / median of the repeats, the ratio, the whole solve;
 3. the GAMG path's ideas one by one (Q1 k = ``--ideas-k``), each against the same baseline run in
-   the same loop: the previous setting (Chebyshev/Jacobi smoothing, a new GAMG hierarchy per
-   Jacobian, GMRES rtol 1e-8 every step), the SOR smoother, the kept preconditioner
-   (solver.fem.pc_reuse), inexact Newton (solver.fem.inexact), all together (the default); the
-   baseline with the previous and with the new smoother; every variant to the same Newton test
+   the same loop: the previous SOR smoother, the default without the kept preconditioner
+   (solver.fem.pc_reuse = 0), without inexact Newton (solver.fem.inexact), the default (Chebyshev/
+   Jacobi, kept preconditioner, inexact Newton); the baseline with the previous and with the new
+   smoother; every variant to the same Newton test
    (max |R_free| / (c0v0 h^2) < solver.fem.tol), max |u - u_previous| / max |u| (equal accuracy);
 4. (``--lu``) the direct solvers on one Jacobian: MUMPS against PETSc's own LU with RCM ordering
    (fem.problem.LU_MAX_DOFS), the numeric refactorisation + solve of a Newton iteration.
@@ -45,19 +45,16 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from bench import record  # noqa: E402 - the load average at the start, for --json
 
-CHEBYSHEV = {"mg_levels_ksp_type": "chebyshev", "mg_levels_pc_type": "jacobi", "mg_levels_ksp_max_it": "2"}
-PREVIOUS = {"pc_reuse": 0.0, "inexact": False}  # the GAMG path before: a hierarchy per Jacobian, rtol 1e-8
+SOR = {"mg_levels_ksp_type": "richardson", "mg_levels_pc_type": "sor", "mg_levels_ksp_max_it": "1"}
+PREVIOUS = {"pc_reuse": 0.0, "inexact": False}  # the GAMG path of 2026-12-14: a hierarchy per Jacobian, rtol 1e-8
 IDEAS = {  # name -> (kind, settings over solver.fem, PETSc options (project: prefix gel_, baseline: none))
-    "previous (Chebyshev, rebuild, 1e-8)": ("project", PREVIOUS, {f"gel_{k}": v for k, v in CHEBYSHEV.items()}),
-    "+ SOR smoother": ("project", PREVIOUS, {}),
-    "+ SOR + kept preconditioner": ("project", {"inexact": False}, {}),
-    "+ SOR + inexact Newton": ("project", {"pc_reuse": 0.0}, {}),
-    "default (all three)": ("project", {}, {}),
-    "baseline, Chebyshev (previous)": ("baseline", {}, CHEBYSHEV),
-    "baseline, SOR (as the default)": ("baseline", {}, {}),
+    "SOR smoother (the previous default)": ("project", {}, {f"gel_{k}": v for k, v in SOR.items()}),
+    "default, a hierarchy per Jacobian": ("project", {"pc_reuse": 0.0}, {}),
+    "default, rtol 1e-8 every step": ("project", {"inexact": False}, {}),
+    "default (Chebyshev/Jacobi, kept PC)": ("project", {}, {}),
+    "baseline, SOR (previous)": ("baseline", {}, SOR),
+    "baseline, Chebyshev (as the default)": ("baseline", {}, {}),
 }
-
-
 def _load() -> str:
     return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
@@ -164,7 +161,7 @@ def baseline(ks: list[int], repeats: int, numba_law: bool = False) -> list[dict]
           f"the linear solver auto takes and the same PETSc options; {_load()}", flush=True)
     print(f"{'case':>8} {'dofs':>6} {'solver':>6} {'its':>5} | {'baseline':^15} {'project':^15} | ratio | "
           f"{'asm baseline':^15} {'asm project':^15} | ratio | {'lin baseline':^15} {'lin project':^15} | "
-          f"whole solve | load")
+          f"whole solve | GMRES/Newton | load")
     rows = []
     for k in ks:
         probe = case("project", k, 1, "auto")
@@ -180,12 +177,15 @@ def baseline(ks: list[int], repeats: int, numba_law: bool = False) -> list[dict]
         r = _mm([x[key] for x in b])[0] / _mm([x[key] for x in p])[0]
         ra = _mm([x["assembly_per_it_s"] for x in b])[0] / _mm([x["assembly_per_it_s"] for x in p])[0]
         rw = _mm([x["wall_s"] for x in b])[0] / _mm([x["wall_s"] for x in p])[0]
+        gm = f"{np.median([x['ksp_per_newton'] for x in p]):.1f}" if lin == "gamg" else "-"
         print(f"{f'Q1 k={k}':>8} {probe['dofs']:>6} {lin:>6} {b[0]['newton']:>2}/{p[0]['newton']:<2} | "
               f"{_ms([x[key] for x in b])} {_ms([x[key] for x in p])} | {r:5.2f} | "
               f"{_ms([x['assembly_per_it_s'] for x in b])} {_ms([x['assembly_per_it_s'] for x in p])} | {ra:5.2f} | "
               f"{_ms([x['linear_per_it_s'] for x in b])} {_ms([x['linear_per_it_s'] for x in p])} | {rw:11.2f} | "
-              f"{os.getloadavg()[0]:.1f}", flush=True)
+              f"{gm:12} | {os.getloadavg()[0]:.1f}", flush=True)
         row = {"refine": k, "dofs": probe["dofs"], "linear": lin, "ratio_per_it": r, "ratio_assembly": ra,
+               "ratio_per_it_median": float(np.median([x[key] for x in b]) / np.median([x[key] for x in p])),
+               "gmres_per_newton": float(np.median([x["ksp_per_newton"] for x in p])),
                "ratio_whole": rw, "baseline_per_it_s": _mm([x[key] for x in b]),
                "project_per_it_s": _mm([x[key] for x in p])}
         if pn:
@@ -197,8 +197,9 @@ def baseline(ks: list[int], repeats: int, numba_law: bool = False) -> list[dict]
             row.update(ratio_per_it_numba_law=rn, ratio_whole_numba_law=rwn,
                        project_numba_law_per_it_s=_mm([x[key] for x in pn]))
         rows.append(row)
+        print(f"{'':>8} {'':>6} {'':>6} {'':>5} | ratio of the medians {row['ratio_per_it_median']:.2f}", flush=True)
     print("   (its: baseline/project Newton iterations; ratio = baseline/project of the minima; whole solve = the "
-          "ratio of the solve's wall time)", flush=True)
+          "ratio of the solve's wall time; GMRES/Newton: the project's GMRES iterations per Newton step)", flush=True)
     return rows
 
 
@@ -216,10 +217,10 @@ def ideas(k: int, repeats: int) -> None:
                 u, u0 = np.load(save), np.load(ref)
                 r["du"] = float(np.max(np.abs(u - u0)) / np.max(np.abs(u0)))
                 res[n].append(r)
-        base = _mm([r["per_it_s"] for r in res["baseline, Chebyshev (previous)"]])[0]
-        base_sor = _mm([r["per_it_s"] for r in res["baseline, SOR (as the default)"]])[0]
+        base = _mm([r["per_it_s"] for r in res["baseline, SOR (previous)"]])[0]
+        base_sor = _mm([r["per_it_s"] for r in res["baseline, Chebyshev (as the default)"]])[0]
         print(f"{'variant':>36} | {'per Newton it':^15} | {'linear':^15} | {'assembly':^15} | Newton | GMRES/it | "
-              f"builds | x prev. baseline | x SOR baseline | du/|u|")
+              f"builds | x SOR baseline | x Cheb. baseline | du/|u|")
         for n, rs in res.items():
             m = _mm([r["per_it_s"] for r in rs])[0]
             asm = [r.get("assembly_per_it_s", 0.0) for r in rs]
