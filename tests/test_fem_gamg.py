@@ -128,11 +128,15 @@ FAIL_GMRES = {"gel_ksp_max_it": "2"}  # GMRES cannot converge in 2 iterations: e
 
 @pytest.fixture
 def gmres_fails():
-    """GMRES + GAMG limited to 2 iterations for the test (the PETSc option removed after it)."""
+    """GMRES + GAMG limited to 2 iterations for the test (the PETSc option removed after it), set as the
+    user's option (an earlier problem in this process set the key as its own default)."""
     from petsc4py import PETSc
+
+    from loopgel.fem.linear import DefaultOptions
 
     o = PETSc.Options()
     for k, v in FAIL_GMRES.items():
+        DefaultOptions.ours.discard(k)
         o[k] = v
     yield
     for k in FAIL_GMRES:
