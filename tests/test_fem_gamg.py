@@ -177,7 +177,7 @@ def test_failed_gamg_solve_is_redone_with_mumps_under_mpirun(tmp_path):
     import subprocess
     import sys
 
-    from conftest import ROOT
+    from helpers import ROOT
 
     from loopgel.compare.measures import bending_angle
     from loopgel.fem import compat

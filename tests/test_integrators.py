@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, SYM_FIX, solve
+from helpers import HAVE_DOLFINX, SYM_FIX, solve
 
 from loopgel.core.integrators import bdf2_coefficients, bdf2_error
 
