@@ -6,6 +6,8 @@ are partly open."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import fem_only, solve
@@ -147,7 +149,8 @@ MPI_GRADIENT = """
 import json, sys
 import numpy as np
 from mpi4py import MPI
-from loopgel.core.samples import bilayer_raw
+sys.path.insert(0, sys.argv[1])  # tests/: the helpers
+from helpers import bilayer_raw
 from loopgel.core.scene import parse_scene
 from loopgel.core.lattice import build_lattice
 from loopgel.design.forward import state_snapshot
@@ -189,7 +192,8 @@ def test_fem_adjoint_under_mpirun_equals_serial(fem_two_states, tmp_path):
     (tmp_path / "grad.py").write_text(MPI_GRADIENT)
     env = dict(os.environ, PYTHONHASHSEED="0", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
-    r = subprocess.run([*launcher, "-n", "2", sys.executable, str(tmp_path / "grad.py")], capture_output=True,
+    r = subprocess.run([*launcher, "-n", "2", sys.executable, str(tmp_path / "grad.py"),
+                        str(Path(__file__).resolve().parent)], capture_output=True,
                        text=True, env=env, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     par = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("RESULT"))[6:])

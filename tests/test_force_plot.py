@@ -14,7 +14,7 @@ from loopgel.core.contract import StepRecord
 
 def test_force_plot_legend_below_the_axes_and_units(monkeypatch):
     figs = []
-    monkeypatch.setattr("loopgel.compare.render.figure_bytes", lambda fig: figs.append(fig) or b"png")
+    monkeypatch.setattr("loopgel.compare.gallery.force.figure_bytes", lambda fig: figs.append(fig) or b"png")
     recs = [StepRecord(0, "time_step", 30.0, 1e-3 * k, 1e4 * k, 0.0, 3, 1e-10, "newton", chain_extension=0.5 + 0.04 * k)
             for k in range(12)]
     run = SimpleNamespace(ok=True, sol=SimpleNamespace(records=recs, rupture=SimpleNamespace(time=1.1e5, force=0.011)),

@@ -77,7 +77,7 @@ def test_compare_ladder_default_and_full(monkeypatch, tmp_path, argv, ladder):
 
     seen = []
 
-    class Stop(Exception):
+    class Stop(BaseException):  # not an Exception: the command line's last-resort handler lets it pass
         pass
 
     def fake(scene, ks, q2_ks, **kw):

@@ -124,6 +124,16 @@ class Forward(_Forward):
     def warm_hits(self) -> int:
         return self.solver.warm_hits
 
+    @property
+    def warm_path(self) -> dict | None:
+        """The last solve's equilibria, point (T, F) -> x, where the next solve starts (a design
+        checkpoint keeps them, so that a resumed design takes the same steps)."""
+        return self.solver.warm_path
+
+    @warm_path.setter
+    def warm_path(self, path: dict | None) -> None:
+        self.solver.warm_path = path
+
 
 class GlsmForward(Forward):
     """The gLSM with the scene's (overridden) settings."""

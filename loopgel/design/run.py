@@ -191,7 +191,12 @@ def _read_checkpoint(out: Path, spec: DesignSpec, n: int, log) -> dict | None:
     if not ok:
         log(f"design: {f}: belongs to another design, sample or solver; starting afresh")
         return None
-    return {**head, "rho": arrays["rho"]}
+    try:
+        warm = [{(float(p[0]), float(p[1])): arrays[f"warm{m}_{i}"] for i, p in enumerate(pts)}
+                for m, pts in enumerate(head.get("warm_points", []))]
+    except (KeyError, TypeError, IndexError, ValueError):
+        warm = []
+    return {**head, "rho": arrays["rho"], "warm": warm}
 
 
 def _checkpoint_writer(out: Path, spec: DesignSpec, dsg):
@@ -199,10 +204,17 @@ def _checkpoint_writer(out: Path, spec: DesignSpec, dsg):
     fp = design_fingerprint(spec)
 
     def write(stage: int, rho: np.ndarray) -> None:
+        arrays = {"rho": np.asarray(rho, dtype=float)}
+        paths = []  # each forward model's warm start (its last solve's equilibria): the same next steps
+        for m, fw in enumerate(dsg.forwards):
+            pts = list((fw.warm_path or {}).items())
+            paths.append([list(p) for p, _ in pts])
+            arrays.update({f"warm{m}_{i}": np.asarray(x, dtype=float) for i, (_, x) in enumerate(pts)})
         head = {"schema": CHECKPOINT_SCHEMA, "fingerprint": fp, "stage": stage, "scale": dsg.scale,
-                "history": dsg.history, "n_evals": dsg.n_evals, "refused": dsg.refused, "final_beta": dsg.final_beta}
+                "history": dsg.history, "n_evals": dsg.n_evals, "refused": dsg.refused, "final_beta": dsg.final_beta,
+                "warm_points": paths}
         with _signals_deferred():
-            atomic_write_bytes(out / CHECKPOINT, pack(head, {"rho": np.asarray(rho, dtype=float)}))
+            atomic_write_bytes(out / CHECKPOINT, pack(head, arrays))
 
     return write
 
@@ -260,6 +272,8 @@ def _design(spec: DesignSpec, path, out: Path, fs: FileSet, log, check: bool, re
         rho0, start = ck["rho"], int(ck["stage"]) + 1
         dsg.scale, dsg.history, dsg.n_evals = ck["scale"], list(ck["history"]), int(ck["n_evals"])
         dsg.refused, dsg.final_beta = list(ck["refused"]), ck["final_beta"]
+        for fw, path in zip(dsg.forwards, ck["warm"]):
+            fw.warm_path = path or None
         log(f"design: resumed after stage {start - 1} (iteration {dsg.history[-1]['iteration']}, "
             f"{dsg.n_evals} evaluations)")
     try:

@@ -213,7 +213,7 @@ class FractionSolver:
         self.backend: FractionBackend | None = None
         self._states: dict[int, tuple[np.ndarray, float, float]] = {}  # step -> (dofs, T, force)
         self.warm = True  # each solve warm-started from the previous one's path (FractionBackend)
-        self._path: dict | None = None
+        self.warm_path: dict | None = None  # the last solve's equilibria (point (T, F) -> x): the next one's start
         self.warm_hits = 0
 
     @property
@@ -226,12 +226,12 @@ class FractionSolver:
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
         self.pb.set_lattice(lat)
         self.pb.timers = Timers()
-        self.backend = be = FractionBackend(self.pb, self._path if self.warm else None)
+        self.backend = be = FractionBackend(self.pb, self.warm_path if self.warm else None)
         self._states = {}
         sol = run_protocol(self.scene, self.pb, self.settings, self.stepping, backend=be,
                            observer=_StateKeeper(self.pb, self._states, observer), t0=t0)
         self._last = sol.snapshots[-1].step
-        self._path, self.warm_hits = be.path, be.warm_hits
+        self.warm_path, self.warm_hits = be.path, be.warm_hits
         return sol
 
     def gradient(self, dJdx: np.ndarray, step: int | None = None) -> np.ndarray:

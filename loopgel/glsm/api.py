@@ -137,16 +137,16 @@ class FractionSolver:
         self.sol: Solution | None = None
         self._pb: GLSMProblem | None = None
         self.warm = True
-        self._path: dict | None = None  # the last solve's equilibria (point -> x)
+        self.warm_path: dict | None = None  # the last solve's equilibria (point -> x)
         self.warm_hits = 0
 
     def solve(self, frac) -> Solution:
         """The scene's protocol for loop fraction ``frac`` (a SolveFailure propagates)."""
         lat = build_lattice(self.scene, frac=frac, loops=self.loops)
-        be = WarmBackend(lat, self.settings, self._path) if self.warm else None
+        be = WarmBackend(lat, self.settings, self.warm_path) if self.warm else None
         sol = solve(self.scene, self.settings, stepping=self.stepping, lattice=lat, backend=be)
         if be is not None:
-            self._path, self.warm_hits = be.path, be.warm_hits
+            self.warm_path, self.warm_hits = be.path, be.warm_hits
         self.lattice, self.sol, self._pb = lat, sol, None
         return sol
 
