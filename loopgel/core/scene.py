@@ -36,6 +36,7 @@ FACES = {"x_min": (0, 0), "x_max": (0, 1), "y_min": (1, 0), "y_max": (1, 1), "z_
 MAX_ELEMENTS = 5_000_000
 MAX_FILE_BYTES = 16 * 2**20  # a scene is a small text file; anything longer is refused unread
 RUPTURE_X = 0.99  # default protocol.rupture_x (docs/stepping.md)
+RUPTURE_AVERAGE = "volume"  # default protocol.rupture_average (loopgel.core.rupture, docs/model.md section 9)
 # sections that define the physics and the protocol (a checkpoint must agree on them)
 PHYSICS_SECTIONS = ("grid", "materials", "layout", "protocol", "boundary", "effects")
 
@@ -88,6 +89,8 @@ class Scene:
     fem: FemSettings = field(default_factory=FemSettings)
     stepping: Stepping = field(default_factory=Stepping)
     rupture_x: float = RUPTURE_X
+    rupture_average: str = RUPTURE_AVERAGE  # "volume" or "point" (loopgel.core.rupture)
+    rupture_length: float | None = None  # side of the averaging cube (None: one lattice cell, grid.size)
     outputs: dict[str, Any] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
 
@@ -316,6 +319,7 @@ def parse_scene(raw: dict, p: str = "<scene>") -> Scene:
     emat = _layout(raw, r, shape, materials, names)
     sc = Scene(p, name, description, shape, size, materials, names, emat, 30.0, "stress_free", [], [], [], effects)
     sc.T_init, sc.initial, sc.rupture_x, sc.steps = _protocol(raw, r, effects, materials)
+    sc.rupture_average, sc.rupture_length = _rupture_volume(raw, r, size)
     sc.fixes, sc.forces = _boundary(raw, r, sc, effects)
     sc.glsm, sc.fem, sc.stepping = _solvers(raw, r)
     sc.raw = raw
@@ -454,7 +458,7 @@ STEP_KEYS = {"T", "force", "increments", "time", "force_rate", "until"}
 
 def _protocol(raw: dict, r: _Reader, effects: Effects, materials: dict) -> tuple[float, str, float, list[Step]]:
     pr = _section(raw, "protocol", r)
-    r.keys(pr, "protocol", {"T_init", "initial", "step", "rupture_x"})
+    r.keys(pr, "protocol", {"T_init", "initial", "step", "rupture_x", "rupture_average", "rupture_length"})
     T_init = r.num(pr, "T_init", "protocol.T_init", default=30.0, lo=-20.0, hi=100.0)
     initial = r.string(pr, "initial", "protocol.initial", default="stress_free", choices=("stress_free", "as_prepared"))
     rupture_x = r.num(pr, "rupture_x", "protocol.rupture_x", default=RUPTURE_X, lo=0.0, hi=1.0, lo_open=True)
@@ -510,6 +514,25 @@ def _protocol(raw: dict, r: _Reader, effects: Effects, materials: dict) -> tuple
             raise r.fail(f"materials.{name}.T0", f"T + T0 must be > 0 (an absolute temperature): T0 = {m.T0:g} at "
                          f"T = {T_low:g} C")
     return T_init, initial, rupture_x, steps
+
+
+def _rupture_volume(raw: dict, r: _Reader, size: float) -> tuple[str, float | None]:
+    """protocol.rupture_average ("volume": the rms chain extension over cubes of side
+    protocol.rupture_length, an integer multiple of grid.size, default one cell; "point": the
+    largest at any evaluation point, mesh-dependent)."""
+    pr = raw.get("protocol", {})
+    avg = r.string(pr, "rupture_average", "protocol.rupture_average", default=RUPTURE_AVERAGE,
+                   choices=("volume", "point"))
+    if "rupture_length" not in pr:
+        return avg, None
+    if avg == "point":
+        raise r.fail("protocol.rupture_length", "an averaging length needs rupture_average = 'volume'")
+    L = r.num(pr, "rupture_length", "protocol.rupture_length", lo=0.0, lo_open=True)
+    m = L / size
+    if abs(m - round(m)) > 1e-9 * max(m, 1.0) or round(m) < 1:
+        raise r.fail("protocol.rupture_length", f"must be a whole number of lattice cells (grid.size = {size:g}), "
+                     f"got {L:g}")
+    return avg, float(round(m) * size)
 
 
 def _boundary(raw: dict, r: _Reader, sc: Scene, effects: Effects) -> tuple[list[FixSet], list[ForceSet]]:

@@ -22,6 +22,7 @@ import numpy as np
 from loopgel.core.contract import Attempt, Snapshot
 from loopgel.core.errors import CheckpointError
 from loopgel.core.results import element_fields
+from loopgel.core.rupture import RuptureMeasure
 from loopgel.fem import compat
 from loopgel.fem.energy import kinematics
 from loopgel.fem.problem import GelProblem
@@ -40,6 +41,7 @@ class FemBackend:
         self.comm = pb.comm
         self.lat = pb.fm.lattice
         self._pU_exprs: dict | None = None
+        self._rupture: RuptureMeasure | None = None
         nown = compat.owned_blocks(pb.V)
         self._lat_sel = np.flatnonzero(pb.dof_node[:nown] >= 0)
 
@@ -82,13 +84,25 @@ class FemBackend:
         return x
 
     def chain_extension(self) -> float:
-        """max over quadrature points of lam_bar / sqrt(N) (N = n + l with loops, n without)."""
+        """The chain extension compared with ``protocol.rupture_x`` (:mod:`loopgel.core.rupture`):
+        by default the rms x = lam_bar / sqrt(N) over each averaging volume (the quadrature-
+        weighted mean of x^2 over the cells of every lattice element, summed over the ranks),
+        maximised; ``rupture_average = "point"``: the largest x over the quadrature points."""
+        if self._rupture is None:
+            self._rupture = RuptureMeasure(self.lat)
+        rm = self._rupture
         _, I1q = self.pb.kinematics_at_qp()
         el = self.pb.fm.cell_element[: self.pb.fm.n_owned_cells]
-        lam2 = self.pb.cell_pre[:, None] ** 2 * I1q / 3.0
-        N = self.lat.n_max_cell()[el]
-        loc = float(np.max(np.sqrt(lam2 / N[:, None]))) if lam2.size else 0.0
-        return float(self.comm.allreduce(loc, op=compat.MPI.MAX))
+        f = rm.x2_factor(el)  # pre^2 / (3 N) of every owned cell
+        if rm.pointwise:
+            loc = float(np.sqrt(np.max(f[:, None] * I1q))) if I1q.size else 0.0
+            return float(self.comm.allreduce(loc, op=compat.MPI.MAX))
+        w = np.asarray(self.pb.qw) / np.sum(self.pb.qw)  # the cells of an element are congruent
+        acc = np.zeros((2, self.lat.n_cells))
+        np.add.at(acc[0], el, f * (I1q @ w))
+        np.add.at(acc[1], el, 1.0)
+        acc = self.comm.allreduce(acc, op=compat.MPI.SUM)
+        return rm.from_cell_means(acc[0] / np.maximum(acc[1], 1.0))
 
     # --- solves --------------------------------------------------------------------------
     def begin(self, T: float) -> Attempt:

@@ -22,6 +22,7 @@ from loopgel.core import chains
 from loopgel.core.energy import FractionLaw, GelLaw
 from loopgel.core.errors import EXIT_BAD_INPUT, LoopgelError
 from loopgel.core.lattice import Lattice
+from loopgel.core.rupture import RuptureMeasure
 from loopgel.glsm import fastkernel
 from loopgel.glsm.element import Geometry, HexKernel
 
@@ -323,12 +324,25 @@ class GelEnergy:
         return self.dpU_dI1(geo, lambda i1, m, sel: self.law_of(m).pU_steady(self.pre_of(m) ** 2 * i1))
 
     def chain_extension(self, geo: Geometry | AvgState) -> float:
-        """Largest x = lam_bar / sqrt(N) of a load-bearing chain over the evaluation points."""
+        """The chain extension compared with ``protocol.rupture_x`` (:mod:`loopgel.core.rupture`):
+        by default the rms x = lam_bar / sqrt(N) over each averaging volume (the cell mean of x^2
+        from the element-average I1, or the weighted mean over the Gauss points, which 2x2x2
+        Gauss integrates exactly), maximised; ``rupture_average = "point"``: the largest x over
+        the evaluation points."""
         I1, _ = self.invariants(geo)
-        lam2 = self.lat.reference_invariants(I1, np.ones_like(I1))[0] / 3.0
-        N = self.lat.n_max_cell()
-        N = N[:, None] if I1.ndim == 2 else N
-        return float(np.max(np.sqrt(lam2 / N)))
+        rm = self.rupture_measure
+        f = rm.x2_factor()
+        if rm.pointwise:
+            x2 = I1 * (f[:, None] if I1.ndim == 2 else f)
+            return float(np.sqrt(np.max(x2))) if x2.size else 0.0
+        I1c = I1 @ (self.kernel.w / np.sum(self.kernel.w)) if I1.ndim == 2 else I1
+        return rm.from_cell_means(f * I1c)
+
+    @property
+    def rupture_measure(self) -> RuptureMeasure:
+        if getattr(self, "_rupture", None) is None:
+            self._rupture = RuptureMeasure(self.lat)
+        return self._rupture
 
     def tangent_at(
         self, x: np.ndarray, T: float, pU: np.ndarray, dpU=None, dofs: np.ndarray | None = None
