@@ -186,3 +186,108 @@ def test_resume_continues_with_the_same_points():
     res = Resume(1, snap.T, snap.force, snap.time, snap.checkpoint, recs)
     again = walk("fake", sc, Fake(), Stepping(), resume=res)
     assert [(r.T, r.kind) for r in again.records] == [(r.T, r.kind) for r in full.records]
+
+
+# --- progress guards (issue 26; loopgel.core.guards) -----------------------------------------------
+
+
+class Frozen(Fake):
+    """A backend that reports every solve as converged but never moves (a zero-progress backend)."""
+
+    def reach(self, T, F, dt):
+        self.calls.append((T, F, dt))
+        return Attempt(True, 0, 0.0)
+
+
+def test_a_backend_that_never_moves_stops_the_ramp_with_the_reason():
+    be = Frozen()
+    sc = scene([{"force_rate": 0.7, "until": "rupture"}], force=True)
+    with pytest.raises(SolveFailure) as ei:
+        walk("fake", sc, be, Stepping(max_cuts=4))
+    e = ei.value
+    assert "failed after 4 cuts of the ramp" in str(e) and e.step == 0
+    assert sum(a["reason"].startswith("no progress: zero update") for a in e.attempts) == 5
+    # bounded: the nominal increment, 4 halvings, relaxation's pseudo steps (each "converged"
+    # without moving) and one final relaxation: far from max_increments
+    assert len(be.calls) < 2 * Stepping().relax_steps + 20
+    assert all(a["reason"].startswith("no progress") or "relaxation" in a["reason"] for a in e.attempts)
+
+
+def test_a_backend_that_never_moves_stops_a_quasistatic_step():
+    be = Frozen()
+    with pytest.raises(SolveFailure, match="no progress: zero update"):
+        walk("fake", scene([{"T": 25.0, "increments": 5}]), be, Stepping(max_cuts=3, relax=False))
+    assert len(be.calls) == 4  # the increment and 3 halvings, then the step ends
+    # a step that re-solves the same point (a snapshot) is not a stall
+    w = walk("fake", scene([{"T": 30.0}]), Frozen(), Stepping(max_cuts=3, relax=False))
+    assert w.records[-1].T == 30.0
+
+
+def test_no_progress_rules():
+    from loopgel.core.guards import no_progress
+
+    x = np.zeros((2, 3))
+    assert no_progress((30.0, 1.0, 5.0), (30.0, 1.0, 5.0), None, None, True) == "no change of T, F or t"
+    assert no_progress((30.0, 1.0, 5.0), (30.0, 1.0, 5.0), None, None, False) is None  # a snapshot step
+    assert no_progress((30.0, 1.0, 0.0), (30.0, 1.5, 0.0), x, x.copy(), True).startswith("zero update")
+    assert no_progress((30.0, 1.0, 0.0), (30.0, 1.5, 0.0), x, x + 1e-300, True) is None  # any motion counts
+    assert no_progress((30.0, 1.0, 5.0), (30.0, 1.0, 6.0), None, None, True) is None  # dynamics: a gel at rest
+
+
+class Creeping(Fake):
+    """Newton succeeds only for force increments below ``eps`` (the old ramp shrank its
+    increment without bound and crept on, accepting points that barely moved)."""
+
+    def __init__(self, eps=1e-3, **kw):
+        super().__init__(**kw)
+        self.eps = eps
+
+    def reach(self, T, F, dt):
+        if dt is None and abs(F - self.F) > self.eps:
+            self.calls.append((T, F, dt))
+            return Attempt(False, 5, 1.0, "too far", [1.0])
+        return super().reach(T, F, dt)
+
+
+def test_the_ramp_increment_has_a_floor():
+    be = Creeping(eps=1e-3)
+    sc = scene([{"force_rate": 0.7, "until": "rupture"}], force=True)
+    with pytest.raises(SolveFailure, match="failed after 3 cuts of the ramp"):
+        walk("fake", sc, be, Stepping(max_cuts=3, relax=False))
+    # 0.7 / 2^3 = 0.0875 > eps: never accepted; the run ends after 4 tries instead of creeping
+    assert len(be.calls) == 4
+
+
+class FoldInF(Fake):
+    """x*(F) with a fold: the lower branch ends at F = 3 (Newton from it fails past 3 unless it
+    starts within 1e-3 of the upper branch x = F + 4), which relaxation reaches."""
+
+    def target(self, T, F):
+        return F if (F <= 3.0 and self.x < 3.5) else F + 4.0
+
+    def reach(self, T, F, dt):
+        if dt is None and F > 3.0 and self.x < 3.5:
+            self.calls.append((T, F, dt))
+            return Attempt(False, 5, 1.0, "line search", [1.0])
+        return super().reach(T, F, dt)
+
+    def residual(self, T, F):
+        return abs(self.x - (F + 4.0 if F > 3.0 else self.target(T, F)))
+
+
+def test_the_ramp_jumps_a_fold_in_force_by_relaxation_and_reaches_rupture():
+    be = FoldInF()
+    sc = scene([{"force_rate": 0.7, "until": "rupture"}], force=True)
+    w = walk("fake", sc, be, Stepping(rupture_xtol=1e-6))
+    kinds = [r.kind for r in w.records]
+    assert "relaxation" in kinds  # the jump onto the upper branch
+    # chain extension x / L = (F + 4) / 10 reaches 0.99 at F = 5.9
+    assert w.rupture is not None and w.rupture.force == pytest.approx(5.9, abs=1e-5)
+
+
+def test_the_solve_budget_of_a_step_ends_it_with_the_reason():
+    sc = scene([{"T": 20.0, "increments": 50}])
+    be = Fake()
+    with pytest.raises(SolveFailure, match="max_solves = 10"):
+        walk("fake", sc, be, Stepping(max_solves=10))
+    assert len(be.calls) == 10

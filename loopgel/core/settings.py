@@ -127,6 +127,11 @@ class Stepping(Settings):
                             "relative to the lattice spacing", lo=1e-12, hi=1.0, lo_open=True)
     dt_max: float = setting(0.0, "largest time step (0: no limit)", lo=0.0)
     max_steps: int = setting(100000, "time steps of one dynamic protocol step at most", lo=1, hi=10**8)
+    max_solves: int = setting(1000000, "budget of one protocol step: solves (equilibria, time steps, pseudo steps, "
+                              "failed ones too) at most, then exit 3 (loopgel.core.guards; 0: no limit)",
+                              lo=0, hi=10**9)
+    max_wall: float = setting(0.0, "budget of one protocol step: wall-clock seconds at most, then exit 3 (0: no "
+                              "limit; the result then depends on the machine, so it is off by default)", lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,12 @@ whenever neither has to cut:
   never beyond the nominal one (no growth that depends on a solver's iteration count).  More
   than ``max_cuts`` halvings in a row: :class:`SolveFailure`.
 * **quasi-static ramp to rupture** (``until = "rupture"``): at fixed T the force factor grows
-  by ``force_rate`` per increment (cut like any increment when an equilibrium fails) until the
-  chain extension passes ``protocol.rupture_x``; the crossing is then located by bisection
-  (Illinois regula falsi) in F, to ``rupture_xtol``.
+  by ``force_rate`` per increment (cut like any increment when an equilibrium fails, never below
+  force_rate 0.5**max_cuts, relaxation as for a quasi-static step) until the chain extension
+  passes ``protocol.rupture_x``; the crossing is then located by bisection (Illinois regula
+  falsi) in F, to ``rupture_xtol``.
+* **progress guards** (:mod:`loopgel.core.guards`): an accepted point that does not move is a
+  failure; every solve counts against the protocol step's budget (``max_solves``, ``max_wall``).
 * **dynamic step** (``effects.dynamics``): eq. (15) (and eq. 1 with kinetics) in time over
   ``time``, T and F linear in t.  Time steps are fixed (``solver.stepping.dt``) or adaptive:
   the local error of backward Euler, dt/(dt + dt_prev) |x_{n+1} - x_n - dt/dt_prev (x_n -
@@ -23,12 +26,12 @@ whenever neither has to cut:
   time) until the chain extension passes ``rupture_x``; the crossing is located in time by
   bisection of the last step.
 
-Rupture (the same definition in both solvers): the largest relative extension x = lam_bar /
-sqrt(N) of a load-bearing chain (N = n + l in a loop gel, n in a plain gel; over the points
-where the solver evaluates the law) reaches ``rupture_x``.  The rupture state is kept with
-rupture_x - rupture_xtol <= x <= rupture_x: no state past rupture is ever accepted.  A step
-that leaves the admissible states (phi >= 1, an inverted element, a chain at full extension) is
-a failed step to cut, never a rupture.
+Rupture (the same definition in both solvers): the chain extension x = lam_bar / sqrt(N) of a
+load-bearing chain (N = n + l in a loop gel, n in a plain gel), measured by the backend
+(:mod:`loopgel.core.rupture`: by default the rms over each lattice cell), reaches ``rupture_x``.
+The rupture state is kept with rupture_x - rupture_xtol <= x <= rupture_x: no state past
+rupture is ever accepted.  A step that leaves the admissible states (phi >= 1, an inverted
+element, a chain at full extension) is a failed step to cut, never a rupture.
 
 Pseudo-transient relaxation: backward-Euler steps of eq. (15) at the current (T, F) with the
 pseudo time step grown by switched evolution relaxation (dt_k = dt_{k-1} r_{k-1} / r_k when the
@@ -47,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from loopgel.core.contract import Attempt, Backend, Observer, Resume, Rupture, Snapshot, SolveFailure, StepRecord
+from loopgel.core.guards import BudgetedBackend, no_progress
 from loopgel.core.settings import Stepping
 
 __all__ = ["walk", "Walk"]
@@ -72,7 +76,11 @@ class Walk:
 
 class _Walker:
     def __init__(self, name: str, scene: Any, backend: Backend, st: Stepping, observer: Observer | None) -> None:
-        self.name, self.sc, self.b, self.st, self.obs = name, scene, backend, st, observer
+        self.name, self.sc, self.st, self.obs = name, scene, st, observer
+        # every solve is counted against the protocol step's budget (loopgel.core.guards)
+        self.b = BudgetedBackend(backend, st.max_solves, st.max_wall,
+                                 lambda why: self._give_up(why, list(self._step_attempts)))
+        self._step_attempts: list[dict[str, Any]] = []
         self.records: list[StepRecord] = []
         self.snapshots: list[Snapshot] = []
         self.failed: list[dict[str, Any]] = []
@@ -103,7 +111,14 @@ class _Walker:
              "iterations": att.iterations, "method": att.method,
              "residual_history": [float(v) for v in att.history]}
         self.failed.append(d)
+        self._step_attempts.append(d)
         return d
+
+    def _stuck(self, T: float, F: float, t: float, x_before: Any, target_moves: bool) -> Attempt | None:
+        """A failed Attempt if the point just reached made no progress (loopgel.core.guards)."""
+        why = no_progress((self.T, self.F, self.t), (T, F, t), x_before,
+                          None if x_before is None else self.b.positions(), target_moves)
+        return None if why is None else Attempt(False, reason=f"no progress: {why}")
 
     def _stepper_state(self) -> dict[str, Any]:
         """The stepper's own part of a checkpoint (dynamics: time-step history)."""
@@ -165,6 +180,8 @@ class _Walker:
         for k in range(start, self.n):
             self.k = k
             step = self.sc.steps[k]
+            self.b.new_step()
+            self._step_attempts = []
             if self.sc.effects.dynamics:
                 self._dynamic(step)
             elif step.until == "rupture":
@@ -179,6 +196,7 @@ class _Walker:
     # --- quasi-static ------------------------------------------------------------------------
     def _static(self, step: Any) -> None:
         T0, F0 = self.T, self.F
+        moves = (float(step.T), float(step.force)) != (T0, F0)  # False: a snapshot step (same point)
         nominal = 1.0 / max(int(step.increments), 1)
         s, h, fails = 0.0, nominal, 0
         attempts: list[dict[str, Any]] = []
@@ -186,12 +204,13 @@ class _Walker:
             s_new = 1.0 if s + h >= 1.0 - 1e-9 else s + h
             T = float(step.T) if s_new == 1.0 else T0 + (step.T - T0) * s_new
             F = float(step.force) if s_new == 1.0 else F0 + (step.force - F0) * s_new
-            att, kind = self._try_point(T, F, fails, final=False, attempts=attempts)
+            att, kind = self._try_point(T, F, fails, final=False, attempts=attempts, moves=moves)
             if not att.ok:
                 fails += 1
                 final = fails > self.st.max_cuts or 0.5 * h < nominal * 0.5**self.st.max_cuts
                 if final:
-                    att, kind = self._try_point(T, F, fails, final=True, attempts=attempts, relax_only=True)
+                    att, kind = self._try_point(T, F, fails, final=True, attempts=attempts, relax_only=True,
+                                                moves=moves)
                     if not att.ok:
                         raise self._give_up(f"failed after {fails - 1} step cuts at T = {T:g} C, force = {F:g}: "
                                             f"{attempts[-1]['reason']}", attempts)
@@ -203,18 +222,22 @@ class _Walker:
             s, fails = s_new, 0
             h = min(2.0 * h, nominal)
 
-    def _try_point(self, T: float, F: float, fails: int, final: bool, attempts: list, relax_only: bool = False
-                   ) -> tuple[Attempt, str]:
-        """Newton at (T, F); after ``relax_after`` failures in a row (and at the end) relaxation."""
+    def _try_point(self, T: float, F: float, fails: int, final: bool, attempts: list, relax_only: bool = False,
+                   moves: bool = True, what: str = "increment") -> tuple[Attempt, str]:
+        """Newton at (T, F); after ``relax_after`` failures in a row (and at the end) relaxation.
+        A point reached without progress (``moves``: the protocol asks for one) is a failure."""
         saved = self.b.state()
+        x0 = np.array(self.b.positions(), copy=True) if moves else None
         if not relax_only:
             att = self.b.reach(T, F, None)
+            att = (self._stuck(T, F, self.t, x0, moves) or att) if att.ok else att
             if att.ok:
                 return att, "increment"
             self.b.restore(saved)
-            attempts.append(self._fail_attempt(T, F, self.t, att, "increment"))
+            attempts.append(self._fail_attempt(T, F, self.t, att, what))
         if self.st.relax and (final or fails + 1 == self.st.relax_after):
             att = self._relax(T, F)
+            att = (self._stuck(T, F, self.t, x0, moves) or att) if att.ok else att
             if att.ok:
                 return att, "relaxation"
             self.b.restore(saved)
@@ -259,9 +282,13 @@ class _Walker:
                        history, "relaxation", {"pseudo_steps": steps})
 
     def _ramp(self, step: Any) -> None:
-        """Quasi-static ramp of the force factor to rupture at fixed T (module docstring)."""
+        """Quasi-static ramp of the force factor to rupture at fixed T (module docstring).  Its
+        increments are cut like a quasi-static step's, never below force_rate 0.5**max_cuts,
+        with relaxation after ``relax_after`` failures in a row and once more before giving up
+        (where the path folds in F the gel snaps to the branch it relaxes to)."""
         T = self.T
         dF_nom = float(step.force_rate)
+        h_min = dF_nom * 0.5**self.st.max_cuts
         h, fails, n = dF_nom, 0, 0
         attempts: list[dict[str, Any]] = []
         xc = self.b.chain_extension()
@@ -271,23 +298,25 @@ class _Walker:
                                     f"chain extension {xc:.4g} < rupture_x = {self.rupture_x:g})", attempts)
             F_try = self.F + h
             saved = self.b.state()
-            att = self.b.reach(T, F_try, None)
+            att, kind = self._try_point(T, F_try, fails, final=False, attempts=attempts, what="ramp increment")
             if not att.ok:
-                self.b.restore(saved)
-                attempts.append(self._fail_attempt(T, F_try, self.t, att, "ramp increment"))
                 fails += 1
-                if fails > self.st.max_cuts:
-                    raise self._give_up(f"failed after {fails - 1} cuts of the ramp at force {F_try:g}: "
-                                        f"{att.reason}", attempts)
-                h *= 0.5
-                continue
+                if fails > self.st.max_cuts or 0.5 * h < h_min * (1.0 - 1e-12):
+                    att, kind = self._try_point(T, F_try, fails, final=True, attempts=attempts, relax_only=True,
+                                                what="ramp increment")
+                    if not att.ok:
+                        raise self._give_up(f"failed after {fails - 1} cuts of the ramp at force {F_try:g}: "
+                                            f"{attempts[-1]['reason']}", attempts)
+                else:
+                    h *= 0.5
+                    continue
             n += 1
             x_new = self.b.chain_extension()
             if x_new > self.rupture_x:
                 self._locate(lambda a, b: (T, b, None), self.F, xc, saved, F_try, x_new, attempts, "force")
                 return
             self.F, xc = F_try, x_new
-            self._record("increment", att, 0.0, fails, (self.k + min(xc / self.rupture_x, 1.0)) / self.n)
+            self._record(kind, att, 0.0, fails, (self.k + min(xc / self.rupture_x, 1.0)) / self.n)
             fails = 0
             h = min(2.0 * h, dF_nom)
 
@@ -378,6 +407,8 @@ class _Walker:
             saved = self.b.state()
             x_old = self.b.positions()
             att = self.b.reach(T, F, dt)
+            if att.ok:  # a time step too short to change t is no step (a gel at rest may stay put)
+                att = self._stuck(T, F, t_new, None, True) or att
             if not att.ok:
                 self.b.restore(saved)
                 attempts.append(self._fail_attempt(T, F, t_new, att, "time step"))
