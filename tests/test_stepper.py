@@ -207,9 +207,10 @@ def test_a_backend_that_never_moves_stops_the_ramp_with_the_reason():
     e = ei.value
     assert "failed after 4 cuts of the ramp" in str(e) and e.step == 0
     assert sum(a["reason"].startswith("no progress: zero update") for a in e.attempts) == 5
-    # bounded: the nominal increment, 4 halvings, relaxation's pseudo steps (each "converged"
-    # without moving) and one final relaxation: far from max_increments
-    assert len(be.calls) < 2 * Stepping().relax_steps + 20
+    # bounded: the nominal increment, 4 halvings, three relaxations of at most relax_steps
+    # pseudo steps (after relax_after failures, relax_after halvings below nominal, and the
+    # last try): far from max_increments
+    assert len(be.calls) < 3 * Stepping().relax_steps + 20
     assert all(a["reason"].startswith("no progress") or "relaxation" in a["reason"] for a in e.attempts)
 
 
@@ -291,3 +292,26 @@ def test_the_solve_budget_of_a_step_ends_it_with_the_reason():
     with pytest.raises(SolveFailure, match="max_solves = 10"):
         walk("fake", sc, be, Stepping(max_solves=10))
     assert len(be.calls) == 10
+
+
+class CreepToFold(FoldInF):
+    """The fold of FoldInF, and Newton from the lower branch fails for force increments above
+    0.3 although an equilibrium exists: failures and successes alternate on the way to the fold."""
+
+    def reach(self, T, F, dt):
+        if dt is None and abs(F - self.F) > 0.3:
+            self.calls.append((T, F, dt))
+            return Attempt(False, 5, 1.0, "too far", [1.0])
+        return super().reach(T, F, dt)
+
+
+def test_alternating_failures_on_the_way_to_a_fold_trigger_relaxation():
+    be = CreepToFold()
+    sc = scene([{"force_rate": 0.7, "until": "rupture"}], force=True)
+    w = walk("fake", sc, be, Stepping(rupture_xtol=1e-6, max_cuts=8))
+    relax = [r for r in w.records if r.kind == "relaxation"]
+    assert relax and relax[0].force > 3.0  # the jump onto the upper branch, past the fold
+    assert w.rupture is not None and w.rupture.force == pytest.approx(5.9, abs=1e-5)
+    # the increment never crept below 0.7 / 2^relax_after before relaxation was tried
+    Fs = [r.force for r in w.records if r.force <= 3.0]
+    assert min(np.diff(Fs)) >= 0.7 / 2**Stepping().relax_after - 1e-12

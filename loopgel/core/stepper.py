@@ -290,6 +290,7 @@ class _Walker:
         dF_nom = float(step.force_rate)
         h_min = dF_nom * 0.5**self.st.max_cuts
         h, fails, n = dF_nom, 0, 0
+        relaxed = False  # relaxation tried since the increment was last at its nominal size
         attempts: list[dict[str, Any]] = []
         xc = self.b.chain_extension()
         while True:
@@ -298,7 +299,11 @@ class _Walker:
                                     f"chain extension {xc:.4g} < rupture_x = {self.rupture_x:g})", attempts)
             F_try = self.F + h
             saved = self.b.state()
-            att, kind = self._try_point(T, F_try, fails, final=False, attempts=attempts, what="ramp increment")
+            # relaxation also once the increment is relax_after halvings below nominal, even if
+            # successes came between the failures (failure, success in turn halve it)
+            deep = not relaxed and h <= dF_nom * 0.5**self.st.relax_after * (1.0 + 1e-12)
+            relaxed = relaxed or deep
+            att, kind = self._try_point(T, F_try, fails, final=deep, attempts=attempts, what="ramp increment")
             if not att.ok:
                 fails += 1
                 if fails > self.st.max_cuts or 0.5 * h < h_min * (1.0 - 1e-12):
@@ -319,6 +324,7 @@ class _Walker:
             self._record(kind, att, 0.0, fails, (self.k + min(xc / self.rupture_x, 1.0)) / self.n)
             fails = 0
             h = min(2.0 * h, dF_nom)
+            relaxed = relaxed and h < dF_nom
 
     def _locate(self, trial, p_lo: float, x_lo: float, state: Any, p_hi: float, x_hi: float, attempts: list,
                 var: str) -> None:
