@@ -302,8 +302,8 @@ class _Walker:
             # relaxation also once the increment is relax_after halvings below nominal, even if
             # successes came between the failures (failure, success in turn halve it)
             deep = not relaxed and h <= dF_nom * 0.5**self.st.relax_after * (1.0 + 1e-12)
-            relaxed = relaxed or deep
             att, kind = self._try_point(T, F_try, fails, final=deep, attempts=attempts, what="ramp increment")
+            relaxed = relaxed or (deep and self.st.relax and (not att.ok or kind == "relaxation"))
             if not att.ok:
                 fails += 1
                 if fails > self.st.max_cuts or 0.5 * h < h_min * (1.0 - 1e-12):
