@@ -74,7 +74,8 @@ def run(a) -> dict:
     t0 = time.perf_counter()
     obs = _Progress()
     if a.solver == "fem":
-        sol = solve("fem", sc, refine=a.refine, degree=a.degree, quadrature=2 if a.degree == 1 else 4, observer=obs)
+        sol = solve("fem", sc, refine=a.refine, degree=a.degree, quadrature=2 if a.degree == 1 else 4, observer=obs,
+                    **({"linear": a.linear} if a.linear else {}))
     else:
         sol = solve("glsm", sc, mode=a.solver, observer=obs)
     wall = time.perf_counter() - t0
@@ -117,21 +118,26 @@ def table(rows: list[dict]) -> str:
             return f"FEM Q{r['degree']} k = {r['refine']}"
         return f"gLSM {r['solver']} {7 * r['refine']}x{7 * r['refine']}x{2 * r['refine']}"
 
-    out = ["| scene | discretisation | ramp | criterion | F_rupture | vs FEM Q1 k = 1 (same ramp) | records | wall s |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| scene | discretisation | ramp | criterion | F_rupture | against | relative | records | wall s |",
+           "|---|---|---|---|---|---|---|---|---|"]
     key = lambda r: (r["scene"], r["average"], r["ramp"], r["solver"] != "fem", r["degree"], r["refine"])  # noqa: E731
     for r in sorted(rows, key=key):
-        ref = [q for q in rows if q["scene"] == r["scene"] and q["solver"] == "fem" and q["refine"] == 1
-               and q["degree"] == 1 and q["ramp"] == r["ramp"] and q["average"] == r["average"]]
-        rel = f"{(r['force'] / ref[0]['force'] - 1) * 100:+.2f} %" if ref else ""
+        # FEM rows against FEM Q1 k = 1, gLSM rows against FEM Q1 on the matching mesh (the same energy)
+        k_ref = 1 if r["solver"] == "fem" else r["refine"]
+        ref = [q for q in rows if q["scene"] == r["scene"] and q["solver"] == "fem" and q["refine"] == k_ref
+               and q["degree"] == 1 and q["ramp"] == r["ramp"] and q["average"] == r["average"] and q is not r]
+        ref = sorted(ref, key=lambda q: q["rate"] != r["rate"])  # the same increment first
+        rel = f"{r['force'] / ref[0]['force'] - 1:+.2e}" if ref else ""
+        against = f"FEM Q1 k = {k_ref}" if ref else ""
         ramp = "dynamic 0.001/t" if r["ramp"] == "dynamic" else f"static {r['rate']:g}/inc."
-        out.append(f"| {r['scene']} | {lab(r)} | {ramp} | {r['average']} | {r['force']:.4f} | {rel} | "
+        out.append(f"| {r['scene']} | {lab(r)} | {ramp} | {r['average']} | {r['force']:.4f} | {against} | {rel} | "
                    f"{r['records']} | {r['wall_s']:g} |")
     notes = []
     for sc in sorted({r["scene"] for r in rows}):
         for avg in ("volume", "point"):
-            F = {q["refine"]: q["force"] for q in rows if q["scene"] == sc and q["solver"] == "fem" and q["degree"] == 1
-                 and q["ramp"] == "static" and q["average"] == avg}
+            F = {q["refine"]: q["force"] for q in sorted(rows, key=lambda q: q["rate"] or 0)
+                 if q["scene"] == sc and q["solver"] == "fem" and q["degree"] == 1 and q["ramp"] == "static"
+                 and q["average"] == avg}
             if all(k in F for k in (1, 2, 3)):
                 # k = 1, 2, 3: h, h/2, h/3; order p from (F1 - F2) / (F2 - F3) = (1 - 2^-p) / (2^-p - 3^-p)
                 d = (F[1] - F[2]) / (F[2] - F[3]) if F[2] != F[3] else math.nan
@@ -167,6 +173,7 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=25.0, help="quasi-static: force factor per increment")
     ap.add_argument("--average", choices=["volume", "point"], default="volume")
     ap.add_argument("--xtol", type=float, default=1e-8, help="solver.stepping.rupture_xtol")
+    ap.add_argument("--linear", choices=["auto", "mumps", "gamg", "lu"], default=None, help="FEM linear solver")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--table", action="store_true", help="only rewrite the table in docs/hard-cases.md")
     a = ap.parse_args()

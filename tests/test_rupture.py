@@ -5,9 +5,11 @@ an option."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, solve
+from conftest import HAVE_DOLFINX, ROOT, solve
 
 from loopgel.core.errors import SceneError
 from loopgel.core.geometry import hex_invariants
@@ -112,3 +114,29 @@ def test_fem_refined_and_glsm_gauss_on_the_matching_lattice_share_the_measure():
     p2 = solve("fem", _raw(k=1, force=force, increments=3, average="point"), refine=2, tol=1e-10)
     assert p2.records[-1].chain_extension > x_f
 
+
+def test_committed_mesh_study_meets_the_issue_and_the_table_is_generated_from_it():
+    """docs/rupture_mesh.json (bench/rupture_mesh.py): the volume criterion's rupture force at FEM
+    Q1 k = 1, 2, 3 and Q2 k = 1 within 2 % of each other, the gLSM Gauss mode on the matching
+    lattice within 2 % of the FEM; docs/hard-cases.md holds the table the script writes."""
+    import importlib.util
+
+    rows = json.loads((ROOT / "docs" / "rupture_mesh.json").read_text())
+    spec = importlib.util.spec_from_file_location("rupture_mesh", ROOT / "bench" / "rupture_mesh.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    doc = (ROOT / "docs" / "hard-cases.md").read_text()
+    assert f"{mod.BEGIN}\n{mod.table(rows)}\n{mod.END}" in doc
+    # what was measured (docs/hard-cases.md says which levels the loaded machine did not finish)
+    assert {(1, 1), (1, 2), (2, 1)} <= {(r["degree"], r["refine"]) for r in rows if r["scene"] == "fig11a"
+                                        and r["solver"] == "fem" and r["average"] == "volume"}
+    for scene in ("fig11a", "fig11b"):
+        vol = [r for r in rows if r["scene"] == scene and r["average"] == "volume"]
+        fem = {(r["degree"], r["refine"]): r["force"] for r in vol if r["solver"] == "fem" and r["ramp"] == "static"}
+        assert (1, 1) in fem, scene
+        F = list(fem.values())
+        assert (max(F) - min(F)) / min(F) < 0.02, (scene, fem)
+        for r in vol:
+            if r["solver"] == "gauss" and (1, r["refine"]) in fem:
+                ref = fem[(1, r["refine"])]
+                assert abs(r["force"] / ref - 1) < 0.02, (scene, r)
