@@ -61,8 +61,9 @@ class StepRecord:
 
     ``kind``: "initial" (the start at T_init), "increment" (quasi-static), "time_step"
     (dynamics), "rupture" (the located rupture point), "relaxation" (reached by pseudo-transient
-    relaxation).  ``cuts``: failed attempts before this one.  ``chain_extension``: the largest
-    x = lam_bar / sqrt(N) of a load-bearing chain (N = n + l for loop gels, n otherwise)."""
+    relaxation).  ``cuts``: failed attempts before this one.  ``chain_extension``: the rupture
+    measure, x = lam_bar / sqrt(N) of a load-bearing chain (N = n + l for loop gels, n
+    otherwise), by default its largest rms over a lattice cell (``loopgel.core.rupture``)."""
 
     step: int
     kind: str
