@@ -128,7 +128,7 @@ def test_committed_mesh_study_meets_the_issue_and_the_table_is_generated_from_it
     doc = (ROOT / "docs" / "hard-cases.md").read_text()
     assert f"{mod.BEGIN}\n{mod.table(rows)}\n{mod.END}" in doc
     # what was measured (docs/hard-cases.md says which levels the loaded machine did not finish)
-    assert {(1, 1), (1, 2), (2, 1)} <= {(r["degree"], r["refine"]) for r in rows if r["scene"] == "fig11a"
+    assert {(1, 1), (1, 2), (1, 3), (2, 1)} <= {(r["degree"], r["refine"]) for r in rows if r["scene"] == "fig11a"
                                         and r["solver"] == "fem" and r["average"] == "volume"}
     for scene in ("fig11a", "fig11b"):
         vol = [r for r in rows if r["scene"] == scene and r["average"] == "volume"]
