@@ -153,6 +153,11 @@ class Stepping(Settings):
                           "last four states and kept below dt_tol; loopgel/core/integrators.py, docs/stepping.md)",
                           choices=("backward_euler", "bdf2"))
     max_steps: int = setting(100000, "time steps of one dynamic protocol step at most", lo=1, hi=10**8)
+    max_solves: int = setting(1000000, "budget of one protocol step: solves (equilibria, time steps, pseudo steps, "
+                              "failed ones too) at most, then exit 3 (loopgel.core.guards; 0: no limit)",
+                              lo=0, hi=10**9)
+    max_wall: float = setting(0.0, "budget of one protocol step: wall-clock seconds at most, then exit 3 (0: no "
+                              "limit; the result then depends on the machine, so it is off by default)", lo=0.0)
 
 
 @dataclass(frozen=True)
