@@ -4,7 +4,7 @@ The bistable loop gel of the hard cases (l = 5, K = 5e6, 2x2x2 with symmetry pla
 cooled 25.4 -> 24.0 C and heated back in steps of 0.1 C, passes the fold at the end of each
 branch only by a jump.  Natural continuation halves a failing increment; after ``relax_after``
 failures in a row (and once more before giving up) relaxation (backward-Euler steps of eq. 15 in
-pseudo-time, loopgel.stepper) goes to the branch downhill.  For
+pseudo-time, loopgel.core.stepper) goes to the branch downhill.  For
 each setting this prints the wall time, the failed Newton attempts, the PTC jumps (T and
 pseudo-time steps), the Newton iterations in total, and the time relative to the default (3);
 ``off`` is natural continuation alone, which stops at the first fold.

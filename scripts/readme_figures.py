@@ -13,7 +13,7 @@ Blocks ``<!-- generated: NAME -->`` ... ``<!-- /generated -->`` and inline value
 * ``cmp_*``: docs/compare/fig5a_metrics.json, the metrics.json of ``loopgel compare
   scenes/fig5a_bilayer.toml`` (ladder steps 2 and 3 on the bilayer); ``step1_*``: the gallery's
   Fig. 4 analytic statement;
-* ``an_*``: the analytic solution (loopgel.analytic), computed here;
+* ``an_*``: the analytic solution (loopgel.core.analytic), computed here;
 * ``study``: the accuracy study's paragraph from docs/study/study.json (``loopgel study accuracy``);
 * ``demo``: `make demo`'s wall time on a cold FFCx cache from docs/demo_time.json (written by
   bench/demo_time.py).

@@ -2,7 +2,7 @@
 
 Every case asserts finite node positions, converged residuals (from the solver's record) and
 polymer conservation per element, phi V = phi0_eff V_ref, with phi as the solver reports it and
-V from :func:`loopgel.geometry.hex_invariants` (independent geometry code), V_ref = (size/pre)^3.
+V from :func:`loopgel.core.geometry.hex_invariants` (independent geometry code), V_ref = (size/pre)^3.
 FEM cases carry the ``fem`` marker and are skipped without dolfinx.  Measured numbers and the
 choices behind each case: ``docs/hard-cases.md``.
 """

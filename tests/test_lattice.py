@@ -1,4 +1,4 @@
-"""The lattice (loopgel.lattice): numbering, orientation, the stress-free start, supports, loads."""
+"""The lattice (loopgel.core.lattice): numbering, orientation, the stress-free start, supports, loads."""
 
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ def _states(n=600, seed=1):
                                      {"loops": False, "finite_extensibility": False}])
 @pytest.mark.parametrize("fixed", [False, True])
 def test_compiled_law_equals_the_numpy_law(effects, fixed):
-    """Both run loopgel.energy.lattice_coeffs_k / pU_and_slope_k, on scalars and on arrays: equal to
+    """Both run loopgel.core.energy.lattice_coeffs_k / pU_and_slope_k, on scalars and on arrays: equal to
     a few hundred ulp (numba's libm against numpy's SIMD functions; a_I and b are sums with
     cancellation).  The states hold partly open loops (0.05 < p_U < 0.95), not only the ends."""
     law = GelLaw.of(MAT, Effects(**effects))

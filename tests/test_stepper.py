@@ -1,4 +1,4 @@
-"""The protocol stepper (loopgel.stepper) on a model problem whose answers are known exactly.
+"""The protocol stepper (loopgel.core.stepper) on a model problem whose answers are known exactly.
 
 The fake backend is one "node" relaxing to x*(T, F) = a (30 - T) + F / k: equilibrium is exact,
 a time step of eq. (15) is dx/dt = -m (x - x*) (backward Euler, solved exactly), and the chain

@@ -34,7 +34,7 @@ EXAMPLES = {
     "design": "loopgel design designs/curl.toml --out out/design_curl",
 }
 
-# command-line flag -> (solver or None for both, setting name); help and defaults from loopgel.settings
+# command-line flag -> (solver or None for both, setting name); help and defaults from loopgel.core.settings
 FLAGS = {
     "--mode": ("glsm", "mode"), "--method": ("glsm", "method"), "--integrator": ("glsm", "integrator"),
     "--refine": ("fem", "refine"), "--degree": ("fem", "degree"), "--quadrature": ("fem", "quadrature"),

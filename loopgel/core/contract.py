@@ -3,7 +3,7 @@
 A solver is a module with ``NAME`` and ``solve(scene, settings, *, resume=None, observer=None)
 -> Solution`` (``glsm.api``, ``fem.api``; looked up through ``compare.registry``).  Inside,
 it builds a :class:`Backend` (its discretisation of the loop-gel energy, eqs. 13-15 and 23) and
-lets :func:`loopgel.stepper.walk` drive it through the scene's protocol: the stepper owns
+lets :func:`loopgel.core.stepper.walk` drive it through the scene's protocol: the stepper owns
 increments, cutting, growth, holds, time steps, force ramps and rupture, so both solvers pass
 through the same (T, F, t) points and mean the same thing by "converged" and "rupture".
 
@@ -119,7 +119,7 @@ class Solution:
     """A finished (or ruptured) run of one solver on one scene."""
 
     solver: str
-    scene: Any  # loopgel.scene.Scene
+    scene: Any  # loopgel.core.scene.Scene
     lattice: Lattice
     settings: dict[str, Any]  # {"stepping": {...}, "<solver>": {...}}
     records: list[StepRecord]

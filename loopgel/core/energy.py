@@ -133,7 +133,7 @@ def dJ_dpU_k(J, prm):
 
 @kernel
 def pU_and_slope_k(I1, prm):
-    """(p_U, d p_U/d I1) at steady state, eq. (6), lam_bar = sqrt(I1/3) (:func:`loopgel.chains.pU_steady_slope_k`,
+    """(p_U, d p_U/d I1) at steady state, eq. (6), lam_bar = sqrt(I1/3) (:func:`loopgel.core.chains.pU_steady_slope_k`,
     d/dI1 = d/dlam_bar / (6 lam_bar)); (0, 0) without loops."""
     if prm[PRM_LOOPS] == 0.0:
         return 0.0 * I1, 0.0 * I1
@@ -365,7 +365,7 @@ class GelLaw:
     # (loopgel/fem/qkernel.py) and the gLSM.  p_U enters W linearly (eq. 23).
     def d2I1(self, I1, pU=0.0):
         """W_I1I1 = d^2 W/dI1^2 with p_U fixed: (c0v0/2) dP/dI1, zeta' from dbeta/dx = 1/L'(beta)
-        (:func:`loopgel.chains.zeta_slope`); 0 for Gaussian chains.  Raises ChainRupture like :meth:`P`."""
+        (:func:`loopgel.core.chains.zeta_slope`); 0 for Gaussian chains.  Raises ChainRupture like :meth:`P`."""
         I1 = np.asarray(I1, dtype=float)
         if not self.finite:
             return np.zeros_like(I1)
@@ -413,7 +413,7 @@ class GelLaw:
         whose slope enters a_I (through dW_I1/dp_U) and b_I (only through p_U; non-symmetric).  A given
         ``pU`` (kinetic p_U, an internal variable) is held fixed: no p_U terms.  ``kinetic = (pU_n, dt)``
         (an implicit step of eq. 1): p_U = pU_step(pU_n, lam_bar, dt) of the state, exact for frozen
-        strain (:func:`loopgel.chains.pU_step_and_slope`), with its slope in a_I and b_I as at steady state.
+        strain (:func:`loopgel.core.chains.pU_step_and_slope`), with its slope in a_I and b_I as at steady state.
 
             a   = W_I1 / pre,                 a_I = pre (W_I1I1 + W_I1p dp_U/dI1)
             b   = W_J,                        b_I = pre^2 W_Jp dp_U/dI1,      b_J = pre^3 W_JJ

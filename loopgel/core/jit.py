@@ -1,9 +1,9 @@
-"""numba for the shared-source kernels of :mod:`loopgel.kernel`, registered once per process.
+"""numba for the shared-source kernels of :mod:`loopgel.core.kernel`, registered once per process.
 
 The compiled backends of both solvers (``glsm.fastkernel``: element forces and tangents;
 ``fem.qlaw``: the law at the FEM's quadrature points) call :func:`numba_kernels` before they
-build their own jitted loops: it registers every function of :data:`loopgel.kernel.KERNELS`
-with ``numba.extending.register_jitable`` and the scalar overload of :func:`loopgel.kernel.where`
+build their own jitted loops: it registers every function of :data:`loopgel.core.kernel.KERNELS`
+with ``numba.extending.register_jitable`` and the scalar overload of :func:`loopgel.core.kernel.where`
 (``a if c else b``), once per process, so that a process running both solvers (the
 cross-check) registers them once.  numba is imported here, inside the function, and nowhere
 else in loopgel: importing loopgel never imports numba.

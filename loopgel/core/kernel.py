@@ -5,8 +5,8 @@ A function decorated with :func:`kernel` is plain arithmetic on its arguments (`
 ``np.maximum``, ``np.isfinite``, fixed-count ``for`` loops, ``if`` on scalar parameters),
 with :func:`where` as the only branch on data, calls to other kernels, and no
 ``np.errstate``, masked indexing, allocation or exception.  numpy runs it on whole arrays
-(the public wrappers in :mod:`loopgel.langevin`, :mod:`loopgel.chains`,
-:mod:`loopgel.mixing`, :mod:`loopgel.energy` add the checks, ``np.errstate`` and
+(the public wrappers in :mod:`loopgel.core.langevin`, :mod:`loopgel.core.chains`,
+:mod:`loopgel.core.mixing`, :mod:`loopgel.core.energy` add the checks, ``np.errstate`` and
 ``np.asarray`` around it); ``glsm.fastkernel`` compiles the *same* functions with numba
 on scalars (``numba.extending.register_jitable`` on :data:`KERNELS`, and a scalar
 overload of :func:`where`).  So the law exists once; the two backends are held against

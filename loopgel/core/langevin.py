@@ -102,7 +102,7 @@ def langevin_prime(beta) -> np.ndarray:
 
 @kernel
 def linv_k(x):
-    """Linv(x) for x in [0, 1) (inf for x >= 1): the shared-source kernel (loopgel.kernel).
+    """Linv(x) for x in [0, 1) (inf for x >= 1): the shared-source kernel (loopgel.core.kernel).
 
     Every branch is evaluated and selected with ``where`` (no masked indexing), so the cost
     is a fixed ~50 elementwise operations (two exponentials, nine divisions) per argument."""

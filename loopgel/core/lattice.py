@@ -10,7 +10,7 @@ first equilibrate at T_init.
 
 Loop fraction (docs/model.md section 10): ``build_lattice(scene, frac=f)`` gives every kept element
 its own loop fraction f in [0, 1] between the scene's plain and loop materials
-(:class:`loopgel.energy.FractionLaw`); its stress-free start is then the free-swelling stretch
+(:class:`loopgel.core.energy.FractionLaw`); its stress-free start is then the free-swelling stretch
 pre(f) of that mixture at T_init (:func:`fraction_stretch`, with dpre/df for gradients).
 
 Element node order (VTK_HEXAHEDRON): the bottom face (k) counter-clockwise

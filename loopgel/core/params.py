@@ -1,7 +1,7 @@
 """Model parameters (section II.C of the paper, corrected as in docs/model.md).
 
 Frozen dataclasses with range checks: an impossible value raises
-:class:`~loopgel.errors.ParameterError` naming the parameter.
+:class:`~loopgel.core.errors.ParameterError` naming the parameter.
 
 Defaults: phi0 = 0.129, c0 v0 = 5.4e-4, n = 4, chi1 = 0.518, h = -1246.0,
 s = -4.717 (the paper prints +4.717; docs/model.md section 2), kB = 1.3807, T0 = 273.15,

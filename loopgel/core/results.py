@@ -1,6 +1,6 @@
 """Results: the one result.json schema of both solvers, per-element fields, files written atomically.
 
-* :func:`result_dict` turns a :class:`loopgel.contract.Solution` (or a failure's partial run)
+* :func:`result_dict` turns a :class:`loopgel.core.contract.Solution` (or a failure's partial run)
   into the ``result.json`` schema: the same top-level keys for every solver, the solver's own
   details under its name (``"glsm"`` or ``"fem"``).
 * :func:`element_fields`: phi (polymer conservation), lam_bar, p_U, material per element.
@@ -156,7 +156,7 @@ class FileSet:
 def ensure_folder(out: str | Path, flag: str = "--out") -> Path:
     """``out`` as a folder one can write into (created if need be), checked before any work is
     done: a file, a path under a file, or a folder without write permission is one
-    :class:`~loopgel.errors.OutputError`."""
+    :class:`~loopgel.core.errors.OutputError`."""
     out = Path(out)
     if not str(out).strip():
         raise OutputError(f"{flag}: is empty (give an output folder)")

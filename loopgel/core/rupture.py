@@ -31,7 +31,7 @@ RUPTURE_AVERAGES = ("volume", "point")
 
 
 class RuptureMeasure:
-    """The averaging volumes of a lattice (``lat``: a :class:`loopgel.lattice.Lattice`)."""
+    """The averaging volumes of a lattice (``lat``: a :class:`loopgel.core.lattice.Lattice`)."""
 
     def __init__(self, lat) -> None:
         sc = lat.scene

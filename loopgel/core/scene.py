@@ -1,10 +1,10 @@
 """The scene format (TOML): grid, materials, layout, protocol, boundary, effects, solvers, outputs.
 
 ``load_scene(path)`` validates a file and returns a :class:`Scene`; any problem raises
-:class:`~loopgel.errors.SceneError` whose message is one line ``file: key: problem``.  Every
+:class:`~loopgel.core.errors.SceneError` whose message is one line ``file: key: problem``.  Every
 value that would make a run fail later, or mean nothing, is refused here, or where the model is
-needed to see it by ``loopgel.lattice.build_lattice`` (initial states, loads against supports)
-and ``loopgel.lattice.check_protocol_states`` (a free-swelling state at every protocol
+needed to see it by ``loopgel.core.lattice.build_lattice`` (initial states, loads against supports)
+and ``loopgel.core.lattice.check_protocol_states`` (a free-swelling state at every protocol
 temperature); :func:`check_settings` holds settings against the scene.  The format is
 documented, with an example per feature, in ``docs/scenes.md``; what is refused, in
 ``docs/hard-cases.md`` (section 7).

@@ -1,15 +1,15 @@
 """Typed solver settings: the only place that holds their defaults, ranges and meaning.
 
-Three frozen dataclasses, read from a scene's ``[solver.*]`` tables (``loopgel.scene``) and
+Three frozen dataclasses, read from a scene's ``[solver.*]`` tables (``loopgel.core.scene``) and
 overridable from the command line or a study (:meth:`Settings.replace`, validated the same way):
 
 * :class:`Stepping` (``[solver.stepping]``): how the protocol is walked, shared by both
-  solvers so that they pass through the same (T, F) points (``loopgel.stepper``);
+  solvers so that they pass through the same (T, F) points (``loopgel.core.stepper``);
 * :class:`GlsmSettings` (``[solver.glsm]``): the gel lattice spring model;
 * :class:`FemSettings` (``[solver.fem]``): the finite-element model.
 
 Every field carries its documentation, allowed values and range in its metadata; a value
-outside them raises :class:`~loopgel.errors.SettingError` naming the key.
+outside them raises :class:`~loopgel.core.errors.SettingError` naming the key.
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ class Settings:
 
 @dataclass(frozen=True)
 class Stepping(Settings):
-    """How ``loopgel.stepper`` walks a protocol (both solvers; docs/stepping.md)."""
+    """How ``loopgel.core.stepper`` walks a protocol (both solvers; docs/stepping.md)."""
 
     table: ClassVar[str] = "solver.stepping"
 

@@ -1,6 +1,6 @@
 """The protocol stepper: one walk through a scene's protocol for every solver (docs/stepping.md).
 
-:func:`walk` drives a :class:`loopgel.contract.Backend` through ``scene.steps``.  It alone
+:func:`walk` drives a :class:`loopgel.core.contract.Backend` through ``scene.steps``.  It alone
 decides which (T, F, t) points are tried, so the gLSM and the FEM pass through the same points
 whenever neither has to cut:
 

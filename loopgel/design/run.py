@@ -16,7 +16,7 @@ Files in ``--out``:
 
 As for ``loopgel run`` (loopgel/runner/run.py): the folder is used by one run at a time (the advisory
 lock ``.loopgel.lock``; a second design or run into it is refused with one line naming the first),
-and the files are written together or not at all (:class:`loopgel.results.FileSet`, committed once
+and the files are written together or not at all (:class:`loopgel.core.results.FileSet`, committed once
 everything is computed; a failure or an interrupt leaves an earlier design's files as they were).
 """
 

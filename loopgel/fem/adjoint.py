@@ -6,7 +6,7 @@
       int pre^-3 W_f(pre^2 I1, pre^3 J; p_U) dx,   W_f with f p_U in place of p_U and
       phi0 (1 + f l/n) in W_FH  (:meth:`fem.energy.UflLaw.energy` with ``frac``),
 
-  f and pre (the stress-free start of the mixture, :func:`loopgel.lattice.fraction_stretch`) as
+  f and pre (the stress-free start of the mixture, :func:`loopgel.core.lattice.fraction_stretch`) as
   DG0 Functions, p_U of eq. (6) replacing a placeholder after differentiation (eq. 11 is the
   p_U-fixed stress), T, ln K and gamma0 in one vector Constant.  A new f only changes Function
   values: the kernels are compiled once.

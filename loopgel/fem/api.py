@@ -1,4 +1,4 @@
-"""``solve(scene, settings)``: the FEM through the solver contract (loopgel.contract).
+"""``solve(scene, settings)``: the FEM through the solver contract (loopgel.core.contract).
 
     from loopgel.fem.api import solve
     sol = solve(scene)                                   # scene.fem settings

@@ -1,4 +1,4 @@
-"""The FEM as a :class:`loopgel.contract.Backend`: what the protocol stepper drives.
+"""The FEM as a :class:`loopgel.core.contract.Backend`: what the protocol stepper drives.
 
 * ``reach(T, F, None)``: Newton (SNES) to the equilibrium at (T, F) under the step guard;
 * ``reach(T, F, dt)``: one backward-Euler step of eq. (15), R(u) + m (u - u_n) / dt = 0 with the

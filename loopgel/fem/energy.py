@@ -1,6 +1,6 @@
 """The loop-gel constitutive law in UFL, apart from spaces and solvers.
 
-Mirrors :class:`loopgel.energy.GelLaw` term by term (per unit reference volume):
+Mirrors :class:`loopgel.core.energy.GelLaw` term by term (per unit reference volume):
 
     W(I1, J; p_U) = (1 - p_U) W_chain(n) + p_U W_chain(n + l) + W_FH(J)        eq. (23)
     W_chain(N)    = c0v0 [N (x beta + ln(beta/sinh beta)) - zeta0(N)/2 ln J]  (docs/model.md
@@ -48,7 +48,7 @@ def inverse_langevin(x: Expr, steps: int = LINV_NEWTON_STEPS) -> Expr:
 
     The start has a relative error <= 1.5 %; the relative error squares with each
     Newton step (also near the pole, where L ~ 1 - 1/b), so 3 steps reach round-off
-    for 0.02 <= x <= 1 - 1e-6 (tested against loopgel.langevin.inverse_langevin).
+    for 0.02 <= x <= 1 - 1e-6 (tested against loopgel.core.langevin.inverse_langevin).
     coth and 1/sinh^2 are written with e = exp(-2b): no overflow for large b, in the
     expression nor in its derivatives (sinh(b) overflows past b = 710, and UFL's derivative
     cosh/sinh^3 would be inf/inf there: NaN in the Jacobian near the folded strand's pole).
@@ -105,7 +105,7 @@ def fh_energy(J: Expr, T: Expr, phi0: float, chi1: float, h: float, s: float, kB
 
 
 def log_Pn(x: Expr, beta: Expr, N: float, b: float) -> Expr:
-    """ln P_N(R), eq. (5) with csch(Linv(x)) (loopgel.chains), in log space, given the chain's
+    """ln P_N(R), eq. (5) with csch(Linv(x)) (loopgel.core.chains), in log space, given the chain's
     relative extension x = R/(N b) and beta = Linv(x)."""
     lbs = log_beta_over_sinh(beta)
     pre = ufl.ln(beta) + ufl.ln(beta / x) - 0.5 * ufl.ln(1.0 - ufl.exp(2.0 * lbs))
@@ -134,7 +134,7 @@ def pU_steady(I1: Expr, n: float, l: float, b: float, log_K: Expr, gamma0: Expr)
 
 @dataclass(frozen=True)
 class UflLaw:
-    """The UFL twin of one :class:`loopgel.energy.GelLaw` (same effects, same constants)."""
+    """The UFL twin of one :class:`loopgel.core.energy.GelLaw` (same effects, same constants)."""
 
     law: GelLaw
 
@@ -146,7 +146,7 @@ class UflLaw:
         """W(I1, J; p_U) of eq. (23) per reference volume (eq. 18/21 without loops).
 
         ``frac``: a loop fraction f (a DG0 Function; docs/model.md section 10, the twin of
-        :class:`loopgel.energy.FractionLaw`): the share f p_U of unfolded chains in place of p_U
+        :class:`loopgel.core.energy.FractionLaw`): the share f p_U of unfolded chains in place of p_U
         and the mixing energy at phi0 (1 + f l/n)."""
         m, law = self.law.mat, self.law
         phi0 = m.phi0_eff
@@ -175,7 +175,7 @@ class UflLaw:
 
     def lattice_energy(self, I1_lat: Expr, J_lat: Expr, T: Expr, pU: Expr, pre: Expr, frac: Expr | None = None
                        ) -> Expr:
-        """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat) (loopgel.energy); ``frac`` a
+        """Energy per lattice volume: pre^-3 W(pre^2 I1_lat, pre^3 J_lat) (loopgel.core.energy); ``frac`` a
         loop fraction as in :meth:`energy` (``pre`` then per cell too, a DG0 Function)."""
         return self.energy(pre**2 * I1_lat, pre**3 * J_lat, T, pU, frac) / pre**3
 

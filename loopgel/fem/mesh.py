@@ -1,4 +1,4 @@
-"""Hexahedral dolfinx mesh of a :class:`loopgel.lattice.Lattice`.
+"""Hexahedral dolfinx mesh of a :class:`loopgel.core.lattice.Lattice`.
 
 * Cells are the lattice's kept elements (holes are simply absent), VTK node order
   permuted to DOLFINx's tensor-product order (0,0,0) (1,0,0) (0,1,0) (1,1,0) (0,0,1) ...

@@ -23,7 +23,7 @@ This class alone talks to PETSc (through :mod:`fem.compat`).
   advanced in the same step by eq. (1) integrated exactly with the rates of the step's end state
   (as the gLSM's implicit step), held fixed in quasi-static solves.
   The protocol (increments, cuts, time steps, relaxation, rupture) is walked by
-  ``loopgel.stepper`` through ``fem.backend``.
+  ``loopgel.core.stepper`` through ``fem.backend``.
 """
 
 from __future__ import annotations

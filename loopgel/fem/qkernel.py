@@ -1,9 +1,9 @@
 """The constitutive law at the quadrature points, in numpy by the shared core (external operator).
 
 The lattice energy per lattice volume u(I1, J; p_U) = pre^-3 W(pre^2 I1, pre^3 J; p_U) of every
-material (:meth:`loopgel.energy.GelLaw.lattice_energy`, eq. 23) enters the weak form only through
+material (:meth:`loopgel.core.energy.GelLaw.lattice_energy`, eq. 23) enters the weak form only through
 five scalar fields at the quadrature points, evaluated by
-:meth:`loopgel.energy.GelLaw.lattice_coefficients` (p_U at steady state, eq. 6):
+:meth:`loopgel.core.energy.GelLaw.lattice_coefficients` (p_U at steady state, eq. 6):
 
     R(u; v)      = int (2 a F + b cof F) : grad v dx                         (eq. 11, p_U fixed in the stress)
     dR/du[du; v] = int (2 a grad du + b dcof F[du]) : grad v                 (kinematic part, UFL)
@@ -21,7 +21,7 @@ Kinetic p_U (eq. 1, ``effects.kinetics``): :attr:`QuadratureKernel.pU_internal` 
 p_U per quadrature point as an internal variable instead of the steady state (held fixed: no slope
 terms); during a backward-Euler step :attr:`QuadratureKernel.kinetic` = (p_U at t_n, dt) makes p_U the
 exact update of eq. (1) over dt with the rates of the current state (the gLSM's implicit kinetic
-step, :func:`loopgel.chains.pU_step`), with its slope in the tangent.  Assign new arrays or call
+step, :func:`loopgel.core.chains.pU_step`), with its slope in the tangent.  Assign new arrays or call
 :meth:`QuadratureKernel.invalidate` after changing them in place.
 """
 

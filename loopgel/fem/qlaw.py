@@ -1,18 +1,18 @@
 """The law at the FEM's quadrature points, compiled (numba): one loop over the points per material.
 
 :class:`fem.qkernel.QuadratureKernel` needs, at every quadrature point of the owned cells, the five
-coefficients of :meth:`loopgel.energy.GelLaw.lattice_coefficients` (a = du/dI1, b = du/dJ,
+coefficients of :meth:`loopgel.core.energy.GelLaw.lattice_coefficients` (a = du/dI1, b = du/dJ,
 a_I, b_I, b_J; eqs. 6, 10, 20, 23) and p_U.  numpy runs that law on the arrays of a material's
 points in ~200 whole-array operations, each paying numpy's call overhead: ~2 ms per update on
 the 1 728 points of the bilayer at refine 1, a tenth of a Newton iteration.  This module runs the
-*same* shared-source kernels (:func:`loopgel.energy.pU_and_slope_k`, steady p_U of eq. 6 and
-its slope; :func:`loopgel.energy.lattice_coeffs_k`, the coefficients) compiled on scalars by
-numba (:func:`loopgel.jit.numba_kernels`), in one loop: the law is written once, in loopgel;
+*same* shared-source kernels (:func:`loopgel.core.energy.pU_and_slope_k`, steady p_U of eq. 6 and
+its slope; :func:`loopgel.core.energy.lattice_coeffs_k`, the coefficients) compiled on scalars by
+numba (:func:`loopgel.core.jit.numba_kernels`), in one loop: the law is written once, in loopgel;
 tests hold the two backends to round-off (tests/test_qlaw.py).
 
 Covered: steady p_U (``pU`` None) and p_U held fixed (kinetic p_U, an internal variable) for a
-:class:`loopgel.energy.GelLaw`; the implicit kinetic step (``kinetic``) and a loop fraction
-(:class:`loopgel.energy.FractionLaw`) stay on the numpy path.  A point whose load-carrying chain
+:class:`loopgel.core.energy.GelLaw`; the implicit kinetic step (``kinetic``) and a loop fraction
+(:class:`loopgel.core.energy.FractionLaw`) stay on the numpy path.  A point whose load-carrying chain
 is at or past full extension is counted: the caller treats it as numpy's ChainRupture does.
 
 Compiled once per machine (``cache=True``, ``fem/__pycache__``), keyed on the source of the
@@ -103,7 +103,7 @@ def cached() -> bool:
 def coefficients(I1: np.ndarray, J: np.ndarray, pU: np.ndarray | None, pre: float,
                  prm: np.ndarray) -> tuple[np.ndarray, int]:
     """(6, P) array of (a, b, a_I, b_I, b_J, p_U) at the flat lattice invariants ``I1``, ``J``
-    for the law parameters ``prm`` (:meth:`loopgel.energy.GelLaw.params` at T) and ``pre``;
+    for the law parameters ``prm`` (:meth:`loopgel.core.energy.GelLaw.params` at T) and ``pre``;
     ``pU`` None: steady state, else held fixed.  Second: the number of ruptured points."""
     I1 = np.ascontiguousarray(I1, dtype=float).ravel()
     J = np.ascontiguousarray(J, dtype=float).ravel()

@@ -19,8 +19,8 @@ coefficients u_I1, u_J at every evaluation point (element averages or Gauss poin
     d u_J/dpre  = (3 J_lat u_JJ + 2 I1_lat u_J,p dp_U/dI1_lat) / pre,
 
 (u per lattice volume, I1_ref = pre^2 I1_lat, J_ref = pre^3 J_lat, p_U = p_U(pre^2 I1_lat)), the
-first term from :meth:`loopgel.energy.FractionLaw.lattice_df`, dpre/df from
-:func:`loopgel.lattice.fraction_stretch` (implicit function theorem).  The second derivatives
+first term from :meth:`loopgel.core.energy.FractionLaw.lattice_df`, dpre/df from
+:func:`loopgel.core.lattice.fraction_stretch` (implicit function theorem).  The second derivatives
 u_I1I1, u_JJ and dp_U/dI1 are the tangent's own (central differences of exact first
 derivatives), so the gradient is as exact as the Newton tangent.
 """

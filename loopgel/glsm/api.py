@@ -1,4 +1,4 @@
-"""``solve(scene, settings)``: the gLSM through the solver contract (loopgel.contract).
+"""``solve(scene, settings)``: the gLSM through the solver contract (loopgel.core.contract).
 
     from loopgel.glsm.api import solve
     sol = solve(scene)                       # scene.glsm settings

@@ -1,4 +1,4 @@
-"""The gLSM as a :class:`loopgel.contract.Backend`: what the protocol stepper drives.
+"""The gLSM as a :class:`loopgel.core.contract.Backend`: what the protocol stepper drives.
 
 * ``reach(T, F, None)``: equilibrium at (T, F) by the scene's method (Newton by default, with
   its Levenberg-Marquardt damping and FIRE bursts; docs/glsm.md);

@@ -2,7 +2,7 @@
 
 Section II.B of the paper (eqs. 13-14) with the discretisation of docs/model.md
 (section 7, "The gel lattice spring model").  Every element is the trilinear image of a reference
-cube of side ``size`` (the lattice spacing), node order ``loopgel.lattice.HEX_OFFSETS``.
+cube of side ``size`` (the lattice spacing), node order ``loopgel.core.lattice.HEX_OFFSETS``.
 With xi in [0, 1]^3 and the shape functions N_a(xi), the Jacobian of the map is
 ``g_d = dx/dxi_d = sum_a x_a dN_a/dxi_d`` and F = g / size.
 

@@ -13,11 +13,11 @@ nodes, fused):
 * ``gauss`` mode: the 2x2x2 Gauss-point kinematics of :meth:`glsm.element.HexKernel.geometry`
   (``dN``, ``w``) with the law at every point.
 
-The law is not written here: :func:`loopgel.energy.lattice_derivs_k`,
-:func:`loopgel.energy.lattice_energy_k` and :func:`loopgel.energy.pU_steady_k` are the shared
--source kernels that numpy runs on arrays (``loopgel.kernel``); this module compiles them on
-scalars (``register_jitable`` on ``loopgel.kernel.KERNELS``, a scalar ``where``).  The law
-parameters enter as one row per material of :meth:`loopgel.energy.GelLaw.params`.
+The law is not written here: :func:`loopgel.core.energy.lattice_derivs_k`,
+:func:`loopgel.core.energy.lattice_energy_k` and :func:`loopgel.core.energy.pU_steady_k` are the shared
+-source kernels that numpy runs on arrays (``loopgel.core.kernel``); this module compiles them on
+scalars (``register_jitable`` on ``loopgel.core.kernel.KERNELS``, a scalar ``where``).  The law
+parameters enter as one row per material of :meth:`loopgel.core.energy.GelLaw.params`.
 
 p_U: per element (E,) now; ``pU`` may be given per Gauss point as (E, 8) in gauss mode
 (the kernels index ``pU2[e, q % pU2.shape[1]]``).
@@ -184,7 +184,7 @@ def _build(key: str) -> dict:
     from numba.extending import register_jitable
 
     if _energy.N_PRM != 14:
-        raise RuntimeError("glsm.fastkernel._prm_row spells out the 14 law parameters of loopgel.energy: update it")
+        raise RuntimeError("glsm.fastkernel._prm_row spells out the 14 law parameters of core.energy: update it")
     numba = numba_kernels()  # the shared law kernels and the scalar where, once per process
     register_jitable(_avg_block)
     register_jitable(_prm_row)
@@ -451,7 +451,7 @@ def _build(key: str) -> dict:
 
     @register_jitable
     def dpU_point(I1, J, p, prm, h, dpmode, dpg):
-        """(d u_I1/d p_U, d u_J/d p_U, d p_U/d I1) at one point (:meth:`loopgel.energy.GelLaw.lattice_dpU`;
+        """(d u_I1/d p_U, d u_J/d p_U, d p_U/d I1) at one point (:meth:`loopgel.core.energy.GelLaw.lattice_dpU`;
         dp_U/dI1 of eq. (6) by central differences as :meth:`glsm.model.GelEnergy.dpU_dI1_steady`
         when dpmode == 2, else ``dpg``)."""
         if prm[PRM_FINITE] == 0.0 or prm[PRM_LOOPS] == 0.0:
@@ -799,7 +799,7 @@ class FastKernel:
 
     def _rupture(self) -> None:
         """ChainRupture for the first material whose load-bearing chain reached full extension
-        (as :meth:`loopgel.energy.GelLaw.lattice_derivs`, material after material)."""
+        (as :meth:`loopgel.core.energy.GelLaw.lattice_derivs`, material after material)."""
         for m in range(len(self.laws)):
             if self.finite[m] and self._I1max[m] > 0.0:
                 xm = np.sqrt(self._I1max[m] / (3.0 * self.N_load[m]))

@@ -3,7 +3,7 @@
 F is the nodal force residual of eq. (14) (plus dead loads), K = -dF/dx its tangent
 (:meth:`glsm.model.GelEnergy.tangent`) restricted to the free dofs: CSC, non-symmetric at
 steady state through the p_U term, its sparsity pattern fixed per lattice.
-Strategies (``solver.glsm.linear`` of :class:`loopgel.settings.GlsmSettings`, which holds its default):
+Strategies (``solver.glsm.linear`` of :class:`loopgel.core.settings.GlsmSettings`, which holds its default):
 
 ``superlu``  ``scipy.sparse.linalg.splu`` (COLAMD ordering, a fresh factorisation per step;
     the baseline).
@@ -25,7 +25,7 @@ Memory: before the first factorisation the need is estimated (MUMPS: its analysi
 SuperLU: the MUMPS count of factor entries times the measured SuperLU / MUMPS fill ratio;
 GAMG: a measured multiple of the matrix) and compared with the budget, by default
 :data:`MEMORY_FRACTION` of MemAvailable in /proc/meminfo.  An explicit strategy that does not
-fit raises :class:`loopgel.errors.MemoryLimitError` (one line naming the problem size and the
+fit raises :class:`loopgel.core.errors.MemoryLimitError` (one line naming the problem size and the
 estimate; not a SolverError, so the protocol does not retry it with smaller steps).
 
 Signals: every long C call (a factorisation, the AMG set-up) runs in a worker thread with the
@@ -677,7 +677,7 @@ class LinearSolver:
     def solve(self, K: sp.csc_matrix, rhs: np.ndarray, coords: np.ndarray | None = None) -> np.ndarray:
         """dx with K dx = rhs (exact for the direct strategies, to ``rtol`` for GAMG).  Raises
         :class:`LinearSolveFailed` when no usable step results, and when the
-        problem does not fit in memory (:class:`loopgel.errors.MemoryLimitError`)."""
+        problem does not fit in memory (:class:`loopgel.core.errors.MemoryLimitError`)."""
         if K.shape[0] == 0:
             return np.zeros(0)
         if not isinstance(K, sp.csc_matrix):

@@ -1,7 +1,7 @@
 """Total gel energy of a lattice, eq. (13), its nodal forces, eq. (14), and its tangent.
 
 U_tot = sum_m size^3 u(m), with u the energy per lattice volume of
-:meth:`loopgel.energy.GelLaw.lattice_energy` (eq. 23, the element's as-prepared
+:meth:`loopgel.core.energy.GelLaw.lattice_energy` (eq. 23, the element's as-prepared
 reference being the lattice shrunk by ``lattice.pre``).  The law is evaluated once
 per material on all of its elements (a loop over materials, never over elements).
 
@@ -318,7 +318,7 @@ class GelEnergy:
 
     def pU_kinetic(self, geo: Geometry | AvgState, pU_old: np.ndarray, dt: float) -> np.ndarray:
         """p_U after a step dt of eq. (1) from ``pU_old`` with the rates of the state ``geo``,
-        integrated exactly for frozen strain (:func:`loopgel.chains.pU_step`)."""
+        integrated exactly for frozen strain (:func:`loopgel.core.chains.pU_step`)."""
         I1, _ = self.invariants(geo)
         pU = np.zeros(self.pU_shape())
         for m, sel in self.loop_groups:
@@ -433,7 +433,7 @@ class GelEnergy:
                  gJ: np.ndarray) -> np.ndarray:
         """sum over evaluation points of (d grad U / d p_U) (x) (dp_U/dI1 grad I1), (E, 24, 24).
 
-        The law is linear in p_U (:meth:`loopgel.energy.GelLaw.lattice_dpU`, eqs. 10, 23).  Where the
+        The law is linear in p_U (:meth:`loopgel.core.energy.GelLaw.lattice_dpU`, eqs. 10, 23).  Where the
         folded strand is past its pole p_U = 1 is flat and the term vanishes."""
         I1, J = self.invariants(geo)
         da = np.zeros_like(I1)

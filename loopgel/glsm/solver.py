@@ -5,7 +5,7 @@
 * Loop state, one p_U per evaluation point (element averages in ``average`` mode, the 8 Gauss
   points in ``gauss`` mode): at steady state p_U = p_U(lam_bar) of eq. (6) with lam_bar^2 =
   pre^2 I1 / 3; kinetic: eq. (1), advanced exactly over a time step with the rates of the
-  step's end state (:func:`loopgel.chains.pU_step`), inside the implicit step's residual.
+  step's end state (:func:`loopgel.core.chains.pU_step`), inside the implicit step's residual.
 * Dynamics, eq. (15): dr_n/dt = M_n F_n with the mobility of eq. (12),
   M_n = <Lambda0 (phi/phi0)^(-3/2) (1 - phi)>_n / V_n, the bracket the mean over the
   elements around node n weighted by their reference volumes, V_n the node's lumped reference
@@ -25,7 +25,7 @@
 
   Every method rejects steps that give phi >= 1, an inverted element, or a chain
   past full extension, and cuts them.  Nothing returns NaN: a failure raises
-  :class:`loopgel.errors.SolverError`.
+  :class:`loopgel.core.errors.SolverError`.
 """
 
 from __future__ import annotations

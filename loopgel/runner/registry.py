@@ -3,7 +3,7 @@
 Each entry is a module with ``NAME``, ``Settings`` (its typed settings class),
 ``discretisation(scene, settings)``, ``check(scene, settings, comm)`` (refuses what it cannot
 run, before anything is solved) and ``solve(scene, settings, *, stepping, resume, observer,
-comm) -> loopgel.contract.Solution`` (``glsm.api``, ``fem.api``).  Modules are imported on
+comm) -> loopgel.core.contract.Solution`` (``glsm.api``, ``fem.api``).  Modules are imported on
 first use: the FEM needs dolfinx, the gLSM does not.
 
 The runner asks a solver module instead of branching on its name; what a module may declare:
@@ -66,7 +66,7 @@ def solve(name: str, scene: Scene, *, stepping: dict | None = None, observer=Non
           **overrides: Any) -> Solution:
     """Solve ``scene`` with solver ``name``; ``overrides`` replace the scene's
     ``[solver.<name>]`` settings, ``stepping`` its ``[solver.stepping]`` ones; ``resume`` (a
-    :class:`loopgel.contract.Resume`) starts the protocol after its step from its state."""
+    :class:`loopgel.core.contract.Resume`) starts the protocol after its step from its state."""
     mod = solver(name)
     st = scene.stepping.replace(**(stepping or {}))
     settings = settings_of(name, scene, **overrides)

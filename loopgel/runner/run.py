@@ -2,7 +2,7 @@
 
 Files in ``--out`` (all written atomically: a temporary name, then a rename):
 
-* ``result.json``: the schema of ``loopgel.results.result_dict`` (same keys for both solvers);
+* ``result.json``: the schema of ``loopgel.core.results.result_dict`` (same keys for both solvers);
 * ``initial.vtu``, ``step_XXX.vtu`` (initial lattice points + ``displacement``, per-element
   phi, p_U, lam_bar, material) at the end of every protocol step;
 * ``frame_XXXX.vtu``, one per accepted point (the initial state, every increment / time step),
@@ -19,7 +19,7 @@ Files in ``--out`` (all written atomically: a temporary name, then a rename):
 * ``.loopgel-run.json``: which scene, solver and fingerprint the folder belongs to.
 
 A protocol step's files (VTU, series.pvd, state, steps.json) are written together or not at
-all (:class:`loopgel.results.FileSet`): SIGINT / SIGTERM wait until they are, and a write that
+all (:class:`loopgel.core.results.FileSet`): SIGINT / SIGTERM wait until they are, and a write that
 fails (a full disk) leaves the previous step's files as they were and stops the run with one
 line (exit code 2).  Everything that can be checked before the run (scene, lattice, settings,
 solver, folder) is checked before anything in the folder is touched.

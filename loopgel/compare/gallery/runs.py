@@ -67,7 +67,7 @@ class RunFailed(Exception):
 class Run:
     variant: str
     scene: Scene
-    sol: Any = None  # loopgel.contract.Solution
+    sol: Any = None  # loopgel.core.contract.Solution
     failure: str | None = None
     wall_s: float = 0.0
     cpu_s: float = 0.0
