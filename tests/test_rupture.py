@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import HAVE_DOLFINX, ROOT, solve
+from helpers import HAVE_DOLFINX, ROOT, solve
 
 from loopgel.core.errors import SceneError
 from loopgel.core.geometry import hex_invariants
