@@ -311,11 +311,13 @@ def _grid(raw: dict, r: _Reader) -> tuple[tuple[int, int, int], float]:
     r.keys(g, "grid", {"elements", "size"})
     el = g.get("elements")
     if not (isinstance(el, list) and len(el) == 3 and all(isinstance(q, int) and not isinstance(q, bool) for q in el)):
-        raise r.fail("grid.elements", f"must be three integers [nx, ny, nz], got {el!r}")
+        raise r.fail("grid.elements", f"must be three integers [nx, ny, nz], got {short(el)}")
     if min(el) < 1:
-        raise r.fail("grid.elements", f"every count must be >= 1, got {el!r}")
-    if math.prod(el) > MAX_ELEMENTS:
-        raise r.fail("grid.elements", f"{math.prod(el)} elements is more than {MAX_ELEMENTS:.0e}")
+        raise r.fail("grid.elements", f"every count must be >= 1, got {short(el)}")
+    n = math.prod(el)
+    if n > MAX_ELEMENTS:  # (a count of 400 digits is named by its size, not printed)
+        count = str(n) if n < 10**12 else f"about 1e{len(str(n)) - 1}"
+        raise r.fail("grid.elements", f"{count} elements is more than {MAX_ELEMENTS:.0e}")
     size = r.num(g, "size", "grid.size", default=1.0, lo=0.0, lo_open=True)
     if not 1e-12 < size < 1e12:
         raise r.fail("grid.size", f"must lie in (1e-12, 1e12), got {size!r}")
