@@ -217,7 +217,10 @@ def _render_one(
         y, z = {"xz": (y0, z0), "xy": (y0, z1)}.get(view, (y1, z0))
         a, b = np.array([x0, y, z]), np.array([x0 + scale_bar, y, z])
         p.add_mesh(pv.Line(a, b), color="black", line_width=5)
-        p.add_point_labels([0.5 * (a + b)], [f"{scale_bar:g} (scale)"], font_size=max(12, size[0] // 32), shape=None,
+        # the label under the bar's start, not on it: a step down the screen's vertical (z; y in the xy view)
+        below = np.array([0.0, -0.12 * (y1 - y0), 0.0]) if view == "xy" else np.array([0.0, 0.0, -0.12 * (z1 - z0)])
+        p.add_point_labels([a + below], [f"{scale_bar:g} (scale)"], font_size=max(12, size[0] // 32),
+                           shape=None,
                            text_color="black", show_points=False, always_visible=True)
     bounds = None if frame is None else tuple(float(v) for v in frame)
     if bounds is not None:  # orthographic: one length is one size on every picture of the figure
