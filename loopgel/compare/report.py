@@ -448,7 +448,8 @@ def build_html(scene: Scene, res: dict, sols: dict, defer_total: bool = False) -
         f"<p>Effects: {', '.join(scene.effects.names())}. Protocol: T_init = {scene.T_init} C, "
         + ", ".join(f"T = {s.T} C" for s in scene.steps)
         + f". Total wall time {WALL_PLACEHOLDER} s (the command's: solves, renders and this report).</p>",
-        "<p><b>Legend.</b> gLSM = the gel lattice spring model (glsm/), FEM = the finite-element model (fem/). "
+        "<p><b>Legend.</b> gLSM = the gel lattice spring model (loopgel/glsm/), FEM = the finite-element model "
+        "(loopgel/fem/). "
         "In the tables a quantity marked gLSM is solution a, FEM solution b: in step 2 a = gLSM with p_U per "
         "Gauss point, b = FEM Q1, k = 1; in step 3 a = gLSM with element averages (as published), b = FEM "
         "refined k times (Q1 or Q2). Lengths in units of grid.size (the element edge as prepared), T in C.</p>",
