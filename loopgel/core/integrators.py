@@ -34,6 +34,7 @@ a resumed run restarts it with one backward-Euler step (the next time step is ch
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -69,15 +70,9 @@ def bdf2_error(x_new: np.ndarray, hist: list[tuple[float, np.ndarray]], t_new: f
     return float(np.abs(x_new - P).max()) * h * (h + hp) / ((2.0 * h + hp) * (h + hp + hpp))
 
 
-def dynamic_bdf2(w: Any, step: Any) -> None:
-    """One dynamic protocol step of the walker ``w`` (``loopgel.core.stepper._Walker``) by BDF2:
-    the same loop as its backward-Euler ``_dynamic`` (end of the step, max_steps, cuts, rupture),
-    with the BDF2 step and its error estimate (module docstring)."""
-    b, st = w.b, w.st
-    if not getattr(b, "implicit_dynamics", False) or not hasattr(b, "reach_implicit"):
-        raise SettingError("solver.stepping.scheme", "'bdf2' needs implicit time steps (solver.glsm.integrator = "
-                           "'implicit')")
-    T0, F0, t0 = w.T, w.F, w.t
+def dynamic_path(step: Any, T0: float, F0: float, t0: float) -> Callable[[float], tuple[float, float]]:
+    """(T, F) at time t of a dynamic protocol step started at (T0, F0, t0): a force ramp at rate
+    ``force_rate`` (until rupture), else linear in t over the step's ``time`` to its (T, force)."""
     ramp = step.until == "rupture"
     duration = float(step.time) if step.time > 0 else math.inf
 
@@ -88,6 +83,22 @@ def dynamic_bdf2(w: Any, step: Any) -> None:
         if s >= 1.0 - _S_EPS:
             return float(step.T), float(step.force)
         return T0 + (step.T - T0) * s, F0 + (step.force - F0) * s
+
+    return point
+
+
+def dynamic_bdf2(w: Any, step: Any) -> None:
+    """One dynamic protocol step of the walker ``w`` (``loopgel.core.stepper._Walker``) by BDF2:
+    the same loop as its backward-Euler ``_dynamic`` (end of the step, max_steps, cuts, rupture),
+    with the BDF2 step and its error estimate (module docstring)."""
+    b, st = w.b, w.st
+    if not getattr(b, "implicit_dynamics", False) or not hasattr(b, "reach_implicit"):
+        raise SettingError("solver.stepping.scheme", "'bdf2' needs implicit time steps (solver.glsm.integrator = "
+                           "'implicit')")
+    T0, F0, t0 = w.T, w.F, w.t
+    ramp = step.until == "rupture"
+    point = dynamic_path(step, T0, F0, t0)
+    duration = float(step.time) if step.time > 0 else math.inf
 
     # history: (t, full state vector, lattice positions) of the last accepted states, oldest first
     hist: list[tuple[float, np.ndarray, np.ndarray]] = getattr(w, "_bdf_hist", None) or []

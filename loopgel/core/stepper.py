@@ -53,7 +53,7 @@ import numpy as np
 
 from loopgel.core.contract import Attempt, Backend, Observer, Resume, Rupture, Snapshot, SolveFailure, StepRecord
 from loopgel.core.guards import BudgetedBackend, no_progress
-from loopgel.core.integrators import dynamic_bdf2
+from loopgel.core.integrators import dynamic_bdf2, dynamic_path
 from loopgel.core.settings import Stepping
 
 __all__ = ["walk", "Walk"]
@@ -409,15 +409,8 @@ class _Walker:
         st = self.st
         T0, F0, t0 = self.T, self.F, self.t
         ramp = step.until == "rupture"
+        point = dynamic_path(step, T0, F0, t0)
         duration = float(step.time) if step.time > 0 else math.inf
-
-        def point(t: float) -> tuple[float, float]:
-            if ramp:
-                return float(step.T), F0 + step.force_rate * (t - t0)
-            s = min((t - t0) / duration, 1.0)
-            if s >= 1.0 - _S_EPS:
-                return float(step.T), float(step.force)
-            return T0 + (step.T - T0) * s, F0 + (step.force - F0) * s
 
         fixed = st.dt > 0.0
         if fixed:
